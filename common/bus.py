@@ -1,0 +1,188 @@
+"""Bus helpers: session config, typed publish/subscribe/query over Zenoh, liveliness, clean shutdown.
+
+Every payload is a ``Message`` encoded with msgpack. A queryable decodes and validates the
+request, calls a plain handler (the service core) and replies with its message, or with
+an ``ErrorReply`` through ``reply_err`` when the request or the handler fails. A caller
+gets the reply message back, or a ``KpamError`` carrying the remote code.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TypeVar
+
+import zenoh
+
+from common.errors import ErrorCode, KpamError
+from common.message import Message
+from common.messages import ErrorReply
+
+log = logging.getLogger(__name__)
+
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"  # `kpam router` listens here unless told otherwise
+ENCODING = zenoh.Encoding("application/msgpack")
+M = TypeVar("M", bound=Message)
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """Where a process joins the bus.
+
+    By default a peer on loopback: it listens on an ephemeral loopback port and connects to
+    the router endpoint, which gossips peers to each other so traffic then flows peer to
+    peer. For several hosts, point ``connect`` at a router there and listen on a routable
+    address (or run in ``client`` mode).
+    """
+
+    mode: str = "peer"
+    connect: tuple[str, ...] = (DEFAULT_ROUTER,)
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
+    multicast: bool = False
+
+    def zenoh_config(self) -> zenoh.Config:
+        c = zenoh.Config()
+        c.insert_json5("mode", json.dumps(self.mode))
+        c.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        c.insert_json5("listen/endpoints", json.dumps(list(self.listen) if self.mode != "client" else []))
+        c.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
+        return c
+
+
+def router_config(listen: tuple[str, ...] = (DEFAULT_ROUTER,)) -> BusConfig:
+    return BusConfig(mode="router", connect=(), listen=listen)
+
+
+class Bus:
+    """An open Zenoh session with typed helpers. Use as a context manager: closing is what
+    prevents the exit hang of a session with callback subscribers."""
+
+    def __init__(self, config: BusConfig = BusConfig()):
+        self.config = config
+        self.session = zenoh.open(config.zenoh_config())
+        self._declared: list = []
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for d in reversed(self._declared):
+            try:
+                d.undeclare()
+            except zenoh.ZError:
+                pass  # already undeclared by the session
+        self._declared.clear()
+        if not self.session.is_closed():
+            self.session.close()
+
+    def _keep(self, entity):
+        self._declared.append(entity)
+        return entity
+
+    # ---- publish / subscribe
+    def publisher(self, key: str, block: bool = False) -> TypedPublisher:
+        """``block=True`` never drops under congestion (results); the default drops (state streams)."""
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        return TypedPublisher(self._keep(self.session.declare_publisher(key, encoding=ENCODING, congestion_control=cc)))
+
+    def subscribe(self, key: str, msg_type: type[M], callback: Callable[[str, M], None]):
+        """Calls ``callback(key, message)``; messages that fail to decode are logged and skipped."""
+
+        def on_sample(sample: zenoh.Sample):
+            try:
+                msg = msg_type.decode(sample.payload.to_bytes())
+            except KpamError as exc:
+                log.warning("dropped a bad %s on %s: %s", msg_type.__name__, sample.key_expr, exc)
+                return
+            callback(str(sample.key_expr), msg)
+
+        return self._keep(self.session.declare_subscriber(key, on_sample))
+
+    # ---- request / reply
+    def serve(self, key: str, request_type: type[M], handler: Callable[[M, str], Message], lock: threading.Lock | None = None):
+        """Answer queries on ``key`` with ``handler(request, key)``; errors become ``ErrorReply``."""
+
+        def on_query(query: zenoh.Query):
+            reply_key = str(query.key_expr)
+            try:
+                if query.payload is None:
+                    raise KpamError(ErrorCode.MALFORMED, f"{reply_key} expects a {request_type.__name__} payload")
+                request = request_type.decode(query.payload.to_bytes())
+                if lock is None:
+                    reply = handler(request, reply_key)
+                else:
+                    with lock:
+                        reply = handler(request, reply_key)
+                query.reply(reply_key, reply.encode(), encoding=ENCODING)
+            except KpamError as exc:
+                query.reply_err(ErrorReply(exc.code, exc.message).encode(), encoding=ENCODING)
+            except Exception as exc:  # a bug in a handler must not kill the service: report it
+                log.exception("handler for %s failed", reply_key)
+                query.reply_err(ErrorReply(ErrorCode.INTERNAL, f"{type(exc).__name__}: {exc}").encode(), encoding=ENCODING)
+
+        return self._keep(self.session.declare_queryable(key, on_query))
+
+    def call(self, key: str, request: Message, reply_type: type[M], timeout: float = 10.0) -> M:
+        """Send one request and return the typed reply, or raise ``KpamError`` (remote code or TIMEOUT)."""
+        return self.call_raw(key, request.encode(), reply_type, timeout)
+
+    def call_raw(self, key: str, payload: bytes, reply_type: type[M], timeout: float = 10.0) -> M:
+        for reply in self.session.get(key, payload=payload, encoding=ENCODING, timeout=timeout):
+            if reply.ok is not None:
+                return reply_type.decode(reply.ok.payload.to_bytes())
+            err = ErrorReply.decode(reply.err.payload.to_bytes())
+            raise KpamError(err.code, err.message)
+        raise KpamError(ErrorCode.TIMEOUT, f"no reply on {key} within {timeout} s: is the service up? try `kpam spy 'kpam/alive/**'`")
+
+    # ---- liveliness
+    def announce(self, key: str):
+        """Declare a liveliness token; it disappears when this session closes or the process dies."""
+        return self._keep(self.session.liveliness().declare_token(key))
+
+    def alive(self, pattern: str = "kpam/alive/**", timeout: float = 1.0) -> list[str]:
+        """Keys of the liveliness tokens currently up."""
+        return sorted(str(r.ok.key_expr) for r in self.session.liveliness().get(pattern, timeout=timeout) if r.ok)
+
+    def wait_alive(self, keys: list[str], timeout: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout
+        while True:
+            missing = set(keys) - set(self.alive())
+            if not missing:
+                return
+            if time.monotonic() > deadline:
+                raise KpamError(ErrorCode.TIMEOUT, f"services not up after {timeout} s: {sorted(missing)}")
+            time.sleep(0.05)
+
+
+class TypedPublisher:
+    def __init__(self, publisher: zenoh.Publisher):
+        self._pub = publisher
+
+    def put(self, msg: Message) -> None:
+        self._pub.put(msg.encode())
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+
+
+@dataclass
+class Shutdown:
+    """Set by SIGINT/SIGTERM; a service's main thread waits on it and then closes its bus."""
+
+    event: threading.Event = field(default_factory=threading.Event)
+
+    def install(self) -> Shutdown:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: self.event.set())
+        return self
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self.event.wait(timeout)

@@ -1,0 +1,66 @@
+"""msgpack codec that carries numpy arrays exactly (dtype, shape and bytes).
+
+Arrays travel as msgpack extension type 1 holding ``[dtype.str, shape, raw bytes]``.
+Only the dtypes in ``ALLOWED_DTYPES`` cross the wire: object arrays never do.
+"""
+
+from __future__ import annotations
+
+import msgpack
+import numpy as np
+
+from common.errors import ErrorCode, KpamError
+
+NDARRAY_EXT = 1
+MAX_PAYLOAD_BYTES = 64 * 1024 * 1024  # [B] larger payloads are refused before decoding
+ALLOWED_DTYPES = frozenset(
+    np.dtype(t).str for t in ("<f4", "<f8", "<i4", "<i8", "|u1", "<u2", "<u4", "|b1", "<i2")
+)
+
+
+def _default(obj):
+    if isinstance(obj, np.ndarray):
+        arr = np.ascontiguousarray(obj)
+        if arr.dtype.byteorder == ">":
+            arr = arr.astype(arr.dtype.newbyteorder("<"))
+        if arr.dtype.str not in ALLOWED_DTYPES:
+            raise KpamError(ErrorCode.INVALID_FIELD, f"dtype {arr.dtype} cannot be encoded")
+        return msgpack.ExtType(
+            NDARRAY_EXT, msgpack.packb([arr.dtype.str, list(arr.shape), arr.tobytes()])
+        )
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot encode {type(obj).__name__}")
+
+
+def _ext_hook(code: int, data: bytes):
+    if code != NDARRAY_EXT:
+        raise KpamError(ErrorCode.MALFORMED, f"unknown msgpack extension type {code}")
+    try:
+        dtype_str, shape, raw = msgpack.unpackb(data)
+        dtype = np.dtype(dtype_str)
+    except (ValueError, TypeError, msgpack.UnpackException) as exc:
+        raise KpamError(ErrorCode.MALFORMED, f"bad ndarray extension: {exc}") from exc
+    if dtype.str not in ALLOWED_DTYPES:
+        raise KpamError(ErrorCode.MALFORMED, f"dtype {dtype_str!r} is not allowed on the wire")
+    shape = tuple(int(s) for s in shape)
+    if any(s < 0 for s in shape) or int(np.prod(shape)) * dtype.itemsize != len(raw):
+        raise KpamError(ErrorCode.MALFORMED, f"ndarray of shape {shape} does not match {len(raw)} bytes")
+    return np.frombuffer(raw, dtype=dtype).reshape(shape).copy()
+
+
+def pack(obj) -> bytes:
+    """Encode plain data (dicts, lists, scalars, strings, numpy arrays) as msgpack bytes."""
+    return msgpack.packb(obj, default=_default, use_bin_type=True)
+
+
+def unpack(payload: bytes, max_bytes: int = MAX_PAYLOAD_BYTES):
+    """Decode msgpack bytes; a payload that is oversize or malformed raises a typed ``KpamError``."""
+    if len(payload) > max_bytes:
+        raise KpamError(ErrorCode.OVERSIZE, f"payload of {len(payload)} B exceeds the {max_bytes} B limit")
+    try:
+        return msgpack.unpackb(payload, ext_hook=_ext_hook, raw=False, strict_map_key=True)
+    except KpamError:
+        raise
+    except (ValueError, TypeError, msgpack.UnpackException) as exc:
+        raise KpamError(ErrorCode.MALFORMED, f"not valid msgpack: {exc}") from exc

@@ -1,0 +1,87 @@
+"""Zenoh key expressions, one constant or builder per key. Documented in docs/keys.md.
+
+``{inst}`` is a service instance name (``sim0``, ``planner0``…); ``{world}`` a world id.
+Zenoh does not load-balance queries between queryables on one key, so every service key
+carries its instance: clients pick the instance (liveliness tells who is up).
+"""
+
+from __future__ import annotations
+
+ROOT = "kpam"
+SERVICES = ("simulator", "planner", "controller", "perception", "risk")
+
+ALIVE_ALL = f"{ROOT}/alive/**"
+
+
+def alive(service: str, inst: str) -> str:
+    """Liveliness token of one service instance."""
+    return f"{ROOT}/alive/{service}/{inst}"
+
+
+def health(service: str, inst: str) -> str:
+    """HealthRequest -> HealthReply (query)."""
+    return f"{ROOT}/{service}/{inst}/health"
+
+
+# ---- simulator
+def sim_reset(inst: str) -> str:
+    """ResetRequest -> ResetReply (query)."""
+    return f"{ROOT}/simulator/{inst}/reset"
+
+
+def sim_step(inst: str, world: str) -> str:
+    """StepRequest -> StepReply (query, lockstep)."""
+    return f"{ROOT}/simulator/{inst}/{world}/step"
+
+
+def sim_render(inst: str, world: str) -> str:
+    """RenderRequest -> RenderReply (query): RGB-D and calibration, what perception may see."""
+    return f"{ROOT}/simulator/{inst}/{world}/render"
+
+
+def sim_joint_state(inst: str, world: str) -> str:
+    """RobotState (publication) after every step request, and at 50 Hz in real-time mode."""
+    return f"{ROOT}/simulator/{inst}/{world}/joint_state"
+
+
+# ---- ground truth: scoring and labels only, never perception
+def truth(inst: str, world: str) -> str:
+    """TruthRequest -> WorldTruth (query); also published after each step request."""
+    return f"{ROOT}/truth/{inst}/{world}"
+
+
+def truth_segmentation(inst: str, world: str) -> str:
+    """SegmentationRequest -> SegmentationReply (query)."""
+    return f"{ROOT}/truth/{inst}/{world}/segmentation"
+
+
+# ---- planner
+def planner_ik(inst: str) -> str:
+    """IkRequest -> IkReply (query)."""
+    return f"{ROOT}/planner/{inst}/ik"
+
+
+def planner_plan(inst: str) -> str:
+    """PlanRequest -> PlanReply (query)."""
+    return f"{ROOT}/planner/{inst}/plan"
+
+
+# ---- controller
+def ctrl_execute(inst: str) -> str:
+    """ExecuteRequest -> ExecuteReply (query; replies on completion)."""
+    return f"{ROOT}/controller/{inst}/execute"
+
+
+def ctrl_gripper(inst: str) -> str:
+    """GripperRequest -> GripperReply (query; replies on completion)."""
+    return f"{ROOT}/controller/{inst}/gripper"
+
+
+def ctrl_status(inst: str) -> str:
+    """ControllerStatus (publication on change, and query)."""
+    return f"{ROOT}/controller/{inst}/status"
+
+
+def ctrl_servo(inst: str) -> str:
+    """ServoCommand (subscription): streamed setpoints, guarded by the watchdog."""
+    return f"{ROOT}/controller/{inst}/servo"

@@ -1,0 +1,273 @@
+"""Typed messages: dataclasses with a schema version, validated when built and when decoded.
+
+A field is described by its annotation; arrays and bounded numbers add a spec in the
+field's metadata (``array(...)``, ``number(...)``). Supported annotations: ``int``,
+``float``, ``bool``, ``str``, ``bytes``, a ``str`` ``Enum``, ``np.ndarray`` (with an
+``ArraySpec``), another ``Message``, ``list[T]``, ``dict[str, T]`` and ``T | None``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from common import codec
+from common.errors import ErrorCode, KpamError
+
+MAX_ARRAY_ELEMENTS = 16 * 1024 * 1024  # per array, beyond any image we render
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    """Shape (``None`` for a free axis), dtype kind (``"f"``, ``"i"``, ``"u"``, ``"b"``) and finiteness."""
+
+    shape: tuple[int | None, ...] | None
+    kind: str = "f"
+    finite: bool = True
+    max_elements: int = MAX_ARRAY_ELEMENTS
+
+
+@dataclass(frozen=True)
+class NumberSpec:
+    lo: float = -math.inf
+    hi: float = math.inf
+
+
+def array(shape, kind: str = "f", finite: bool = True, default=dataclasses.MISSING, **kw):
+    """A numpy-array field of the given shape, e.g. ``array((7,))`` or ``array((None, 3))``."""
+    if default is None:
+        kw["default"] = None
+    elif default is not dataclasses.MISSING:
+        kw["default_factory"] = lambda: np.array(default)
+    return field(metadata={"spec": ArraySpec(shape, kind, finite)}, **kw)
+
+
+def array_map(shape, kind: str = "f"):
+    """A ``dict[str, np.ndarray]`` field whose values all have the given shape (e.g. keypoints)."""
+    return field(default_factory=dict, metadata={"spec": ArraySpec(shape, kind)})
+
+
+def number(lo: float = -math.inf, hi: float = math.inf, **kw):
+    """A finite int or float field within [lo, hi]."""
+    return field(metadata={"spec": NumberSpec(lo, hi)}, **kw)
+
+
+class Message:
+    """Base class of every message. Subclasses are dataclasses with a ``VERSION``."""
+
+    VERSION: ClassVar[int] = 1
+    REGISTRY: ClassVar[dict[str, type[Message]]] = {}
+
+    def __init_subclass__(cls, **kw):
+        super().__init_subclass__(**kw)
+        Message.REGISTRY[cls.__name__] = cls
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            value = _check(_hints(type(self))[f.name], getattr(self, f.name), f, f"{type(self).__name__}.{f.name}")
+            object.__setattr__(self, f.name, value)
+
+    def to_wire(self) -> dict:
+        out = {"_type": type(self).__name__, "_v": self.VERSION}
+        for f in dataclasses.fields(self):
+            out[f.name] = _to_plain(getattr(self, f.name))
+        return out
+
+    def encode(self) -> bytes:
+        return codec.pack(self.to_wire())
+
+    @classmethod
+    def from_wire(cls, data: Any, path: str | None = None):
+        path = path or cls.__name__
+        if not isinstance(data, dict):
+            raise KpamError(ErrorCode.MALFORMED, f"{path}: expected a map, got {type(data).__name__}")
+        if data.get("_type") != cls.__name__:
+            raise KpamError(ErrorCode.WRONG_TYPE, f"{path}: expected message {cls.__name__}, got {data.get('_type')!r}")
+        if data.get("_v") != cls.VERSION:
+            raise KpamError(
+                ErrorCode.WRONG_VERSION,
+                f"{path}: schema version {data.get('_v')!r}, this side speaks {cls.VERSION}; run matching kpam versions",
+            )
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - names - {"_type", "_v"}
+        if unknown:
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: unknown fields {sorted(unknown)}")
+        kwargs = {}
+        hints = _hints(cls)
+        for f in dataclasses.fields(cls):
+            if f.name in data:
+                kwargs[f.name] = _from_plain(hints[f.name], data[f.name], f"{path}.{f.name}")
+            elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: missing field {f.name!r}")
+        try:
+            return cls(**kwargs)
+        except TypeError as exc:
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: {exc}") from exc
+
+    @classmethod
+    def decode(cls, payload: bytes, max_bytes: int = codec.MAX_PAYLOAD_BYTES):
+        return cls.from_wire(codec.unpack(payload, max_bytes))
+
+    def replace(self, **changes):
+        return dataclasses.replace(self, **changes)
+
+    def __eq__(self, other):
+        if type(other) is not type(self):
+            return NotImplemented
+        return all(_equal(getattr(self, f.name), getattr(other, f.name)) for f in dataclasses.fields(self))
+
+
+def _hints(cls) -> dict:
+    cache = cls.__dict__.get("_hint_cache")
+    if cache is None:
+        cache = typing.get_type_hints(cls)
+        cls._hint_cache = cache
+    return cache
+
+
+def _equal(a, b) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+    return a == b
+
+
+def _to_plain(value):
+    if isinstance(value, Message):
+        return value.to_wire()
+    if isinstance(value, enum.Enum):
+        return value.value
+    if isinstance(value, list):
+        return [_to_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _to_plain(v) for k, v in value.items()}
+    return value
+
+
+def _optional_inner(tp):
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) == 1 and len(typing.get_args(tp)) == 2:
+            return args[0]
+    return None
+
+
+def _from_plain(tp, value, path):
+    inner = _optional_inner(tp)
+    if inner is not None:
+        return None if value is None else _from_plain(inner, value, path)
+    origin = typing.get_origin(tp)
+    if isinstance(tp, type) and issubclass(tp, Message):
+        return tp.from_wire(value, path)
+    if origin is list:
+        if not isinstance(value, list):
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected a list, got {type(value).__name__}")
+        (item,) = typing.get_args(tp)
+        return [_from_plain(item, v, f"{path}[{i}]") for i, v in enumerate(value)]
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected a map, got {type(value).__name__}")
+        _, item = typing.get_args(tp)
+        return {k: _from_plain(item, v, f"{path}[{k!r}]") for k, v in value.items()}
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        try:
+            return tp(value)
+        except ValueError:
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: {value!r} is not one of {[e.value for e in tp]}") from None
+    return value
+
+
+def _check(tp, value, f, path):
+    """Validate ``value`` against annotation ``tp`` (and the field's spec); return it normalised."""
+    inner = _optional_inner(tp)
+    if inner is not None:
+        return None if value is None else _check(inner, value, f, path)
+    spec = f.metadata.get("spec") if f is not None else None
+    origin = typing.get_origin(tp)
+    if tp is np.ndarray:
+        return _check_array(value, spec, path)
+    if origin is list:
+        if not isinstance(value, (list, tuple)):
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected a list, got {type(value).__name__}")
+        (item,) = typing.get_args(tp)
+        return [_check(item, v, f, f"{path}[{i}]") for i, v in enumerate(value)]
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected a map, got {type(value).__name__}")
+        _, item = typing.get_args(tp)
+        for k in value:
+            if not isinstance(k, str):
+                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: keys must be strings, got {k!r}")
+        return {k: _check(item, v, f, f"{path}[{k!r}]") for k, v in value.items()}
+    if isinstance(tp, type) and issubclass(tp, Message):
+        if not isinstance(value, tp):
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected {tp.__name__}, got {type(value).__name__}")
+        return value
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        try:
+            return tp(value)
+        except ValueError:
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: {value!r} is not one of {[e.value for e in tp]}") from None
+    if tp is bool:
+        if not isinstance(value, (bool, np.bool_)):
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected bool, got {type(value).__name__}")
+        return bool(value)
+    if tp in (int, float):
+        return _check_number(tp, value, spec, path)
+    if tp in (str, bytes):
+        if not isinstance(value, tp):
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected {tp.__name__}, got {type(value).__name__}")
+        return value
+    if tp is typing.Any:
+        return value
+    raise TypeError(f"{path}: unsupported annotation {tp!r}")
+
+
+def _check_number(tp, value, spec, path):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected {tp.__name__}, got {type(value).__name__}")
+    if tp is int:
+        if isinstance(value, (float, np.floating)):
+            if not float(value).is_integer():
+                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected an integer, got {value!r}")
+        value = int(value)
+    else:
+        value = float(value)
+        if not math.isfinite(value):
+            raise KpamError(ErrorCode.NOT_FINITE, f"{path}: {value} is not finite")
+    if spec is not None and not spec.lo <= value <= spec.hi:
+        raise KpamError(ErrorCode.OUT_OF_LIMITS, f"{path}: {value} outside [{spec.lo}, {spec.hi}]")
+    return value
+
+
+def _check_array(value, spec: ArraySpec | None, path):
+    if spec is None:
+        raise TypeError(f"{path}: an ndarray field needs array(...) metadata")
+    try:
+        arr = np.asarray(value)
+    except (ValueError, TypeError) as exc:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: not an array: {exc}") from exc
+    if arr.dtype.kind == "O" or arr.dtype.kind != spec.kind and not (spec.kind == "f" and arr.dtype.kind in "iu"):
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected dtype kind {spec.kind!r}, got {arr.dtype}")
+    if spec.kind == "f" and arr.dtype.kind in "iu":
+        arr = arr.astype(np.float64)
+    if arr.size > spec.max_elements:
+        raise KpamError(ErrorCode.OVERSIZE, f"{path}: {arr.size} elements exceed {spec.max_elements}")
+    if spec.shape is not None:
+        ok = arr.ndim == len(spec.shape) and all(e is None or e == s for e, s in zip(spec.shape, arr.shape))
+        if not ok:
+            want = tuple("N" if e is None else e for e in spec.shape)
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected shape {want}, got {arr.shape}")
+    if spec.finite and arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+        raise KpamError(ErrorCode.NOT_FINITE, f"{path}: contains NaN or inf")
+    return arr

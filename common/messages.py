@@ -1,0 +1,385 @@
+"""One typed message class per Zenoh key (see ``common.keys`` and docs/keys.md).
+
+Units are SI: [m], [rad], [s], [N], [N m]. Transforms are 4x4 homogeneous, named by frame.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.errors import ErrorCode, KpamError
+from common.geometry import check_rigid
+from common.message import Message, array, array_map, number
+
+N_ARM = 7  # arm joints
+MAX_CHUNK = 10_000  # [targets] per step request
+MAX_IMAGE_SIDE = 1024  # [px]
+
+
+def _rigid(X, name):
+    check_rigid(X, name)
+
+
+# ---------------------------------------------------------------- generic
+
+
+@dataclass(eq=False)
+class ErrorReply(Message):
+    """The typed error reply to any request: a code and what was wrong."""
+
+    code: ErrorCode
+    message: str
+
+
+@dataclass(eq=False)
+class HealthRequest(Message):
+    """Asks a service instance whether it is up and what it holds."""
+
+
+@dataclass(eq=False)
+class HealthReply(Message):
+    service: str
+    instance: str
+    version: str
+    uptime_s: float = number(0.0)
+    detail: dict[str, str] = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------- scene spec
+
+
+class FixtureKind(str, enum.Enum):
+    TABLE = "table"
+    SHELF = "shelf"
+    MUG_RACK = "mug_rack"
+    CONTAINER = "container"
+
+
+@dataclass(eq=False)
+class FixtureSpec(Message):
+    """A static fixture at pose X_WF; ``size`` overrides its default dimensions [m]."""
+
+    kind: FixtureKind
+    name: str
+    X_WF: np.ndarray = array((4, 4))
+    size: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self):
+        super().__post_init__()
+        _rigid(self.X_WF, f"fixture {self.name}.X_WF")
+
+
+@dataclass(eq=False)
+class ObjectSpec(Message):
+    """A free object of a procedural category; its shape comes from ``instance_seed``."""
+
+    name: str
+    category: str
+    instance_seed: int = number(0, 2**63 - 1)
+    texture_seed: int = number(0, 2**63 - 1)
+    X_WO: np.ndarray = array((4, 4))
+
+    def __post_init__(self):
+        super().__post_init__()
+        _rigid(self.X_WO, f"object {self.name}.X_WO")
+
+
+@dataclass(eq=False)
+class CameraSpec(Message):
+    """A static external camera at X_WC (z forward, MuJoCo/OpenGL convention converted to CV by the renderer)."""
+
+    name: str
+    X_WC: np.ndarray = array((4, 4))
+    fovy_deg: float = number(1.0, 170.0, default=45.0)
+
+    def __post_init__(self):
+        super().__post_init__()
+        _rigid(self.X_WC, f"camera {self.name}.X_WC")
+
+
+@dataclass(eq=False)
+class SceneSpec(Message):
+    """Everything a world is built from: fixtures, objects, cameras and the robot's initial state."""
+
+    fixtures: list[FixtureSpec]
+    objects: list[ObjectSpec]
+    cameras: list[CameraSpec] = field(default_factory=list)
+    q_init: np.ndarray = array((N_ARM,), default=np.zeros(N_ARM))
+    gripper_width_init: float = number(0.0, 0.11, default=0.1)  # [m]
+
+
+# ---------------------------------------------------------------- simulator
+
+
+class ControlMode(str, enum.Enum):
+    POSITION = "position"  # targets are q [rad]; dq_ff optional [rad/s]
+    VELOCITY = "velocity"  # targets are dq [rad/s]
+    TORQUE = "torque"  # targets are tau [N m], added on top of gravity compensation
+
+
+class StepStatus(str, enum.Enum):
+    OK = "ok"
+    UNSTABLE = "unstable"  # MuJoCo diverged (warning or non-finite state): reset the world
+
+
+@dataclass(eq=False)
+class ResetRequest(Message):
+    """Build (or rebuild) world ``world_id`` from a scene; ``seed`` drives every random thing in it."""
+
+    world_id: str
+    scene: SceneSpec
+    seed: int = number(0, 2**63 - 1)
+
+
+@dataclass(eq=False)
+class RobotState(Message):
+    """Proprioception: what the robot's own sensors report."""
+
+    time: float  # [s] simulated
+    q: np.ndarray = array((N_ARM,))  # [rad]
+    dq: np.ndarray = array((N_ARM,))  # [rad/s]
+    tau_ext: np.ndarray = array((N_ARM,))  # [N m] external joint torques (contacts on the arm and what it holds)
+    wrench_S: np.ndarray = array((6,))  # [N, N m] wrist force/torque sensor, in the sensor frame S
+    gripper_width: float = 0.0  # [m] between the pads
+    X_WG: np.ndarray = array((4, 4), default=np.eye(4))  # gripper (tcp) pose from forward kinematics
+
+
+@dataclass(eq=False)
+class ResetReply(Message):
+    world_id: str
+    state: RobotState
+    objects: list[str]
+    cameras: list[str]
+    timestep: float  # [s] physics step
+
+
+@dataclass(eq=False)
+class StepRequest(Message):
+    """Advance in lockstep: hold each of K targets for ``n_steps`` physics steps.
+
+    ``targets`` are interpreted by ``mode``. Targets outside the limits are clamped
+    (``clamp=True``, reported in the reply) or refused with OUT_OF_LIMITS.
+    """
+
+    mode: ControlMode
+    targets: np.ndarray = array((None, N_ARM))
+    dq_ff: np.ndarray | None = array((None, N_ARM), default=None)  # [rad/s] position mode only
+    gripper_width: np.ndarray | None = array((None,), default=None)  # [m] per target; None keeps the last
+    gripper_force: float | None = number(0.0, 80.0, default=None)  # [N] force limit; None keeps the last
+    n_steps: int = number(1, 10_000, default=1)
+    clamp: bool = False
+    record: bool = False  # return the state after every target
+
+    def __post_init__(self):
+        super().__post_init__()
+        k = len(self.targets)
+        if not 1 <= k <= MAX_CHUNK:
+            raise _field_error(f"StepRequest.targets: 1..{MAX_CHUNK} rows, got {k}")
+        for name in ("dq_ff", "gripper_width"):
+            v = getattr(self, name)
+            if v is not None and len(v) != k:
+                raise _field_error(f"StepRequest.{name}: {len(v)} rows, targets has {k}")
+
+
+@dataclass(eq=False)
+class StepReply(Message):
+    status: StepStatus
+    state: RobotState
+    clamped: bool = False
+    q_trace: np.ndarray | None = array((None, N_ARM), default=None)  # [rad] after each target, if recorded
+    time_trace: np.ndarray | None = array((None,), default=None)  # [s]
+    message: str = ""
+
+
+@dataclass(eq=False)
+class RenderRequest(Message):
+    camera: str
+    width: int = number(8, MAX_IMAGE_SIDE, default=320)
+    height: int = number(8, MAX_IMAGE_SIDE, default=240)
+    depth: bool = True
+
+
+@dataclass(eq=False)
+class RenderReply(Message):
+    """An RGB-D frame with calibration: K is the pinhole intrinsic matrix, X_WC the camera in world
+    (computer-vision convention: +z forward, +x right, +y down)."""
+
+    camera: str
+    time: float
+    rgb: np.ndarray = array((None, None, 3), kind="u")
+    depth: np.ndarray | None = array((None, None), default=None)  # [m], 0 where nothing was hit
+    K: np.ndarray = array((3, 3), default=np.eye(3))
+    X_WC: np.ndarray = array((4, 4), default=np.eye(4))
+
+
+# ---------------------------------------------------------------- ground truth (scoring and labels only)
+
+
+@dataclass(eq=False)
+class TruthRequest(Message):
+    """Asks for the ground truth of a world; never used by perception."""
+
+
+@dataclass(eq=False)
+class ObjectTruth(Message):
+    category: str
+    X_WO: np.ndarray = array((4, 4))
+    keypoints_W: dict[str, np.ndarray] = array_map((3,))  # [m]
+    params: dict[str, float] = field(default_factory=dict)
+    segmentation_id: int = 0
+
+
+@dataclass(eq=False)
+class WorldTruth(Message):
+    world_id: str
+    time: float
+    objects: dict[str, ObjectTruth]
+
+
+@dataclass(eq=False)
+class SegmentationRequest(Message):
+    camera: str
+    width: int = number(8, MAX_IMAGE_SIDE, default=320)
+    height: int = number(8, MAX_IMAGE_SIDE, default=240)
+
+
+@dataclass(eq=False)
+class SegmentationReply(Message):
+    """Per-pixel object ids (0 = background or robot/fixture) and id → object name."""
+
+    camera: str
+    ids: np.ndarray = array((None, None), kind="i")
+    names: dict[str, str] = field(default_factory=dict)  # str(id) -> object name
+
+
+# ---------------------------------------------------------------- planner
+
+
+@dataclass(eq=False)
+class IkRequest(Message):
+    """Joint configuration that puts the gripper (tcp) at X_WG."""
+
+    X_WG: np.ndarray = array((4, 4))
+    q_seed: np.ndarray | None = array((N_ARM,), default=None)
+    restarts: int = number(1, 64, default=8)
+    seed: int = number(0, 2**63 - 1, default=0)
+    pos_tol: float = number(1e-6, 0.1, default=5e-4)  # [m]
+    rot_tol: float = number(1e-6, 0.5, default=2e-3)  # [rad]
+
+    def __post_init__(self):
+        super().__post_init__()
+        _rigid(self.X_WG, "IkRequest.X_WG")
+
+
+@dataclass(eq=False)
+class IkReply(Message):
+    q: np.ndarray = array((N_ARM,))
+    pos_err: float = 0.0  # [m]
+    rot_err: float = 0.0  # [rad]
+    restarts_used: int = 0
+
+
+class PathKind(str, enum.Enum):
+    JOINT = "joint"  # straight line in joint space
+    CARTESIAN = "cartesian"  # straight line of the gripper in task space
+
+
+@dataclass(eq=False)
+class PlanRequest(Message):
+    q_start: np.ndarray = array((N_ARM,))
+    X_WG_goal: np.ndarray = array((4, 4))
+    kind: PathKind = PathKind.JOINT
+    seed: int = number(0, 2**63 - 1, default=0)
+    max_step: float = number(1e-3, 0.5, default=0.01)  # [m] cartesian waypoint spacing
+
+    def __post_init__(self):
+        super().__post_init__()
+        _rigid(self.X_WG_goal, "PlanRequest.X_WG_goal")
+
+
+@dataclass(eq=False)
+class PlanReply(Message):
+    path: np.ndarray = array((None, N_ARM))  # [rad] waypoints, first = q_start
+    pos_err: float = 0.0  # [m] at the goal
+    rot_err: float = 0.0  # [rad] at the goal
+
+
+# ---------------------------------------------------------------- controller
+
+
+@dataclass(eq=False)
+class ExecuteRequest(Message):
+    """Follow joint waypoints with time-optimal ruckig segments, streamed to a world in lockstep."""
+
+    sim: str
+    world_id: str
+    path: np.ndarray = array((None, N_ARM))  # [rad]
+    speed: float = number(0.01, 1.0, default=0.5)  # fraction of the velocity/acceleration/jerk limits
+    settle_s: float = number(0.0, 10.0, default=0.2)  # [s] hold at the end
+
+
+class ExecStatus(str, enum.Enum):
+    DONE = "done"
+    UNSTABLE = "unstable"
+    TRACKING = "tracking"  # tracking error exceeded its bound
+
+
+@dataclass(eq=False)
+class ExecuteReply(Message):
+    status: ExecStatus
+    state: RobotState
+    duration: float  # [s] simulated
+    max_tracking_err: float  # [rad]
+    message: str = ""
+
+
+@dataclass(eq=False)
+class GripperRequest(Message):
+    """Move the fingers to ``width`` at ``speed`` with at most ``force`` (closing on an object stalls)."""
+
+    sim: str
+    world_id: str
+    width: float = number(0.0, 0.11)  # [m]
+    force: float = number(1.0, 80.0, default=40.0)  # [N]
+    speed: float = number(0.005, 0.4, default=0.1)  # [m/s]
+    timeout: float = number(0.1, 10.0, default=2.0)  # [s] simulated
+
+
+@dataclass(eq=False)
+class GripperReply(Message):
+    state: RobotState
+    stalled: bool  # True when it stopped short of the width: something is between the fingers
+
+
+class ControllerMode(str, enum.Enum):
+    IDLE = "idle"
+    EXECUTING = "executing"
+    SERVO = "servo"
+    HELD = "held"  # the watchdog holds the arm: servo commands stopped
+
+
+@dataclass(eq=False)
+class ControllerStatus(Message):
+    instance: str
+    mode: ControllerMode
+    sim: str = ""
+    world_id: str = ""
+    progress: float = number(0.0, 1.0, default=0.0)
+    last_error: str = ""
+
+
+@dataclass(eq=False)
+class ServoCommand(Message):
+    """A streamed joint setpoint (real-time use). If they stop, the watchdog holds the arm."""
+
+    sim: str
+    world_id: str
+    q: np.ndarray = array((N_ARM,))
+    seq: int = number(0, 2**63 - 1, default=0)
+
+
+def _field_error(msg: str) -> KpamError:
+    return KpamError(ErrorCode.INVALID_FIELD, msg)
