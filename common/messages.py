@@ -141,6 +141,7 @@ class RobotState(Message):
     time: float  # [s] simulated
     q: np.ndarray = array((N_ARM,))  # [rad]
     dq: np.ndarray = array((N_ARM,))  # [rad/s]
+    q_cmd: np.ndarray = array((N_ARM,))  # [rad] the joint servo's current reference (as the iiwa reports it)
     tau_ext: np.ndarray = array((N_ARM,))  # [N m] external joint torques (contacts on the arm and what it holds)
     wrench_S: np.ndarray = array((6,))  # [N, N m] wrist force/torque sensor, in the sensor frame S
     gripper_width: float = 0.0  # [m] between the pads
@@ -338,13 +339,12 @@ class ExecuteReply(Message):
 
 @dataclass(eq=False)
 class GripperRequest(Message):
-    """Move the fingers to ``width`` at ``speed`` with at most ``force`` (closing on an object stalls)."""
+    """Move the fingers to ``width`` with at most ``force`` (closing on an object stalls); the arm holds."""
 
     sim: str
     world_id: str
     width: float = number(0.0, 0.11)  # [m]
-    force: float = number(1.0, 80.0, default=40.0)  # [N]
-    speed: float = number(0.005, 0.4, default=0.1)  # [m/s]
+    force: float = number(1.0, 80.0, default=40.0)  # [N] per finger
     timeout: float = number(0.1, 10.0, default=2.0)  # [s] simulated
 
 
@@ -352,6 +352,11 @@ class GripperRequest(Message):
 class GripperReply(Message):
     state: RobotState
     stalled: bool  # True when it stopped short of the width: something is between the fingers
+
+
+@dataclass(eq=False)
+class StatusRequest(Message):
+    """Asks a controller for its ControllerStatus."""
 
 
 class ControllerMode(str, enum.Enum):

@@ -1,0 +1,46 @@
+"""Scene specs as data: the standard tabletop, with a random procedural object from a seed."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.geometry import make_X, rot_axis_angle
+from common.messages import CameraSpec, FixtureKind, FixtureSpec, ObjectSpec, SceneSpec
+from common.robot.model import Q_HOME
+
+OBJECT_REGION_X = (0.45, 0.62)  # [m] where objects start on the table, in front of the robot
+OBJECT_REGION_Y = (-0.12, 0.12)  # [m]
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+    """X_WC of a camera at ``eye`` looking at ``target`` (CV convention: +z forward, +y down)."""
+    z = target - eye
+    z = z / np.linalg.norm(z)
+    x = np.cross(z, up)
+    x = x / np.linalg.norm(x)
+    return make_X(np.column_stack([x, np.cross(z, x), z]), eye)
+
+
+def tabletop_fixtures() -> list[FixtureSpec]:
+    """Table (top at z = 0), a shelf on the right, a mug rack on the left, a container behind."""
+    return [
+        FixtureSpec(FixtureKind.TABLE, "table", np.eye(4)),
+        FixtureSpec(FixtureKind.SHELF, "shelf", make_X(p=[0.45, -0.42, 0.10])),
+        FixtureSpec(FixtureKind.MUG_RACK, "rack", make_X(rot_axis_angle([0, 0, 1], np.pi / 2), [0.5, 0.38, 0.0])),
+        FixtureSpec(FixtureKind.CONTAINER, "bin", make_X(p=[0.85, 0.0, 0.0])),
+    ]
+
+
+def external_camera() -> CameraSpec:
+    """A camera watching the workspace from the front-left, for videos."""
+    return CameraSpec("external", look_at(np.array([1.35, 0.75, 0.65]), np.array([0.5, 0.0, 0.12])), fovy_deg=50.0)
+
+
+def single_object_scene(category: str, seed: int) -> SceneSpec:
+    """The tabletop with one object of ``category``, instance, texture, position and yaw drawn from ``seed``."""
+    rng = np.random.default_rng(seed)
+    instance_seed, texture_seed = (int(s) for s in rng.integers(0, 2**62, size=2))
+    p = [rng.uniform(*OBJECT_REGION_X), rng.uniform(*OBJECT_REGION_Y), 0.0]
+    X_WO = make_X(rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi)), p)
+    obj = ObjectSpec(category, category, instance_seed, texture_seed, X_WO)
+    return SceneSpec(tabletop_fixtures(), [obj], [external_camera()], q_init=Q_HOME.copy(), gripper_width_init=0.1)

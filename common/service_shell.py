@@ -1,0 +1,54 @@
+"""What every service process shares: join the bus, announce liveliness, answer health, stop cleanly."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from collections.abc import Callable
+
+from common import keys
+from common.bus import DEFAULT_ROUTER, Bus, BusConfig, Shutdown
+from common.messages import HealthReply, HealthRequest
+
+VERSION = "0.1.0"
+
+
+def add_bus_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
+                        help=f"Zenoh endpoint to connect to (repeatable; default {DEFAULT_ROUTER})")
+    parser.add_argument("--listen", action="append", metavar="ENDPOINT",
+                        help="Zenoh endpoint to listen on (repeatable; default tcp/127.0.0.1:0)")
+    parser.add_argument("--mode", choices=("peer", "client"), default="peer", help="Zenoh session mode")
+
+
+def bus_config(args: argparse.Namespace) -> BusConfig:
+    default = BusConfig()
+    return BusConfig(
+        mode=args.mode,
+        connect=tuple(args.connect or default.connect),
+        listen=tuple(args.listen or default.listen),
+    )
+
+
+def run_service(service: str, instance: str, config: BusConfig, declare: Callable[[Bus], Callable[[], dict[str, str]]],
+                tick: Callable[[Bus], None] | None = None, tick_period: float = 0.02) -> None:
+    """Run one service until SIGINT/SIGTERM.
+
+    ``declare(bus)`` declares the service's keys and returns a function giving its health
+    detail. ``tick(bus)`` (optional) runs every ``tick_period`` seconds on the main thread.
+    """
+    logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {service}/{instance} %(levelname)s %(message)s")
+    log = logging.getLogger(service)
+    shutdown = Shutdown().install()
+    started = time.monotonic()
+    with Bus(config) as bus:
+        detail = declare(bus)
+        bus.serve(keys.health(service, instance), HealthRequest,
+                  lambda _req, _key: HealthReply(service, instance, VERSION, time.monotonic() - started, detail()))
+        bus.announce(keys.alive(service, instance))
+        log.info("up: %s", ", ".join(config.connect))
+        while not shutdown.wait(tick_period if tick else None):
+            if tick:
+                tick(bus)
+        log.info("stopping")

@@ -1,0 +1,55 @@
+"""The planner core: IK and joint-space paths to a gripper pose, messages in and out."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from common.errors import ErrorCode, KpamError
+from common.geometry import make_X, pose_error
+from common.messages import IkReply, IkRequest, PathKind, PlanReply, PlanRequest
+from services.planner.ik import IkSolver
+
+MAX_JOINT_JUMP = 0.35  # [rad] between consecutive Cartesian waypoints: more means a branch switch
+ROT_STEP = np.radians(5.0)  # [rad] max rotation between Cartesian waypoints
+
+
+class PlannerCore:
+    """Thread-safe: one IK solver behind a lock."""
+
+    def __init__(self):
+        self.ik = IkSolver()
+        self._lock = threading.Lock()
+
+    def solve_ik(self, req: IkRequest) -> IkReply:
+        with self._lock:
+            sol = self.ik.solve(req.X_WG, req.q_seed, req.restarts, req.seed, req.pos_tol, req.rot_tol)
+        return IkReply(sol.q, sol.pos_err, sol.rot_err, sol.restarts_used)
+
+    def plan(self, req: PlanRequest) -> PlanReply:
+        with self._lock:
+            if req.kind is PathKind.JOINT:
+                sol = self.ik.solve(req.X_WG_goal, req.q_start, seed=req.seed)
+                return PlanReply(np.stack([req.q_start, sol.q]), sol.pos_err, sol.rot_err)
+            return self._cartesian(req)
+
+    def _cartesian(self, req: PlanRequest) -> PlanReply:
+        """A straight gripper line from FK(q_start) to the goal, each waypoint's IK seeded by the last."""
+        X_start = self.ik.fk(req.q_start)
+        dist, angle = pose_error(X_start, req.X_WG_goal)
+        n = max(1, int(np.ceil(max(dist / req.max_step, angle / ROT_STEP))))
+        slerp = Slerp([0.0, 1.0], Rotation.from_matrix([X_start[:3, :3], req.X_WG_goal[:3, :3]]))
+        path = [req.q_start]
+        for s in np.linspace(0.0, 1.0, n + 1)[1:]:
+            X = make_X(slerp(s).as_matrix(), (1 - s) * X_start[:3, 3] + s * req.X_WG_goal[:3, 3])
+            try:
+                sol = self.ik.solve(X, path[-1], restarts=1)
+            except KpamError as exc:
+                raise KpamError(ErrorCode.UNREACHABLE, f"Cartesian path breaks at {s:.0%} of the way: {exc.message}") from None
+            jump = np.abs(sol.q - path[-1]).max()
+            if jump > MAX_JOINT_JUMP:
+                raise KpamError(ErrorCode.UNREACHABLE, f"Cartesian path needs a {jump:.2f} rad joint jump at {s:.0%}: near a singularity or limit")
+            path.append(sol.q)
+        return PlanReply(np.stack(path), sol.pos_err, sol.rot_err)

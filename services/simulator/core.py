@@ -1,0 +1,126 @@
+"""The simulator core: worlds by id, answering messages with messages. No bus in here."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from common.errors import ErrorCode, KpamError
+from common.messages import (
+    ControlMode,
+    RenderReply,
+    RenderRequest,
+    ResetReply,
+    ResetRequest,
+    RobotState,
+    SegmentationReply,
+    SegmentationRequest,
+    StepReply,
+    StepRequest,
+    WorldTruth,
+)
+from services.simulator.render import Cameras
+from services.simulator.world import World
+
+MAX_WORLDS = 32
+
+
+class SimulatorCore:
+    """Holds worlds; every public method takes and returns messages and is thread-safe.
+
+    ``realtime=True`` paces stepping to the wall clock (for watching) and lets
+    ``hold_tick`` keep worlds moving between requests, holding their last reference.
+    """
+
+    def __init__(self, realtime: bool = False, max_worlds: int = MAX_WORLDS):
+        self.realtime = realtime
+        self.max_worlds = max_worlds
+        self._worlds: dict[str, World] = {}
+        self._cameras: dict[str, Cameras] = {}
+        self._lock = threading.RLock()
+
+    def world_ids(self) -> list[str]:
+        with self._lock:
+            return sorted(self._worlds)
+
+    def world(self, world_id: str) -> World:
+        w = self._worlds.get(world_id)
+        if w is None:
+            raise KpamError(ErrorCode.UNKNOWN_WORLD, f"no world {world_id!r} (have {sorted(self._worlds)}): send a ResetRequest first")
+        return w
+
+    def reset(self, req: ResetRequest) -> ResetReply:
+        if not req.world_id or "/" in req.world_id or "*" in req.world_id:
+            raise KpamError(ErrorCode.INVALID_FIELD, f"ResetRequest.world_id {req.world_id!r}: a non-empty key chunk without '/' or '*'")
+        world = World(req.world_id, req.scene, req.seed)  # build first: a bad scene leaves the old world intact
+        with self._lock:
+            if req.world_id not in self._worlds and len(self._worlds) >= self.max_worlds:
+                raise KpamError(ErrorCode.OVERSIZE, f"already {self.max_worlds} worlds: reuse a world id")
+            old = self._cameras.pop(req.world_id, None)
+            if old:
+                old.close()
+            self._worlds[req.world_id] = world
+            self._cameras[req.world_id] = Cameras(world.model)
+            return world.reset_reply()
+
+    def step(self, world_id: str, req: StepRequest) -> StepReply:
+        with self._lock:
+            world = self.world(world_id)
+            if not self.realtime:
+                return world.step(req)
+            start_wall, start_sim = time.monotonic(), world.data.time
+            for k in range(len(req.targets)):
+                sub = req.replace(
+                    targets=req.targets[k:k + 1],
+                    dq_ff=None if req.dq_ff is None else req.dq_ff[k:k + 1],
+                    gripper_width=None if req.gripper_width is None else req.gripper_width[k:k + 1],
+                )
+                reply = world.step(sub)
+                time.sleep(max(0.0, world.data.time - start_sim - (time.monotonic() - start_wall)))
+            return reply
+
+    def hold_tick(self, duration: float) -> None:
+        """Real-time mode: advance every world by ``duration`` [s], holding each one's reference."""
+        with self._lock:
+            for world in self._worlds.values():
+                if world.unstable:
+                    continue
+                n = max(1, round(duration / world.model.opt.timestep))
+                world.step(StepRequest(mode=ControlMode.POSITION, targets=world.q_ref[None], n_steps=n))
+
+    def render(self, world_id: str, req: RenderRequest) -> RenderReply:
+        with self._lock:
+            world, cams = self.world(world_id), self._cameras[world_id]
+            cam = cams.camera_id(req.camera)
+            rgb, depth = cams.rgbd(world.data, cam, req.width, req.height, req.depth)
+            K, X_WC = cams.calibration(world.data, cam, req.width, req.height)
+            return RenderReply(req.camera, float(world.data.time), rgb, depth, K, X_WC)
+
+    def state(self, world_id: str) -> RobotState:
+        with self._lock:
+            return self.world(world_id).state()
+
+    def truth(self, world_id: str) -> WorldTruth:
+        with self._lock:
+            return self.world(world_id).truth()
+
+    def segmentation(self, world_id: str, req: SegmentationRequest) -> SegmentationReply:
+        """Per-pixel object ids (1-based, in scene order; 0 = anything else) from the segmentation render."""
+        with self._lock:
+            world, cams = self.world(world_id), self._cameras[world_id]
+            geom = cams.segmentation(world.data, cams.camera_id(req.camera), req.width, req.height)
+            m = world.model
+            root_to_id = {m.body(o.name).id: i for i, o in enumerate(world.objects, start=1)}
+            lut = np.array([root_to_id.get(int(m.body_rootid[m.geom_bodyid[g]]), 0) for g in range(m.ngeom)] + [0], dtype=np.int32)
+            ids = lut[geom]  # geom -1 (background) picks the trailing 0
+            return SegmentationReply(req.camera, ids, {str(i): o.name for i, o in enumerate(world.objects, start=1)})
+
+    def close(self) -> None:
+        with self._lock:
+            for c in self._cameras.values():
+                c.close()
+            self._cameras.clear()
+            self._worlds.clear()
+

@@ -1,0 +1,85 @@
+"""Compile a ``SceneSpec`` into a MuJoCo model: the robot MJCF plus fixtures, objects and cameras."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from common.errors import ErrorCode, KpamError
+from common.geometry import quat_wxyz
+from common.messages import FixtureKind, FixtureSpec, SceneSpec
+from common.objects import fixtures
+from common.objects.registry import get_category
+from common.robot.model import MJCF_PATH
+
+# CV camera frame (+z forward, +y down) to MuJoCo's (-z forward, +y up).
+R_CV_TO_MJ = np.diag([1.0, -1.0, -1.0])
+
+PLACED_FIXTURES = {
+    FixtureKind.SHELF: fixtures.add_shelf,
+    FixtureKind.MUG_RACK: fixtures.add_mug_rack,
+    FixtureKind.CONTAINER: fixtures.add_container,
+}
+
+
+@dataclass(frozen=True)
+class SceneObject:
+    """A free object of the compiled world, with its keypoints in its own frame O."""
+
+    name: str
+    category: str
+    params: object
+    keypoints_O: dict[str, np.ndarray]
+
+
+def build_model(scene: SceneSpec) -> tuple[mujoco.MjModel, list[SceneObject]]:
+    """Compile the scene; a spec MuJoCo cannot build is an INVALID_FIELD error naming the part."""
+    spec = mujoco.MjSpec.from_file(str(MJCF_PATH))
+    world = spec.worldbody
+    names = [f.name for f in scene.fixtures] + [o.name for o in scene.objects] + [c.name for c in scene.cameras]
+    if len(set(names)) != len(names):
+        raise KpamError(ErrorCode.INVALID_FIELD, f"SceneSpec: names must be unique, got {names}")
+    for f in scene.fixtures:
+        _add_fixture(world, f)
+    objects = []
+    for o in scene.objects:
+        category = get_category(o.category)
+        params = category.sample_params(np.random.default_rng(o.instance_seed))
+        texture = category.sample_texture(np.random.default_rng(o.texture_seed))
+        category.add_body(spec, world, o.name, params, texture, pos=o.X_WO[:3, 3], quat=quat_wxyz(o.X_WO[:3, :3]))
+        objects.append(SceneObject(o.name, o.category, params, category.keypoints(params)))
+    _add_lights(spec)
+    for c in scene.cameras:
+        world.add_camera(name=c.name, pos=c.X_WC[:3, 3], quat=quat_wxyz(c.X_WC[:3, :3] @ R_CV_TO_MJ), fovy=c.fovy_deg)
+    try:
+        model = spec.compile()
+    except ValueError as exc:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"SceneSpec does not compile: {exc}") from exc
+    model.vis.quality.offsamples = 0  # no MSAA: software rendering cost (LIBRARIES.md)
+    model.opt.jacobian = mujoco.mjtJacobian.mjJAC_DENSE  # efc_J dense, for tau_ext
+    return model, objects
+
+
+def _add_fixture(world: mujoco.MjsBody, f: FixtureSpec) -> None:
+    """Fixtures stand on the table: X_WF may only translate and turn about z (the table defines z = 0)."""
+    R = f.X_WF[:3, :3]
+    if abs(R[2, 2] - 1.0) > 1e-9:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"fixture {f.name!r}: X_WF may only rotate about world z")
+    try:
+        if f.kind is FixtureKind.TABLE:
+            if np.abs(f.X_WF - np.eye(4)).max() > 1e-9:
+                raise KpamError(ErrorCode.INVALID_FIELD, f"table {f.name!r}: X_WF must be identity (its top is z = 0); size it with x_range/y_range")
+            fixtures.add_table(world, f.name, **f.size)
+        else:
+            PLACED_FIXTURES[f.kind](world, f.name, pos=f.X_WF[:3, 3], yaw=float(np.arctan2(R[1, 0], R[0, 0])), **f.size)
+    except TypeError as exc:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"fixture {f.name!r} size: {exc}") from exc
+
+
+def _add_lights(spec: mujoco.MjSpec) -> None:
+    """A key light from above the robot's shoulder and a soft ambient headlight."""
+    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
+    spec.visual.headlight.diffuse = [0.4, 0.4, 0.4]
+    spec.worldbody.add_light(name="key_light", pos=[0.3, 0.0, 2.0], dir=[0.2, 0.0, -1.0], diffuse=[0.7, 0.7, 0.7], castshadow=False)

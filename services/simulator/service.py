@@ -1,0 +1,56 @@
+"""The simulator on the bus: a thin shell over ``SimulatorCore``."""
+
+from __future__ import annotations
+
+import argparse
+
+from common import keys
+from common.bus import Bus
+from common.messages import RenderRequest, ResetRequest, SegmentationRequest, StepRequest, TruthRequest
+from common.service_shell import add_bus_args, bus_config, run_service
+from services.simulator.core import SimulatorCore
+
+REALTIME_TICK = 0.02  # [s] physics advanced per hold tick in real-time mode (50 Hz joint state)
+
+
+def world_of(key: str, inst: str) -> str:
+    """The world id in ``kpam/<svc>/<inst>/<world>/...``."""
+    return key.split("/")[3]
+
+
+def declare(bus: Bus, core: SimulatorCore, inst: str):
+    def publish_state(world_id: str, reply):
+        bus.session.put(keys.sim_joint_state(inst, world_id), reply.state.encode())
+        return reply
+
+    def on_reset(req, _key):
+        reply = core.reset(req)
+        bus.session.put(keys.truth(inst, req.world_id), core.truth(req.world_id).encode())
+        return reply
+
+    bus.serve(keys.sim_reset(inst), ResetRequest, on_reset)
+    bus.serve(keys.sim_step(inst, "*"), StepRequest, lambda r, k: publish_state(world_of(k, inst), core.step(world_of(k, inst), r)))
+    bus.serve(keys.sim_render(inst, "*"), RenderRequest, lambda r, k: core.render(world_of(k, inst), r))
+    bus.serve(keys.truth(inst, "*"), TruthRequest, lambda _r, k: core.truth(world_of(k, inst)))
+    bus.serve(keys.truth_segmentation(inst, "*"), SegmentationRequest, lambda r, k: core.segmentation(world_of(k, inst), r))
+    return lambda: {"worlds": ",".join(core.world_ids()), "realtime": str(core.realtime)}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="kpam simulator", description="MuJoCo worlds by id: reset, lockstep step, render, truth.")
+    parser.add_argument("--instance", default="sim0", help="instance name in the keys (default sim0)")
+    parser.add_argument("--realtime", action="store_true", help="pace to the wall clock and keep worlds moving (for watching)")
+    add_bus_args(parser)
+    args = parser.parse_args(argv)
+    core = SimulatorCore(realtime=args.realtime)
+
+    def tick(bus: Bus):
+        core.hold_tick(REALTIME_TICK)
+        for w in core.world_ids():
+            bus.session.put(keys.sim_joint_state(args.instance, w), core.state(w).encode())
+
+    try:
+        run_service("simulator", args.instance, bus_config(args), lambda bus: declare(bus, core, args.instance),
+                    tick=tick if args.realtime else None, tick_period=REALTIME_TICK)
+    finally:
+        core.close()

@@ -1,0 +1,182 @@
+"""One MuJoCo world: the robot's joint-impedance servo, lockstep stepping, sensors, truth."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from common.errors import ErrorCode, KpamError
+from common.geometry import from_pos_quat, make_X, apply
+from common.messages import (
+    ControlMode,
+    ObjectTruth,
+    ResetReply,
+    RobotState,
+    SceneSpec,
+    StepReply,
+    StepRequest,
+    StepStatus,
+    WorldTruth,
+)
+from common.robot.model import (
+    DQ_MAX,
+    GRIPPER_FORCE_MAX,
+    GRIPPER_WIDTH_MAX,
+    Q_MAX,
+    Q_MIN,
+    TAU_MAX,
+    TCP_SITE,
+    ArmIndices,
+    joint_impedance_torque,
+)
+from services.simulator.scene_builder import build_model
+
+GRIPPER_SPEED = 0.1  # [m/s] finger target ramp: a light finger sent straight to "closed" tunnels
+GRIPPER_FORCE_DEFAULT = 40.0  # [N] per finger until a request sets another
+
+
+class World:
+    """A world built from a scene and a seed. Not thread-safe: the core serialises access."""
+
+    def __init__(self, world_id: str, scene: SceneSpec, seed: int):
+        _check_limits(scene.q_init[None], Q_MIN, Q_MAX, "SceneSpec.q_init", clamp=False)
+        self.world_id = world_id
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)  # sensor noise and any other randomness of this world
+        self.model, self.objects = build_model(scene)
+        self.data = mujoco.MjData(self.model)
+        self.arm = ArmIndices.of(self.model)
+        self._finger_qpos = np.array([self.model.joint(f"wsg_{s}").qposadr[0] for s in ("left", "right")])
+        self._tcp = self.model.site(TCP_SITE).id
+        self._f_adr = self.model.sensor("wrist_force").adr[0]
+        self._t_adr = self.model.sensor("wrist_torque").adr[0]
+        self._bodies = {o.name: self.model.body(o.name).id for o in self.objects}
+        self._limit_rows = mujoco.mjtConstraint.mjCNSTR_LIMIT_JOINT
+
+        self.data.qpos[self.arm.qpos] = scene.q_init
+        half = scene.gripper_width_init / 2.0
+        self.data.qpos[self._finger_qpos] = half
+        self.q_ref = scene.q_init.copy()  # [rad] position-servo reference
+        self.finger_ref = half  # [m] ramped finger target
+        self.finger_goal = half  # [m]
+        self.set_gripper_force(GRIPPER_FORCE_DEFAULT)
+        self.data.ctrl[self.arm.finger_actuator] = half
+        mujoco.mj_forward(self.model, self.data)
+        self.unstable = False
+
+    # ---- commands
+    def set_gripper_force(self, force: float) -> None:
+        f = min(force, GRIPPER_FORCE_MAX)
+        self.model.actuator_forcerange[self.arm.finger_actuator] = [-f, f]
+
+    def step(self, req: StepRequest) -> StepReply:
+        if self.unstable:
+            raise KpamError(ErrorCode.UNSTABLE, f"world {self.world_id!r} diverged earlier: reset it")
+        targets, clamped = _targets_within_limits(req)
+        if req.gripper_force is not None:
+            self.set_gripper_force(req.gripper_force)
+        record = req.record
+        q_trace = np.empty((len(targets), 7)) if record else None
+        t_trace = np.empty(len(targets)) if record else None
+        dt = self.model.opt.timestep
+        warnings_before = int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        for k, target in enumerate(targets):
+            if req.gripper_width is not None:
+                self.finger_goal = float(np.clip(req.gripper_width[k], 0.0, GRIPPER_WIDTH_MAX)) / 2.0
+            dq_ff = req.dq_ff[k] if req.dq_ff is not None else None
+            for _ in range(req.n_steps):
+                self._servo(req.mode, target, dq_ff, dt)
+                mujoco.mj_step(self.model, self.data)
+            if record:
+                q_trace[k] = self.data.qpos[self.arm.qpos]
+                t_trace[k] = self.data.time
+            if int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number) > warnings_before or not np.all(np.isfinite(self.data.qpos)):
+                self.unstable = True
+                return StepReply(StepStatus.UNSTABLE, self.state(), clamped, q_trace, t_trace,
+                                 f"MuJoCo diverged at t = {self.data.time:.3f} s (target {k}); reset the world")
+        return StepReply(StepStatus.OK, self.state(), clamped, q_trace, t_trace)
+
+    def _servo(self, mode: ControlMode, target: np.ndarray, dq_ff: np.ndarray | None, dt: float) -> None:
+        if mode is ControlMode.POSITION:
+            self.q_ref = target
+            tau = joint_impedance_torque(self.data, self.arm, target, dq_ff)
+        elif mode is ControlMode.VELOCITY:
+            self.q_ref = np.clip(self.q_ref + target * dt, Q_MIN, Q_MAX)
+            tau = joint_impedance_torque(self.data, self.arm, self.q_ref, target)
+        else:
+            self.q_ref = self.data.qpos[self.arm.qpos].copy()
+            tau = np.clip(target + self.data.qfrc_bias[self.arm.dof], -TAU_MAX, TAU_MAX)
+        self.data.ctrl[self.arm.actuator] = tau
+        step = GRIPPER_SPEED * dt
+        self.finger_ref += np.clip(self.finger_goal - self.finger_ref, -step, step)
+        self.data.ctrl[self.arm.finger_actuator] = self.finger_ref
+
+    # ---- observations
+    def state(self) -> RobotState:
+        d = self.data
+        X_WG = make_X(d.site_xmat[self._tcp].reshape(3, 3), d.site_xpos[self._tcp])
+        wrench = np.concatenate([d.sensordata[self._f_adr:self._f_adr + 3], d.sensordata[self._t_adr:self._t_adr + 3]])
+        return RobotState(
+            time=float(d.time),
+            q=d.qpos[self.arm.qpos].copy(),
+            dq=d.qvel[self.arm.dof].copy(),
+            q_cmd=np.array(self.q_ref, dtype=float),
+            tau_ext=self._external_torques(),
+            wrench_S=wrench,
+            gripper_width=float(d.qpos[self._finger_qpos].sum()),
+            X_WG=X_WG,
+        )
+
+    def _external_torques(self) -> np.ndarray:
+        """Generalised constraint forces on the arm joints without the joint-limit ones [N m]:
+        what a joint torque sensor reads beyond the robot's own dynamics."""
+        d = self.data
+        force = d.efc_force.copy()
+        force[d.efc_type == self._limit_rows] = 0.0
+        tau = np.zeros(self.model.nv)
+        mujoco.mj_mulJacTVec(self.model, d, tau, force)
+        return tau[self.arm.dof]
+
+    def truth(self) -> WorldTruth:
+        objects = {}
+        for i, o in enumerate(self.objects, start=1):
+            b = self._bodies[o.name]
+            X_WO = from_pos_quat(self.data.xpos[b], self.data.xquat[b])
+            objects[o.name] = ObjectTruth(
+                category=o.category,
+                X_WO=X_WO,
+                keypoints_W={k: apply(X_WO, p) for k, p in o.keypoints_O.items()},
+                params={k: float(v) for k, v in vars(o.params).items() if isinstance(v, (int, float))},
+                segmentation_id=i,
+            )
+        return WorldTruth(world_id=self.world_id, time=float(self.data.time), objects=objects)
+
+    def reset_reply(self) -> ResetReply:
+        cams = [self.model.camera(i).name for i in range(self.model.ncam)]
+        return ResetReply(self.world_id, self.state(), [o.name for o in self.objects], cams, float(self.model.opt.timestep))
+
+
+def _targets_within_limits(req: StepRequest) -> tuple[np.ndarray, bool]:
+    if req.mode is ControlMode.POSITION:
+        targets, clamped = _check_limits(req.targets, Q_MIN, Q_MAX, "StepRequest.targets (q)", req.clamp)
+        if req.dq_ff is not None:
+            _check_limits(req.dq_ff, -DQ_MAX, DQ_MAX, "StepRequest.dq_ff", clamp=False)
+        return targets, clamped
+    if req.mode is ControlMode.VELOCITY:
+        return _check_limits(req.targets, -DQ_MAX, DQ_MAX, "StepRequest.targets (dq)", req.clamp)
+    return _check_limits(req.targets, -TAU_MAX, TAU_MAX, "StepRequest.targets (tau)", req.clamp)
+
+
+def _check_limits(values: np.ndarray, lo: np.ndarray, hi: np.ndarray, name: str, clamp: bool) -> tuple[np.ndarray, bool]:
+    """Clamp into [lo, hi], or refuse with OUT_OF_LIMITS naming the first offending joint."""
+    bad = (values < lo) | (values > hi)
+    if not bad.any():
+        return values, False
+    if clamp:
+        return np.clip(values, lo, hi), True
+    row, joint = np.argwhere(bad)[0]
+    raise KpamError(
+        ErrorCode.OUT_OF_LIMITS,
+        f"{name}[{row}, {joint}] = {values[row, joint]:.4g} outside [{lo[joint]:.4g}, {hi[joint]:.4g}] "
+        "(send clamp=true to clamp instead)",
+    )
