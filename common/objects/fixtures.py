@@ -1,0 +1,122 @@
+"""Static fixtures built with MjSpec: table, shelf, mug rack, open container.
+
+Each adds one static body (no joint) named `name` under `parent`, made of primitives in geom group
+0 (rendered and colliding), and marks the frames a task needs with sites `<name>_<frame>` in group 5.
+The table top is the z = 0 plane of the world; other fixtures take their pose on it.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+CONTACT_SOLREF = (0.02, 1.0)  # stiff, as for the mugs
+PEG_RADIUS = 0.006  # [m] below half the smallest mug handle opening (mug.OPENING[0] = 1.5 cm)
+_SITE_SIZE = [0.006, 0.0, 0.0]
+_WOOD = [0.55, 0.42, 0.3, 1.0]
+_GREY = [0.6, 0.6, 0.62, 1.0]
+
+
+def _box(body: mujoco.MjsBody, name: str, half: list[float], pos: list[float], rgba: list[float]):
+    body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=half, pos=pos, rgba=rgba,
+                  solref=list(CONTACT_SOLREF))
+
+
+def _yaw_quat(yaw: float) -> list[float]:
+    """Quaternion (w, x, y, z) of a rotation by `yaw` [rad] about world z."""
+    return [np.cos(yaw / 2.0), 0.0, 0.0, np.sin(yaw / 2.0)]
+
+
+def add_table(
+    parent: mujoco.MjsBody,
+    name: str = "table",
+    x_range: tuple[float, float] = (0.2, 1.1),  # [m]
+    y_range: tuple[float, float] = (-0.6, 0.6),  # [m]
+    thickness: float = 0.04,  # [m]
+) -> mujoco.MjsBody:
+    """A table top whose upper surface is z = 0, in front of the robot. Site `<name>_surface`."""
+    centre = [0.5 * sum(x_range), 0.5 * sum(y_range), 0.0]
+    body = parent.add_body(name=name, pos=centre)
+    half = [0.5 * (x_range[1] - x_range[0]), 0.5 * (y_range[1] - y_range[0]), thickness / 2.0]
+    _box(body, f"{name}_top", half, [0.0, 0.0, -thickness / 2.0], _WOOD)
+    body.add_site(name=f"{name}_surface", size=_SITE_SIZE, group=5)
+    return body
+
+
+def add_shelf(
+    parent: mujoco.MjsBody,
+    name: str,
+    pos: np.ndarray,  # [m] centre of the board's upper surface, in the parent frame
+    yaw: float = 0.0,  # [rad]
+    half_size: tuple[float, float] = (0.12, 0.2),  # [m] board half extents in x, y
+    thickness: float = 0.02,  # [m]
+) -> mujoco.MjsBody:
+    """A raised board on two side supports reaching down to z = 0. Site `<name>_surface` at the
+    centre of the board's upper surface."""
+    body = parent.add_body(name=name, pos=list(pos), quat=_yaw_quat(yaw))
+    hx, hy = half_size
+    _box(body, f"{name}_board", [hx, hy, thickness / 2.0], [0.0, 0.0, -thickness / 2.0], _WOOD)
+    support_half_z = (pos[2] - thickness) / 2.0
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        _box(body, f"{name}_support_{side}", [hx, thickness / 2.0, support_half_z],
+             [0.0, sign * (hy - thickness / 2.0), -thickness - support_half_z], _WOOD)
+    body.add_site(name=f"{name}_surface", size=_SITE_SIZE, group=5)
+    return body
+
+
+def add_mug_rack(
+    parent: mujoco.MjsBody,
+    name: str,
+    pos: np.ndarray,  # [m] centre of the base plate's underside, on the table
+    yaw: float = 0.0,  # [rad] the peg points along the rack's +x
+    peg_height: float = 0.2,  # [m] height of the peg's root above the table
+    peg_length: float = 0.09,  # [m]
+    peg_tilt: float = np.radians(15.0),  # [rad] upward tilt of the peg from horizontal
+    peg_radius: float = PEG_RADIUS,  # [m]
+    post_radius: float = 0.012,  # [m]
+) -> mujoco.MjsBody:
+    """A vertical post on a base plate with one capsule peg. Sites `<name>_peg_root` (on the post's
+    surface) and `<name>_peg_tip` (end of the peg's axis), both with +x along the peg."""
+    body = parent.add_body(name=name, pos=list(pos), quat=_yaw_quat(yaw))
+    plate = 0.01  # [m] base plate thickness
+    _box(body, f"{name}_base", [0.08, 0.08, plate / 2.0], [0.0, 0.0, plate / 2.0], _GREY)
+    post_top = peg_height + 0.04
+    body.add_geom(name=f"{name}_post", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                  size=[post_radius, (post_top - plate) / 2.0, 0.0],
+                  pos=[0.0, 0.0, (post_top + plate) / 2.0], rgba=_GREY, solref=list(CONTACT_SOLREF))
+    axis = np.array([np.cos(peg_tilt), 0.0, np.sin(peg_tilt)])
+    root = np.array([post_radius, 0.0, peg_height])
+    tip = root + peg_length * axis
+    body.add_geom(name=f"{name}_peg", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[peg_radius, 0, 0],
+                  fromto=[*(root - post_radius * axis), *tip], rgba=_GREY,
+                  solref=list(CONTACT_SOLREF))
+    quat_peg = [np.cos(-peg_tilt / 2.0), 0.0, np.sin(-peg_tilt / 2.0), 0.0]  # x along the peg
+    body.add_site(name=f"{name}_peg_root", pos=list(root), quat=quat_peg, size=_SITE_SIZE, group=5)
+    body.add_site(name=f"{name}_peg_tip", pos=list(tip), quat=quat_peg, size=_SITE_SIZE, group=5)
+    return body
+
+
+def add_container(
+    parent: mujoco.MjsBody,
+    name: str,
+    pos: np.ndarray,  # [m] centre of the container's underside, on the table
+    yaw: float = 0.0,  # [rad]
+    inner_half_size: tuple[float, float] = (0.1, 0.14),  # [m] inside half extents in x, y
+    height: float = 0.08,  # [m] outer height
+    wall: float = 0.008,  # [m] wall and floor thickness
+) -> mujoco.MjsBody:
+    """An open box of five boxes. Sites `<name>_floor` (centre of the inside floor) and
+    `<name>_opening` (centre of the open top)."""
+    body = parent.add_body(name=name, pos=list(pos), quat=_yaw_quat(yaw))
+    hx, hy = inner_half_size
+    _box(body, f"{name}_floor", [hx + wall, hy + wall, wall / 2.0], [0.0, 0.0, wall / 2.0], _GREY)
+    half_z, z = (height - wall) / 2.0, (height + wall) / 2.0
+    for side, sign in (("px", 1.0), ("nx", -1.0)):
+        _box(body, f"{name}_wall_{side}", [wall / 2.0, hy + wall, half_z],
+             [sign * (hx + wall / 2.0), 0.0, z], _GREY)
+    for side, sign in (("py", 1.0), ("ny", -1.0)):
+        _box(body, f"{name}_wall_{side}", [hx, wall / 2.0, half_z],
+             [0.0, sign * (hy + wall / 2.0), z], _GREY)
+    body.add_site(name=f"{name}_floor", pos=[0.0, 0.0, wall], size=_SITE_SIZE, group=5)
+    body.add_site(name=f"{name}_opening", pos=[0.0, 0.0, height], size=_SITE_SIZE, group=5)
+    return body
