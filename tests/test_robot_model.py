@@ -85,6 +85,13 @@ def test_wrist_camera_looks_along_the_approach_axis(mj):
     view_W = -data.cam(WRIST_CAMERA).xmat.reshape(3, 3)[:, 2]  # a MuJoCo camera looks along -z
     approach_W = data.site(TCP_SITE).xmat.reshape(3, 3)[:, 2]
     assert view_W @ approach_W > np.cos(np.radians(15.0))
+    # Points 20-40 cm ahead of the gripper along its approach axis are inside the image.
+    cam = data.cam(WRIST_CAMERA)
+    K = camera_intrinsics(640, 480, float(model.cam_fovy[cam.id]))
+    for ahead in (0.2, 0.3, 0.4):  # [m]
+        p_C = cam.xmat.reshape(3, 3).T @ (data.site(TCP_SITE).xpos + ahead * approach_W - cam.xpos)
+        u, v, w = K @ np.array([p_C[0], -p_C[1], -p_C[2]])
+        assert w > 0 and 0 <= u / w < 640 and 0 <= v / w < 480, ahead
 
 
 def test_camera_intrinsics_give_primesense_values():

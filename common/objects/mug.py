@@ -65,12 +65,17 @@ class MugParams:
 
 def sample_mug_params(rng: np.random.Generator) -> MugParams:
     """A random realistic mug; about P_SMALL of them have a small handle opening."""
-    u = lambda lo_hi: float(rng.uniform(*lo_hi))  # noqa: E731
+
+    def u(low_high: tuple[float, float]) -> float:
+        return float(rng.uniform(*low_high))
+
     height, thickness = u(HEIGHT), u(HANDLE_THICKNESS)
-    opening = [u((OPENING[0], SMALL_OPENING)), u(OPENING)] if rng.random() < P_SMALL else [
-        u((SMALL_OPENING, OPENING[1])), u((SMALL_OPENING, OPENING[1]))]
+    if rng.random() < P_SMALL:  # one side of the opening below SMALL_OPENING
+        opening = [u((OPENING[0], SMALL_OPENING)), u(OPENING)]
+    else:
+        opening = [u((SMALL_OPENING, OPENING[1])), u((SMALL_OPENING, OPENING[1]))]
     handle_height, handle_width = rng.permutation(opening)
-    handle_height = min(handle_height, height - 2.0 * (thickness + _RIM_MARGIN))
+    handle_height = min(float(handle_height), height - 2.0 * (thickness + _RIM_MARGIN))
     half_extent = handle_height / 2.0 + thickness  # [m] opening centre to the handle's top
     return MugParams(
         radius=u(RADIUS),
@@ -78,7 +83,7 @@ def sample_mug_params(rng: np.random.Generator) -> MugParams:
         height=height,
         wall_thickness=u(WALL),
         bottom_thickness=u(BOTTOM),
-        handle_height=float(handle_height),
+        handle_height=handle_height,
         handle_width=float(handle_width),
         handle_thickness=thickness,
         handle_exponent=u(HANDLE_EXPONENT),
@@ -232,7 +237,7 @@ def add_mug(
     params: MugParams,
     texture: TextureSpec,
     pos: np.ndarray,
-    quat: np.ndarray = np.array([1.0, 0.0, 0.0, 0.0]),
+    quat: np.ndarray | tuple[float, ...] = (1.0, 0.0, 0.0, 0.0),
 ) -> mujoco.MjsBody:
     """Add mug `name` (a free body at X_PM = (pos [m], quat w-x-y-z)) under `parent` of `spec`.
 

@@ -55,8 +55,8 @@ def camera_intrinsics(width: int, height: int, fovy_deg: float) -> np.ndarray:
 def load_placo_robot() -> placo.RobotWrapper:
     """The robot as a placo.RobotWrapper, collisions not loaded.
 
-    placo adds a floating base: solver users must call `solver.mask_fbase(True)`. Its `tcp`,
-    link and camera-free frames match MuJoCo's (see tests/test_robot_model.py).
+    placo adds a floating base: solver users must call `solver.mask_fbase(True)`. Its link frames
+    and `tcp` match MuJoCo's to 1e-6 m (tests/test_robot_model.py). placo prints a line on loading.
     """
     return placo.RobotWrapper(str(MJCF_PATH), placo.Flags.mjcf | placo.Flags.ignore_collisions)
 
