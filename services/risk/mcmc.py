@@ -1,0 +1,107 @@
+"""Metropolis–Hastings moves that leave p_x(x) p_y(y) 1(r(x, y) > level) invariant
+(thesis alg. 1 and 5), for many chains stepped in lockstep.
+
+The level set is open (r > level) because splitting places each level at a particle's
+risk; for a continuous risk this is the thesis's 1(r >= r_i).
+
+Each step picks, per chain, an X move or a Y move at random (probability
+`y_move_probability` for Y), the random switching of thesis sec. 7.4.1. A mixture of
+kernels that each satisfy detailed balance with fixed mixing weights does too.
+
+X move: component-wise Gaussian random walk ("modified Metropolis", Au & Beck 2001).
+Each coordinate j proposes x'_j = x_j + w_j * N(0, 1) and keeps it with probability
+min(1, p_j(x'_j) / p_j(x_j)) under its own prior marginal (a coordinate leaving a box
+has density 0 and stays put). That candidate kernel is reversible for p_x, so the
+level-set indicator is the only remaining acceptance test.
+
+Y move: y' ~ q(. | y), pre-accepted with probability min(1, q(y | y') / q(y' | y)) (the
+uniform p_y cancels), then accepted only if r(x, y') > level.
+
+A candidate that is pre-rejected, or identical to the current state, is not evaluated:
+the chain stays where it is, which is the outcome evaluation would give anyway.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.risk.empirical import YProposal
+from services.risk.priors import Prior
+
+
+@dataclass(frozen=True, eq=False)
+class Candidates:
+    """Proposed next states for a batch of chains."""
+
+    xs: np.ndarray  # (n, d)
+    ys: np.ndarray  # (n,)
+    needs_evaluation: np.ndarray  # (n,) bool: the candidate differs from the current state
+    is_x_move: np.ndarray  # (n,) bool
+
+
+@dataclass(frozen=True, eq=False)
+class LevelSetSampler:
+    """Proposal and acceptance for chains on p_x(x) p_y(y) 1(r(x, y) > level)."""
+
+    x_prior: Prior | None
+    y_proposal: YProposal | None
+    y_move_probability: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.y_move_probability <= 1.0:
+            raise ValueError(f"y_move_probability must be in [0, 1], got {self.y_move_probability}")
+        if self.x_prior is None and self.y_proposal is None:
+            raise ValueError("x_prior and y_proposal cannot both be None: nothing would move")
+
+    def _x_move_mask(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        draws = rng.random(n)
+        if self.y_proposal is None:
+            return np.ones(n, dtype=bool)
+        if self.x_prior is None:
+            return np.zeros(n, dtype=bool)
+        return draws >= self.y_move_probability
+
+    def propose(self, rng: np.random.Generator, xs: np.ndarray, ys: np.ndarray, x_widths: np.ndarray) -> Candidates:
+        """Candidates for chains at (xs, ys); x_widths (d,) are the random-walk standard deviations."""
+        n = len(ys)
+        is_x_move = self._x_move_mask(rng, n)
+        new_xs, new_ys = xs.copy(), ys.copy()
+        changed = np.zeros(n, dtype=bool)
+        if self.x_prior is not None:
+            steps = xs + x_widths * rng.standard_normal(xs.shape)
+            log_ratio = self.x_prior.coordinate_log_density(steps) - self.x_prior.coordinate_log_density(xs)
+            keep = np.log(rng.random(xs.shape)) < log_ratio
+            keep &= is_x_move[:, None]
+            new_xs = np.where(keep, steps, xs)
+            changed |= keep.any(axis=1)
+        if self.y_proposal is not None:
+            proposed = self.y_proposal.propose(rng, ys)
+            pre_accept = np.log(rng.random(n)) < self.y_proposal.log_ratio(proposed, ys)
+            move_y = ~is_x_move & pre_accept & (proposed != ys)
+            new_ys = np.where(move_y, proposed, ys)
+            changed |= move_y
+        return Candidates(new_xs, new_ys, changed, is_x_move)
+
+    @staticmethod
+    def accept(
+        xs: np.ndarray,
+        ys: np.ndarray,
+        risks: np.ndarray,
+        candidates: Candidates,
+        candidate_risks: np.ndarray,
+        level: float,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Next states. candidate_risks holds the risks of the candidates that needed evaluation,
+        in order. Returns (xs, ys, risks, moved)."""
+        moved = np.zeros(len(ys), dtype=bool)
+        moved[candidates.needs_evaluation] = candidate_risks > level
+        all_risks = risks.copy()
+        all_risks[candidates.needs_evaluation] = candidate_risks
+        return (
+            np.where(moved[:, None], candidates.xs, xs),
+            np.where(moved, candidates.ys, ys),
+            np.where(moved, all_risks, risks),
+            moved,
+        )

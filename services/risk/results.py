@@ -1,0 +1,99 @@
+"""Typed results of the risk algorithms."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, eq=False)
+class FailureSamples:
+    """Every evaluated point with risk >= threshold (NaN risks appear as +inf)."""
+
+    xs: np.ndarray  # (k, d)
+    ys: np.ndarray  # (k,) indices into Y
+    risks: np.ndarray  # (k,)
+
+    def __len__(self) -> int:
+        return len(self.ys)
+
+    def distinct_ys(self) -> np.ndarray:
+        """Sorted indices of Y with at least one failing x."""
+        return np.unique(self.ys)
+
+
+@dataclass(frozen=True)
+class LevelStats:
+    """One level of multi-level splitting.
+
+    `conditional_probability` is P[r >= level | r >= previous level], estimated from the
+    population sampled at the previous level; `gamma` is the Au & Beck correlation factor
+    of that estimate (0 for the i.i.d. first population).
+    """
+
+    level: float
+    conditional_probability: float
+    n_samples: int
+    gamma: float
+    coefficient_of_variation: float
+    acceptance_rate: float  # of the MCMC moves that produced the population (nan for i.i.d.)
+    proposal_width: float  # relative width lambda of the X random walk (nan for i.i.d.)
+
+
+@dataclass(frozen=True, eq=False)
+class SplittingResult:
+    """Failure probability estimate from multi-level splitting."""
+
+    probability: float
+    coefficient_of_variation: float
+    standard_error: float
+    ci_low: float
+    ci_high: float
+    confidence: float
+    ci_method: str
+    n_evaluations: int
+    n_nan_evaluations: int
+    reached_threshold: bool  # False when max_levels ran out or the risks stopped rising
+    levels: tuple[LevelStats, ...]
+    failures: FailureSamples
+
+
+@dataclass(frozen=True, eq=False)
+class NaiveResult:
+    """Failure probability estimate from naive Monte Carlo."""
+
+    probability: float
+    n_failures: int
+    standard_error: float
+    ci_low: float
+    ci_high: float
+    confidence: float
+    ci_method: str
+    n_evaluations: int
+    n_nan_evaluations: int
+    failures: FailureSamples
+
+
+@dataclass(frozen=True)
+class VisitedVertex:
+    """One y examined by the failure search, with the continuous search's findings on it."""
+
+    y: int
+    vertex_risk: float
+    n_failures: int
+    probability: float  # P[r(X, y) >= threshold] from the inner splitting
+    n_evaluations: int
+
+
+@dataclass(frozen=True, eq=False)
+class SearchResult:
+    """Failure search over Y (thesis alg. 3) or its random-y baseline."""
+
+    failures: FailureSamples
+    visited: tuple[VisitedVertex, ...]
+    n_evaluations: int
+    n_nan_evaluations: int
+
+    def n_distinct_failing_ys(self) -> int:
+        return len(self.failures.distinct_ys())
