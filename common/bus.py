@@ -88,6 +88,10 @@ class Bus:
         return entity
 
     # ---- publish / subscribe
+    def put(self, key: str, msg: Message) -> None:
+        """One-off publication (drops under congestion, like a state stream)."""
+        self.session.put(key, msg.encode(), encoding=ENCODING)
+
     def publisher(self, key: str, block: bool = False) -> TypedPublisher:
         """``block=True`` never drops under congestion (results); the default drops (state streams)."""
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
@@ -105,6 +109,10 @@ class Bus:
             callback(str(sample.key_expr), msg)
 
         return self._keep(self.session.declare_subscriber(key, on_sample))
+
+    def subscribe_raw(self, key: str, callback: Callable[[str, bytes], None]):
+        """Calls ``callback(key, payload)`` with undecoded payloads (for tools such as `kpam spy`)."""
+        return self._keep(self.session.declare_subscriber(key, lambda s: callback(str(s.key_expr), s.payload.to_bytes())))
 
     # ---- request / reply
     def serve(self, key: str, request_type: type[M], handler: Callable[[M, str], Message], lock: threading.Lock | None = None):
@@ -146,6 +154,12 @@ class Bus:
     def announce(self, key: str):
         """Declare a liveliness token; it disappears when this session closes or the process dies."""
         return self._keep(self.session.liveliness().declare_token(key))
+
+    def watch_alive(self, pattern: str, callback: Callable[[str, bool], None]):
+        """Calls ``callback(key, up)`` for tokens present now and as they appear or vanish."""
+        sub = self.session.liveliness().declare_subscriber(
+            pattern, lambda s: callback(str(s.key_expr), s.kind == zenoh.SampleKind.PUT), history=True)
+        return self._keep(sub)
 
     def alive(self, pattern: str = "kpam/alive/**", timeout: float = 1.0) -> list[str]:
         """Keys of the liveliness tokens currently up."""

@@ -39,6 +39,11 @@ def sim_render(inst: str, world: str) -> str:
     return f"{ROOT}/simulator/{inst}/{world}/render"
 
 
+def sim_record(inst: str, world: str) -> str:
+    """RecordRequest -> RecordReply (query): frames captured while stepping, for videos."""
+    return f"{ROOT}/simulator/{inst}/{world}/record"
+
+
 def sim_joint_state(inst: str, world: str) -> str:
     """RobotState (publication) after every step request, and at 50 Hz in real-time mode."""
     return f"{ROOT}/simulator/{inst}/{world}/joint_state"

@@ -12,7 +12,7 @@ import numpy as np
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import check_rigid
-from common.message import Message, array, array_map, number
+from common.message import ArraySpec, Message, array, array_map, number
 
 N_ARM = 7  # arm joints
 MAX_CHUNK = 10_000  # [targets] per step request
@@ -214,6 +214,23 @@ class RenderReply(Message):
     depth: np.ndarray | None = array((None, None), default=None)  # [m], 0 where nothing was hit
     K: np.ndarray = array((3, 3), default=np.eye(3))
     X_WC: np.ndarray = array((4, 4), default=np.eye(4))
+
+
+@dataclass(eq=False)
+class RecordRequest(Message):
+    """Start, change or stop (``fps`` = 0) recording frames while the world steps; every request
+    returns the frames recorded since the previous one (for rollout videos)."""
+
+    cameras: list[str] = field(default_factory=list)
+    fps: float = number(0.0, 60.0, default=15.0)  # [frames/s] of simulated time
+    width: int = number(8, MAX_IMAGE_SIDE, default=320)
+    height: int = number(8, MAX_IMAGE_SIDE, default=240)
+
+
+@dataclass(eq=False)
+class RecordReply(Message):
+    times: np.ndarray = array((None,))  # [s]
+    frames: dict[str, np.ndarray] = field(default_factory=dict, metadata={"spec": ArraySpec((None, None, None, 3), kind="u")})
 
 
 # ---------------------------------------------------------------- ground truth (scoring and labels only)

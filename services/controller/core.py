@@ -97,7 +97,7 @@ class ControllerCore:
     def _execute(self, req: ExecuteRequest) -> ExecuteReply:
         start = self._hold(req.sim, req.world_id, None, 1).state
         path = req.path if np.abs(req.path[0] - start.q_cmd).max() < 1e-6 else np.vstack([start.q_cmd, req.path])
-        samples = plan_path(path, np.zeros(7), np.zeros(7), CONTROL_DT, req.speed)  # the reference starts at rest
+        samples = plan_path(path, CONTROL_DT, req.speed)  # the reference starts at rest
         max_err, state = 0.0, start
         for k0 in range(0, len(samples.q), CHUNK):
             q, dq = samples.q[k0:k0 + CHUNK], samples.dq[k0:k0 + CHUNK]

@@ -1,8 +1,8 @@
-"""Time-optimal, jerk-limited joint trajectories with ruckig, one state-to-state segment at a time.
+"""Time-optimal, jerk-limited joint trajectories with ruckig, state to state.
 
-ruckig's open-source build sends waypoint trajectories to a cloud API, so intermediate
-waypoints are never given to it: each segment goes from a full state (q, dq, ddq) to the
-next waypoint with a chosen pass-through velocity.
+ruckig's open-source build sends waypoint trajectories to a cloud API, so waypoints are never
+given to it: a two-point path is one 7-DoF ruckig segment, and a dense path is a spline timed
+by a 1-DoF ruckig profile along its arc length.
 """
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 from ruckig import InputParameter, Result, Ruckig, Trajectory
 
 from common.errors import ErrorCode, KpamError
@@ -26,58 +27,62 @@ class Samples:
     duration: float  # [s]
 
 
-def waypoint_velocities(path: np.ndarray, speed: float) -> np.ndarray:
-    """Pass-through velocities [rad/s] at each waypoint: zero at the ends, the average of the
-    adjacent segments' nominal velocities inside, zero where the path turns back on a joint."""
-    v_max = DQ_MAX * speed
-    seg = np.diff(path, axis=0)
-    t_nom = np.maximum(np.max(np.abs(seg) / v_max, axis=1), 1e-6)  # [s] per segment at full speed
-    v_seg = seg / t_nom[:, None]
-    v = np.zeros_like(path)
-    if len(path) > 2:
-        inner = 0.5 * (v_seg[:-1] + v_seg[1:])
-        inner[np.sign(v_seg[:-1]) != np.sign(v_seg[1:])] = 0.0
-        v[1:-1] = np.clip(inner, -v_max, v_max)
-    return v
+def plan_path(path: np.ndarray, dt: float, speed: float) -> Samples:
+    """Sample a time-optimal trajectory from rest at ``path[0]`` through every waypoint to rest
+    at ``path[-1]``, every ``dt`` [s], under ``speed`` times the joint limits."""
+    if len(path) == 2:
+        return _point_to_point(path[0], path[1], dt, speed)
+    return _along_path(path, dt, speed)
 
 
-def plan_path(path: np.ndarray, dq0: np.ndarray, ddq0: np.ndarray, dt: float, speed: float) -> Samples:
-    """Sample a trajectory through every waypoint of ``path`` (the first is the current q)."""
-    otg = Ruckig(7)
-    inp = InputParameter(7)
-    inp.max_velocity = DQ_MAX * speed
-    inp.max_acceleration = DDQ_MAX * speed
-    inp.max_jerk = DDDQ_MAX * speed
-    v_way = waypoint_velocities(path, speed)
-    state = (path[0], dq0, ddq0)
-    chunks, t_total, leftover = [], 0.0, 0.0
-    for i in range(1, len(path)):
-        traj = _segment(otg, inp, state, path[i], v_way[i])
-        # sample on the global dt grid: the first sample of this segment is dt - leftover in
-        ts = np.arange(dt - leftover, traj.duration + 1e-12, dt)
-        if len(ts):
-            chunks.append(np.array([np.concatenate(traj.at_time(t)[:3]) for t in ts]))
-            leftover = traj.duration - ts[-1]
-        else:
-            leftover += traj.duration
-        t_total += traj.duration
-        state = (path[i], v_way[i], np.zeros(7))
-    if not chunks:
-        s = np.concatenate([path[-1], np.zeros(14)])[None]
-        chunks = [s]
-    out = np.concatenate(chunks)
-    if np.any(np.abs(out[-1, :7] - path[-1]) > 1e-9):  # land exactly on the final waypoint
-        out = np.vstack([out, np.concatenate([path[-1], np.zeros(14)])])
-    return Samples(out[:, :7], out[:, 7:14], out[:, 14:], t_total)
+def _limits(speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return DQ_MAX * speed, DDQ_MAX * speed, DDDQ_MAX * speed
 
 
-def _segment(otg: Ruckig, inp: InputParameter, state, q_goal: np.ndarray, dq_goal: np.ndarray) -> Trajectory:
-    inp.current_position, inp.current_velocity, inp.current_acceleration = (list(map(float, s)) for s in state)
-    inp.target_position = list(map(float, q_goal))
-    inp.target_acceleration = [0.0] * 7
-    for target_v in (dq_goal, np.zeros(7)):  # a pass-through velocity that cannot be met falls back to a stop
-        inp.target_velocity = list(map(float, target_v))
-        traj = Trajectory(7)
-        if otg.calculate(inp, traj) in (Result.Working, Result.Finished):
-            return traj
-    raise KpamError(ErrorCode.INTERNAL, f"ruckig found no trajectory from {state[0]} to {q_goal}")
+def _point_to_point(q0: np.ndarray, q1: np.ndarray, dt: float, speed: float) -> Samples:
+    """One synchronised 7-DoF ruckig segment, state to state."""
+    v, a, j = _limits(speed)
+    traj = _ruckig(q0, q1, v, a, j)
+    ts = _times(traj.duration, dt)
+    out = np.array([np.concatenate(traj.at_time(t)[:3]) for t in ts])
+    return Samples(out[:, :7], out[:, 7:14], out[:, 14:], traj.duration)
+
+
+def _along_path(path: np.ndarray, dt: float, speed: float) -> Samples:
+    """A dense path (e.g. a Cartesian line): a cubic spline q(s) over joint-space arc length s,
+    timed by a 1-DoF ruckig profile s(t) whose limits keep every joint within its own
+    (the curvature term q''(s) s'^2 is neglected: dense paths from IK are nearly straight)."""
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-9])
+    path, s_knots = path[keep], np.concatenate([[0.0], np.cumsum(seg[seg > 1e-9])])
+    if len(path) == 2:
+        return _point_to_point(path[0], path[1], dt, speed)
+    spline = CubicSpline(s_knots, path, bc_type="clamped")
+    s_fine = np.linspace(0.0, s_knots[-1], 20 * len(path))
+    dq_ds = np.abs(spline(s_fine, 1)).max(axis=0) + 1e-9  # [rad per unit s], per joint
+    v, a, j = (float(np.min(lim / dq_ds)) for lim in _limits(speed))
+    traj = _ruckig(np.zeros(1), np.array([s_knots[-1]]), np.array([v]), np.array([a]), np.array([j]))
+    ts = _times(traj.duration, dt)
+    sva = np.array([[x[0] for x in traj.at_time(t)[:3]] for t in ts])
+    s, sd, sdd = sva[:, 0], sva[:, 1:2], sva[:, 2:3]
+    d1, d2 = spline(s, 1), spline(s, 2)
+    return Samples(spline(s), d1 * sd, d2 * sd**2 + d1 * sdd, traj.duration)
+
+
+def _times(duration: float, dt: float) -> np.ndarray:
+    """Sample times dt, 2 dt, ... ending exactly at ``duration``."""
+    n = max(1, int(np.ceil(duration / dt - 1e-9)))
+    return np.minimum(np.arange(1, n + 1) * dt, duration)
+
+
+def _ruckig(q0: np.ndarray, q1: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.ndarray) -> Trajectory:
+    """Rest to rest; no intermediate waypoints (those go to ruckig's cloud API)."""
+    n = len(q0)
+    inp = InputParameter(n)
+    inp.current_position, inp.target_position = list(map(float, q0)), list(map(float, q1))
+    inp.current_velocity = inp.current_acceleration = inp.target_velocity = inp.target_acceleration = [0.0] * n
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = list(map(float, v)), list(map(float, a)), list(map(float, j))
+    traj = Trajectory(n)
+    if Ruckig(n).calculate(inp, traj) not in (Result.Working, Result.Finished):
+        raise KpamError(ErrorCode.INTERNAL, f"ruckig found no trajectory from {q0} to {q1}")
+    return traj

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -13,6 +14,8 @@ from common.messages import (
     RenderReply,
     RenderRequest,
     ResetReply,
+    RecordReply,
+    RecordRequest,
     ResetRequest,
     RobotState,
     SegmentationReply,
@@ -25,6 +28,21 @@ from services.simulator.render import Cameras
 from services.simulator.world import World
 
 MAX_WORLDS = 32
+MAX_RECORDED_FRAMES = 600  # per camera between two drains; older frames are dropped first
+
+
+@dataclass
+class Recording:
+    """Frames captured every 1/fps of simulated time while a world steps."""
+
+    cameras: list[int]
+    names: list[str]
+    fps: float
+    width: int
+    height: int
+    next_time: float = 0.0
+    times: list[float] = field(default_factory=list)
+    frames: list[list[np.ndarray]] = field(default_factory=list)
 
 
 class SimulatorCore:
@@ -39,6 +57,7 @@ class SimulatorCore:
         self.max_worlds = max_worlds
         self._worlds: dict[str, World] = {}
         self._cameras: dict[str, Cameras] = {}
+        self._recordings: dict[str, Recording] = {}
         self._lock = threading.RLock()
 
     def world_ids(self) -> list[str]:
@@ -58,6 +77,7 @@ class SimulatorCore:
         with self._lock:
             if req.world_id not in self._worlds and len(self._worlds) >= self.max_worlds:
                 raise KpamError(ErrorCode.OVERSIZE, f"already {self.max_worlds} worlds: reuse a world id")
+            self._recordings.pop(req.world_id, None)
             old = self._cameras.pop(req.world_id, None)
             if old:
                 old.close()
@@ -68,8 +88,9 @@ class SimulatorCore:
     def step(self, world_id: str, req: StepRequest) -> StepReply:
         with self._lock:
             world = self.world(world_id)
+            capture = self._capture_hook(world_id)
             if not self.realtime:
-                return world.step(req)
+                return world.step(req, capture)
             start_wall, start_sim = time.monotonic(), world.data.time
             for k in range(len(req.targets)):
                 sub = req.replace(
@@ -77,9 +98,42 @@ class SimulatorCore:
                     dq_ff=None if req.dq_ff is None else req.dq_ff[k:k + 1],
                     gripper_width=None if req.gripper_width is None else req.gripper_width[k:k + 1],
                 )
-                reply = world.step(sub)
+                reply = world.step(sub, capture)
                 time.sleep(max(0.0, world.data.time - start_sim - (time.monotonic() - start_wall)))
             return reply
+
+    def record(self, world_id: str, req: RecordRequest) -> RecordReply:
+        """Drain the frames recorded so far and apply the new recording settings."""
+        with self._lock:
+            world, cams = self.world(world_id), self._cameras[world_id]
+            ids = [cams.camera_id(c) for c in req.cameras]
+            old = self._recordings.pop(world_id, None)
+            if req.fps > 0 and ids:
+                self._recordings[world_id] = Recording(ids, list(req.cameras), req.fps, req.width, req.height, world.data.time, [],
+                                                       [[] for _ in ids])
+            if old is None or not old.times:
+                return RecordReply(np.zeros(0), {})
+            return RecordReply(np.array(old.times), {n: np.stack(f) for n, f in zip(old.names, old.frames)})
+
+    def _capture_hook(self, world_id: str):
+        rec = self._recordings.get(world_id)
+        if rec is None:
+            return None
+        world, cams = self._worlds[world_id], self._cameras[world_id]
+
+        def capture():
+            if world.data.time + 1e-9 < rec.next_time:
+                return
+            rec.next_time += 1.0 / rec.fps
+            rec.times.append(float(world.data.time))
+            for cam, frames in zip(rec.cameras, rec.frames):
+                frames.append(cams.rgbd(world.data, cam, rec.width, rec.height, depth=False)[0])
+            if len(rec.times) > MAX_RECORDED_FRAMES:
+                del rec.times[0]
+                for frames in rec.frames:
+                    del frames[0]
+
+        return capture
 
     def hold_tick(self, duration: float) -> None:
         """Real-time mode: advance every world by ``duration`` [s], holding each one's reference."""

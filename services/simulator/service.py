@@ -6,7 +6,7 @@ import argparse
 
 from common import keys
 from common.bus import Bus
-from common.messages import RenderRequest, ResetRequest, SegmentationRequest, StepRequest, TruthRequest
+from common.messages import RecordRequest, RenderRequest, ResetRequest, SegmentationRequest, StepRequest, TruthRequest
 from common.service_shell import add_bus_args, bus_config, run_service
 from services.simulator.core import SimulatorCore
 
@@ -20,17 +20,18 @@ def world_of(key: str, inst: str) -> str:
 
 def declare(bus: Bus, core: SimulatorCore, inst: str):
     def publish_state(world_id: str, reply):
-        bus.session.put(keys.sim_joint_state(inst, world_id), reply.state.encode())
+        bus.put(keys.sim_joint_state(inst, world_id), reply.state)
         return reply
 
     def on_reset(req, _key):
         reply = core.reset(req)
-        bus.session.put(keys.truth(inst, req.world_id), core.truth(req.world_id).encode())
+        bus.put(keys.truth(inst, req.world_id), core.truth(req.world_id))
         return reply
 
     bus.serve(keys.sim_reset(inst), ResetRequest, on_reset)
     bus.serve(keys.sim_step(inst, "*"), StepRequest, lambda r, k: publish_state(world_of(k, inst), core.step(world_of(k, inst), r)))
     bus.serve(keys.sim_render(inst, "*"), RenderRequest, lambda r, k: core.render(world_of(k, inst), r))
+    bus.serve(keys.sim_record(inst, "*"), RecordRequest, lambda r, k: core.record(world_of(k, inst), r))
     bus.serve(keys.truth(inst, "*"), TruthRequest, lambda _r, k: core.truth(world_of(k, inst)))
     bus.serve(keys.truth_segmentation(inst, "*"), SegmentationRequest, lambda r, k: core.segmentation(world_of(k, inst), r))
     return lambda: {"worlds": ",".join(core.world_ids()), "realtime": str(core.realtime)}
@@ -47,7 +48,7 @@ def main(argv: list[str] | None = None) -> None:
     def tick(bus: Bus):
         core.hold_tick(REALTIME_TICK)
         for w in core.world_ids():
-            bus.session.put(keys.sim_joint_state(args.instance, w), core.state(w).encode())
+            bus.put(keys.sim_joint_state(args.instance, w), core.state(w))
 
     try:
         run_service("simulator", args.instance, bus_config(args), lambda bus: declare(bus, core, args.instance),

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import mujoco
 import numpy as np
 
@@ -69,7 +71,7 @@ class World:
         f = min(force, GRIPPER_FORCE_MAX)
         self.model.actuator_forcerange[self.arm.finger_actuator] = [-f, f]
 
-    def step(self, req: StepRequest) -> StepReply:
+    def step(self, req: StepRequest, after_target: Callable[[], None] | None = None) -> StepReply:
         if self.unstable:
             raise KpamError(ErrorCode.UNSTABLE, f"world {self.world_id!r} diverged earlier: reset it")
         targets, clamped = _targets_within_limits(req)
@@ -87,6 +89,8 @@ class World:
             for _ in range(req.n_steps):
                 self._servo(req.mode, target, dq_ff, dt)
                 mujoco.mj_step(self.model, self.data)
+            if after_target is not None:
+                after_target()
             if record:
                 q_trace[k] = self.data.qpos[self.arm.qpos]
                 t_trace[k] = self.data.time

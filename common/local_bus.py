@@ -1,0 +1,77 @@
+"""An in-process stand-in for ``Bus``: the same ``serve``/``call``/``put``/``subscribe`` calls,
+dispatched by key expression to handlers in this process, with no encoding and no network.
+
+Services declare their keys on either, so one core runs in-process (tests, benchmarks of the
+bus's cost) and networked, through the same code.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+
+import zenoh
+
+from common.errors import ErrorCode, KpamError
+from common.message import Message
+
+log = logging.getLogger(__name__)
+
+
+class LocalBus:
+    def __init__(self):
+        self._queryables: list[tuple[zenoh.KeyExpr, Callable, threading.Lock | None]] = []
+        self._subscribers: list[tuple[zenoh.KeyExpr, type, Callable]] = []
+
+    def __enter__(self) -> LocalBus:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._queryables.clear()
+        self._subscribers.clear()
+
+    def serve(self, key: str, request_type: type, handler: Callable, lock: threading.Lock | None = None):
+        self._queryables.append((zenoh.KeyExpr(key), handler, lock))
+
+    def call(self, key: str, request: Message, reply_type: type, timeout: float = 10.0):
+        k = zenoh.KeyExpr(key)
+        for pattern, handler, lock in self._queryables:
+            if pattern.intersects(k):
+                try:
+                    if lock is None:
+                        return handler(request, key)
+                    with lock:
+                        return handler(request, key)
+                except KpamError:
+                    raise
+                except Exception as exc:  # same contract as the networked bus
+                    log.exception("handler for %s failed", key)
+                    raise KpamError(ErrorCode.INTERNAL, f"{type(exc).__name__}: {exc}") from exc
+        raise KpamError(ErrorCode.TIMEOUT, f"nothing serves {key} in this process")
+
+    def put(self, key: str, msg: Message) -> None:
+        k = zenoh.KeyExpr(key)
+        for pattern, _type, callback in self._subscribers:
+            if pattern.intersects(k):
+                callback(key, msg)
+
+    def publisher(self, key: str, block: bool = False) -> _LocalPublisher:
+        return _LocalPublisher(self, key)
+
+    def subscribe(self, key: str, msg_type: type, callback: Callable):
+        self._subscribers.append((zenoh.KeyExpr(key), msg_type, callback))
+
+    def announce(self, key: str):
+        return None
+
+
+class _LocalPublisher:
+    def __init__(self, bus: LocalBus, key: str):
+        self._bus, self._key = bus, key
+
+    def put(self, msg: Message) -> None:
+        self._bus.put(self._key, msg)

@@ -1,0 +1,98 @@
+"""The `kpam` command: run the stack, one service, a router, a spy, or the demo."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from common.bus import DEFAULT_ROUTER
+from common.service_shell import add_bus_args, bus_config
+
+SERVICE_MAINS = {
+    "simulator": "services.simulator.service",
+    "planner": "services.planner.service",
+    "controller": "services.controller.service",
+    "perception": "services.perception.service",
+    "risk": "services.risk.service",
+}
+
+
+def _run_dir(name: str) -> Path:
+    return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    from services.supervisor import run_up
+
+    return run_up(args.endpoint, _run_dir("up"), router=not args.no_router, realtime=args.realtime)
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from common.bus import Bus, Shutdown, router_config
+
+    shutdown = Shutdown().install()
+    with Bus(router_config(tuple(args.listen or [DEFAULT_ROUTER]))):
+        print(f"kpam router: listening on {', '.join(args.listen or [DEFAULT_ROUTER])}", flush=True)
+        shutdown.wait()
+    return 0
+
+
+def cmd_spy(args: argparse.Namespace) -> int:
+    from services.spy import run_spy
+
+    run_spy(args.keyexpr, bus_config(args), count=args.count)
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from services.demo import run_demo
+
+    return run_demo(seed=args.seed, endpoint=args.endpoint, out_dir=_run_dir("demo"))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="kpam", description="kpam: category-level manipulation services on a Zenoh bus, in MuJoCo.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("up", help="start every service (and a router) as separate processes; Ctrl-C stops them all")
+    p.add_argument("--endpoint", default=DEFAULT_ROUTER, help=f"router endpoint (default {DEFAULT_ROUTER})")
+    p.add_argument("--no-router", action="store_true", help="connect to a router that is already running")
+    p.add_argument("--realtime", action="store_true", help="run the simulator in real time, for watching")
+    p.set_defaults(func=cmd_up)
+
+    for name in SERVICE_MAINS:
+        p = sub.add_parser(name, help=f"run the {name} service alone", add_help=False)
+        p.set_defaults(func=None, service=name)
+
+    p = sub.add_parser("router", help="run a Zenoh router (Python session in router mode; no REST plugin)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT", help=f"endpoint to listen on (repeatable; default {DEFAULT_ROUTER})")
+    p.set_defaults(func=cmd_router)
+
+    p = sub.add_parser("spy", help="print the decoded messages on a key expression, e.g. 'kpam/simulator/**' or 'kpam/alive/**'")
+    p.add_argument("keyexpr")
+    p.add_argument("--count", type=int, help="stop after this many messages")
+    add_bus_args(p)
+    p.set_defaults(func=cmd_spy)
+
+    p = sub.add_parser("demo", help="the main job: start the services and lift a random procedural mug, with a video under runs/")
+    p.add_argument("--seed", type=int, default=None, help="scene seed (default: random, printed)")
+    p.add_argument("--endpoint", default="tcp/127.0.0.1:7448", help="router endpoint for the demo's own stack")
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in SERVICE_MAINS:  # a service parses its own flags
+        import importlib
+
+        importlib.import_module(SERVICE_MAINS[argv[0]]).main(argv[1:])
+        return
+    args = build_parser().parse_args(argv)
+    sys.exit(args.func(args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,162 @@
+"""Episode runner: a client of the services, shared by `kpam demo`, tests and benchmarks.
+
+The lift episode of the foundation: reset a tabletop with a random procedural mug, move to a
+pre-grasp, descend, close, lift 10 cm and hold, all physical. Its grasp comes from ground
+truth (``scripted_rim_grasp``) until the kPAM perception pipeline replaces it.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from common.errors import KpamError
+from common.geometry import apply, make_X, pose_error
+from common.messages import ControlMode, PathKind, StepRequest, StepStatus
+from common.robot.model import Q_HOME
+from common.scenes import single_object_scene
+from services.stack import Stack
+
+PRE_GRASP_HEIGHT = 0.10  # [m] above the grasp
+LIFT_HEIGHT = 0.10  # [m]
+HOLD_S = 2.0  # [s] simulated hold after the lift
+PRE_GRASP_WIDTH = 0.045  # [m] fingers straddle the rim without touching the far wall
+GRIP_FORCE = 40.0  # [N] per finger
+RIM_DEPTH = 0.014  # [m] pad centre below the rim
+LIFT_TOL = 0.09  # [m] the mug must rise at least this much
+SLIP_TOL = 0.01  # [m] mug motion relative to the gripper during the hold
+VIDEO_FPS = 15.0  # [frames/s] of simulated time
+VIDEO_SIZE = (320, 240)  # [px] per camera
+
+
+@dataclass
+class LiftResult:
+    seed: int
+    success: bool
+    reason: str
+    rise: float = 0.0  # [m] of the mug, from truth
+    slip: float = 0.0  # [m] mug motion in the gripper frame during the hold
+    pre_grasp_pos_err: float = 0.0  # [m] measured gripper vs commanded pre-grasp
+    pre_grasp_rot_err: float = 0.0  # [rad]
+    sim_time: float = 0.0  # [s]
+    wall_time: float = 0.0  # [s]
+    timings: dict[str, float] = field(default_factory=dict)  # [s] wall per phase
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def scripted_rim_grasp(X_WO: np.ndarray, params: dict[str, float]) -> np.ndarray:
+    """Demo-only grasp from truth: gripper pointing down on the rim, opposite the handle
+    (+x of the mug frame), fingers across the wall."""
+    r_top = params["radius"] * params["taper"] - params["wall_thickness"] / 2.0
+    p_W = apply(X_WO, np.array([-r_top, 0.0, params["height"] - RIM_DEPTH]))
+    radial = X_WO[:3, :3] @ np.array([-1.0, 0.0, 0.0])
+    radial[2] = 0.0
+    y = radial / np.linalg.norm(radial)
+    z = np.array([0.0, 0.0, -1.0])
+    return make_X(np.column_stack([np.cross(y, z), y, z]), p_W)
+
+
+class _Clock:
+    def __init__(self):
+        self.timings: dict[str, float] = {}
+        self._t = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.timings[name] = now - self._t
+        self._t = now
+
+
+def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Path | None = None) -> LiftResult:
+    """One physical lift of a random mug; never raises for a failed episode, only for a broken stack."""
+    t0 = time.perf_counter()
+    clock = _Clock()
+    stack.reset(world_id, single_object_scene("mug", seed), seed)
+    recorder = _Recorder(stack, world_id) if video else None
+    truth0 = stack.truth(world_id).objects["mug"]
+    X_WG_grasp = scripted_rim_grasp(truth0.X_WO, truth0.params)
+    X_WG_pre = X_WG_grasp.copy()
+    X_WG_pre[2, 3] += PRE_GRASP_HEIGHT
+    clock.lap("reset")
+    result = LiftResult(seed, False, "")
+    try:
+        stack.gripper(world_id, PRE_GRASP_WIDTH)
+        plan = stack.plan(Q_HOME, X_WG_pre, PathKind.JOINT, seed=seed)
+        done = stack.execute(world_id, plan.path)
+        result.pre_grasp_pos_err, result.pre_grasp_rot_err = pose_error(done.state.X_WG, X_WG_pre)
+        clock.lap("pre_grasp")
+        down = stack.plan(done.state.q_cmd, X_WG_grasp, PathKind.CARTESIAN, seed=seed)
+        stack.execute(world_id, down.path, speed=0.2)
+        grip = stack.gripper(world_id, 0.0, GRIP_FORCE)
+        clock.lap("grasp")
+        if not grip.stalled:
+            result.reason = "gripper closed on nothing"
+            return result
+        X_WG_lift = X_WG_grasp.copy()
+        X_WG_lift[2, 3] += LIFT_HEIGHT
+        up = stack.plan(grip.state.q_cmd, X_WG_lift, PathKind.CARTESIAN, seed=seed)
+        lifted = stack.execute(world_id, up.path, speed=0.2)
+        clock.lap("lift")
+        mug_lifted = stack.truth(world_id).objects["mug"]
+        X_GO_before = np.linalg.inv(lifted.state.X_WG) @ mug_lifted.X_WO
+        hold = stack.step(world_id, StepRequest(ControlMode.POSITION, lifted.state.q_cmd[None], n_steps=int(HOLD_S / 0.002)))
+        mug_held = stack.truth(world_id).objects["mug"]
+        clock.lap("hold")
+        if hold.status is StepStatus.UNSTABLE:
+            result.reason = hold.message
+            return result
+        X_GO_after = np.linalg.inv(hold.state.X_WG) @ mug_held.X_WO
+        result.rise = float(mug_held.X_WO[2, 3] - truth0.X_WO[2, 3])
+        result.slip = float(np.linalg.norm(X_GO_after[:3, 3] - X_GO_before[:3, 3]))
+        result.sim_time = hold.state.time
+        result.success = result.rise >= LIFT_TOL and result.slip <= SLIP_TOL
+        result.reason = "lifted and held" if result.success else f"rise {result.rise * 100:.1f} cm, slip {result.slip * 1000:.1f} mm"
+        return result
+    except KpamError as exc:
+        result.reason = f"{exc.code.value}: {exc.message}"
+        return result
+    finally:
+        result.timings = clock.timings
+        result.wall_time = time.perf_counter() - t0
+        if recorder:
+            recorder.save(video)
+
+
+class _Recorder:
+    """Drains wrist and external frames from the simulator on a thread while the episode runs."""
+
+    CAMERAS = ["external", "wrist_camera"]
+    DRAIN_PERIOD = 0.5  # [s] wall, keeps each reply well under the message size limit
+
+    def __init__(self, stack: Stack, world_id: str):
+        self.stack, self.world_id = stack, world_id
+        self.chunks: list[np.ndarray] = []
+        self._stop = threading.Event()
+        stack.record(world_id, self.CAMERAS, fps=VIDEO_FPS, width=VIDEO_SIZE[0], height=VIDEO_SIZE[1])
+        self._thread = threading.Thread(target=self._drain_loop, daemon=True)
+        self._thread.start()
+
+    def _drain(self, fps: float) -> None:
+        rec = self.stack.record(self.world_id, self.CAMERAS if fps else [], fps=fps, width=VIDEO_SIZE[0], height=VIDEO_SIZE[1])
+        if len(rec.times):
+            self.chunks.append(np.concatenate([rec.frames[c] for c in self.CAMERAS], axis=2))  # side by side
+
+    def _drain_loop(self) -> None:
+        while not self._stop.wait(self.DRAIN_PERIOD):
+            self._drain(VIDEO_FPS)
+
+    def save(self, path: Path) -> None:
+        import imageio.v2 as imageio
+
+        self._stop.set()
+        self._thread.join()
+        self._drain(0.0)
+        if self.chunks:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            imageio.mimwrite(path, list(np.concatenate(self.chunks)), fps=VIDEO_FPS, macro_block_size=8)

@@ -1,0 +1,99 @@
+"""A typed client of the whole service stack, over Zenoh or in-process through the same cores."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common import keys
+from common.bus import Bus
+from common.local_bus import LocalBus
+from common.messages import (
+    ExecuteReply,
+    ExecuteRequest,
+    GripperReply,
+    GripperRequest,
+    HealthReply,
+    HealthRequest,
+    IkReply,
+    IkRequest,
+    PathKind,
+    PlanReply,
+    PlanRequest,
+    RecordReply,
+    RecordRequest,
+    RenderReply,
+    RenderRequest,
+    ResetReply,
+    ResetRequest,
+    SceneSpec,
+    SegmentationReply,
+    SegmentationRequest,
+    StepReply,
+    StepRequest,
+    TruthRequest,
+    WorldTruth,
+)
+
+CALL_TIMEOUT = 120.0  # [s] wall; an execute call lasts as long as its motion takes to simulate
+
+
+class Stack:
+    """Calls to one simulator, planner and controller instance, by name."""
+
+    def __init__(self, bus: Bus | LocalBus, sim: str = "sim0", planner: str = "planner0", ctrl: str = "ctrl0"):
+        self.bus, self.sim, self.planner, self.ctrl = bus, sim, planner, ctrl
+
+    # simulator
+    def reset(self, world_id: str, scene: SceneSpec, seed: int) -> ResetReply:
+        return self.bus.call(keys.sim_reset(self.sim), ResetRequest(world_id, scene, seed), ResetReply, CALL_TIMEOUT)
+
+    def step(self, world_id: str, req: StepRequest) -> StepReply:
+        return self.bus.call(keys.sim_step(self.sim, world_id), req, StepReply, CALL_TIMEOUT)
+
+    def render(self, world_id: str, camera: str, width: int = 320, height: int = 240, depth: bool = True) -> RenderReply:
+        return self.bus.call(keys.sim_render(self.sim, world_id), RenderRequest(camera, width, height, depth), RenderReply, CALL_TIMEOUT)
+
+    def record(self, world_id: str, cameras: list[str], fps: float = 15.0, width: int = 320, height: int = 240) -> RecordReply:
+        """Frames since the last call; then record ``cameras`` at ``fps`` (0 stops)."""
+        return self.bus.call(keys.sim_record(self.sim, world_id), RecordRequest(cameras, fps, width, height), RecordReply, CALL_TIMEOUT)
+
+    def truth(self, world_id: str) -> WorldTruth:
+        """Ground truth: for scoring and labels only."""
+        return self.bus.call(keys.truth(self.sim, world_id), TruthRequest(), WorldTruth, CALL_TIMEOUT)
+
+    def segmentation(self, world_id: str, camera: str, width: int = 320, height: int = 240) -> SegmentationReply:
+        """Ground-truth segmentation: for labels only."""
+        return self.bus.call(keys.truth_segmentation(self.sim, world_id), SegmentationRequest(camera, width, height), SegmentationReply, CALL_TIMEOUT)
+
+    # planner
+    def ik(self, X_WG: np.ndarray, q_seed: np.ndarray | None = None, seed: int = 0) -> IkReply:
+        return self.bus.call(keys.planner_ik(self.planner), IkRequest(X_WG, q_seed, seed=seed), IkReply, CALL_TIMEOUT)
+
+    def plan(self, q_start: np.ndarray, X_WG_goal: np.ndarray, kind: PathKind = PathKind.JOINT, seed: int = 0) -> PlanReply:
+        return self.bus.call(keys.planner_plan(self.planner), PlanRequest(q_start, X_WG_goal, kind, seed), PlanReply, CALL_TIMEOUT)
+
+    # controller
+    def execute(self, world_id: str, path: np.ndarray, speed: float = 0.5, settle_s: float = 0.2) -> ExecuteReply:
+        req = ExecuteRequest(self.sim, world_id, path, speed, settle_s)
+        return self.bus.call(keys.ctrl_execute(self.ctrl), req, ExecuteReply, CALL_TIMEOUT)
+
+    def gripper(self, world_id: str, width: float, force: float = 40.0) -> GripperReply:
+        return self.bus.call(keys.ctrl_gripper(self.ctrl), GripperRequest(self.sim, world_id, width, force), GripperReply, CALL_TIMEOUT)
+
+    def health(self, service: str, inst: str) -> HealthReply:
+        return self.bus.call(keys.health(service, inst), HealthRequest(), HealthReply, 5.0)
+
+
+def local_stack() -> tuple[Stack, LocalBus]:
+    """Every core in this process, declared on a ``LocalBus`` exactly as the services declare them."""
+    from services.controller import service as controller
+    from services.planner import service as planner
+    from services.planner.core import PlannerCore
+    from services.simulator import service as simulator
+    from services.simulator.core import SimulatorCore
+
+    bus = LocalBus()
+    simulator.declare(bus, SimulatorCore(), "sim0")
+    planner.declare(bus, PlannerCore(), "planner0")
+    controller.declare(bus, "ctrl0", watchdog_s=0.25)
+    return Stack(bus), bus
