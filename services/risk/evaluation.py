@@ -94,6 +94,7 @@ class FailureLog:
         self.threshold = threshold
         self.n_evaluations = 0
         self.n_nan_evaluations = 0
+        self.n_failures = 0
         self._xs: list[np.ndarray] = [np.empty((0, dim))]
         self._ys: list[np.ndarray] = [np.empty(0, dtype=int)]
         self._risks: list[np.ndarray] = [np.empty(0)]
@@ -104,6 +105,7 @@ class FailureLog:
         self.n_evaluations += len(request)
         self.n_nan_evaluations += n_nan
         failing = values >= self.threshold
+        self.n_failures += int(failing.sum())
         self._xs.append(request.xs[failing])
         self._ys.append(request.ys[failing])
         self._risks.append(values[failing])

@@ -112,6 +112,7 @@ PROBLEMS: dict[str, Callable[[], AnalyticProblem]] = {
     "linear-d100-b5": lambda: linear(100, 5.0),
     "four-branch": four_branch,
     "box-gaussian-b3": lambda: box_gaussian(3.0),
+    "shifted-linear-d2-b4": lambda: shifted_linear(2, 4.0, 200, seed=0),
     "shifted-linear-d10-b5": lambda: shifted_linear(10, 5.0, 200, seed=0),
 }
 
