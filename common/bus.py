@@ -27,6 +27,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"  # `kpam router` listens here unless told otherwise
 ENCODING = zenoh.Encoding("application/msgpack")
+DISCOVERY_GRACE = 3.0  # [s] after opening a session, during which "nobody answered" is retried
 M = TypeVar("M", bound=Message)
 
 
@@ -62,10 +63,22 @@ class Bus:
     """An open Zenoh session with typed helpers. Use as a context manager: closing is what
     prevents the exit hang of a session with callback subscribers."""
 
-    def __init__(self, config: BusConfig = BusConfig()):
+    def __init__(self, config: BusConfig = BusConfig(), connect_timeout: float = 5.0):
         self.config = config
         self.session = zenoh.open(config.zenoh_config())
         self._declared: list = []
+        self._opened = time.monotonic()
+        if config.mode != "router" and config.connect:
+            self._wait_connected(connect_timeout)
+
+    def _wait_connected(self, timeout: float) -> None:
+        """Until this session has a router or peer: earlier queries would find nobody."""
+        deadline = time.monotonic() + timeout
+        while not (list(self.session.info.routers_zid()) or list(self.session.info.peers_zid())):
+            if time.monotonic() > deadline:
+                log.warning("no router or peer at %s after %.0f s; continuing unconnected", ", ".join(self.config.connect), timeout)
+                return
+            time.sleep(0.01)
 
     def __enter__(self) -> Bus:
         return self
@@ -143,12 +156,18 @@ class Bus:
         return self.call_raw(key, request.encode(), reply_type, timeout)
 
     def call_raw(self, key: str, payload: bytes, reply_type: type[M], timeout: float = 10.0) -> M:
-        for reply in self.session.get(key, payload=payload, encoding=ENCODING, timeout=timeout):
-            if reply.ok is not None:
-                return reply_type.decode(reply.ok.payload.to_bytes())
-            err = ErrorReply.decode(reply.err.payload.to_bytes())
-            raise KpamError(err.code, err.message)
-        raise KpamError(ErrorCode.TIMEOUT, f"no reply on {key} within {timeout} s: is the service up? try `kpam spy 'kpam/alive/**'`")
+        """A query that finds no queryable returns at once; within DISCOVERY_GRACE of opening the
+        session that is retried, since declarations from the other side may still be arriving."""
+        while True:
+            for reply in self.session.get(key, payload=payload, encoding=ENCODING, timeout=timeout):
+                if reply.ok is not None:
+                    return reply_type.decode(reply.ok.payload.to_bytes())
+                err = ErrorReply.decode(reply.err.payload.to_bytes())
+                raise KpamError(err.code, err.message)
+            if time.monotonic() - self._opened > DISCOVERY_GRACE:
+                break
+            time.sleep(0.02)
+        raise KpamError(ErrorCode.TIMEOUT, f"no reply on {key}: is the service up? try `kpam spy 'kpam/alive/**'`")
 
     # ---- liveliness
     def announce(self, key: str):

@@ -266,8 +266,8 @@ def _check_array(value, spec: ArraySpec | None, path):
     if spec.shape is not None:
         ok = arr.ndim == len(spec.shape) and all(e is None or e == s for e, s in zip(spec.shape, arr.shape))
         if not ok:
-            want = tuple("N" if e is None else e for e in spec.shape)
-            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected shape {want}, got {arr.shape}")
+            want = ", ".join("N" if e is None else str(e) for e in spec.shape)
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected shape ({want}), got {arr.shape}")
     if spec.finite and arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
         raise KpamError(ErrorCode.NOT_FINITE, f"{path}: contains NaN or inf")
     return arr

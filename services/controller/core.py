@@ -28,6 +28,7 @@ from common.messages import (
     StepRequest,
     StepStatus,
 )
+from common.robot.model import Q_MAX, Q_MIN
 from services.controller.trajectory import plan_path
 
 StepFn = Callable[[str, str, StepRequest], StepReply]  # (sim instance, world id, request) -> reply
@@ -95,6 +96,11 @@ class ControllerCore:
             self._lock.release()
 
     def _execute(self, req: ExecuteRequest) -> ExecuteReply:
+        bad = np.argwhere((req.path < Q_MIN) | (req.path > Q_MAX))
+        if len(bad):
+            i, j = bad[0]
+            raise KpamError(ErrorCode.OUT_OF_LIMITS, f"ExecuteRequest.path waypoint {i}, joint {j}: {req.path[i, j]:.4g} rad "
+                            f"outside [{Q_MIN[j]:.4g}, {Q_MAX[j]:.4g}]; nothing was executed")
         start = self._hold(req.sim, req.world_id, None, 1).state
         path = req.path if np.abs(req.path[0] - start.q_cmd).max() < 1e-6 else np.vstack([start.q_cmd, req.path])
         samples = plan_path(path, CONTROL_DT, req.speed)  # the reference starts at rest

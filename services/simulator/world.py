@@ -34,6 +34,7 @@ from common.robot.model import (
 from services.simulator.scene_builder import build_model
 
 GRIPPER_SPEED = 0.1  # [m/s] finger target ramp: a light finger sent straight to "closed" tunnels
+UNSTABLE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
 GRIPPER_FORCE_DEFAULT = 40.0  # [N] per finger until a request sets another
 
 
@@ -81,7 +82,7 @@ class World:
         q_trace = np.empty((len(targets), 7)) if record else None
         t_trace = np.empty(len(targets)) if record else None
         dt = self.model.opt.timestep
-        warnings_before = int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        warnings_before = self._instability_warnings()
         for k, target in enumerate(targets):
             if req.gripper_width is not None:
                 self.finger_goal = float(np.clip(req.gripper_width[k], 0.0, GRIPPER_WIDTH_MAX)) / 2.0
@@ -94,11 +95,15 @@ class World:
             if record:
                 q_trace[k] = self.data.qpos[self.arm.qpos]
                 t_trace[k] = self.data.time
-            if int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number) > warnings_before or not np.all(np.isfinite(self.data.qpos)):
+            if self._instability_warnings() > warnings_before or not np.all(np.isfinite(self.data.qpos)):
                 self.unstable = True
                 return StepReply(StepStatus.UNSTABLE, self.state(), clamped, q_trace, t_trace,
                                  f"MuJoCo diverged at t = {self.data.time:.3f} s (target {k}); reset the world")
         return StepReply(StepStatus.OK, self.state(), clamped, q_trace, t_trace)
+
+    def _instability_warnings(self) -> int:
+        """How often MuJoCo found a bad qpos/qvel/qacc (it then resets the data itself)."""
+        return sum(int(self.data.warning[w].number) for w in UNSTABLE_WARNINGS)
 
     def _servo(self, mode: ControlMode, target: np.ndarray, dq_ff: np.ndarray | None, dt: float) -> None:
         if mode is ControlMode.POSITION:

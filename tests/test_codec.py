@@ -1,0 +1,82 @@
+"""Every message type round-trips through msgpack exactly, arrays included (dtype and shape)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from common import codec
+from common.message import Message
+from common.scenes import single_object_scene
+from common import messages as m
+
+STATE = m.RobotState(time=1.5, q=np.linspace(-1, 1, 7), dq=np.full(7, 0.1), q_cmd=np.zeros(7), tau_ext=np.arange(7.0),
+                     wrench_S=np.arange(6.0), gripper_width=0.05, X_WG=np.eye(4))
+SCENE = single_object_scene("mug", 3)
+RNG = np.random.default_rng(0)
+
+EXAMPLES: dict[type, Message] = {
+    m.ErrorReply: m.ErrorReply(m.ErrorCode.UNKNOWN_WORLD, "no world 'x'"),
+    m.HealthRequest: m.HealthRequest(),
+    m.HealthReply: m.HealthReply("simulator", "sim0", "0.1.0", 3.5, {"worlds": "a,b"}),
+    m.FixtureSpec: SCENE.fixtures[1],
+    m.ObjectSpec: SCENE.objects[0],
+    m.CameraSpec: SCENE.cameras[0],
+    m.SceneSpec: SCENE,
+    m.ResetRequest: m.ResetRequest("w0", SCENE, 7),
+    m.RobotState: STATE,
+    m.ResetReply: m.ResetReply("w0", STATE, ["mug"], ["external", "wrist_camera"], 0.002),
+    m.StepRequest: m.StepRequest(m.ControlMode.POSITION, RNG.normal(size=(3, 7)) * 0.1, dq_ff=np.zeros((3, 7)),
+                                 gripper_width=np.array([0.1, 0.05, 0.0]), gripper_force=30.0, n_steps=2, clamp=True, record=True),
+    m.StepReply: m.StepReply(m.StepStatus.OK, STATE, True, np.zeros((3, 7)), np.arange(3.0), ""),
+    m.RenderRequest: m.RenderRequest("wrist_camera", 64, 48, True),
+    m.RenderReply: m.RenderReply("wrist_camera", 0.5, RNG.integers(0, 255, (48, 64, 3), dtype=np.uint8),
+                                 RNG.random((48, 64)).astype(np.float32), np.eye(3), np.eye(4)),
+    m.RecordRequest: m.RecordRequest(["external"], 10.0, 64, 48),
+    m.RecordReply: m.RecordReply(np.arange(2.0), {"external": np.zeros((2, 48, 64, 3), np.uint8)}),
+    m.TruthRequest: m.TruthRequest(),
+    m.ObjectTruth: m.ObjectTruth("mug", np.eye(4), {"top_center": np.ones(3)}, {"radius": 0.04}, 1),
+    m.WorldTruth: m.WorldTruth("w0", 2.0, {"mug": m.ObjectTruth("mug", np.eye(4), {"top_center": np.ones(3)}, {}, 1)}),
+    m.SegmentationRequest: m.SegmentationRequest("wrist_camera", 64, 48),
+    m.SegmentationReply: m.SegmentationReply("wrist_camera", np.zeros((48, 64), np.int32), {"1": "mug"}),
+    m.IkRequest: m.IkRequest(np.eye(4), np.zeros(7), 4, 9, 1e-3, 1e-2),
+    m.IkReply: m.IkReply(np.zeros(7), 1e-4, 1e-3, 2),
+    m.PlanRequest: m.PlanRequest(np.zeros(7), np.eye(4), m.PathKind.CARTESIAN, 3, 0.02),
+    m.PlanReply: m.PlanReply(np.zeros((5, 7)), 1e-4, 1e-3),
+    m.ExecuteRequest: m.ExecuteRequest("sim0", "w0", np.zeros((2, 7)), 0.3, 0.1),
+    m.ExecuteReply: m.ExecuteReply(m.ExecStatus.DONE, STATE, 1.2, 0.01, ""),
+    m.GripperRequest: m.GripperRequest("sim0", "w0", 0.02, 30.0, 1.0),
+    m.GripperReply: m.GripperReply(STATE, True),
+    m.StatusRequest: m.StatusRequest(),
+    m.ControllerStatus: m.ControllerStatus("ctrl0", m.ControllerMode.HELD, "sim0", "w0", 0.5, "watchdog"),
+    m.ServoCommand: m.ServoCommand("sim0", "w0", np.zeros(7), 12),
+}
+
+
+def test_every_message_type_has_an_example():
+    assert set(Message.REGISTRY.values()) - set(EXAMPLES) == set()
+
+
+@pytest.mark.parametrize("msg", list(EXAMPLES.values()), ids=lambda msg: type(msg).__name__)
+def test_round_trip_is_exact(msg):
+    decoded = type(msg).decode(msg.encode())
+    assert decoded == msg
+    for f in dataclasses.fields(msg):
+        a, b = getattr(msg, f.name), getattr(decoded, f.name)
+        if isinstance(a, np.ndarray):
+            assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+@pytest.mark.parametrize("dtype", ["<f4", "<f8", "<i4", "<i8", "|u1", "<u2", "|b1"])
+def test_codec_keeps_dtype_and_shape(dtype):
+    a = (np.arange(24) % 2).astype(dtype).reshape(2, 3, 4)
+    b = codec.unpack(codec.pack({"a": a}))["a"]
+    assert b.dtype == a.dtype and b.shape == a.shape and np.array_equal(a, b)
+
+
+def test_codec_refuses_object_arrays():
+    with pytest.raises(m.KpamError) as err:
+        codec.pack(np.array([object()]))
+    assert err.value.code is m.ErrorCode.INVALID_FIELD

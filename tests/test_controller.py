@@ -1,0 +1,83 @@
+"""Controller core against in-process simulator and planner cores (the same code the services run)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from common import keys
+from common.errors import ErrorCode, KpamError
+from common.geometry import pose_error
+from common.messages import ControllerMode, ExecStatus, ServoCommand, StatusRequest, ControllerStatus
+from common.robot.model import Q_HOME
+from common.scenes import single_object_scene
+from services.stack import local_stack
+
+
+@pytest.fixture
+def stack():
+    s, bus = local_stack()
+    s.reset("w", single_object_scene("mug", 2), 2)
+    yield s
+    bus.close()
+
+
+def test_execute_reaches_the_goal_and_reports_completion(stack):
+    goal = Q_HOME + np.array([0.3, 0.2, -0.2, 0.3, 0.1, -0.2, 0.5])
+    reply = stack.execute("w", np.stack([Q_HOME, goal]), speed=0.5)
+    assert reply.status is ExecStatus.DONE
+    assert np.abs(reply.state.q - goal).max() < 2e-3
+    assert reply.duration > 0.5 and reply.max_tracking_err < 0.05
+    status = stack.bus.call(keys.ctrl_status("ctrl0"), StatusRequest(), ControllerStatus)
+    assert status.mode is ControllerMode.IDLE and status.progress == 1.0
+
+
+def test_execute_reaches_a_gripper_pose_within_2mm_and_half_a_degree(stack):
+    X = _home_pose(stack)
+    X[:3, 3] += [0.08, -0.1, -0.1]
+    plan = stack.plan(Q_HOME, X)
+    reply = stack.execute("w", plan.path)
+    dp, dr = pose_error(reply.state.X_WG, X)
+    assert dp < 2e-3 and np.degrees(dr) < 0.5
+
+
+def _home_pose(stack):
+    return stack.execute("w", np.stack([Q_HOME, Q_HOME]), settle_s=0.0).state.X_WG.copy()
+
+
+def test_gripper_closes_fully_on_nothing_and_opens(stack):
+    closed = stack.gripper("w", 0.0)
+    assert not closed.stalled and closed.state.gripper_width < 1e-3
+    opened = stack.gripper("w", 0.08)
+    assert not opened.stalled and abs(opened.state.gripper_width - 0.08) < 1e-3
+
+
+def test_watchdog_holds_the_arm_when_servo_commands_stop(stack):
+    from services.controller.core import ControllerCore
+
+    steps = []
+    core = ControllerCore("c", step=lambda sim, w, req: steps.append(req) or stack.step(w, req), watchdog_s=0.05)
+    target = Q_HOME + 0.05
+    core.servo(ServoCommand("sim0", "w", target, 0))
+    core.tick()
+    assert core.status().mode is ControllerMode.SERVO and np.allclose(steps[-1].targets[0], target)
+    time.sleep(0.1)
+    core.tick()
+    assert core.status().mode is ControllerMode.HELD and "holding" in core.status().last_error
+    held = steps[-1].targets[0]
+    assert not np.allclose(held, target)  # it holds where the arm was, not the stale setpoint
+    core.tick()
+    assert np.array_equal(steps[-1].targets[0], held)
+
+
+def test_execute_refuses_out_of_limit_paths(stack):
+    bad = Q_HOME.copy()
+    bad[1] = 3.0
+    before = stack.execute("w", np.stack([Q_HOME, Q_HOME]), settle_s=0.0).state
+    with pytest.raises(KpamError) as err:
+        stack.execute("w", np.stack([Q_HOME, bad]))
+    assert err.value.code is ErrorCode.OUT_OF_LIMITS and "waypoint 1" in err.value.message
+    after = stack.execute("w", np.stack([Q_HOME, Q_HOME]), settle_s=0.0).state
+    assert after.time - before.time < 0.01  # refused before anything moved

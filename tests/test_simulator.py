@@ -1,0 +1,119 @@
+"""The simulator core: worlds by id, limits, instability, rendering and determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common.errors import ErrorCode, KpamError
+from common.geometry import apply, inv
+from common.messages import (
+    ControlMode,
+    RenderRequest,
+    ResetRequest,
+    SegmentationRequest,
+    StepRequest,
+    StepStatus,
+)
+from common.robot.model import DQ_MAX, Q_HOME, Q_MAX, TAU_MAX
+from common.scenes import single_object_scene
+from services.simulator.core import SimulatorCore
+
+
+@pytest.fixture(scope="module")
+def core():
+    c = SimulatorCore()
+    yield c
+    c.close()
+
+
+def reset(core, world="w", seed=4):
+    return core.reset(ResetRequest(world, single_object_scene("mug", seed), seed))
+
+
+def test_unknown_world_is_a_typed_error(core):
+    with pytest.raises(KpamError) as err:
+        core.step("nowhere", StepRequest(ControlMode.POSITION, Q_HOME[None]))
+    assert err.value.code is ErrorCode.UNKNOWN_WORLD and "ResetRequest" in err.value.message
+
+
+@pytest.mark.parametrize("mode,limit", [(ControlMode.POSITION, Q_MAX), (ControlMode.VELOCITY, DQ_MAX), (ControlMode.TORQUE, TAU_MAX)])
+def test_out_of_limit_targets_are_refused_and_leave_the_world_untouched(core, mode, limit):
+    before = reset(core).state
+    target = np.zeros((1, 7))
+    target[0, 3] = 1.5 * limit[3]
+    with pytest.raises(KpamError) as err:
+        core.step("w", StepRequest(mode, target))
+    assert err.value.code is ErrorCode.OUT_OF_LIMITS and "[0, 3]" in err.value.message
+    assert core.state("w").time == before.time
+
+
+def test_out_of_limit_position_targets_are_clamped_on_request(core):
+    reset(core)
+    target = Q_HOME.copy()
+    target[0] = 10.0
+    reply = core.step("w", StepRequest(ControlMode.POSITION, target[None], clamp=True, n_steps=1))
+    assert reply.clamped and reply.state.q_cmd[0] == pytest.approx(Q_MAX[0])
+
+
+def test_velocity_mode_integrates_the_reference(core):
+    reset(core)
+    dq = np.zeros(7)
+    dq[0] = 0.2
+    reply = core.step("w", StepRequest(ControlMode.VELOCITY, np.tile(dq, (100, 1)), n_steps=5))  # 1 s
+    assert reply.state.q_cmd[0] - Q_HOME[0] == pytest.approx(0.2, abs=1e-9)
+    assert reply.state.q[0] - Q_HOME[0] == pytest.approx(0.2, abs=0.02)
+
+
+def test_divergence_is_a_typed_result_then_an_error_until_reset(core):
+    reset(core)
+    core.world("w").data.qvel[:] = 1e30  # provoke MuJoCo's bad-qvel detection
+    reply = core.step("w", StepRequest(ControlMode.POSITION, Q_HOME[None], n_steps=5))
+    assert reply.status is StepStatus.UNSTABLE and "reset" in reply.message
+    with pytest.raises(KpamError) as err:
+        core.step("w", StepRequest(ControlMode.POSITION, Q_HOME[None]))
+    assert err.value.code is ErrorCode.UNSTABLE
+    reset(core)
+    assert core.step("w", StepRequest(ControlMode.POSITION, Q_HOME[None])).status is StepStatus.OK
+
+
+def test_a_bad_scene_keeps_the_old_world(core):
+    reset(core)
+    scene = single_object_scene("mug", 1)
+    scene.objects[0] = scene.objects[0].replace(category="teapot")
+    with pytest.raises(KpamError) as err:
+        core.reset(ResetRequest("w", scene, 0))
+    assert err.value.code is ErrorCode.INVALID_FIELD and "teapot" in err.value.message
+    assert core.truth("w").objects["mug"].category == "mug"
+
+
+def test_render_gives_rgbd_with_consistent_calibration(core):
+    reset(core)
+    img = core.render("w", RenderRequest("wrist_camera", 160, 120))
+    assert img.rgb.shape == (120, 160, 3) and img.rgb.dtype == np.uint8 and img.depth.shape == (120, 160)
+    seg = core.segmentation("w", SegmentationRequest("wrist_camera", 160, 120))
+    mug = seg.ids == 1
+    assert mug.sum() > 50, "the mug should be in the wrist camera's view at home"
+    # back-project the mug pixels with K and X_WC: they must lie on the mug, near its truth pose
+    v, u = np.nonzero(mug & (img.depth > 0))
+    z = img.depth[v, u]
+    p_C = np.column_stack([(u - img.K[0, 2]) * z / img.K[0, 0], (v - img.K[1, 2]) * z / img.K[1, 1], z])
+    p_W = apply(img.X_WC, p_C)
+    X_WO = core.truth("w").objects["mug"].X_WO
+    p_O = apply(inv(X_WO), p_W)
+    assert np.all(np.hypot(p_O[:, 0], p_O[:, 1]) < 0.12) and np.all((p_O[:, 2] > -0.005) & (p_O[:, 2] < 0.13))
+
+
+def test_same_seed_and_commands_give_an_identical_trajectory():
+    rng = np.random.default_rng(11)
+    commands = [StepRequest(ControlMode.POSITION, Q_HOME + rng.normal(scale=0.05, size=(50, 7)), n_steps=2, record=True,
+                            gripper_width=np.linspace(0.1, 0.0, 50)) for _ in range(3)]
+    traces = []
+    for _ in range(2):
+        c = SimulatorCore()
+        reset(c, seed=21)
+        traces.append([c.step("w", cmd) for cmd in commands] + [c.truth("w")])
+        c.close()
+    for a, b in zip(traces[0][:-1], traces[1][:-1]):
+        assert np.array_equal(a.q_trace, b.q_trace) and a.state == b.state
+    assert traces[0][-1] == traces[1][-1]
