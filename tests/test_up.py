@@ -1,0 +1,47 @@
+"""`kpam up` starts every service as its own process; Ctrl-C stops them all, leaving no process behind."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import psutil
+import pytest
+
+from tests.conftest import free_endpoint
+
+pytestmark = pytest.mark.e2e
+
+
+def test_kpam_up_then_ctrl_c_leaves_no_process(tmp_path):
+    up = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--endpoint", free_endpoint()],
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    deadline = time.monotonic() + 90
+    lines = []
+    for line in up.stdout:
+        lines.append(line)
+        if "all services live" in line or time.monotonic() > deadline:
+            break
+    assert any("all services live" in line for line in lines), "".join(lines)
+    children = psutil.Process(up.pid).children(recursive=True)
+    assert len(children) >= 6  # router + five services
+    up.send_signal(signal.SIGINT)
+    assert up.wait(timeout=30) == 0
+    gone, alive = psutil.wait_procs(children, timeout=10)
+    assert alive == [], f"left behind: {[p.pid for p in alive]}"
+    assert (tmp_path / "runs").is_dir() and any((tmp_path / "runs").glob("up-*/simulator.log"))
+
+
+def test_a_killed_supervisor_takes_its_services_with_it(tmp_path):
+    up = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--endpoint", free_endpoint()],
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    for line in up.stdout:
+        if "all services live" in line:
+            break
+    children = psutil.Process(up.pid).children(recursive=True)
+    up.kill()  # SIGKILL: no chance to clean up; PR_SET_PDEATHSIG must
+    up.wait()
+    gone, alive = psutil.wait_procs(children, timeout=15)
+    assert alive == []
