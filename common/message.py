@@ -9,6 +9,7 @@ field's metadata (``array(...)``, ``number(...)``). Supported annotations: ``int
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 import enum
 import math
 import types
@@ -70,9 +71,8 @@ class Message:
         Message.REGISTRY[cls.__name__] = cls
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):
-            value = _check(_hints(type(self))[f.name], getattr(self, f.name), f, f"{type(self).__name__}.{f.name}")
-            object.__setattr__(self, f.name, value)
+        for name, path, check, _ in _schema(type(self)):
+            object.__setattr__(self, name, check(getattr(self, name), path))
 
     def to_wire(self) -> dict:
         out = {"_type": type(self).__name__, "_v": self.VERSION}
@@ -100,12 +100,11 @@ class Message:
         if unknown:
             raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: unknown fields {sorted(unknown)}")
         kwargs = {}
-        hints = _hints(cls)
-        for f in dataclasses.fields(cls):
-            if f.name in data:
-                kwargs[f.name] = _from_plain(hints[f.name], data[f.name], f"{path}.{f.name}")
+        for f, (name, _, _, from_plain) in zip(dataclasses.fields(cls), _schema(cls)):
+            if name in data:
+                kwargs[name] = from_plain(data[name], f"{path}.{name}")
             elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: missing field {f.name!r}")
+                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: missing field {name!r}")
         try:
             return cls(**kwargs)
         except TypeError as exc:
@@ -124,12 +123,15 @@ class Message:
         return all(_equal(getattr(self, f.name), getattr(other, f.name)) for f in dataclasses.fields(self))
 
 
-def _hints(cls) -> dict:
-    cache = cls.__dict__.get("_hint_cache")
-    if cache is None:
-        cache = typing.get_type_hints(cls)
-        cls._hint_cache = cache
-    return cache
+def _schema(cls) -> list[tuple[str, str, Callable, Callable]]:
+    """Per field: name, error path, validator and wire decoder, compiled once per class."""
+    schema = cls.__dict__.get("_schema_cache")
+    if schema is None:
+        hints = typing.get_type_hints(cls)
+        schema = [(f.name, f"{cls.__name__}.{f.name}", _compile_check(hints[f.name], f.metadata.get("spec")),
+                   _compile_from_plain(hints[f.name])) for f in dataclasses.fields(cls)]
+        cls._schema_cache = schema
+    return schema
 
 
 def _equal(a, b) -> bool:
@@ -162,75 +164,103 @@ def _optional_inner(tp):
     return None
 
 
-def _from_plain(tp, value, path):
+def _compile_from_plain(tp) -> Callable:
+    """Wire value -> Python value for annotation ``tp`` (nested messages and enums rebuilt)."""
     inner = _optional_inner(tp)
     if inner is not None:
-        return None if value is None else _from_plain(inner, value, path)
+        conv = _compile_from_plain(inner)
+        return lambda v, path: None if v is None else conv(v, path)
     origin = typing.get_origin(tp)
     if isinstance(tp, type) and issubclass(tp, Message):
-        return tp.from_wire(value, path)
+        return tp.from_wire
     if origin is list:
-        if not isinstance(value, list):
-            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected a list, got {type(value).__name__}")
-        (item,) = typing.get_args(tp)
-        return [_from_plain(item, v, f"{path}[{i}]") for i, v in enumerate(value)]
+        conv = _compile_from_plain(typing.get_args(tp)[0])
+
+        def from_list(v, path):
+            if not isinstance(v, list):
+                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected a list, got {type(v).__name__}")
+            return [conv(x, f"{path}[{i}]") for i, x in enumerate(v)]
+
+        return from_list
     if origin is dict:
-        if not isinstance(value, dict):
-            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected a map, got {type(value).__name__}")
-        _, item = typing.get_args(tp)
-        return {k: _from_plain(item, v, f"{path}[{k!r}]") for k, v in value.items()}
+        conv = _compile_from_plain(typing.get_args(tp)[1])
+
+        def from_dict(v, path):
+            if not isinstance(v, dict):
+                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected a map, got {type(v).__name__}")
+            return {k: conv(x, f"{path}[{k!r}]") for k, x in v.items()}
+
+        return from_dict
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
-        try:
-            return tp(value)
-        except ValueError:
-            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: {value!r} is not one of {[e.value for e in tp]}") from None
-    return value
+        return lambda v, path: _enum(tp, v, path)
+    return lambda v, path: v
 
 
-def _check(tp, value, f, path):
-    """Validate ``value`` against annotation ``tp`` (and the field's spec); return it normalised."""
+def _enum(tp, value, path):
+    try:
+        return tp(value)
+    except ValueError:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: {value!r} is not one of {[e.value for e in tp]}") from None
+
+
+def _compile_check(tp, spec) -> Callable:
+    """A validator ``(value, path) -> normalised value`` for annotation ``tp`` and field spec."""
     inner = _optional_inner(tp)
     if inner is not None:
-        return None if value is None else _check(inner, value, f, path)
-    spec = f.metadata.get("spec") if f is not None else None
+        check = _compile_check(inner, spec)
+        return lambda v, path: None if v is None else check(v, path)
     origin = typing.get_origin(tp)
     if tp is np.ndarray:
-        return _check_array(value, spec, path)
+        if spec is None:
+            raise TypeError("an ndarray field needs array(...) metadata")
+        return lambda v, path: _check_array(v, spec, path)
     if origin is list:
-        if not isinstance(value, (list, tuple)):
-            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected a list, got {type(value).__name__}")
-        (item,) = typing.get_args(tp)
-        return [_check(item, v, f, f"{path}[{i}]") for i, v in enumerate(value)]
+        check = _compile_check(typing.get_args(tp)[0], spec)
+
+        def check_list(v, path):
+            if not isinstance(v, (list, tuple)):
+                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected a list, got {type(v).__name__}")
+            return [check(x, f"{path}[{i}]") for i, x in enumerate(v)]
+
+        return check_list
     if origin is dict:
-        if not isinstance(value, dict):
-            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected a map, got {type(value).__name__}")
-        _, item = typing.get_args(tp)
-        for k in value:
-            if not isinstance(k, str):
-                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: keys must be strings, got {k!r}")
-        return {k: _check(item, v, f, f"{path}[{k!r}]") for k, v in value.items()}
+        check = _compile_check(typing.get_args(tp)[1], spec)
+
+        def check_dict(v, path):
+            if not isinstance(v, dict):
+                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected a map, got {type(v).__name__}")
+            for k in v:
+                if not isinstance(k, str):
+                    raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: keys must be strings, got {k!r}")
+            return {k: check(x, f"{path}[{k!r}]") for k, x in v.items()}
+
+        return check_dict
     if isinstance(tp, type) and issubclass(tp, Message):
-        if not isinstance(value, tp):
-            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected {tp.__name__}, got {type(value).__name__}")
-        return value
+        def check_message(v, path):
+            if not isinstance(v, tp):
+                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected {tp.__name__}, got {type(v).__name__}")
+            return v
+
+        return check_message
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
-        try:
-            return tp(value)
-        except ValueError:
-            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: {value!r} is not one of {[e.value for e in tp]}") from None
+        return lambda v, path: _enum(tp, v, path)
     if tp is bool:
-        if not isinstance(value, (bool, np.bool_)):
-            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected bool, got {type(value).__name__}")
-        return bool(value)
+        def check_bool(v, path):
+            if not isinstance(v, (bool, np.bool_)):
+                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected bool, got {type(v).__name__}")
+            return bool(v)
+
+        return check_bool
     if tp in (int, float):
-        return _check_number(tp, value, spec, path)
+        return lambda v, path: _check_number(tp, v, spec, path)
     if tp in (str, bytes):
-        if not isinstance(value, tp):
-            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected {tp.__name__}, got {type(value).__name__}")
-        return value
-    if tp is typing.Any:
-        return value
-    raise TypeError(f"{path}: unsupported annotation {tp!r}")
+        def check_text(v, path):
+            if not isinstance(v, tp):
+                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected {tp.__name__}, got {type(v).__name__}")
+            return v
+
+        return check_text
+    raise TypeError(f"unsupported message field annotation {tp!r}")
 
 
 def _check_number(tp, value, spec, path):
@@ -250,9 +280,12 @@ def _check_number(tp, value, spec, path):
     return value
 
 
-def _check_array(value, spec: ArraySpec | None, path):
-    if spec is None:
-        raise TypeError(f"{path}: an ndarray field needs array(...) metadata")
+def _check_array(value, spec: ArraySpec, path):
+    if type(value) is np.ndarray and value.dtype.kind == spec.kind == "f" and spec.shape is not None and value.ndim == len(spec.shape) \
+            and all(e is None or e == s for e, s in zip(spec.shape, value.shape)) and value.size <= spec.max_elements:
+        if spec.finite and not np.isfinite(value).all():
+            raise KpamError(ErrorCode.NOT_FINITE, f"{path}: contains NaN or inf")
+        return value  # the common case, checked without copies
     try:
         arr = np.asarray(value)
     except (ValueError, TypeError) as exc:

@@ -192,6 +192,7 @@ class StepReply(Message):
     clamped: bool = False
     q_trace: np.ndarray | None = array((None, N_ARM), default=None)  # [rad] after each target, if recorded
     time_trace: np.ndarray | None = array((None,), default=None)  # [s]
+    width_trace: np.ndarray | None = array((None,), default=None)  # [m] gripper width after each target
     message: str = ""
 
 

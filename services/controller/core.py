@@ -38,7 +38,8 @@ CONTROL_STEPS = 2  # physics steps per setpoint: a 250 Hz setpoint stream
 CONTROL_DT = PHYSICS_DT * CONTROL_STEPS  # [s]
 CHUNK = 250  # setpoints per lockstep request (1 s of motion)
 TRACKING_LIMIT = 0.2  # [rad] |q - q_ref| beyond which execution aborts (a collision, a stuck joint)
-GRIPPER_TICK_STEPS = 10  # physics steps per gripper poll
+GRIPPER_TICK_STEPS = 10  # physics steps per recorded gripper sample
+GRIPPER_POLL_TARGETS = 5  # samples per lockstep request while the gripper moves (0.1 s)
 GRIPPER_TOL = 5e-4  # [m] reached when this close to the commanded width
 GRIPPER_STILL = 2e-4  # [m] width change over GRIPPER_STILL_S that counts as stopped
 GRIPPER_STILL_S = 0.1  # [s]
@@ -136,21 +137,21 @@ class ControllerCore:
             self._set_status(mode=ControllerMode.EXECUTING, sim=req.sim, world_id=req.world_id, progress=0.0)
             state = self._hold(req.sim, req.world_id, None, 1).state
             q, t0 = state.q_cmd, state.time
-            widths = [(state.time, state.gripper_width)]
+            times, widths = [state.time], [state.gripper_width]
+            poll = StepRequest(ControlMode.POSITION, np.tile(q, (GRIPPER_POLL_TARGETS, 1)), n_steps=GRIPPER_TICK_STEPS, record=True,
+                               gripper_width=np.full(GRIPPER_POLL_TARGETS, req.width), gripper_force=req.force)
             while True:
-                reply = self._hold(req.sim, req.world_id, q, GRIPPER_TICK_STEPS, gripper_width=np.array([req.width]), gripper_force=req.force)
+                reply = self._step(req.sim, req.world_id, poll)
                 state = reply.state
                 if reply.status is StepStatus.UNSTABLE:
                     raise KpamError(ErrorCode.UNSTABLE, reply.message)
-                widths.append((state.time, state.gripper_width))
+                times.extend(reply.time_trace)
+                widths.extend(reply.width_trace)
                 if abs(state.gripper_width - req.width) < GRIPPER_TOL:
                     stalled = False
                     break
-                past = [w for t, w in widths if t <= state.time - GRIPPER_STILL_S]
-                if past and abs(past[-1] - state.gripper_width) < GRIPPER_STILL:
-                    stalled = True
-                    break
-                if state.time - t0 > req.timeout:
+                window = np.searchsorted(times, state.time - GRIPPER_STILL_S, side="right") - 1
+                if window >= 0 and abs(widths[window] - state.gripper_width) < GRIPPER_STILL or state.time - t0 > req.timeout:
                     stalled = True
                     break
             self._set_status(mode=ControllerMode.IDLE, progress=1.0)

@@ -81,6 +81,7 @@ class World:
         record = req.record
         q_trace = np.empty((len(targets), 7)) if record else None
         t_trace = np.empty(len(targets)) if record else None
+        w_trace = np.empty(len(targets)) if record else None
         dt = self.model.opt.timestep
         warnings_before = self._instability_warnings()
         for k, target in enumerate(targets):
@@ -95,11 +96,12 @@ class World:
             if record:
                 q_trace[k] = self.data.qpos[self.arm.qpos]
                 t_trace[k] = self.data.time
+                w_trace[k] = self.data.qpos[self._finger_qpos].sum()
             if self._instability_warnings() > warnings_before or not np.all(np.isfinite(self.data.qpos)):
                 self.unstable = True
-                return StepReply(StepStatus.UNSTABLE, self.state(), clamped, q_trace, t_trace,
+                return StepReply(StepStatus.UNSTABLE, self.state(), clamped, q_trace, t_trace, w_trace,
                                  f"MuJoCo diverged at t = {self.data.time:.3f} s (target {k}); reset the world")
-        return StepReply(StepStatus.OK, self.state(), clamped, q_trace, t_trace)
+        return StepReply(StepStatus.OK, self.state(), clamped, q_trace, t_trace, w_trace)
 
     def _instability_warnings(self) -> int:
         """How often MuJoCo found a bad qpos/qvel/qacc (it then resets the data itself)."""

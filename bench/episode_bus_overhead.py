@@ -1,0 +1,61 @@
+"""The lift episode through the bus (services as processes on loopback) against an in-process
+run of the same cores, alternating seeds in one run so both see the same machine load.
+Target: the bus adds at most 20% of wall time."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from bench.report import write  # noqa: E402
+from common.bus import Bus, BusConfig  # noqa: E402
+from services.episode import run_lift_episode  # noqa: E402
+from services.stack import Stack, local_stack  # noqa: E402
+from services.supervisor import Supervisor  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--episodes", type=int, default=10, help="episodes per mode")
+    parser.add_argument("--endpoint", default="tcp/127.0.0.1:7461")
+    args = parser.parse_args()
+    local, _ = local_stack()
+    sup = Supervisor(args.endpoint, Path(tempfile.mkdtemp(prefix="kpam-bench-")))
+    sup.start_stack()
+    walls = {"in-process": [], "bus": []}
+    sims, ok = [], {"in-process": 0, "bus": 0}
+    try:
+        sup.wait_ready()
+        with Bus(BusConfig(connect=(args.endpoint,))) as bus:
+            remote = Stack(bus)
+            run_lift_episode(remote, 0, "warmup")
+            run_lift_episode(local, 0, "warmup")
+            for seed in tqdm(range(1, args.episodes + 1), desc="episodes"):
+                for mode, stack in (("in-process", local), ("bus", remote)) if seed % 2 else (("bus", remote), ("in-process", local)):
+                    r = run_lift_episode(stack, seed, f"ep-{mode}")
+                    walls[mode].append(r.wall_time)
+                    ok[mode] += r.success
+                    sims.append(r.sim_time)
+    finally:
+        sup.stop()
+    w_local, w_bus = np.sum(walls["in-process"]), np.sum(walls["bus"])
+    rtf = np.sum(sims) / (w_local + w_bus)
+    body = (
+        "| mode | episodes | successes | wall per episode [s] |\n|---|---|---|---|\n"
+        f"| in-process cores (LocalBus) | {args.episodes} | {ok['in-process']} | {w_local / args.episodes:.3f} |\n"
+        f"| services over Zenoh | {args.episodes} | {ok['bus']} | {w_bus / args.episodes:.3f} |\n\n"
+        f"**Bus / in-process wall-time ratio: {w_bus / w_local:.3f}** (target ≤ 1.20), measured alternating in one run.\n"
+        f"Simulated time per episode {np.mean(sims):.2f} s; real-time factor over both modes {rtf:.1f}×.\n"
+    )
+    write("episode_bus_overhead", "Lift episode: bus against in-process", body)
+
+
+if __name__ == "__main__":
+    main()
