@@ -1,5 +1,5 @@
 # kpam: two commands on a fresh machine. Each creates or reuses .venv and installs what is missing.
-#   make demo   the main job: services as processes, a physical mug lift, a video under runs/
+#   make demo   the main job: services as processes, a physical mug lift, a video under runs/ (SEED=n to replay)
 #   make test   the test suite (fast and slow; `make test-fast` skips the slow ones)
 
 PYTHON ?= python3.11
@@ -29,7 +29,7 @@ system:
 	fi
 
 demo: system $(STAMP)
-	$(VENV)/bin/kpam demo
+	$(VENV)/bin/kpam demo $(if $(SEED),--seed $(SEED))
 
 test: system $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)

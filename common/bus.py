@@ -156,10 +156,17 @@ class Bus:
         return self.call_raw(key, request.encode(), reply_type, timeout)
 
     def call_raw(self, key: str, payload: bytes, reply_type: type[M], timeout: float = 10.0) -> M:
+        return self._first_reply(key, lambda: self.session.get(key, payload=payload, encoding=ENCODING, timeout=timeout), reply_type)
+
+    def querier(self, key: str, reply_type: type[M], timeout: float = 10.0) -> TypedQuerier:
+        """A declared querier for repeated requests to one key (lockstep streams)."""
+        return TypedQuerier(self, self._keep(self.session.declare_querier(key, timeout=timeout)), key, reply_type)
+
+    def _first_reply(self, key: str, get: Callable, reply_type: type[M]) -> M:
         """A query that finds no queryable returns at once; within DISCOVERY_GRACE of opening the
         session that is retried, since declarations from the other side may still be arriving."""
         while True:
-            for reply in self.session.get(key, payload=payload, encoding=ENCODING, timeout=timeout):
+            for reply in get():
                 if reply.ok is not None:
                     return reply_type.decode(reply.ok.payload.to_bytes())
                 err = ErrorReply.decode(reply.err.payload.to_bytes())
@@ -193,6 +200,18 @@ class Bus:
             if time.monotonic() > deadline:
                 raise KpamError(ErrorCode.TIMEOUT, f"services not up after {timeout} s: {sorted(missing)}")
             time.sleep(0.05)
+
+
+class TypedQuerier:
+    def __init__(self, bus: Bus, querier: zenoh.Querier, key: str, reply_type: type[M]):
+        self._bus, self._querier, self._key, self._reply_type = bus, querier, key, reply_type
+
+    def call(self, request: Message):
+        payload = request.encode()
+        return self._bus._first_reply(self._key, lambda: self._querier.get(payload=payload, encoding=ENCODING), self._reply_type)
+
+    def undeclare(self) -> None:
+        self._querier.undeclare()
 
 
 class TypedPublisher:

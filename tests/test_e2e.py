@@ -67,6 +67,12 @@ def test_bad_input_gets_a_typed_error_and_the_service_answers_the_next_request(b
     assert after == pytest.approx(before + 0.002)  # the bad request did not step the world
 
 
+def test_a_declared_querier_streams_lockstep_steps(bus, world):
+    querier = bus.querier(keys.sim_step("sim0", world), StepReply)
+    times = [querier.call(StepRequest(ControlMode.POSITION, Q_HOME[None], n_steps=5)).state.time for _ in range(3)]
+    assert np.allclose(np.diff(times), 0.01)
+
+
 def test_unknown_world_is_a_typed_error(bus):
     with pytest.raises(KpamError) as err:
         good_step(bus, "no-such-world")

@@ -117,3 +117,17 @@ def test_same_seed_and_commands_give_an_identical_trajectory():
     for a, b in zip(traces[0][:-1], traces[1][:-1]):
         assert np.array_equal(a.q_trace, b.q_trace) and a.state == b.state
     assert traces[0][-1] == traces[1][-1]
+
+
+def test_realtime_mode_paces_stepping_to_the_wall_clock_and_holds_between_requests():
+    import time
+
+    c = SimulatorCore(realtime=True)
+    reset(c)
+    t0 = time.monotonic()
+    c.step("w", StepRequest(ControlMode.POSITION, np.tile(Q_HOME, (10, 1)), n_steps=10))  # 0.2 s simulated
+    assert time.monotonic() - t0 >= 0.19
+    before = c.state("w").time
+    c.hold_tick(0.02)
+    assert c.state("w").time == pytest.approx(before + 0.02)
+    c.close()
