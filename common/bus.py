@@ -221,6 +221,9 @@ class TypedPublisher:
     def put(self, msg: Message) -> None:
         self._pub.put(msg.encode())
 
+    def has_subscribers(self) -> bool:
+        return self._pub.matching_status.matching
+
     def undeclare(self) -> None:
         self._pub.undeclare()
 

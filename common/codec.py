@@ -6,6 +6,8 @@ Only the dtypes in ``ALLOWED_DTYPES`` cross the wire: object arrays never do.
 
 from __future__ import annotations
 
+import math
+
 import msgpack
 import numpy as np
 
@@ -44,7 +46,7 @@ def _ext_hook(code: int, data: bytes):
     if dtype.str not in ALLOWED_DTYPES:
         raise KpamError(ErrorCode.MALFORMED, f"dtype {dtype_str!r} is not allowed on the wire")
     shape = tuple(int(s) for s in shape)
-    if any(s < 0 for s in shape) or int(np.prod(shape)) * dtype.itemsize != len(raw):
+    if any(s < 0 for s in shape) or math.prod(shape) * dtype.itemsize != len(raw):
         raise KpamError(ErrorCode.MALFORMED, f"ndarray of shape {shape} does not match {len(raw)} bytes")
     return np.frombuffer(raw, dtype=dtype).reshape(shape).copy()
 

@@ -18,6 +18,7 @@ class ErrorCode(str, enum.Enum):
     UNKNOWN_WORLD = "unknown_world"  # no world with that id: reset one first
     UNSTABLE = "unstable"  # the physics diverged; the world must be reset
     UNREACHABLE = "unreachable"  # IK or planning found no solution
+    CONFLICT = "conflict"  # the world is not in the state the request assumed (nothing was done)
     BUSY = "busy"  # the resource is executing another command
     TIMEOUT = "timeout"  # no reply in time: is the service up? (`kpam spy 'kpam/alive/**'`)
     INTERNAL = "internal"  # a bug: the message says where

@@ -75,3 +75,7 @@ class _LocalPublisher:
 
     def put(self, msg: Message) -> None:
         self._bus.put(self._key, msg)
+
+    def has_subscribers(self) -> bool:
+        k = zenoh.KeyExpr(self._key)
+        return any(pattern.intersects(k) for pattern, _t, _c in self._bus._subscribers)

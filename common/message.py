@@ -95,16 +95,14 @@ class Message:
                 ErrorCode.WRONG_VERSION,
                 f"{path}: schema version {data.get('_v')!r}, this side speaks {cls.VERSION}; run matching kpam versions",
             )
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - names - {"_type", "_v"}
+        required, allowed = _field_names(cls)
+        unknown = data.keys() - allowed
         if unknown:
             raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: unknown fields {sorted(unknown)}")
-        kwargs = {}
-        for f, (name, _, _, from_plain) in zip(dataclasses.fields(cls), _schema(cls)):
-            if name in data:
-                kwargs[name] = from_plain(data[name], f"{path}.{name}")
-            elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: missing field {name!r}")
+        missing = [k for k in required if k not in data]
+        if missing:
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: missing field {missing[0]!r}")
+        kwargs = {name: from_plain(data[name], f"{path}.{name}") for name, _, _, from_plain in _schema(cls) if name in data}
         try:
             return cls(**kwargs)
         except TypeError as exc:
@@ -132,6 +130,16 @@ def _schema(cls) -> list[tuple[str, str, Callable, Callable]]:
                    _compile_from_plain(hints[f.name])) for f in dataclasses.fields(cls)]
         cls._schema_cache = schema
     return schema
+
+
+def _field_names(cls) -> tuple[tuple[str, ...], frozenset[str]]:
+    """Fields a message on the wire must carry (no default), and every key it may carry."""
+    names = cls.__dict__.get("_names_cache")
+    if names is None:
+        fields = dataclasses.fields(cls)
+        required = tuple(f.name for f in fields if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
+        names = cls._names_cache = (required, frozenset(f.name for f in fields) | {"_type", "_v"})
+    return names
 
 
 def _equal(a, b) -> bool:

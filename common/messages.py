@@ -173,6 +173,7 @@ class StepRequest(Message):
     n_steps: int = number(1, 10_000, default=1)
     clamp: bool = False
     record: bool = False  # return the state after every target
+    expect_q_cmd: np.ndarray | None = array((N_ARM,), default=None)  # [rad] refuse (CONFLICT) unless the servo reference is here
 
     def __post_init__(self):
         super().__post_init__()

@@ -43,6 +43,13 @@ def test_execute_reaches_a_gripper_pose_within_2mm_and_half_a_degree(stack):
     assert dp < 2e-3 and np.degrees(dr) < 0.5
 
 
+def test_execute_from_a_stale_start_plans_from_the_actual_reference(stack):
+    elsewhere = Q_HOME + 0.2
+    stack.execute("w", np.stack([Q_HOME, elsewhere]))
+    reply = stack.execute("w", np.stack([Q_HOME, Q_HOME - 0.1]))  # path[0] is not where the arm is
+    assert reply.status is ExecStatus.DONE and np.abs(reply.state.q - (Q_HOME - 0.1)).max() < 2e-3
+
+
 def _home_pose(stack):
     return stack.execute("w", np.stack([Q_HOME, Q_HOME]), settle_s=0.0).state.X_WG.copy()
 

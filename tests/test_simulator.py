@@ -65,6 +65,14 @@ def test_velocity_mode_integrates_the_reference(core):
     assert reply.state.q[0] - Q_HOME[0] == pytest.approx(0.2, abs=0.02)
 
 
+def test_a_step_that_expects_another_servo_reference_is_refused_untouched(core):
+    before = reset(core).state
+    with pytest.raises(KpamError) as err:
+        core.step("w", StepRequest(ControlMode.POSITION, Q_HOME[None], expect_q_cmd=Q_HOME + 0.1))
+    assert err.value.code is ErrorCode.CONFLICT and core.state("w").time == before.time
+    assert core.step("w", StepRequest(ControlMode.POSITION, Q_HOME[None], expect_q_cmd=Q_HOME)).state.time > before.time
+
+
 def test_divergence_is_a_typed_result_then_an_error_until_reset(core):
     reset(core)
     core.world("w").data.qvel[:] = 1e30  # provoke MuJoCo's bad-qvel detection

@@ -32,6 +32,9 @@ Q_HOME = np.array([0.0, 0.323445, 0.0, -1.659472, 0.0, 1.158676, 0.0])  # [rad]
 # the finger servos' force range.
 GRIPPER_WIDTH_MAX = 0.110  # [m] between the pads
 GRIPPER_FORCE_MAX = 60.0  # [N] per finger
+# Finger target ramp (the WSG 50 moves at up to 0.42 m/s; slower here because a light finger sent
+# straight to "closed" tunnels through thin walls, LIBRARIES.md).
+GRIPPER_SPEED = 0.1  # [m/s] of the width
 
 TCP_SITE = "tcp"
 WRIST_CAMERA = "wrist_camera"

@@ -22,13 +22,12 @@ from common.messages import (
     ExecuteRequest,
     GripperReply,
     GripperRequest,
-    RobotState,
     ServoCommand,
     StepReply,
     StepRequest,
     StepStatus,
 )
-from common.robot.model import Q_MAX, Q_MIN
+from common.robot.model import GRIPPER_SPEED, Q_MAX, Q_MIN
 from services.controller.trajectory import plan_path
 
 StepFn = Callable[[str, str, StepRequest], StepReply]  # (sim instance, world id, request) -> reply
@@ -36,10 +35,10 @@ StepFn = Callable[[str, str, StepRequest], StepReply]  # (sim instance, world id
 PHYSICS_DT = 0.002  # [s] the robot model's timestep
 CONTROL_STEPS = 2  # physics steps per setpoint: a 250 Hz setpoint stream
 CONTROL_DT = PHYSICS_DT * CONTROL_STEPS  # [s]
-CHUNK = 250  # setpoints per lockstep request (1 s of motion)
+CHUNK = 1000  # setpoints per lockstep request (4 s of motion)
 TRACKING_LIMIT = 0.2  # [rad] |q - q_ref| beyond which execution aborts (a collision, a stuck joint)
 GRIPPER_TICK_STEPS = 10  # physics steps per recorded gripper sample
-GRIPPER_POLL_TARGETS = 5  # samples per lockstep request while the gripper moves (0.1 s)
+GRIPPER_POLL_TARGETS = 10  # samples in the first lockstep request of a gripper move (0.2 s)
 GRIPPER_TOL = 5e-4  # [m] reached when this close to the commanded width
 GRIPPER_STILL = 2e-4  # [m] width change over GRIPPER_STILL_S that counts as stopped
 GRIPPER_STILL_S = 0.1  # [s]
@@ -75,11 +74,11 @@ class ControllerCore:
             raise KpamError(ErrorCode.BUSY, f"controller {self.instance} is {self._status.mode.value} on {self._status.world_id!r}")
 
     # ---- lockstep helpers
-    def _hold(self, sim: str, world: str, q: np.ndarray | None, n_steps: int, **gripper) -> StepReply:
-        if q is None:  # read the state without moving: hold the servo's own reference
-            reply = self._step(sim, world, StepRequest(ControlMode.VELOCITY, np.zeros((1, 7)), n_steps=1))
-            return reply
-        return self._step(sim, world, StepRequest(ControlMode.POSITION, q[None], n_steps=n_steps, **gripper))
+    def _hold(self, sim: str, world: str, q: np.ndarray | None, n_steps: int) -> StepReply:
+        """Hold q for n_steps; with q None, hold the servo's own reference (zero velocity targets)."""
+        if q is None:
+            return self._step(sim, world, StepRequest(ControlMode.VELOCITY, np.zeros((1, 7)), n_steps=n_steps))
+        return self._step(sim, world, StepRequest(ControlMode.POSITION, q[None], n_steps=n_steps))
 
     # ---- execute
     def execute(self, req: ExecuteRequest) -> ExecuteReply:
@@ -97,54 +96,61 @@ class ControllerCore:
             self._lock.release()
 
     def _execute(self, req: ExecuteRequest) -> ExecuteReply:
+        """Start optimistically from path[0]: the first chunk asks the simulator to confirm that the
+        servo reference is there (CONFLICT otherwise, before anything moves); only then is the
+        state read and the path prefixed with the actual reference."""
         bad = np.argwhere((req.path < Q_MIN) | (req.path > Q_MAX))
         if len(bad):
             i, j = bad[0]
             raise KpamError(ErrorCode.OUT_OF_LIMITS, f"ExecuteRequest.path waypoint {i}, joint {j}: {req.path[i, j]:.4g} rad "
                             f"outside [{Q_MIN[j]:.4g}, {Q_MAX[j]:.4g}]; nothing was executed")
-        start = self._hold(req.sim, req.world_id, None, 1).state
-        path = req.path if np.abs(req.path[0] - start.q_cmd).max() < 1e-6 else np.vstack([start.q_cmd, req.path])
-        samples = plan_path(path, CONTROL_DT, req.speed)  # the reference starts at rest
-        max_err, state = 0.0, start
-        for k0 in range(0, len(samples.q), CHUNK):
-            q, dq = samples.q[k0:k0 + CHUNK], samples.dq[k0:k0 + CHUNK]
-            reply = self._step(req.sim, req.world_id, StepRequest(ControlMode.POSITION, q, dq_ff=dq, n_steps=CONTROL_STEPS))
-            state = reply.state
-            if reply.status is StepStatus.UNSTABLE:
-                return self._reply(ExecStatus.UNSTABLE, state, start, max_err, reply.message)
-            err = float(np.abs(state.q - q[-1]).max())
-            max_err = max(max_err, err)
-            self._set_status(progress=min(1.0, (k0 + len(q)) / len(samples.q)))
-            if err > TRACKING_LIMIT:
-                self._hold(req.sim, req.world_id, state.q, 1)
-                return self._reply(ExecStatus.TRACKING, state, start, max_err,
-                                   f"tracking error {err:.3f} rad > {TRACKING_LIMIT} rad at t = {state.time:.2f} s: stopped (contact?)")
-        if req.settle_s > 0:
-            reply = self._hold(req.sim, req.world_id, path[-1], max(1, round(req.settle_s / PHYSICS_DT)))
-            state = reply.state
-            if reply.status is StepStatus.UNSTABLE:
-                return self._reply(ExecStatus.UNSTABLE, state, start, max_err, reply.message)
-        return self._reply(ExecStatus.DONE, state, start, max_err, "")
+        try:
+            return self._stream(req, req.path)
+        except KpamError as exc:
+            if exc.code is not ErrorCode.CONFLICT:
+                raise
+        q_cmd = self._hold(req.sim, req.world_id, None, 1).state.q_cmd
+        return self._stream(req, np.vstack([q_cmd, req.path]))
 
-    @staticmethod
-    def _reply(status, state: RobotState, start: RobotState, max_err: float, message: str) -> ExecuteReply:
-        return ExecuteReply(status, state, state.time - start.time, max_err, message)
+    def _stream(self, req: ExecuteRequest, path: np.ndarray) -> ExecuteReply:
+        samples = plan_path(path, CONTROL_DT, req.speed)  # the reference starts at rest
+        n_settle = round(req.settle_s / CONTROL_DT)  # the settle hold rides in the last chunk
+        q_all = np.vstack([samples.q, np.tile(path[-1], (n_settle, 1))])
+        dq_all = np.vstack([samples.dq, np.zeros((n_settle, 7))])
+        max_err = 0.0
+        for k0 in range(0, len(q_all), CHUNK):
+            q, dq = q_all[k0:k0 + CHUNK], dq_all[k0:k0 + CHUNK]
+            reply = self._step(req.sim, req.world_id, StepRequest(ControlMode.POSITION, q, dq_ff=dq, n_steps=CONTROL_STEPS, record=True,
+                                                                  expect_q_cmd=path[0] if k0 == 0 else None))
+            duration = (k0 + len(q)) * CONTROL_DT
+            if reply.status is StepStatus.UNSTABLE:
+                return ExecuteReply(ExecStatus.UNSTABLE, reply.state, duration, max_err, reply.message)
+            errs = np.abs(reply.q_trace - q).max(axis=1)  # after each setpoint's physics steps
+            max_err = max(max_err, float(errs.max()))
+            self._set_status(progress=min(1.0, (k0 + len(q)) / len(q_all)))
+            if errs.max() > TRACKING_LIMIT:
+                self._hold(req.sim, req.world_id, reply.state.q, 1)
+                return ExecuteReply(ExecStatus.TRACKING, reply.state, duration, max_err,
+                                    f"tracking error {errs.max():.3f} rad > {TRACKING_LIMIT} rad by t = {reply.state.time:.2f} s: stopped (contact?)")
+        return ExecuteReply(ExecStatus.DONE, reply.state, duration, max_err, "")
 
     # ---- gripper
     def gripper(self, req: GripperRequest) -> GripperReply:
         self._acquire()
         try:
             self._set_status(mode=ControllerMode.EXECUTING, sim=req.sim, world_id=req.world_id, progress=0.0)
-            state = self._hold(req.sim, req.world_id, None, 1).state
-            q, t0 = state.q_cmd, state.time
-            times, widths = [state.time], [state.gripper_width]
-            poll = StepRequest(ControlMode.POSITION, np.tile(q, (GRIPPER_POLL_TARGETS, 1)), n_steps=GRIPPER_TICK_STEPS, record=True,
-                               gripper_width=np.full(GRIPPER_POLL_TARGETS, req.width), gripper_force=req.force)
+            # Zero velocity targets hold the arm's servo reference, whatever it is: no state read. After
+            # the first poll, each lasts as long as the rest of the ramp should take, plus the still window.
+            times, widths, t0, n = [], [], None, GRIPPER_POLL_TARGETS
             while True:
+                poll = StepRequest(ControlMode.VELOCITY, np.zeros((n, 7)), n_steps=GRIPPER_TICK_STEPS, record=True,
+                                   gripper_width=np.full(n, req.width), gripper_force=req.force)
                 reply = self._step(req.sim, req.world_id, poll)
                 state = reply.state
                 if reply.status is StepStatus.UNSTABLE:
                     raise KpamError(ErrorCode.UNSTABLE, reply.message)
+                if t0 is None:
+                    t0 = reply.time_trace[0] - GRIPPER_TICK_STEPS * PHYSICS_DT
                 times.extend(reply.time_trace)
                 widths.extend(reply.width_trace)
                 if abs(state.gripper_width - req.width) < GRIPPER_TOL:
@@ -154,6 +160,8 @@ class ControllerCore:
                 if window >= 0 and abs(widths[window] - state.gripper_width) < GRIPPER_STILL or state.time - t0 > req.timeout:
                     stalled = True
                     break
+                rest_s = abs(state.gripper_width - req.width) / GRIPPER_SPEED + GRIPPER_STILL_S
+                n = max(GRIPPER_POLL_TARGETS, int(np.ceil(rest_s / (GRIPPER_TICK_STEPS * PHYSICS_DT))))
             self._set_status(mode=ControllerMode.IDLE, progress=1.0)
             return GripperReply(state, stalled)
         finally:

@@ -19,8 +19,15 @@ def world_of(key: str, inst: str) -> str:
 
 
 def declare(bus: Bus, core: SimulatorCore, inst: str):
+    state_publishers = {}
+
     def publish_state(world_id: str, reply):
-        bus.put(keys.sim_joint_state(inst, world_id), reply.state)
+        """Joint state after a step; encoded only when someone subscribes (matching)."""
+        pub = state_publishers.get(world_id)
+        if pub is None:
+            pub = state_publishers[world_id] = bus.publisher(keys.sim_joint_state(inst, world_id))
+        if pub.has_subscribers():
+            pub.put(reply.state)
         return reply
 
     def on_reset(req, _key):

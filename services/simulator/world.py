@@ -23,6 +23,7 @@ from common.messages import (
 from common.robot.model import (
     DQ_MAX,
     GRIPPER_FORCE_MAX,
+    GRIPPER_SPEED,
     GRIPPER_WIDTH_MAX,
     Q_MAX,
     Q_MIN,
@@ -33,8 +34,8 @@ from common.robot.model import (
 )
 from services.simulator.scene_builder import build_model
 
-GRIPPER_SPEED = 0.1  # [m/s] finger target ramp: a light finger sent straight to "closed" tunnels
 UNSTABLE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+EXPECT_TOL = 1e-6  # [rad] StepRequest.expect_q_cmd match
 GRIPPER_FORCE_DEFAULT = 40.0  # [N] per finger until a request sets another
 
 
@@ -76,6 +77,9 @@ class World:
         if self.unstable:
             raise KpamError(ErrorCode.UNSTABLE, f"world {self.world_id!r} diverged earlier: reset it")
         targets, clamped = _targets_within_limits(req)
+        if req.expect_q_cmd is not None and np.abs(req.expect_q_cmd - self.q_ref).max() > EXPECT_TOL:
+            raise KpamError(ErrorCode.CONFLICT, f"servo reference is {np.round(self.q_ref, 4).tolist()}, "
+                            f"not the expected {np.round(req.expect_q_cmd, 4).tolist()}; nothing was stepped")
         if req.gripper_force is not None:
             self.set_gripper_force(req.gripper_force)
         record = req.record
@@ -118,7 +122,7 @@ class World:
             self.q_ref = self.data.qpos[self.arm.qpos].copy()
             tau = np.clip(target + self.data.qfrc_bias[self.arm.dof], -TAU_MAX, TAU_MAX)
         self.data.ctrl[self.arm.actuator] = tau
-        step = GRIPPER_SPEED * dt
+        step = GRIPPER_SPEED / 2.0 * dt  # per finger
         self.finger_ref += np.clip(self.finger_goal - self.finger_ref, -step, step)
         self.data.ctrl[self.arm.finger_actuator] = self.finger_ref
 
