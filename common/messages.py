@@ -191,6 +191,7 @@ class StepReply(Message):
     status: StepStatus
     state: RobotState
     clamped: bool = False
+    tracking_err: float = 0.0  # [rad] position mode: max |q - target| after each target's physics steps
     q_trace: np.ndarray | None = array((None, N_ARM), default=None)  # [rad] after each target, if recorded
     time_trace: np.ndarray | None = array((None,), default=None)  # [s]
     width_trace: np.ndarray | None = array((None,), default=None)  # [m] gripper width after each target

@@ -31,7 +31,7 @@ EXAMPLES: dict[type, Message] = {
     m.StepRequest: m.StepRequest(m.ControlMode.POSITION, RNG.normal(size=(3, 7)) * 0.1, dq_ff=np.zeros((3, 7)),
                                  gripper_width=np.array([0.1, 0.05, 0.0]), gripper_force=30.0, n_steps=2, clamp=True, record=True,
                                  expect_q_cmd=np.zeros(7)),
-    m.StepReply: m.StepReply(m.StepStatus.OK, STATE, True, np.zeros((3, 7)), np.arange(3.0), np.full(3, 0.05), ""),
+    m.StepReply: m.StepReply(m.StepStatus.OK, STATE, True, 0.01, np.zeros((3, 7)), np.arange(3.0), np.full(3, 0.05), ""),
     m.RenderRequest: m.RenderRequest("wrist_camera", 64, 48, True),
     m.RenderReply: m.RenderReply("wrist_camera", 0.5, RNG.integers(0, 255, (48, 64, 3), dtype=np.uint8),
                                  RNG.random((48, 64)).astype(np.float32), np.eye(3), np.eye(4)),

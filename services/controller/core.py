@@ -120,18 +120,17 @@ class ControllerCore:
         max_err = 0.0
         for k0 in range(0, len(q_all), CHUNK):
             q, dq = q_all[k0:k0 + CHUNK], dq_all[k0:k0 + CHUNK]
-            reply = self._step(req.sim, req.world_id, StepRequest(ControlMode.POSITION, q, dq_ff=dq, n_steps=CONTROL_STEPS, record=True,
+            reply = self._step(req.sim, req.world_id, StepRequest(ControlMode.POSITION, q, dq_ff=dq, n_steps=CONTROL_STEPS,
                                                                   expect_q_cmd=path[0] if k0 == 0 else None))
             duration = (k0 + len(q)) * CONTROL_DT
             if reply.status is StepStatus.UNSTABLE:
                 return ExecuteReply(ExecStatus.UNSTABLE, reply.state, duration, max_err, reply.message)
-            errs = np.abs(reply.q_trace - q).max(axis=1)  # after each setpoint's physics steps
-            max_err = max(max_err, float(errs.max()))
+            max_err = max(max_err, reply.tracking_err)
             self._set_status(progress=min(1.0, (k0 + len(q)) / len(q_all)))
-            if errs.max() > TRACKING_LIMIT:
+            if reply.tracking_err > TRACKING_LIMIT:
                 self._hold(req.sim, req.world_id, reply.state.q, 1)
                 return ExecuteReply(ExecStatus.TRACKING, reply.state, duration, max_err,
-                                    f"tracking error {errs.max():.3f} rad > {TRACKING_LIMIT} rad by t = {reply.state.time:.2f} s: stopped (contact?)")
+                                    f"tracking error {reply.tracking_err:.3f} rad > {TRACKING_LIMIT} rad by t = {reply.state.time:.2f} s: stopped (contact?)")
         return ExecuteReply(ExecStatus.DONE, reply.state, duration, max_err, "")
 
     # ---- gripper

@@ -88,6 +88,7 @@ class World:
         w_trace = np.empty(len(targets)) if record else None
         dt = self.model.opt.timestep
         warnings_before = self._instability_warnings()
+        tracking_err = 0.0
         for k, target in enumerate(targets):
             if req.gripper_width is not None:
                 self.finger_goal = float(np.clip(req.gripper_width[k], 0.0, GRIPPER_WIDTH_MAX)) / 2.0
@@ -95,6 +96,8 @@ class World:
             for _ in range(req.n_steps):
                 self._servo(req.mode, target, dq_ff, dt)
                 mujoco.mj_step(self.model, self.data)
+            if req.mode is ControlMode.POSITION:
+                tracking_err = max(tracking_err, float(np.abs(self.data.qpos[self.arm.qpos] - target).max()))
             if after_target is not None:
                 after_target()
             if record:
@@ -103,9 +106,9 @@ class World:
                 w_trace[k] = self.data.qpos[self._finger_qpos].sum()
             if self._instability_warnings() > warnings_before or not np.all(np.isfinite(self.data.qpos)):
                 self.unstable = True
-                return StepReply(StepStatus.UNSTABLE, self.state(), clamped, q_trace, t_trace, w_trace,
+                return StepReply(StepStatus.UNSTABLE, self.state(), clamped, tracking_err, q_trace, t_trace, w_trace,
                                  f"MuJoCo diverged at t = {self.data.time:.3f} s (target {k}); reset the world")
-        return StepReply(StepStatus.OK, self.state(), clamped, q_trace, t_trace, w_trace)
+        return StepReply(StepStatus.OK, self.state(), clamped, tracking_err, q_trace, t_trace, w_trace)
 
     def _instability_warnings(self) -> int:
         """How often MuJoCo found a bad qpos/qvel/qacc (it then resets the data itself)."""
