@@ -67,6 +67,7 @@ class Bus:
         self.config = config
         self.session = zenoh.open(config.zenoh_config())
         self._declared: list = []
+        self._servers: list[threading.Thread] = []
         self._opened = time.monotonic()
         if config.mode != "router" and config.connect:
             self._wait_connected(connect_timeout)
@@ -95,6 +96,9 @@ class Bus:
         self._declared.clear()
         if not self.session.is_closed():
             self.session.close()
+        for thread in self._servers:
+            thread.join(timeout=1.0)
+        self._servers.clear()
 
     def _keep(self, entity):
         self._declared.append(entity)
@@ -128,35 +132,48 @@ class Bus:
         return self._keep(self.session.declare_subscriber(key, lambda s: callback(str(s.key_expr), s.payload.to_bytes())))
 
     # ---- request / reply
-    def serve(self, key: str, request_type: type[M], handler: Callable[[M, str], Message], lock: threading.Lock | None = None):
-        """Answer queries on ``key`` with ``handler(request, key)``; errors become ``ErrorReply``."""
+    def serve(self, key: str, request_type: type[M], handler: Callable[[M, str], Message]):
+        """Answer queries on ``key`` with ``handler(request, key)``; errors become ``ErrorReply``.
 
-        def on_query(query: zenoh.Query):
+        Queries wait in a FIFO and are answered one at a time on a thread of this queryable's
+        own, never on Zenoh's runtime threads: a handler may itself make blocking calls (the
+        controller's lockstep steps) without stalling the session."""
+        queryable = self.session.declare_queryable(key)  # its receiving thread holds it: the session's close ends it
+
+        def answer(query: zenoh.Query):
             reply_key = str(query.key_expr)
             try:
                 if query.payload is None:
                     raise KpamError(ErrorCode.MALFORMED, f"{reply_key} expects a {request_type.__name__} payload")
-                request = request_type.decode(query.payload.to_bytes())
-                if lock is None:
-                    reply = handler(request, reply_key)
-                else:
-                    with lock:
-                        reply = handler(request, reply_key)
-                query.reply(reply_key, reply.encode(), encoding=ENCODING)
+                reply = handler(request_type.decode(query.payload.to_bytes()), reply_key)
+                query.reply(reply_key, reply.encode(), encoding=ENCODING, express=True)
             except KpamError as exc:
                 query.reply_err(ErrorReply(exc.code, exc.message).encode(), encoding=ENCODING)
             except Exception as exc:  # a bug in a handler must not kill the service: report it
                 log.exception("handler for %s failed", reply_key)
                 query.reply_err(ErrorReply(ErrorCode.INTERNAL, f"{type(exc).__name__}: {exc}").encode(), encoding=ENCODING)
+            finally:
+                query.drop()
 
-        return self._keep(self.session.declare_queryable(key, on_query))
+        def serve_forever():
+            while True:
+                try:
+                    query = queryable.recv()
+                except zenoh.ZError:  # undeclared: the session is closing
+                    return
+                answer(query)
+
+        thread = threading.Thread(target=serve_forever, name=f"serve {key}", daemon=True)
+        thread.start()
+        self._servers.append(thread)
+        return queryable
 
     def call(self, key: str, request: Message, reply_type: type[M], timeout: float = 10.0) -> M:
         """Send one request and return the typed reply, or raise ``KpamError`` (remote code or TIMEOUT)."""
         return self.call_raw(key, request.encode(), reply_type, timeout)
 
     def call_raw(self, key: str, payload: bytes, reply_type: type[M], timeout: float = 10.0) -> M:
-        return self._first_reply(key, lambda: self.session.get(key, payload=payload, encoding=ENCODING, timeout=timeout), reply_type)
+        return self._first_reply(key, lambda: self.session.get(key, payload=payload, encoding=ENCODING, timeout=timeout, express=True), reply_type)
 
     def querier(self, key: str, reply_type: type[M], timeout: float = 10.0) -> TypedQuerier:
         """A declared querier for repeated requests to one key (lockstep streams)."""

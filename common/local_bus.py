@@ -8,7 +8,6 @@ bus's cost) and networked, through the same code.
 from __future__ import annotations
 
 import logging
-import threading
 from collections.abc import Callable
 
 import zenoh
@@ -21,7 +20,7 @@ log = logging.getLogger(__name__)
 
 class LocalBus:
     def __init__(self):
-        self._queryables: list[tuple[zenoh.KeyExpr, Callable, threading.Lock | None]] = []
+        self._queryables: list[tuple[zenoh.KeyExpr, Callable]] = []
         self._subscribers: list[tuple[zenoh.KeyExpr, type, Callable]] = []
 
     def __enter__(self) -> LocalBus:
@@ -34,18 +33,15 @@ class LocalBus:
         self._queryables.clear()
         self._subscribers.clear()
 
-    def serve(self, key: str, request_type: type, handler: Callable, lock: threading.Lock | None = None):
-        self._queryables.append((zenoh.KeyExpr(key), handler, lock))
+    def serve(self, key: str, request_type: type, handler: Callable):
+        self._queryables.append((zenoh.KeyExpr(key), handler))
 
     def call(self, key: str, request: Message, reply_type: type, timeout: float = 10.0):
         k = zenoh.KeyExpr(key)
-        for pattern, handler, lock in self._queryables:
+        for pattern, handler in self._queryables:
             if pattern.intersects(k):
                 try:
-                    if lock is None:
-                        return handler(request, key)
-                    with lock:
-                        return handler(request, key)
+                    return handler(request, key)
                 except KpamError:
                     raise
                 except Exception as exc:  # same contract as the networked bus
