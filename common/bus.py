@@ -14,7 +14,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TypeVar
 
 import zenoh
@@ -245,16 +245,31 @@ class TypedPublisher:
         self._pub.undeclare()
 
 
-@dataclass
 class Shutdown:
-    """Set by SIGINT/SIGTERM; a service's main thread waits on it and then closes its bus."""
+    """Set by SIGINT/SIGTERM; a service's main thread waits on it and then closes its bus.
 
-    event: threading.Event = field(default_factory=threading.Event)
+    The handler only sets a flag: calling ``threading.Event.set`` from a signal handler can
+    deadlock against an ``Event.wait`` in progress on the same (main) thread."""
+
+    POLL = 0.1  # [s]
+
+    def __init__(self):
+        self.requested = False
 
     def install(self) -> Shutdown:
         for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: self.event.set())
+            signal.signal(sig, self._on_signal)
         return self
 
+    def _on_signal(self, *_) -> None:
+        self.requested = True
+
     def wait(self, timeout: float | None = None) -> bool:
-        return self.event.wait(timeout)
+        """True once a stop was requested; False after ``timeout`` seconds without one."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self.requested:
+            remaining = self.POLL if deadline is None else min(self.POLL, deadline - time.monotonic())
+            if remaining <= 0:
+                break
+            time.sleep(remaining)
+        return self.requested

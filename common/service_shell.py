@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
+import threading
 import time
 from collections.abc import Callable
 
@@ -12,6 +14,7 @@ from common.bus import DEFAULT_ROUTER, Bus, BusConfig, Shutdown
 from common.messages import HealthReply, HealthRequest
 
 VERSION = "0.1.0"
+STOP_TIMEOUT = 10.0  # [s] from a stop signal to a hard exit
 
 
 def add_bus_args(parser: argparse.ArgumentParser) -> None:
@@ -52,6 +55,19 @@ def run_service(service: str, instance: str, config: BusConfig, declare: Callabl
             if tick:
                 tick(bus)
         log.info("stopping")
+        _exit_if_stuck(log)
+
+
+def _exit_if_stuck(log: logging.Logger) -> None:
+    """Leave no orphan: if closing the session takes longer than STOP_TIMEOUT, exit hard."""
+
+    def force():
+        log.error("closing took over %.0f s: exiting hard", STOP_TIMEOUT)
+        os._exit(1)
+
+    timer = threading.Timer(STOP_TIMEOUT, force)
+    timer.daemon = True
+    timer.start()
 
 
 def skeleton_main(service: str, description: str) -> Callable[[list[str] | None], None]:

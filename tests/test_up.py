@@ -37,11 +37,15 @@ def test_kpam_up_then_ctrl_c_leaves_no_process(tmp_path):
 def test_a_killed_supervisor_takes_its_services_with_it(tmp_path):
     up = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--endpoint", free_endpoint()],
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    lines = []
     for line in up.stdout:
+        lines.append(line)
         if "all services live" in line:
             break
+    assert any("all services live" in line for line in lines), "".join(lines)
     children = psutil.Process(up.pid).children(recursive=True)
+    assert len(children) >= 6
     up.kill()  # SIGKILL: no chance to clean up; PR_SET_PDEATHSIG must
     up.wait()
-    gone, alive = psutil.wait_procs(children, timeout=15)
-    assert alive == []
+    gone, alive = psutil.wait_procs(children, timeout=30)
+    assert alive == [], f"left behind: {[(p.pid, p.cmdline()) for p in alive]}"
