@@ -38,9 +38,9 @@ test-fast: system $(STAMP)
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
 
 bench: system $(STAMP)
-	$(PY) bench/bus_latency.py
-	$(PY) bench/sim_throughput.py
-	$(PY) bench/episode_bus_overhead.py
+	$(PY) -m bench.bus_latency
+	$(PY) -m bench.sim_throughput
+	$(PY) -m bench.episode_bus_overhead
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -6,23 +6,20 @@ StepRequests of one physics step each, through the bus and in-process."""
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from bench.report import percentiles_us, write  # noqa: E402
-from common import keys  # noqa: E402
-from common.bus import Bus, BusConfig  # noqa: E402
-from common.messages import ControlMode, HealthReply, HealthRequest, ResetRequest, StepReply, StepRequest  # noqa: E402
-from common.robot.model import Q_HOME  # noqa: E402
-from common.scenes import single_object_scene  # noqa: E402
-from services.simulator.core import SimulatorCore  # noqa: E402
-from services.stack import Stack  # noqa: E402
-from services.supervisor import Supervisor  # noqa: E402
-from tqdm import tqdm  # noqa: E402
+from bench.report import percentiles_us, write
+from common import keys
+from common.bus import Bus, BusConfig
+from common.messages import ControlMode, HealthReply, HealthRequest, ResetRequest, StepReply, StepRequest
+from common.robot.model import Q_HOME
+from common.scenes import single_object_scene
+from services.simulator.core import SimulatorCore
+from services.stack import Stack
+from services.supervisor import Supervisor
+from tqdm import tqdm
 
 
 def time_calls(fn, n: int, label: str) -> list[float]:

@@ -5,20 +5,17 @@ Target: the bus adds at most 20% of wall time."""
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
+from tqdm import tqdm
 
-import numpy as np  # noqa: E402
-from tqdm import tqdm  # noqa: E402
-
-from bench.report import write  # noqa: E402
-from common.bus import Bus, BusConfig  # noqa: E402
-from services.episode import run_lift_episode  # noqa: E402
-from services.stack import Stack, local_stack  # noqa: E402
-from services.supervisor import Supervisor  # noqa: E402
+from bench.report import write
+from common.bus import Bus, BusConfig
+from services.episode import run_lift_episode
+from services.stack import Stack, local_stack
+from services.supervisor import Supervisor
 
 
 def main() -> None:

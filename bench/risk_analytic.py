@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from bench.risk_common import header, run_statistics
+from bench.report import header
+from bench.risk_common import run_statistics
 from services.risk.empirical import EmpiricalSet, GraphProposal, KnnGraph
 from services.risk.evaluation import run
 from services.risk.problems import PROBLEMS, AnalyticProblem, make_problem

@@ -1,31 +1,8 @@
-"""Shared helpers for the risk benchmarks: the machine description and results-file header."""
+"""Shared by the risk benchmarks: run statistics against the exact probability."""
 
 from __future__ import annotations
 
-import platform
-import shlex
-import sys
-from datetime import datetime, timezone
-
 import numpy as np
-
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as info:
-            cpu = next(line.split(":", 1)[1].strip() for line in info if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    import os
-
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}"
-
-
-def header(title: str) -> str:
-    command = " ".join(shlex.quote(arg) for arg in [sys.executable.split("/")[-1], *sys.argv])
-    stamp = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    return f"# {title}\n\n- Machine: {machine()}\n- Command: `{command}`\n- Date: {stamp}\n\n"
 
 
 def run_statistics(estimates: np.ndarray, exact: float, covered: np.ndarray) -> dict[str, float]:

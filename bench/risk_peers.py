@@ -14,7 +14,8 @@ import numpy as np
 import openturns as ot
 from tqdm import tqdm
 
-from bench.risk_common import header, run_statistics
+from bench.report import header
+from bench.risk_common import run_statistics
 from services.risk.problems import PROBLEMS, AnalyticProblem, make_problem
 
 DEFAULT_PROBLEMS = ["linear-d10-b5", "linear-d100-p1e-6", "four-branch"]

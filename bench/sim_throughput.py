@@ -11,27 +11,24 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from bench.report import write  # noqa: E402
+from bench.report import write
 
 RENDER_PROBE = """
-import json, os, sys, time
-sys.path.insert(0, {root!r})
+import json, time
 from common.messages import RenderRequest, ResetRequest
 from common.scenes import single_object_scene
 from services.simulator.core import SimulatorCore
 core = SimulatorCore(); core.reset(ResetRequest("r", single_object_scene("mug", 0), 0))
-out = {{}}
+out = {}
 for w, h in ((128, 128), (320, 240), (640, 480)):
     for depth in (False, True):
         core.render("r", RenderRequest("wrist_camera", w, h, depth))
         t = time.perf_counter(); n = 40
         for _ in range(n):
             core.render("r", RenderRequest("wrist_camera", w, h, depth))
-        out[f"{{w}}x{{h}} {{'RGB-D' if depth else 'RGB'}}"] = n / (time.perf_counter() - t)
+        out[f"{w}x{h} {'RGB-D' if depth else 'RGB'}"] = n / (time.perf_counter() - t)
 core.close()
 print(json.dumps(out))
 """
@@ -75,7 +72,7 @@ def main() -> None:
     renders = {}
     for backend in ("egl", "osmesa"):
         env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"} | {"MUJOCO_GL": backend}  # mujoco set it for this process
-        r = subprocess.run([sys.executable, "-c", RENDER_PROBE.format(root=root)], capture_output=True, text=True, env=env)
+        r = subprocess.run([sys.executable, "-c", RENDER_PROBE], capture_output=True, text=True, env=env, cwd=root)
         renders[backend] = json.loads(r.stdout.strip().splitlines()[-1]) if r.returncode == 0 else None
         if r.returncode:
             print(f"{backend} failed:\n{r.stderr[-2000:]}", file=sys.stderr)
