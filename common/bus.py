@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import logging
 import signal
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -53,6 +54,13 @@ class BusConfig:
         c.insert_json5("listen/endpoints", json.dumps(list(self.listen) if self.mode != "client" else []))
         c.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
         return c
+
+
+def free_loopback_endpoint() -> str:
+    """A TCP endpoint on loopback whose port was free a moment ago (for private routers)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 def router_config(listen: tuple[str, ...] = (DEFAULT_ROUTER,)) -> BusConfig:

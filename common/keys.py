@@ -90,3 +90,22 @@ def ctrl_status(inst: str) -> str:
 def ctrl_servo(inst: str) -> str:
     """ServoCommand (subscription): streamed setpoints, guarded by the watchdog."""
     return f"{ROOT}/controller/{inst}/servo"
+
+
+# ---- risk campaigns
+def risk_worker_alive(inst: str) -> str:
+    """Liveliness token of one risk worker."""
+    return f"{ROOT}/alive/risk-worker/{inst}"
+
+
+RISK_WORKERS_ALIVE = f"{ROOT}/alive/risk-worker/*"
+
+
+def risk_worker_evaluate(inst: str) -> str:
+    """EvaluateRequest -> EvaluateReply (query)."""
+    return f"{ROOT}/risk/worker/{inst}/evaluate"
+
+
+def risk_progress(inst: str, campaign_id: str) -> str:
+    """CampaignProgress (publication) after every batch of a campaign."""
+    return f"{ROOT}/risk/{inst}/campaign/{campaign_id}/progress"

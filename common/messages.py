@@ -408,3 +408,46 @@ class ServoCommand(Message):
 
 def _field_error(msg: str) -> KpamError:
     return KpamError(ErrorCode.INVALID_FIELD, msg)
+
+
+# ---------------------------------------------------------------- risk campaigns
+
+
+@dataclass(eq=False)
+class EvaluateRequest(Message):
+    """Risks of a batch of campaign evaluations: (x, y, seed) per index, under a named scenario."""
+
+    campaign_id: str
+    scenario: str
+    indices: np.ndarray = array((None,), kind="i")
+    seeds: np.ndarray = array((None,), kind="i")  # per-evaluation rollout seeds, in [0, 2**63)
+    xs: np.ndarray = array((None, None))
+    ys: np.ndarray = array((None,), kind="i")
+
+    def __post_init__(self):
+        super().__post_init__()
+        n = len(self.indices)
+        if not (len(self.seeds) == len(self.xs) == len(self.ys) == n):
+            raise KpamError(ErrorCode.INVALID_FIELD, f"EvaluateRequest: indices, seeds, xs and ys need equal lengths, got "
+                            f"{n}, {len(self.seeds)}, {len(self.xs)}, {len(self.ys)}")
+
+
+@dataclass(eq=False)
+class EvaluateReply(Message):
+    """The risks, in request order. NaN marks an evaluation that failed (see the NaN policy)."""
+
+    worker: str
+    indices: np.ndarray = array((None,), kind="i")
+    risks: np.ndarray = array((None,), finite=False)
+    elapsed_s: float = number(0.0, default=0.0)  # [s] wall time on the worker
+
+
+@dataclass(eq=False)
+class CampaignProgress(Message):
+    campaign_id: str
+    status: str  # running | done | failed
+    n_evaluations: int
+    n_nan_evaluations: int = 0
+    stage: str = ""  # e.g. "level 3 (threshold 2.71)"
+    estimate: float | None = None
+    message: str = ""

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import socket
 import tempfile
 from pathlib import Path
 
@@ -11,20 +10,14 @@ import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from common.bus import Bus, BusConfig  # noqa: E402
+from common.bus import Bus, BusConfig, free_loopback_endpoint  # noqa: E402
 from services.supervisor import Supervisor  # noqa: E402
-
-
-def free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 @pytest.fixture(scope="session")
 def stack_endpoint():
     """Router + every service, each its own process, on a free loopback port."""
-    endpoint = free_endpoint()
+    endpoint = free_loopback_endpoint()
     sup = Supervisor(endpoint, Path(tempfile.mkdtemp(prefix="kpam-stack-")))
     sup.start_stack()
     try:

@@ -10,7 +10,7 @@ import time
 import psutil
 import pytest
 
-from tests.conftest import free_endpoint
+from common.bus import free_loopback_endpoint as free_endpoint
 
 pytestmark = pytest.mark.e2e
 

@@ -72,6 +72,10 @@ class NaiveMonteCarlo:
     def tell(self, risks: np.ndarray) -> None:
         self._log.record(self._pending.take(), risks)
 
+    def counts(self) -> tuple[int, int]:
+        """(evaluations, failures) so far."""
+        return self._log.n_evaluations, self._log.n_failures
+
     def result(self) -> NaiveResult:
         n = self._log.n_evaluations
         if n < self.config.n_samples or self._pending.outstanding() is not None:

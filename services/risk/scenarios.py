@@ -60,7 +60,7 @@ def _load_plugins() -> None:
         importlib.import_module(module)
 
 
-PLUGIN_MODULES: tuple[str, ...] = ()
+PLUGIN_MODULES: tuple[str, ...] = ("services.risk.digits.scenario",)
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,6 +88,24 @@ def _analytic(problem_name: str, cost_s: float = 0.0) -> Callable[[], Scenario]:
     return factory
 
 
+@dataclass(frozen=True, eq=False)
+class _FailsBeyond:
+    """The linear d=2 risk, but the evaluation itself fails (NaN) where x0 > ``x0_max``."""
+
+    x0_max: float
+
+    def __call__(self, xs: np.ndarray, ys: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+        risks = make_problem("linear-d2-b3").risk(xs, ys)
+        return np.where(xs[:, 0] > self.x0_max, np.nan, risks)
+
+
+def _faulty() -> Scenario:
+    p = make_problem("linear-d2-b3")
+    return Scenario("linear d=2 beta=3, NaN where x0 > 2", p.x_prior, None, None, p.threshold, lambda: _FailsBeyond(2.0))
+
+
 for _name in PROBLEMS:
     register(f"analytic/{_name}", _analytic(_name))
 register("bench/linear-d10-b5-10ms", _analytic("linear-d10-b5", cost_s=0.010))  # a risk costing ~10 ms of CPU
+register("bench/four-branch-2ms", _analytic("four-branch", cost_s=0.002))  # slow enough to kill a worker mid-run
+register("faulty/linear-d2-b3-nan", _faulty)  # exercises the NaN policy end to end

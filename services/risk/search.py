@@ -101,6 +101,10 @@ class FailureSearch:
             self._inner_mean = float(values.mean())
         self._inner_max = max(self._inner_max, float(values.max()))
 
+    def n_distinct_failing_ys(self) -> int:
+        """Distinct y with a failing x found so far."""
+        return len(self._log.samples().distinct_ys())
+
     def result(self) -> SearchResult:
         if self._request is not None or (self._log.n_evaluations < self.config.budget and not self._is_visited.all()):
             raise RuntimeError("result() called before the algorithm finished (ask() has not returned None)")

@@ -1,6 +1,178 @@
-"""The risk service. For now a skeleton on the bus (liveliness, health); campaigns arrive with
-the risk issue, on top of the library in this package."""
+"""`kpam risk`: the risk service and its campaign commands.
 
-from common.service_shell import skeleton_main
+    kpam risk                       the service: liveliness, health (its store's campaigns)
+    kpam risk worker                a risk worker (any number, on any host)
+    kpam risk run CONFIG.toml       run a campaign over the workers (or --spawn them, or --in-process)
+    kpam risk resume ID             continue a stored campaign
+    kpam risk report ID             JSON, Markdown and plots of a campaign
+    kpam risk list                  stored campaigns
+"""
 
-main = skeleton_main("risk", "Failure search and failure-rate campaigns (skeleton: liveliness and health only).")
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import sys
+from pathlib import Path
+
+from common import keys
+from common.bus import Bus, BusConfig, free_loopback_endpoint
+from common.errors import KpamError
+from common.messages import EvaluateRequest
+from common.service_shell import add_bus_args, bus_config, run_service
+from services.risk.campaign_config import ConfigError, load_config, parse_config
+from services.risk.store import Store
+
+DEFAULT_STORE = Path("runs/risk.sqlite")
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser()
+    args = parser.parse_args(argv if argv and not argv[0].startswith("-") else ["serve", *argv])
+    try:
+        sys.exit(args.func(args) or 0)
+    except (ConfigError, KeyError) as exc:
+        print(f"kpam risk: {exc.args[0] if isinstance(exc, KeyError) else exc}", file=sys.stderr)
+        sys.exit(2)
+    except KpamError as exc:
+        print(f"kpam risk: {exc}", file=sys.stderr)
+        sys.exit(1)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="kpam risk", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("serve", help="the risk service (default when no command is given)")
+    p.add_argument("--instance", default="risk0", help="instance name in the keys (default risk0)")
+    _store_arg(p)
+    add_bus_args(p)
+    p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("worker", help="evaluate risks for campaigns, announced by liveliness")
+    p.add_argument("--instance", default=f"{socket.gethostname()}-{os.getpid()}", help="worker name (default host-pid)")
+    add_bus_args(p)
+    p.set_defaults(func=cmd_worker)
+
+    for name, helptext in (("run", "run a campaign from a TOML config"), ("resume", "continue a stored campaign")):
+        p = sub.add_parser(name, help=helptext)
+        p.add_argument("target", metavar="CONFIG.toml" if name == "run" else "ID")
+        _store_arg(p)
+        mode = p.add_mutually_exclusive_group()
+        mode.add_argument("--spawn", action="store_true", help="start a private router and the config's number of workers")
+        mode.add_argument("--in-process", action="store_true", help="evaluate in this process, without the bus")
+        p.add_argument("--no-progress", action="store_true", help="no progress bar")
+        p.add_argument("--instance", default="risk0", help="risk service instance in the progress key")
+        add_bus_args(p)
+        p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("report", help="write JSON, Markdown and plots of a campaign")
+    p.add_argument("target", metavar="ID")
+    _store_arg(p)
+    p.add_argument("--out", type=Path, help="output folder (default runs/risk-<ID>/)")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("list", help="stored campaigns")
+    _store_arg(p)
+    p.set_defaults(func=cmd_list)
+    return parser
+
+
+def _store_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--store", type=Path, default=DEFAULT_STORE, help=f"SQLite store (default {DEFAULT_STORE})")
+
+
+def cmd_serve(args) -> int:
+    store = Store(args.store)
+    run_service("risk", args.instance, bus_config(args), lambda _bus: lambda: {"campaigns": str(len(store.campaigns())), "store": str(args.store)})
+    return 0
+
+
+def cmd_worker(args) -> int:
+    from services.risk.worker import WorkerCore
+
+    core = WorkerCore(args.instance)
+
+    def declare(bus: Bus):
+        bus.serve(keys.risk_worker_evaluate(args.instance), EvaluateRequest, lambda r, _k: core.evaluate(r))
+        return lambda: {"scenarios loaded": ",".join(core._loaded)}
+
+    run_service("risk-worker", args.instance, bus_config(args), declare)
+    return 0
+
+
+def cmd_run(args) -> int:
+    from services.risk.campaign import Campaign
+    from services.risk.pool import BusPool, LocalPool
+
+    store = Store(args.store)
+    if args.command == "run":
+        config = load_config(Path(args.target))
+        campaign_id = store.create_campaign(Path(args.target).read_text())
+    else:
+        campaign_id = args.target
+        row = store.campaign(campaign_id)
+        config = parse_config(row.config, f"campaign {campaign_id}")
+    print(f"kpam risk: campaign {campaign_id} ({config.scenario}, {config.algorithm.value}, seed {config.seed}) in {args.store}", flush=True)
+    if args.in_process:
+        result = Campaign(store, campaign_id, config, LocalPool(config.batch_size), show_progress=not args.no_progress).run()
+        return _print_result(campaign_id, result)
+    supervisor = _spawn(config.workers) if args.spawn else None
+    try:
+        with Bus(bus_config(args) if supervisor is None else BusConfig(connect=(supervisor.endpoint,))) as bus:
+            bus.announce(keys.alive("risk-campaign", campaign_id))
+            pool = BusPool(bus, config.batch_size)
+            pool.wait_for(config.workers, timeout=60.0)
+            progress = bus.publisher(keys.risk_progress(args.instance, campaign_id), block=True)
+            campaign = Campaign(store, campaign_id, config, pool, progress.put, show_progress=not args.no_progress)
+            try:
+                result = campaign.run()
+            finally:
+                pool.close()
+            if campaign.reused:
+                print(f"kpam risk: reused {campaign.reused} stored evaluations; {pool.resent} batches re-sent after lost workers")
+    finally:
+        if supervisor is not None:
+            supervisor.stop()
+    return _print_result(campaign_id, result)
+
+
+def _spawn(n_workers: int):
+    """A private router and ``n_workers`` worker processes on loopback, logs under runs/."""
+    import time
+
+    from services.supervisor import Supervisor
+
+    supervisor = Supervisor(free_loopback_endpoint(), Path("runs") / f"risk-workers-{time.strftime('%Y%m%d-%H%M%S')}")
+    supervisor.start("router", ["router", "--listen", supervisor.endpoint])
+    for i in range(n_workers):
+        supervisor.start(f"worker{i}", ["risk", "worker", "--instance", f"w{i}", "--connect", supervisor.endpoint])
+    return supervisor
+
+
+def _print_result(campaign_id: str, result: dict) -> int:
+    if "probability" in result:
+        print(f"kpam risk: {result['status']}: estimate {result['probability']:.4g}, 95% CI [{result['ci_low']:.4g}, "
+              f"{result['ci_high']:.4g}], {result['n_evaluations']:,} evaluations ({result['n_nan_evaluations']} NaN)")
+    else:
+        print(f"kpam risk: {result['status']} after {result['n_evaluations']:,} evaluations")
+    print(f"kpam risk: report with `kpam risk report {campaign_id}`")
+    return 0 if result["status"] == "done" else 1
+
+
+def cmd_report(args) -> int:
+    from services.risk.report import write_report
+
+    out = args.out or Path("runs") / f"risk-{args.target}"
+    for path in write_report(Store(args.store), args.target, out):
+        print(path)
+    return 0
+
+
+def cmd_list(args) -> int:
+    for row in Store(args.store).campaigns():
+        estimate = (row.result or {}).get("probability")
+        print(f"{row.id}  {row.status:<18} {'' if estimate is None else f'{estimate:.4g}'}")
+    return 0

@@ -188,6 +188,10 @@ class MultilevelSplitting:
             return self._pending.issue(EvaluationRequest(xs, ys))
         return None
 
+    def levels_so_far(self) -> tuple[LevelStats, ...]:
+        """The levels closed so far (for progress reports while running)."""
+        return tuple(self._levels)
+
     def tell(self, risks: np.ndarray) -> None:
         request = self._pending.take()
         values = self._log.record(request, risks)

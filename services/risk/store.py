@@ -1,0 +1,119 @@
+"""Durable campaign storage in SQLite: every evaluation is written before it counts.
+
+Tables
+- campaigns(id, config, created, status, result): the config's TOML text makes a campaign
+  rebuildable; result is the final JSON.
+- evaluations(campaign, idx, seed, x, y, risk, nan, worker, time): one row per evaluation
+  index, written at most once (primary key; a duplicate reply is ignored). A NaN risk is
+  stored as `risk NULL, nan 1` (SQLite has no NaN) and read back as NaN: recorded, never dropped.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS campaigns (
+    id TEXT PRIMARY KEY, config TEXT NOT NULL, created REAL NOT NULL,
+    status TEXT NOT NULL, result TEXT);
+CREATE TABLE IF NOT EXISTS evaluations (
+    campaign TEXT NOT NULL, idx INTEGER NOT NULL, seed INTEGER NOT NULL, x BLOB NOT NULL,
+    y INTEGER NOT NULL, risk REAL, nan INTEGER NOT NULL, worker TEXT NOT NULL, time REAL NOT NULL,
+    PRIMARY KEY (campaign, idx));
+"""
+
+
+@dataclass(frozen=True)
+class CampaignRow:
+    id: str
+    config: str
+    created: float
+    status: str
+    result: dict | None
+
+
+class Store:
+    """One SQLite file; safe to share between this process's threads (one connection, a lock)."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.executescript(SCHEMA)
+        self._lock = threading.Lock()
+
+    def close(self) -> None:
+        self._db.close()
+
+    def create_campaign(self, config_text: str) -> str:
+        campaign_id = time.strftime("%Y%m%d-%H%M%S-") + uuid.uuid4().hex[:6]
+        with self._lock:
+            self._db.execute("INSERT INTO campaigns VALUES (?, ?, ?, 'running', NULL)", (campaign_id, config_text, time.time()))
+        return campaign_id
+
+    def campaign(self, campaign_id: str) -> CampaignRow:
+        with self._lock:
+            row = self._db.execute("SELECT id, config, created, status, result FROM campaigns WHERE id = ?", (campaign_id,)).fetchone()
+        if row is None:
+            raise KeyError(f"no campaign {campaign_id!r} in {self.path}; `kpam risk list` shows the stored ones")
+        return CampaignRow(row[0], row[1], row[2], row[3], None if row[4] is None else json.loads(row[4]))
+
+    def campaigns(self) -> list[CampaignRow]:
+        with self._lock:
+            ids = [r[0] for r in self._db.execute("SELECT id FROM campaigns ORDER BY created")]
+        return [self.campaign(i) for i in ids]
+
+    def set_status(self, campaign_id: str, status: str, result: dict | None = None) -> None:
+        with self._lock:
+            self._db.execute("UPDATE campaigns SET status = ?, result = ? WHERE id = ?",
+                             (status, None if result is None else json.dumps(result), campaign_id))
+
+    def insert(self, campaign_id: str, indices: np.ndarray, seeds: np.ndarray, xs: np.ndarray, ys: np.ndarray,
+               risks: np.ndarray, worker: str) -> None:
+        """Write a batch in one transaction; indices already stored are left as they are."""
+        now = time.time()
+        rows = [(campaign_id, int(i), int(s), np.ascontiguousarray(x, dtype=np.float64).tobytes(), int(y),
+                 None if np.isnan(r) else float(r), int(np.isnan(r)), worker, now)
+                for i, s, x, y, r in zip(indices, seeds, xs, ys, risks)]
+        with self._lock:
+            self._db.execute("BEGIN")
+            self._db.executemany("INSERT OR IGNORE INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
+            self._db.execute("COMMIT")
+
+    def risks(self, campaign_id: str, first: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Risks of indices first..first+n-1 (NaN where failed) and a mask of those stored."""
+        with self._lock:
+            rows = self._db.execute("SELECT idx, risk, nan FROM evaluations WHERE campaign = ? AND idx >= ? AND idx < ?",
+                                    (campaign_id, first, first + n)).fetchall()
+        risks, stored = np.full(n, np.nan), np.zeros(n, dtype=bool)
+        for idx, risk, nan in rows:
+            risks[idx - first] = np.nan if nan else risk
+            stored[idx - first] = True
+        return risks, stored
+
+    def evaluations(self, campaign_id: str) -> dict[str, np.ndarray]:
+        """Every stored evaluation of a campaign in index order (for reports and audits)."""
+        with self._lock:
+            rows = self._db.execute("SELECT idx, seed, x, y, risk, nan, worker, time FROM evaluations WHERE campaign = ? "
+                                    "ORDER BY idx", (campaign_id,)).fetchall()
+        if not rows:
+            return {"idx": np.zeros(0, int), "seed": np.zeros(0, int), "x": np.zeros((0, 0)), "y": np.zeros(0, int),
+                    "risk": np.zeros(0), "worker": np.zeros(0, str), "time": np.zeros(0)}
+        return {
+            "idx": np.array([r[0] for r in rows]),
+            "seed": np.array([r[1] for r in rows]),
+            "x": np.stack([np.frombuffer(r[2], dtype=np.float64) for r in rows]),
+            "y": np.array([r[3] for r in rows]),
+            "risk": np.array([np.nan if r[5] else r[4] for r in rows], dtype=float),
+            "worker": np.array([r[6] for r in rows]),
+            "time": np.array([r[7] for r in rows]),
+        }

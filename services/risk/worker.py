@@ -1,0 +1,67 @@
+"""A risk worker: evaluates batches of a campaign's risks for a named scenario.
+
+`kpam risk worker` puts `WorkerCore.evaluate` on `kpam/risk/worker/{inst}/evaluate`, announced
+by liveliness on `kpam/alive/risk-worker/{inst}`; any number of them can run, on any host.
+
+Policy for a risk function that raises: the batch is retried one evaluation at a time, and
+each evaluation that still raises gets a NaN risk, a failed evaluation that the campaign
+records and counts (see services/risk/evaluation.py). The worker never dies of it.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from common.errors import ErrorCode, KpamError
+from common.messages import EvaluateReply, EvaluateRequest
+from services.risk.scenarios import Scenario, SeededRisk, make_scenario
+
+log = logging.getLogger(__name__)
+
+
+class WorkerCore:
+    def __init__(self, name: str):
+        self.name = name
+        self._loaded: dict[str, tuple[Scenario, SeededRisk]] = {}
+
+    def _scenario(self, name: str) -> tuple[Scenario, SeededRisk]:
+        if name not in self._loaded:
+            try:
+                scenario = make_scenario(name)
+            except ValueError as exc:
+                raise KpamError(ErrorCode.INVALID_FIELD, f"EvaluateRequest.scenario: {exc}") from None
+            self._loaded[name] = (scenario, scenario.make_risk())
+        return self._loaded[name]
+
+    def evaluate(self, req: EvaluateRequest) -> EvaluateReply:
+        scenario, risk = self._scenario(req.scenario)
+        dim = 0 if scenario.x_prior is None else scenario.x_prior.dim
+        if req.xs.shape[1] != dim:
+            raise KpamError(ErrorCode.INVALID_FIELD, f"EvaluateRequest.xs: scenario {req.scenario} has {dim} continuous inputs, got {req.xs.shape[1]}")
+        size = None if scenario.y_set is None else scenario.y_set.size
+        if size is not None and (req.ys.min(initial=0) < 0 or req.ys.max(initial=0) >= size):
+            raise KpamError(ErrorCode.OUT_OF_LIMITS, f"EvaluateRequest.ys: indices must be in [0, {size})")
+        t0 = time.perf_counter()
+        try:
+            risks = self._call(risk, req.xs, req.ys, req.seeds)
+        except Exception:
+            log.exception("risk of %s failed on a batch; retrying one by one", req.scenario)
+            risks = np.array([self._one(risk, req.xs[i:i + 1], req.ys[i:i + 1], req.seeds[i:i + 1]) for i in range(len(req.ys))])
+        return EvaluateReply(self.name, req.indices, risks, time.perf_counter() - t0)
+
+    @staticmethod
+    def _call(risk: SeededRisk, xs, ys, seeds) -> np.ndarray:
+        out = np.asarray(risk(xs, ys, seeds), dtype=float)
+        if out.shape != (len(ys),):
+            raise ValueError(f"risk returned shape {out.shape} for {len(ys)} evaluations")
+        return out
+
+    def _one(self, risk: SeededRisk, xs, ys, seeds) -> float:
+        try:
+            return float(self._call(risk, xs, ys, seeds)[0])
+        except Exception:
+            log.exception("risk evaluation failed: recorded as NaN")
+            return float("nan")
