@@ -194,7 +194,11 @@ class Bus:
             for reply in get():
                 if reply.ok is not None:
                     return reply_type.decode(reply.ok.payload.to_bytes())
-                err = ErrorReply.decode(reply.err.payload.to_bytes())
+                payload = reply.err.payload.to_bytes()
+                try:
+                    err = ErrorReply.decode(payload)
+                except KpamError:  # not ours: Zenoh itself answers a query that timed out with b"Timeout"
+                    raise KpamError(ErrorCode.TIMEOUT, f"no reply on {key} in time ({payload[:60]!r}): is the service up and not stuck?") from None
                 raise KpamError(err.code, err.message)
             if time.monotonic() - self._opened > DISCOVERY_GRACE:
                 break

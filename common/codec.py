@@ -22,7 +22,7 @@ ALLOWED_DTYPES = frozenset(
 
 def _default(obj):
     if isinstance(obj, np.ndarray):
-        arr = np.ascontiguousarray(obj)
+        arr = obj  # tobytes() is C-order whatever the layout, and keeps 0-d arrays 0-d
         if arr.dtype.byteorder == ">":
             arr = arr.astype(arr.dtype.newbyteorder("<"))
         if arr.dtype.str not in ALLOWED_DTYPES:
@@ -45,8 +45,10 @@ def _ext_hook(code: int, data: bytes):
         raise KpamError(ErrorCode.MALFORMED, f"bad ndarray extension: {exc}") from exc
     if dtype.str not in ALLOWED_DTYPES:
         raise KpamError(ErrorCode.MALFORMED, f"dtype {dtype_str!r} is not allowed on the wire")
-    shape = tuple(int(s) for s in shape)
-    if any(s < 0 for s in shape) or math.prod(shape) * dtype.itemsize != len(raw):
+    if not isinstance(shape, list) or not all(type(s) is int and s >= 0 for s in shape):
+        raise KpamError(ErrorCode.MALFORMED, f"ndarray shape {shape!r} is not a list of non-negative integers")
+    shape = tuple(shape)
+    if math.prod(shape) * dtype.itemsize != len(raw):
         raise KpamError(ErrorCode.MALFORMED, f"ndarray of shape {shape} does not match {len(raw)} bytes")
     return np.frombuffer(raw, dtype=dtype).reshape(shape).copy()
 

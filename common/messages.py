@@ -12,10 +12,12 @@ import numpy as np
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import check_rigid
+from common.robot.model import GRIPPER_FORCE_MAX, GRIPPER_WIDTH_MAX
 from common.message import ArraySpec, Message, array, array_map, number
 
 N_ARM = 7  # arm joints
 MAX_CHUNK = 10_000  # [targets] per step request
+MAX_STEPS_PER_REQUEST = 100_000  # physics steps per step request (about 4 s of wall time)
 MAX_IMAGE_SIDE = 1024  # [px]
 
 
@@ -108,7 +110,7 @@ class SceneSpec(Message):
     objects: list[ObjectSpec]
     cameras: list[CameraSpec] = field(default_factory=list)
     q_init: np.ndarray = array((N_ARM,), default=np.zeros(N_ARM))
-    gripper_width_init: float = number(0.0, 0.11, default=0.1)  # [m]
+    gripper_width_init: float = number(0.0, GRIPPER_WIDTH_MAX, default=0.1)  # [m]
 
 
 # ---------------------------------------------------------------- simulator
@@ -123,6 +125,7 @@ class ControlMode(str, enum.Enum):
 class StepStatus(str, enum.Enum):
     OK = "ok"
     UNSTABLE = "unstable"  # MuJoCo diverged (warning or non-finite state): reset the world
+    TRACKING = "tracking"  # stopped early: |q - target| exceeded abort_tracking_err
 
 
 @dataclass(eq=False)
@@ -169,17 +172,21 @@ class StepRequest(Message):
     targets: np.ndarray = array((None, N_ARM))
     dq_ff: np.ndarray | None = array((None, N_ARM), default=None)  # [rad/s] position mode only
     gripper_width: np.ndarray | None = array((None,), default=None)  # [m] per target; None keeps the last
-    gripper_force: float | None = number(0.0, 80.0, default=None)  # [N] force limit; None keeps the last
+    gripper_force: float | None = number(0.0, GRIPPER_FORCE_MAX, default=None)  # [N] per finger; None keeps the last
     n_steps: int = number(1, 10_000, default=1)
     clamp: bool = False
     record: bool = False  # return the state after every target
     expect_q_cmd: np.ndarray | None = array((N_ARM,), default=None)  # [rad] refuse (CONFLICT) unless the servo reference is here
+    abort_tracking_err: float | None = number(0.0, default=None)  # [rad] position mode: stop after the first target beyond it
 
     def __post_init__(self):
         super().__post_init__()
         k = len(self.targets)
         if not 1 <= k <= MAX_CHUNK:
             raise _field_error(f"StepRequest.targets: 1..{MAX_CHUNK} rows, got {k}")
+        if k * self.n_steps > MAX_STEPS_PER_REQUEST:
+            raise KpamError(ErrorCode.OUT_OF_LIMITS, f"StepRequest: {k} targets x {self.n_steps} steps exceeds {MAX_STEPS_PER_REQUEST:,} "
+                            "physics steps per request; split it (a request holds the world's lock)")
         for name in ("dq_ff", "gripper_width"):
             v = getattr(self, name)
             if v is not None and len(v) != k:
@@ -337,9 +344,14 @@ class ExecuteRequest(Message):
 
     sim: str
     world_id: str
-    path: np.ndarray = array((None, N_ARM))  # [rad]
+    path: np.ndarray = array((None, N_ARM))  # [rad], at least one waypoint
     speed: float = number(0.01, 1.0, default=0.5)  # fraction of the velocity/acceleration/jerk limits
     settle_s: float = number(0.0, 10.0, default=0.2)  # [s] hold at the end
+
+    def __post_init__(self):
+        super().__post_init__()
+        if len(self.path) < 1:
+            raise _field_error("ExecuteRequest.path: at least one waypoint")
 
 
 class ExecStatus(str, enum.Enum):
@@ -363,8 +375,8 @@ class GripperRequest(Message):
 
     sim: str
     world_id: str
-    width: float = number(0.0, 0.11)  # [m]
-    force: float = number(1.0, 80.0, default=40.0)  # [N] per finger
+    width: float = number(0.0, GRIPPER_WIDTH_MAX)  # [m]
+    force: float = number(1.0, GRIPPER_FORCE_MAX, default=40.0)  # [N] per finger
     timeout: float = number(0.1, 10.0, default=2.0)  # [s] simulated
 
 
@@ -403,7 +415,6 @@ class ServoCommand(Message):
     sim: str
     world_id: str
     q: np.ndarray = array((N_ARM,))
-    seq: int = number(0, 2**63 - 1, default=0)
 
 
 def _field_error(msg: str) -> KpamError:

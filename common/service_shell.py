@@ -53,7 +53,10 @@ def run_service(service: str, instance: str, config: BusConfig, declare: Callabl
         log.info("up: %s", ", ".join(config.connect))
         while not shutdown.wait(tick_period if tick else None):
             if tick:
-                tick(bus)
+                try:
+                    tick(bus)
+                except Exception:  # a failing tick is logged; the service goes on answering
+                    log.exception("periodic tick failed")
         log.info("stopping")
         _exit_if_stuck(log)
 

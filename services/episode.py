@@ -16,14 +16,16 @@ import numpy as np
 
 from common.errors import KpamError
 from common.geometry import apply, make_X, pose_error
-from common.messages import ControlMode, PathKind, StepRequest, StepStatus
+from common.messages import ControlMode, ExecStatus, ExecuteReply, PathKind, StepRequest, StepStatus
 from common.robot.model import Q_HOME
 from common.scenes import single_object_scene
+from services.controller.core import PHYSICS_DT
 from services.stack import Stack
 
 PRE_GRASP_HEIGHT = 0.10  # [m] above the grasp
 LIFT_HEIGHT = 0.10  # [m]
 HOLD_S = 2.0  # [s] simulated hold after the lift
+HOLD_TARGET_S = 0.02  # [s] per hold target
 PRE_GRASP_WIDTH = 0.045  # [m] fingers straddle the rim without touching the far wall
 GRIP_FORCE = 40.0  # [N] per finger
 RIM_DEPTH = 0.014  # [m] pad centre below the rim
@@ -62,6 +64,16 @@ def scripted_rim_grasp(X_WO: np.ndarray, params: dict[str, float]) -> np.ndarray
     return make_X(np.column_stack([np.cross(y, z), y, z]), p_W)
 
 
+class _PhaseFailed(Exception):
+    """A motion that ended other than DONE: the episode fails with its reason."""
+
+
+def _executed(reply: ExecuteReply, phase: str) -> ExecuteReply:
+    if reply.status is not ExecStatus.DONE:
+        raise _PhaseFailed(f"{phase}: {reply.status.value}: {reply.message}")
+    return reply
+
+
 class _Clock:
     def __init__(self):
         self.timings: dict[str, float] = {}
@@ -88,11 +100,11 @@ def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Pat
     try:
         stack.gripper(world_id, PRE_GRASP_WIDTH)
         plan = stack.plan(Q_HOME, X_WG_pre, PathKind.JOINT, seed=seed)
-        done = stack.execute(world_id, plan.path)
+        done = _executed(stack.execute(world_id, plan.path), "pre-grasp")
         result.pre_grasp_pos_err, result.pre_grasp_rot_err = pose_error(done.state.X_WG, X_WG_pre)
         clock.lap("pre_grasp")
         down = stack.plan(done.state.q_cmd, X_WG_grasp, PathKind.CARTESIAN, seed=seed)
-        stack.execute(world_id, down.path, speed=0.2)
+        _executed(stack.execute(world_id, down.path, speed=0.2), "descent")
         grip = stack.gripper(world_id, 0.0, GRIP_FORCE)
         clock.lap("grasp")
         if not grip.stalled:
@@ -101,11 +113,13 @@ def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Pat
         X_WG_lift = X_WG_grasp.copy()
         X_WG_lift[2, 3] += LIFT_HEIGHT
         up = stack.plan(grip.state.q_cmd, X_WG_lift, PathKind.CARTESIAN, seed=seed)
-        lifted = stack.execute(world_id, up.path, speed=0.2)
+        lifted = _executed(stack.execute(world_id, up.path, speed=0.2), "lift")
         clock.lap("lift")
         mug_lifted = stack.truth(world_id).objects["mug"]
         X_GO_before = np.linalg.inv(lifted.state.X_WG) @ mug_lifted.X_WO
-        hold = stack.step(world_id, StepRequest(ControlMode.POSITION, lifted.state.q_cmd[None], n_steps=int(HOLD_S / 0.002)))
+        n_hold = round(HOLD_S / HOLD_TARGET_S)  # short targets: the recorder gets frames throughout
+        hold = stack.step(world_id, StepRequest(ControlMode.POSITION, np.tile(lifted.state.q_cmd, (n_hold, 1)),
+                                                n_steps=round(HOLD_TARGET_S / PHYSICS_DT)))
         mug_held = stack.truth(world_id).objects["mug"]
         clock.lap("hold")
         if hold.status is StepStatus.UNSTABLE:
@@ -120,6 +134,9 @@ def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Pat
         return result
     except KpamError as exc:
         result.reason = f"{exc.code.value}: {exc.message}"
+        return result
+    except _PhaseFailed as exc:
+        result.reason = str(exc)
         return result
     finally:
         result.timings = clock.timings

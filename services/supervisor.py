@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -48,12 +49,13 @@ class Supervisor:
             extra = ["--realtime"] if realtime and service == "simulator" else []
             self.start(service, [service, "--connect", self.endpoint, *extra])
 
-    def wait_ready(self, timeout: float = 60.0) -> None:
-        """Until every service's liveliness token is up; a process that dies first is an error with its log."""
+    def wait_ready(self, timeout: float = 60.0, stop: Callable[[], bool] = lambda: False) -> None:
+        """Until every service's liveliness token is up (or ``stop()``); a process that dies
+        first is an error with its log."""
         wanted = [keys.alive(s, i) for s, i in INSTANCES.items()]
         with Bus(BusConfig(connect=(self.endpoint,))) as bus:
             deadline = time.monotonic() + timeout
-            while set(wanted) - set(bus.alive()):
+            while set(wanted) - set(bus.alive()) and not stop():
                 self.check_alive()
                 if time.monotonic() > deadline:
                     raise TimeoutError(f"services not up after {timeout} s: {sorted(set(wanted) - set(bus.alive()))}; logs in {self.log_dir}")
@@ -96,7 +98,9 @@ def run_up(endpoint: str, log_dir: Path, router: bool, realtime: bool) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     try:
         sup.start_stack(router=router, realtime=realtime)
-        sup.wait_ready()
+        sup.wait_ready(stop=lambda: stop["flag"])
+        if stop["flag"]:
+            return 0
         print(f"kpam up: all services live on {endpoint}; logs in {log_dir}. Ctrl-C stops them.", flush=True)
         while not stop["flag"]:
             sup.check_alive()

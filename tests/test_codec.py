@@ -52,7 +52,7 @@ EXAMPLES: dict[type, Message] = {
     m.GripperReply: m.GripperReply(STATE, True),
     m.StatusRequest: m.StatusRequest(),
     m.ControllerStatus: m.ControllerStatus("ctrl0", m.ControllerMode.HELD, "sim0", "w0", 0.5, "watchdog"),
-    m.ServoCommand: m.ServoCommand("sim0", "w0", np.zeros(7), 12),
+    m.ServoCommand: m.ServoCommand("sim0", "w0", np.zeros(7)),
     m.EvaluateRequest: m.EvaluateRequest("c1", "analytic/four-branch", np.arange(3), np.array([5, 6, 7]), np.zeros((3, 2)), np.zeros(3, int)),
     m.EvaluateReply: m.EvaluateReply("w0", np.arange(3), np.array([0.5, np.nan, np.inf]), 0.01),
     m.CampaignProgress: m.CampaignProgress("c1", "running", 1000, 2, "level 2", 1e-3, ""),

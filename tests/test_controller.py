@@ -67,7 +67,7 @@ def test_watchdog_holds_the_arm_when_servo_commands_stop(stack):
     steps = []
     core = ControllerCore("c", step=lambda sim, w, req: steps.append(req) or stack.step(w, req), watchdog_s=0.05)
     target = Q_HOME + 0.05
-    core.servo(ServoCommand("sim0", "w", target, 0))
+    core.servo(ServoCommand("sim0", "w", target))
     core.tick()
     assert core.status().mode is ControllerMode.SERVO and np.allclose(steps[-1].targets[0], target)
     time.sleep(0.1)

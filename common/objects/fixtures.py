@@ -30,14 +30,16 @@ def _yaw_quat(yaw: float) -> list[float]:
 def add_table(
     parent: mujoco.MjsBody,
     name: str = "table",
-    x_range: tuple[float, float] = (0.2, 1.1),  # [m]
-    y_range: tuple[float, float] = (-0.6, 0.6),  # [m]
+    x_min: float = 0.2,  # [m]
+    x_max: float = 1.1,  # [m]
+    y_min: float = -0.6,  # [m]
+    y_max: float = 0.6,  # [m]
     thickness: float = 0.04,  # [m]
 ) -> mujoco.MjsBody:
     """A table top whose upper surface is z = 0, in front of the robot. Site `<name>_surface`."""
-    centre = [0.5 * sum(x_range), 0.5 * sum(y_range), 0.0]
+    centre = [0.5 * (x_min + x_max), 0.5 * (y_min + y_max), 0.0]
     body = parent.add_body(name=name, pos=centre)
-    half = [0.5 * (x_range[1] - x_range[0]), 0.5 * (y_range[1] - y_range[0]), thickness / 2.0]
+    half = [0.5 * (x_max - x_min), 0.5 * (y_max - y_min), thickness / 2.0]
     _box(body, f"{name}_top", half, [0.0, 0.0, -thickness / 2.0], _WOOD)
     body.add_site(name=f"{name}_surface", size=_SITE_SIZE, group=5)
     return body

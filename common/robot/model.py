@@ -5,9 +5,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import mujoco
+from typing import TYPE_CHECKING
+
 import numpy as np
-import placo
+
+if TYPE_CHECKING:  # the constants are imported by the messages: keep MuJoCo and placo out of that import
+    import mujoco
+    import placo
 
 MJCF_PATH = Path(__file__).with_name("iiwa14_wsg50.xml")
 
@@ -40,8 +44,8 @@ TCP_SITE = "tcp"
 WRIST_CAMERA = "wrist_camera"
 
 # Joint-impedance gains for the simulated KUKA controller (our tuning, not published).
-KP_ARM = np.array([600.0, 600.0, 400.0, 400.0, 200.0, 100.0, 50.0])  # [N m/rad]
-KD_ARM = np.array([50.0, 50.0, 35.0, 35.0, 20.0, 10.0, 6.0])  # [N m s/rad]
+KP_ARM = np.array([1500.0, 1500.0, 1000.0, 1000.0, 300.0, 150.0, 50.0])  # [N m/rad]
+KD_ARM = np.array([80.0, 80.0, 55.0, 55.0, 25.0, 12.0, 6.0])  # [N m s/rad]
 
 
 def camera_intrinsics(width: int, height: int, fovy_deg: float) -> np.ndarray:
@@ -61,6 +65,8 @@ def load_placo_robot() -> placo.RobotWrapper:
     placo adds a floating base: solver users must call `solver.mask_fbase(True)`. Its link frames
     and `tcp` match MuJoCo's to 1e-6 m (tests/test_robot_model.py). placo prints a line on loading.
     """
+    import placo
+
     return placo.RobotWrapper(str(MJCF_PATH), placo.Flags.mjcf | placo.Flags.ignore_collisions)
 
 
@@ -68,8 +74,8 @@ def load_placo_robot() -> placo.RobotWrapper:
 class ArmIndices:
     """Where the arm lives inside a (possibly larger) compiled MuJoCo model."""
 
-    qpos: np.ndarray  # qpos addresses of ARM_JOINTS
-    dof: np.ndarray  # qvel / qfrc addresses of ARM_JOINTS
+    qpos: np.ndarray | slice  # qpos addresses of ARM_JOINTS
+    dof: np.ndarray | slice  # qvel / qfrc addresses of ARM_JOINTS
     actuator: np.ndarray  # actuator ids of the arm motors (named like the joints)
     finger_actuator: np.ndarray  # actuator ids of wsg_left, wsg_right
 
@@ -77,11 +83,18 @@ class ArmIndices:
     def of(model: mujoco.MjModel) -> ArmIndices:
         joints = [model.joint(name) for name in ARM_JOINTS]
         return ArmIndices(
-            qpos=np.array([j.qposadr[0] for j in joints]),
-            dof=np.array([j.dofadr[0] for j in joints]),
+            qpos=_contiguous(np.array([j.qposadr[0] for j in joints])),
+            dof=_contiguous(np.array([j.dofadr[0] for j in joints])),
             actuator=np.array([model.actuator(name).id for name in ARM_JOINTS]),
             finger_actuator=np.array([model.actuator(name).id for name in FINGER_JOINTS]),
         )
+
+
+def _contiguous(index: np.ndarray) -> np.ndarray | slice:
+    """A slice when the addresses are consecutive: views instead of copies in the physics loop."""
+    if np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
 
 
 def joint_impedance_torque(
@@ -97,6 +110,7 @@ def joint_impedance_torque(
     Needs `data.qfrc_bias` from the current state (any mj_step/mj_forward leaves it there);
     clipped to TAU_MAX.
     """
-    dq_des = np.zeros(7) if dq_des is None else dq_des
+    if dq_des is None:
+        dq_des = np.zeros(7)
     tau = kp * (q_des - data.qpos[arm.qpos]) + kd * (dq_des - data.qvel[arm.dof])
     return np.clip(tau + data.qfrc_bias[arm.dof], -TAU_MAX, TAU_MAX)

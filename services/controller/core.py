@@ -6,6 +6,7 @@ bus call), so the same core runs in both.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Callable
@@ -82,17 +83,25 @@ class ControllerCore:
 
     # ---- execute
     def execute(self, req: ExecuteRequest) -> ExecuteReply:
+        with self._command(req.sim, req.world_id):
+            reply = self._execute(req)
+            self._set_status(progress=1.0, last_error=reply.message)
+            return reply
+
+    @contextlib.contextmanager
+    def _command(self, sim: str, world_id: str):
+        """One command at a time: it ends any servo stream, and the status returns to IDLE
+        however the command ends (a failure is kept in ``last_error``)."""
         self._acquire()
         try:
-            self._servo = None
-            self._set_status(mode=ControllerMode.EXECUTING, sim=req.sim, world_id=req.world_id, progress=0.0, last_error="")
-            reply = self._execute(req)
-            self._set_status(mode=ControllerMode.IDLE, progress=1.0, last_error=reply.message)
-            return reply
-        except KpamError as exc:
-            self._set_status(mode=ControllerMode.IDLE, last_error=exc.message)
+            self._servo, self._hold_q = None, None
+            self._set_status(mode=ControllerMode.EXECUTING, sim=sim, world_id=world_id, progress=0.0, last_error="")
+            yield
+        except Exception as exc:
+            self._set_status(last_error=exc.message if isinstance(exc, KpamError) else f"{type(exc).__name__}: {exc}")
             raise
         finally:
+            self._set_status(mode=ControllerMode.IDLE)
             self._lock.release()
 
     def _execute(self, req: ExecuteRequest) -> ExecuteReply:
@@ -113,6 +122,8 @@ class ControllerCore:
         return self._stream(req, np.vstack([q_cmd, req.path]))
 
     def _stream(self, req: ExecuteRequest, path: np.ndarray) -> ExecuteReply:
+        if len(path) == 1:  # already there: the settle hold is all there is to do
+            path = np.vstack([path, path])
         samples = plan_path(path, CONTROL_DT, req.speed)  # the reference starts at rest
         n_settle = round(req.settle_s / CONTROL_DT)  # the settle hold rides in the last chunk
         q_all = np.vstack([samples.q, np.tile(path[-1], (n_settle, 1))])
@@ -121,23 +132,22 @@ class ControllerCore:
         for k0 in range(0, len(q_all), CHUNK):
             q, dq = q_all[k0:k0 + CHUNK], dq_all[k0:k0 + CHUNK]
             reply = self._step(req.sim, req.world_id, StepRequest(ControlMode.POSITION, q, dq_ff=dq, n_steps=CONTROL_STEPS,
-                                                                  expect_q_cmd=path[0] if k0 == 0 else None))
+                                                                  expect_q_cmd=path[0] if k0 == 0 else None,
+                                                                  abort_tracking_err=TRACKING_LIMIT))
             duration = (k0 + len(q)) * CONTROL_DT
             if reply.status is StepStatus.UNSTABLE:
                 return ExecuteReply(ExecStatus.UNSTABLE, reply.state, duration, max_err, reply.message)
             max_err = max(max_err, reply.tracking_err)
             self._set_status(progress=min(1.0, (k0 + len(q)) / len(q_all)))
-            if reply.tracking_err > TRACKING_LIMIT:
+            if reply.status is StepStatus.TRACKING:  # the simulator stopped at the first setpoint beyond the limit
                 self._hold(req.sim, req.world_id, reply.state.q, 1)
                 return ExecuteReply(ExecStatus.TRACKING, reply.state, duration, max_err,
-                                    f"tracking error {reply.tracking_err:.3f} rad > {TRACKING_LIMIT} rad by t = {reply.state.time:.2f} s: stopped (contact?)")
+                                    f"tracking error {reply.tracking_err:.3f} rad > {TRACKING_LIMIT} rad at t = {reply.state.time:.2f} s: stopped (contact?)")
         return ExecuteReply(ExecStatus.DONE, reply.state, duration, max_err, "")
 
     # ---- gripper
     def gripper(self, req: GripperRequest) -> GripperReply:
-        self._acquire()
-        try:
-            self._set_status(mode=ControllerMode.EXECUTING, sim=req.sim, world_id=req.world_id, progress=0.0)
+        with self._command(req.sim, req.world_id):
             # Zero velocity targets hold the arm's servo reference, whatever it is: no state read. After
             # the first poll, each lasts as long as the rest of the ramp should take, plus the still window.
             times, widths, t0, n = [], [], None, GRIPPER_POLL_TARGETS
@@ -161,26 +171,31 @@ class ControllerCore:
                     break
                 rest_s = abs(state.gripper_width - req.width) / GRIPPER_SPEED + GRIPPER_STILL_S
                 n = max(GRIPPER_POLL_TARGETS, int(np.ceil(rest_s / (GRIPPER_TICK_STEPS * PHYSICS_DT))))
-            self._set_status(mode=ControllerMode.IDLE, progress=1.0)
+            self._set_status(progress=1.0)
             return GripperReply(state, stalled)
-        finally:
-            self._lock.release()
 
     # ---- servo stream and watchdog
     def servo(self, cmd: ServoCommand) -> None:
-        """Take a streamed setpoint; ``tick`` applies it. Refused while a trajectory executes."""
-        if self._status.mode is ControllerMode.EXECUTING:
-            raise KpamError(ErrorCode.BUSY, "servo command while executing a trajectory")
-        self._servo, self._servo_wall = cmd, time.monotonic()
-        self._set_status(mode=ControllerMode.SERVO, sim=cmd.sim, world_id=cmd.world_id)
+        """Take a streamed setpoint; ``tick`` applies it. Refused while a command executes."""
+        if np.any((cmd.q < Q_MIN) | (cmd.q > Q_MAX)):
+            raise KpamError(ErrorCode.OUT_OF_LIMITS, f"ServoCommand.q outside the joint limits: {np.round(cmd.q, 3).tolist()}")
+        if not self._lock.acquire(blocking=False):
+            raise KpamError(ErrorCode.BUSY, f"servo command while {self._status.mode.value}")
+        try:
+            self._servo, self._servo_wall = cmd, time.monotonic()
+            self._set_status(mode=ControllerMode.SERVO, sim=cmd.sim, world_id=cmd.world_id, last_error="")
+        finally:
+            self._lock.release()
 
     def tick(self) -> None:
         """Advance a servoed world by ``servo_tick_s``: to the latest setpoint, or, once commands
         have stopped for ``watchdog_s``, holding the arm where it is."""
-        cmd = self._servo
-        if cmd is None or not self._lock.acquire(blocking=False):
+        if self._servo is None or not self._lock.acquire(blocking=False):
             return
         try:
+            cmd = self._servo
+            if cmd is None or self._status.mode not in (ControllerMode.SERVO, ControllerMode.HELD):
+                return
             n = max(1, round(self.servo_tick_s / PHYSICS_DT))
             if self._status.mode is ControllerMode.SERVO and time.monotonic() - self._servo_wall > self.watchdog_s:
                 self._hold_q = self._hold(cmd.sim, cmd.world_id, None, 1).state.q

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.errors import ErrorCode, KpamError
+from common.message import MAX_ARRAY_ELEMENTS
 from common.messages import (
     ControlMode,
     RenderReply,
@@ -28,7 +29,6 @@ from services.simulator.render import Cameras
 from services.simulator.world import World
 
 MAX_WORLDS = 32
-MAX_RECORDED_FRAMES = 600  # per camera between two drains; older frames are dropped first
 
 
 @dataclass
@@ -43,6 +43,11 @@ class Recording:
     next_time: float = 0.0
     times: list[float] = field(default_factory=list)
     frames: list[list[np.ndarray]] = field(default_factory=list)
+
+    @property
+    def max_frames(self) -> int:
+        """Frames kept between drains (oldest dropped first): what one RecordReply array may carry."""
+        return max(1, MAX_ARRAY_ELEMENTS // (self.width * self.height * 3))
 
 
 class SimulatorCore:
@@ -87,20 +92,24 @@ class SimulatorCore:
 
     def step(self, world_id: str, req: StepRequest) -> StepReply:
         with self._lock:
-            world = self.world(world_id)
-            capture = self._capture_hook(world_id)
-            if not self.realtime:
-                return world.step(req, capture)
-            start_wall, start_sim = time.monotonic(), world.data.time
-            for k in range(len(req.targets)):
-                sub = req.replace(
-                    targets=req.targets[k:k + 1],
-                    dq_ff=None if req.dq_ff is None else req.dq_ff[k:k + 1],
-                    gripper_width=None if req.gripper_width is None else req.gripper_width[k:k + 1],
-                )
-                reply = world.step(sub, capture)
-                time.sleep(max(0.0, world.data.time - start_sim - (time.monotonic() - start_wall)))
-            return reply
+            return self.world(world_id).step(req, self._after_target(world_id))
+
+    def _after_target(self, world_id: str):
+        """What runs after each target: frame capture when recording, wall-clock pacing in real time."""
+        capture = self._capture_hook(world_id)
+        if not self.realtime:
+            return capture
+        world = self._worlds[world_id]
+        start_wall, start_sim = time.monotonic(), world.data.time
+
+        def pace():
+            if capture is not None:
+                capture()
+            ahead = (world.data.time - start_sim) - (time.monotonic() - start_wall)  # [s] simulation ahead of the clock
+            if ahead > 0:
+                time.sleep(ahead)
+
+        return pace
 
     def record(self, world_id: str, req: RecordRequest) -> RecordReply:
         """Drain the frames recorded so far and apply the new recording settings."""
@@ -124,11 +133,11 @@ class SimulatorCore:
         def capture():
             if world.data.time + 1e-9 < rec.next_time:
                 return
-            rec.next_time += 1.0 / rec.fps
+            rec.next_time = max(rec.next_time + 1.0 / rec.fps, world.data.time)  # no burst after a long target
             rec.times.append(float(world.data.time))
             for cam, frames in zip(rec.cameras, rec.frames):
                 frames.append(cams.rgbd(world.data, cam, rec.width, rec.height, depth=False)[0])
-            if len(rec.times) > MAX_RECORDED_FRAMES:
+            if len(rec.times) > rec.max_frames:
                 del rec.times[0]
                 for frames in rec.frames:
                     del frames[0]
@@ -142,7 +151,7 @@ class SimulatorCore:
                 if world.unstable:
                     continue
                 n = max(1, round(duration / world.model.opt.timestep))
-                world.step(StepRequest(mode=ControlMode.POSITION, targets=world.q_ref[None], n_steps=n))
+                world.step(StepRequest(mode=ControlMode.POSITION, targets=world.q_ref[None], n_steps=n, clamp=True))
 
     def render(self, world_id: str, req: RenderRequest) -> RenderReply:
         with self._lock:

@@ -10,6 +10,7 @@ from common.geometry import make_X
 from common.robot.model import camera_intrinsics
 from services.simulator.scene_builder import R_CV_TO_MJ
 
+MAX_RENDERERS = 4  # image sizes kept per world (each holds a GL context and buffers)
 HIDDEN_GEOM_GROUPS = (3,)  # collision-only geoms (see common/objects): never drawn
 
 
@@ -25,7 +26,11 @@ class Cameras:
 
     def _renderer(self, width: int, height: int) -> mujoco.Renderer:
         key = (width, height)
-        if key not in self._renderers:
+        if key in self._renderers:
+            self._renderers[key] = self._renderers.pop(key)  # most recently used last
+        else:
+            if len(self._renderers) >= MAX_RENDERERS:
+                self._renderers.pop(next(iter(self._renderers))).close()
             self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, width)
             self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, height)
             r = mujoco.Renderer(self.model, height, width)

@@ -41,6 +41,10 @@ def build_model(scene: SceneSpec) -> tuple[mujoco.MjModel, list[SceneObject]]:
     names = [f.name for f in scene.fixtures] + [o.name for o in scene.objects] + [c.name for c in scene.cameras]
     if len(set(names)) != len(names):
         raise KpamError(ErrorCode.INVALID_FIELD, f"SceneSpec: names must be unique, got {names}")
+    taken = _robot_names(spec)
+    for name in names:
+        if not name or name in taken:
+            raise KpamError(ErrorCode.INVALID_FIELD, f"SceneSpec: name {name!r} is empty or taken by the robot model")
     for f in scene.fixtures:
         _add_fixture(world, f)
     objects = []
@@ -58,8 +62,12 @@ def build_model(scene: SceneSpec) -> tuple[mujoco.MjModel, list[SceneObject]]:
     except ValueError as exc:
         raise KpamError(ErrorCode.INVALID_FIELD, f"SceneSpec does not compile: {exc}") from exc
     model.vis.quality.offsamples = 0  # no MSAA: software rendering cost (LIBRARIES.md)
-    model.opt.jacobian = mujoco.mjtJacobian.mjJAC_DENSE  # efc_J dense, for tau_ext
     return model, objects
+
+
+def _robot_names(spec: mujoco.MjSpec) -> set[str]:
+    """Names of the robot's bodies, geoms, sites and cameras, which a scene may not reuse."""
+    return {e.name for kind in (spec.bodies, spec.geoms, spec.sites, spec.cameras) for e in kind if e.name}
 
 
 def _add_fixture(world: mujoco.MjsBody, f: FixtureSpec) -> None:
@@ -70,7 +78,8 @@ def _add_fixture(world: mujoco.MjsBody, f: FixtureSpec) -> None:
     try:
         if f.kind is FixtureKind.TABLE:
             if np.abs(f.X_WF - np.eye(4)).max() > 1e-9:
-                raise KpamError(ErrorCode.INVALID_FIELD, f"table {f.name!r}: X_WF must be identity (its top is z = 0); size it with x_range/y_range")
+                raise KpamError(ErrorCode.INVALID_FIELD, f"table {f.name!r}: X_WF must be identity (its top is z = 0); "
+                                "size it with x_min, x_max, y_min, y_max, thickness")
             fixtures.add_table(world, f.name, **f.size)
         else:
             PLACED_FIXTURES[f.kind](world, f.name, pos=f.X_WF[:3, 3], yaw=float(np.arctan2(R[1, 0], R[0, 0])), **f.size)
@@ -83,3 +92,4 @@ def _add_lights(spec: mujoco.MjSpec) -> None:
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
     spec.visual.headlight.diffuse = [0.4, 0.4, 0.4]
     spec.worldbody.add_light(name="key_light", pos=[0.3, 0.0, 2.0], dir=[0.2, 0.0, -1.0], diffuse=[0.7, 0.7, 0.7], castshadow=False)
+

@@ -22,7 +22,6 @@ from common.messages import (
 )
 from common.robot.model import (
     DQ_MAX,
-    GRIPPER_FORCE_MAX,
     GRIPPER_SPEED,
     GRIPPER_WIDTH_MAX,
     Q_MAX,
@@ -35,6 +34,7 @@ from common.robot.model import (
 from services.simulator.scene_builder import build_model
 
 UNSTABLE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+ZERO7 = np.zeros(7)
 EXPECT_TOL = 1e-6  # [rad] StepRequest.expect_q_cmd match
 GRIPPER_FORCE_DEFAULT = 40.0  # [N] per finger until a request sets another
 
@@ -45,8 +45,7 @@ class World:
     def __init__(self, world_id: str, scene: SceneSpec, seed: int):
         _check_limits(scene.q_init[None], Q_MIN, Q_MAX, "SceneSpec.q_init", clamp=False)
         self.world_id = world_id
-        self.seed = seed
-        self.rng = np.random.default_rng(seed)  # sensor noise and any other randomness of this world
+        self.seed = seed  # nothing in the world is random yet; sensor noise will draw from it
         self.model, self.objects = build_model(scene)
         self.data = mujoco.MjData(self.model)
         self.arm = ArmIndices.of(self.model)
@@ -70,64 +69,80 @@ class World:
 
     # ---- commands
     def set_gripper_force(self, force: float) -> None:
-        f = min(force, GRIPPER_FORCE_MAX)
-        self.model.actuator_forcerange[self.arm.finger_actuator] = [-f, f]
+        """Per-finger force limit [N] (the messages bound it by GRIPPER_FORCE_MAX)."""
+        self.model.actuator_forcerange[self.arm.finger_actuator] = [-force, force]
 
     def step(self, req: StepRequest, after_target: Callable[[], None] | None = None) -> StepReply:
+        """Hold each target for ``n_steps`` physics steps; the state returned is the final one.
+
+        Each physics step is mj_step1 (kinematics and bias forces of the current state), the
+        servo, then mj_step2: the servo never acts on a stale state."""
         if self.unstable:
             raise KpamError(ErrorCode.UNSTABLE, f"world {self.world_id!r} diverged earlier: reset it")
         targets, clamped = _targets_within_limits(req)
+        widths, clamped_w = (None, False) if req.gripper_width is None else _check_limits(
+            req.gripper_width[:, None], np.zeros(1), np.full(1, GRIPPER_WIDTH_MAX), "StepRequest.gripper_width", req.clamp)
         if req.expect_q_cmd is not None and np.abs(req.expect_q_cmd - self.q_ref).max() > EXPECT_TOL:
             raise KpamError(ErrorCode.CONFLICT, f"servo reference is {np.round(self.q_ref, 4).tolist()}, "
                             f"not the expected {np.round(req.expect_q_cmd, 4).tolist()}; nothing was stepped")
         if req.gripper_force is not None:
             self.set_gripper_force(req.gripper_force)
-        record = req.record
-        q_trace = np.empty((len(targets), 7)) if record else None
-        t_trace = np.empty(len(targets)) if record else None
-        w_trace = np.empty(len(targets)) if record else None
-        dt = self.model.opt.timestep
+        n = len(targets)
+        q_trace, t_trace, w_trace = (np.empty((n, 7)), np.empty(n), np.empty(n)) if req.record else (None, None, None)
+        m, d, dt = self.model, self.data, self.model.opt.timestep
         warnings_before = self._instability_warnings()
-        tracking_err = 0.0
+        status, message, tracking_err = StepStatus.OK, "", 0.0
         for k, target in enumerate(targets):
-            if req.gripper_width is not None:
-                self.finger_goal = float(np.clip(req.gripper_width[k], 0.0, GRIPPER_WIDTH_MAX)) / 2.0
-            dq_ff = req.dq_ff[k] if req.dq_ff is not None else None
-            for _ in range(req.n_steps):
-                self._servo(req.mode, target, dq_ff, dt)
-                mujoco.mj_step(self.model, self.data)
+            if widths is not None:
+                self.finger_goal = float(widths[k, 0]) / 2.0
+            dq_ff = ZERO7 if req.dq_ff is None else req.dq_ff[k]
             if req.mode is ControlMode.POSITION:
-                tracking_err = max(tracking_err, float(np.abs(self.data.qpos[self.arm.qpos] - target).max()))
+                self.q_ref = target
+            for _ in range(req.n_steps):
+                mujoco.mj_step1(m, d)
+                self._servo(req.mode, target, dq_ff, dt)
+                mujoco.mj_step2(m, d)
             if after_target is not None:
                 after_target()
-            if record:
-                q_trace[k] = self.data.qpos[self.arm.qpos]
-                t_trace[k] = self.data.time
-                w_trace[k] = self.data.qpos[self._finger_qpos].sum()
-            if self._instability_warnings() > warnings_before or not np.all(np.isfinite(self.data.qpos)):
+            if req.record:
+                q_trace[k], t_trace[k], w_trace[k] = d.qpos[self.arm.qpos], d.time, d.qpos[self._finger_qpos].sum()
+            if self._instability_warnings() > warnings_before or not np.isfinite(d.qpos).all():
                 self.unstable = True
-                return StepReply(StepStatus.UNSTABLE, self.state(), clamped, tracking_err, q_trace, t_trace, w_trace,
-                                 f"MuJoCo diverged at t = {self.data.time:.3f} s (target {k}); reset the world")
-        return StepReply(StepStatus.OK, self.state(), clamped, tracking_err, q_trace, t_trace, w_trace)
+                status, message = StepStatus.UNSTABLE, f"MuJoCo diverged at t = {d.time:.3f} s (target {k}); reset the world"
+                break
+            if req.mode is ControlMode.POSITION:
+                err = float(np.abs(d.qpos[self.arm.qpos] - target).max())
+                tracking_err = max(tracking_err, err)
+                if req.abort_tracking_err is not None and err > req.abort_tracking_err:
+                    status, message = StepStatus.TRACKING, f"|q - target| = {err:.3f} rad at target {k} of {n}: stopped there"
+                    break
+        if req.record and k < n - 1:
+            q_trace, t_trace, w_trace = q_trace[:k + 1], t_trace[:k + 1], w_trace[:k + 1]
+        mujoco.mj_forward(m, d)  # poses, sensors and contact forces of the final state
+        return StepReply(status, self.state(), clamped or clamped_w, tracking_err, q_trace, t_trace, w_trace, message)
 
     def _instability_warnings(self) -> int:
         """How often MuJoCo found a bad qpos/qvel/qacc (it then resets the data itself)."""
         return sum(int(self.data.warning[w].number) for w in UNSTABLE_WARNINGS)
 
-    def _servo(self, mode: ControlMode, target: np.ndarray, dq_ff: np.ndarray | None, dt: float) -> None:
+    def _servo(self, mode: ControlMode, target: np.ndarray, dq_ff: np.ndarray, dt: float) -> None:
+        """The robot's joint controller for one physics step (after mj_step1)."""
+        d, arm = self.data, self.arm
         if mode is ControlMode.POSITION:
-            self.q_ref = target
-            tau = joint_impedance_torque(self.data, self.arm, target, dq_ff)
+            tau = joint_impedance_torque(d, arm, target, dq_ff)
         elif mode is ControlMode.VELOCITY:
-            self.q_ref = np.clip(self.q_ref + target * dt, Q_MIN, Q_MAX)
-            tau = joint_impedance_torque(self.data, self.arm, self.q_ref, target)
+            q_ref = self.q_ref + target * dt
+            at_limit = (q_ref < Q_MIN) | (q_ref > Q_MAX)
+            self.q_ref = np.clip(q_ref, Q_MIN, Q_MAX)
+            tau = joint_impedance_torque(d, arm, self.q_ref, np.where(at_limit, 0.0, target))
         else:
-            self.q_ref = self.data.qpos[self.arm.qpos].copy()
-            tau = np.clip(target + self.data.qfrc_bias[self.arm.dof], -TAU_MAX, TAU_MAX)
-        self.data.ctrl[self.arm.actuator] = tau
-        step = GRIPPER_SPEED / 2.0 * dt  # per finger
-        self.finger_ref += np.clip(self.finger_goal - self.finger_ref, -step, step)
-        self.data.ctrl[self.arm.finger_actuator] = self.finger_ref
+            self.q_ref = d.qpos[arm.qpos].copy()
+            tau = np.clip(target + d.qfrc_bias[arm.dof], -TAU_MAX, TAU_MAX)
+        d.ctrl[arm.actuator] = tau
+        if self.finger_ref != self.finger_goal:
+            step = GRIPPER_SPEED / 2.0 * dt  # per finger
+            self.finger_ref += min(max(self.finger_goal - self.finger_ref, -step), step)
+            d.ctrl[arm.finger_actuator] = self.finger_ref
 
     # ---- observations
     def state(self) -> RobotState:
