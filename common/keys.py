@@ -51,7 +51,7 @@ def sim_joint_state(inst: str, world: str) -> str:
 
 # ---- ground truth: scoring and labels only, never perception
 def truth(inst: str, world: str) -> str:
-    """TruthRequest -> WorldTruth (query); also published after each step request."""
+    """TruthRequest -> WorldTruth (query); also published once per reset."""
     return f"{ROOT}/truth/{inst}/{world}"
 
 

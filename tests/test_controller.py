@@ -10,7 +10,16 @@ import pytest
 from common import keys
 from common.errors import ErrorCode, KpamError
 from common.geometry import pose_error
-from common.messages import ControllerMode, ExecStatus, ServoCommand, StatusRequest, ControllerStatus
+from common.messages import (
+    ControllerMode,
+    ControllerStatus,
+    ControlMode,
+    ExecStatus,
+    GripperRequest,
+    ServoCommand,
+    StatusRequest,
+    StepRequest,
+)
 from common.robot.model import Q_HOME
 from common.scenes import single_object_scene
 from services.stack import local_stack
@@ -88,3 +97,39 @@ def test_execute_refuses_out_of_limit_paths(stack):
     assert err.value.code is ErrorCode.OUT_OF_LIMITS and "waypoint 1" in err.value.message
     after = stack.execute("w", np.stack([Q_HOME, Q_HOME]), settle_s=0.0).state
     assert after.time - before.time < 0.01  # refused before anything moved
+
+
+def test_a_failed_command_leaves_the_controller_idle_and_servoable(stack):
+    with pytest.raises(KpamError) as err:
+        stack.gripper("no-such-world", 0.05)
+    assert err.value.code is ErrorCode.UNKNOWN_WORLD
+    status = stack.bus.call(keys.ctrl_status("ctrl0"), StatusRequest(), ControllerStatus)
+    assert status.mode is ControllerMode.IDLE and "no-such-world" in status.last_error
+
+
+def test_a_gripper_move_ends_a_servo_stream(stack):
+    from services.controller.core import ControllerCore
+
+    core = ControllerCore("c", step=lambda sim, w, req: stack.step(w, req), watchdog_s=10.0)
+    core.servo(ServoCommand("sim0", "w", Q_HOME + 0.05))
+    core.tick()
+    core.gripper(GripperRequest("sim0", "w", 0.05))
+    t = stack.step("w", StepRequest(ControlMode.VELOCITY, np.zeros((1, 7)))).state.time
+    core.tick()  # no servo stream any more: the tick does nothing
+    assert stack.step("w", StepRequest(ControlMode.VELOCITY, np.zeros((1, 7)))).state.time == pytest.approx(t + 0.002)
+
+
+def test_out_of_limit_servo_setpoints_are_refused(stack):
+    from services.controller.core import ControllerCore
+
+    core = ControllerCore("c", step=lambda sim, w, req: stack.step(w, req))
+    bad = Q_HOME.copy()
+    bad[3] = 5.0
+    with pytest.raises(KpamError) as err:
+        core.servo(ServoCommand("sim0", "w", bad))
+    assert err.value.code is ErrorCode.OUT_OF_LIMITS and core.status().mode is ControllerMode.IDLE
+
+
+def test_a_single_waypoint_path_holds(stack):
+    reply = stack.execute("w", Q_HOME[None], settle_s=0.1)
+    assert reply.status is ExecStatus.DONE and np.abs(reply.state.q - Q_HOME).max() < 1e-3

@@ -73,6 +73,17 @@ def test_a_declared_querier_streams_lockstep_steps(bus, world):
     assert np.allclose(np.diff(times), 0.01)
 
 
+def test_a_query_that_is_not_answered_in_time_is_a_timeout(bus):
+    from common.bus import Bus, BusConfig
+
+    with Bus(BusConfig(connect=bus.config.connect)) as slow:
+        slow.serve("kpam/test/slow", HealthRequest, lambda _r, _k: time.sleep(2.0) or HealthReply("t", "0", "0", 0.0))
+        time.sleep(0.5)
+        with pytest.raises(KpamError) as err:
+            bus.call("kpam/test/slow", HealthRequest(), HealthReply, timeout=0.5)
+    assert err.value.code is ErrorCode.TIMEOUT
+
+
 def test_unknown_world_is_a_typed_error(bus):
     with pytest.raises(KpamError) as err:
         good_step(bus, "no-such-world")

@@ -132,10 +132,44 @@ def test_realtime_mode_paces_stepping_to_the_wall_clock_and_holds_between_reques
 
     c = SimulatorCore(realtime=True)
     reset(c)
+    target = Q_HOME + 0.05
     t0 = time.monotonic()
-    c.step("w", StepRequest(ControlMode.POSITION, np.tile(Q_HOME, (10, 1)), n_steps=10))  # 0.2 s simulated
+    reply = c.step("w", StepRequest(ControlMode.POSITION, np.tile(target, (10, 1)), n_steps=10, record=True))  # 0.2 s simulated
     assert time.monotonic() - t0 >= 0.19
-    before = c.state("w").time
-    c.hold_tick(0.02)
-    assert c.state("w").time == pytest.approx(before + 0.02)
+    assert reply.q_trace.shape == (10, 7)  # one request, not split into pieces
+    before = c.state("w")
+    for _ in range(25):
+        c.hold_tick(0.02)
+    after = c.state("w")
+    assert after.time == pytest.approx(before.time + 0.5)
+    assert np.array_equal(after.q_cmd, target) and np.abs(after.q - target).max() < 1e-3  # held at the last reference
+    with pytest.raises(KpamError) as err:  # refused before anything steps, in real time too
+        c.step("w", StepRequest(ControlMode.POSITION, np.tile(target, (5, 1)), expect_q_cmd=Q_HOME))
+    assert err.value.code is ErrorCode.CONFLICT and c.state("w").time == after.time
     c.close()
+
+
+def test_a_blocked_motion_stops_at_the_first_target_beyond_the_tracking_bound(core):
+    reset(core)
+    far = Q_HOME.copy()
+    far[0] += 1.0  # an instant 1 rad jump of the reference: the arm cannot follow within 4 ms
+    reply = core.step("w", StepRequest(ControlMode.POSITION, np.tile(far, (50, 1)), n_steps=2, record=True, abort_tracking_err=0.2))
+    assert reply.status is StepStatus.TRACKING and reply.tracking_err > 0.2
+    assert len(reply.q_trace) < 50 and reply.state.time == pytest.approx(len(reply.q_trace) * 0.004)
+
+
+def test_a_scene_that_reuses_a_robot_name_is_refused(core):
+    scene = single_object_scene("mug", 1)
+    scene.objects[0] = scene.objects[0].replace(name="wrist_camera")
+    with pytest.raises(KpamError) as err:
+        core.reset(ResetRequest("w2", scene, 0))
+    assert err.value.code is ErrorCode.INVALID_FIELD and "taken by the robot" in err.value.message
+
+
+def test_gripper_widths_outside_the_stroke_are_refused_or_clamped(core):
+    reset(core)
+    req = StepRequest(ControlMode.POSITION, Q_HOME[None], gripper_width=np.array([0.2]))
+    with pytest.raises(KpamError) as err:
+        core.step("w", req)
+    assert err.value.code is ErrorCode.OUT_OF_LIMITS
+    assert core.step("w", req.replace(clamp=True)).clamped

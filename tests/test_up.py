@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import queue
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import psutil
@@ -13,18 +15,28 @@ import pytest
 from common.bus import free_loopback_endpoint as free_endpoint
 
 pytestmark = pytest.mark.e2e
+READY = "all services live"
+
+
+def start_up(cwd):
+    up = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--endpoint", free_endpoint()],
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=cwd)
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(line) for line in up.stdout], daemon=True).start()
+    seen, deadline = [], time.monotonic() + 90
+    while time.monotonic() < deadline:
+        try:
+            seen.append(lines.get(timeout=1.0))
+        except queue.Empty:
+            continue
+        if READY in seen[-1]:
+            return up
+    up.kill()
+    raise AssertionError(f"kpam up did not come up in 90 s:\n{''.join(seen)}")
 
 
 def test_kpam_up_then_ctrl_c_leaves_no_process(tmp_path):
-    up = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--endpoint", free_endpoint()],
-                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
-    deadline = time.monotonic() + 90
-    lines = []
-    for line in up.stdout:
-        lines.append(line)
-        if "all services live" in line or time.monotonic() > deadline:
-            break
-    assert any("all services live" in line for line in lines), "".join(lines)
+    up = start_up(tmp_path)
     children = psutil.Process(up.pid).children(recursive=True)
     assert len(children) >= 6  # router + five services
     up.send_signal(signal.SIGINT)
@@ -35,14 +47,7 @@ def test_kpam_up_then_ctrl_c_leaves_no_process(tmp_path):
 
 
 def test_a_killed_supervisor_takes_its_services_with_it(tmp_path):
-    up = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--endpoint", free_endpoint()],
-                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
-    lines = []
-    for line in up.stdout:
-        lines.append(line)
-        if "all services live" in line:
-            break
-    assert any("all services live" in line for line in lines), "".join(lines)
+    up = start_up(tmp_path)
     children = psutil.Process(up.pid).children(recursive=True)
     assert len(children) >= 6
     up.kill()  # SIGKILL: no chance to clean up; PR_SET_PDEATHSIG must
