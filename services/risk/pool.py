@@ -46,8 +46,10 @@ class LocalPool:
 
 
 class BusPool:
-    def __init__(self, bus: Bus, batch_size: int, call_timeout: float = 600.0, no_worker_timeout: float = 60.0):
+    def __init__(self, bus: Bus, batch_size: int, call_timeout: float = 600.0, no_worker_timeout: float = 60.0,
+                 only: frozenset[str] | None = None):
         self.bus = bus
+        self.only = only  # restrict to these worker names (None: every live worker)
         self.batch_size = batch_size
         self.call_timeout = call_timeout  # [s] for one sub-batch on one worker
         self.no_worker_timeout = no_worker_timeout  # [s] with work queued and nobody to do it
@@ -56,7 +58,8 @@ class BusPool:
 
     def live_workers(self) -> list[str]:
         prefix = keys.risk_worker_alive("")
-        return sorted(k[len(prefix):] for k in self.bus.alive(keys.RISK_WORKERS_ALIVE, timeout=0.5))
+        names = (k[len(prefix):] for k in self.bus.alive(keys.RISK_WORKERS_ALIVE, timeout=0.5))
+        return sorted(n for n in names if self.only is None or n in self.only)
 
     def wait_for(self, n: int, timeout: float) -> list[str]:
         deadline = time.monotonic() + timeout

@@ -30,7 +30,8 @@ DEFAULT_STORE = Path("runs/risk.sqlite")
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser()
-    args = parser.parse_args(argv if argv and not argv[0].startswith("-") else ["serve", *argv])
+    serve_flags = argv and argv[0].startswith("-") and argv[0] not in ("-h", "--help")
+    args = parser.parse_args(["serve", *argv] if not argv or serve_flags else argv)
     try:
         sys.exit(args.func(args) or 0)
     except (ConfigError, KeyError) as exc:
@@ -156,6 +157,9 @@ def _print_result(campaign_id: str, result: dict) -> int:
     if "probability" in result:
         print(f"kpam risk: {result['status']}: estimate {result['probability']:.4g}, 95% CI [{result['ci_low']:.4g}, "
               f"{result['ci_high']:.4g}], {result['n_evaluations']:,} evaluations ({result['n_nan_evaluations']} NaN)")
+    elif "visited" in result:
+        print(f"kpam risk: {result['status']}: {len(set(result['failures']['ys']))} distinct failing y among "
+              f"{len(result['visited'])} visited, {result['n_evaluations']:,} evaluations")
     else:
         print(f"kpam risk: {result['status']} after {result['n_evaluations']:,} evaluations")
     print(f"kpam risk: report with `kpam risk report {campaign_id}`")
