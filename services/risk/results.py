@@ -42,11 +42,10 @@ class LevelStats:
 
 
 @dataclass(frozen=True, eq=False)
-class SplittingResult:
-    """Failure probability estimate from multi-level splitting."""
+class EstimateResult:
+    """A failure-probability estimate with its uncertainty, from a stated method."""
 
     probability: float
-    coefficient_of_variation: float
     standard_error: float
     ci_low: float
     ci_high: float
@@ -54,25 +53,23 @@ class SplittingResult:
     ci_method: str
     n_evaluations: int
     n_nan_evaluations: int
-    reached_threshold: bool  # False when max_levels ran out or the risks stopped rising
-    levels: tuple[LevelStats, ...]
     failures: FailureSamples
 
 
 @dataclass(frozen=True, eq=False)
-class NaiveResult:
+class SplittingResult(EstimateResult):
+    """Failure probability estimate from multi-level splitting."""
+
+    coefficient_of_variation: float
+    reached_threshold: bool  # False when max_levels ran out or the risks stopped rising
+    levels: tuple[LevelStats, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class NaiveResult(EstimateResult):
     """Failure probability estimate from naive Monte Carlo."""
 
-    probability: float
     n_failures: int
-    standard_error: float
-    ci_low: float
-    ci_high: float
-    confidence: float
-    ci_method: str
-    n_evaluations: int
-    n_nan_evaluations: int
-    failures: FailureSamples
 
 
 @dataclass(frozen=True)
