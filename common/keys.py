@@ -109,3 +109,8 @@ def risk_worker_evaluate(inst: str) -> str:
 def risk_progress(inst: str, campaign_id: str) -> str:
     """CampaignProgress (publication) after every batch of a campaign."""
     return f"{ROOT}/risk/{inst}/campaign/{campaign_id}/progress"
+
+
+def planner_kpam(inst: str) -> str:
+    """KpamRequest -> KpamReply (query): the kPAM optimisation's T_action."""
+    return f"{ROOT}/planner/{inst}/kpam"

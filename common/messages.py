@@ -211,6 +211,7 @@ class RenderRequest(Message):
     width: int = number(8, MAX_IMAGE_SIDE, default=320)
     height: int = number(8, MAX_IMAGE_SIDE, default=240)
     depth: bool = True
+    noise: bool = True  # Carmine-like sensor noise (services/simulator/sensor_noise.py); False: the exact render
 
 
 @dataclass(eq=False)
@@ -462,3 +463,40 @@ class CampaignProgress(Message):
     stage: str = ""  # e.g. "level 3 (threshold 2.71)"
     estimate: float | None = None
     message: str = ""
+
+
+# ---------------------------------------------------------------- kPAM optimisation
+
+
+@dataclass(eq=False)
+class KpamRequest(Message):
+    """T_action for a task on detected keypoints. ``task`` names ``common/tasks/<task>.toml``, or
+    ``spec_toml`` carries a spec; fixture frames X_WF are the sites the spec's targets are in."""
+
+    task: str = ""
+    keypoints_W: dict[str, np.ndarray] = array_map((3,))  # [m]
+    fixture_frames: dict[str, np.ndarray] = array_map((4, 4))  # X_WF per site name
+    oriented_keypoints_W: dict[str, np.ndarray] = array_map((4, 4))  # X_WK per oriented keypoint
+    spec_toml: str = ""
+    allow_infeasible: bool = False  # reply with the violated flags instead of failing `unreachable`
+
+    def __post_init__(self):
+        super().__post_init__()
+        if bool(self.task) == bool(self.spec_toml):
+            raise _field_error("KpamRequest: give exactly one of task (a name in common/tasks) and spec_toml")
+        for field_name in ("fixture_frames", "oriented_keypoints_W"):
+            for name, X in getattr(self, field_name).items():
+                _rigid(X, f"KpamRequest.{field_name}[{name!r}]")
+
+
+@dataclass(eq=False)
+class KpamReply(Message):
+    """The optimal T_action (in W: X_WO_goal = T_action X_WO), each term's residual [m or rad;
+    an oriented target adds ``<name>.rotation``], each constraint's satisfied flag, the total cost."""
+
+    T_action: np.ndarray = array((4, 4))
+    residuals: dict[str, float] = field(default_factory=dict)
+    satisfied: dict[str, bool] = field(default_factory=dict)
+    cost: float = number(0.0, default=0.0)
+    iterations: int = number(0, default=0)
+    solve_time_s: float = number(0.0, default=0.0)  # [s] wall time of the solve

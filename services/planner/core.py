@@ -1,4 +1,4 @@
-"""The planner core: IK and joint-space paths to a gripper pose, messages in and out."""
+"""The planner core: IK, joint-space paths to a gripper pose and the kPAM optimisation, messages in and out."""
 
 from __future__ import annotations
 
@@ -9,15 +9,17 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import make_X, pose_error
-from common.messages import IkReply, IkRequest, PathKind, PlanReply, PlanRequest
+from common.messages import IkReply, IkRequest, KpamReply, KpamRequest, PathKind, PlanReply, PlanRequest
 from services.planner.ik import IkSolver
+from services.planner.kpam.solver import solve
+from services.planner.kpam.spec import load_task, parse_spec
 
 MAX_JOINT_JUMP = 0.35  # [rad] between consecutive Cartesian waypoints: more means a branch switch
 ROT_STEP = np.radians(5.0)  # [rad] max rotation between Cartesian waypoints
 
 
 class PlannerCore:
-    """Thread-safe: one IK solver behind a lock."""
+    """Thread-safe: one IK solver behind a lock; the kPAM solve needs none."""
 
     def __init__(self):
         self.ik = IkSolver()
@@ -34,6 +36,12 @@ class PlannerCore:
                 sol = self.ik.solve(req.X_WG_goal, req.q_start, seed=req.seed)
                 return PlanReply(np.stack([req.q_start, sol.q]), sol.pos_err, sol.rot_err)
             return self._cartesian(req)
+
+    def solve_kpam(self, req: KpamRequest) -> KpamReply:
+        spec = load_task(req.task) if req.task else parse_spec(req.spec_toml, "spec_toml")
+        terms, p_W = spec.build(req.keypoints_W, req.oriented_keypoints_W, req.fixture_frames)
+        sol = solve(terms, p_W, req.allow_infeasible)
+        return KpamReply(sol.T_action, sol.residuals, sol.satisfied, sol.cost, sol.iterations, sol.solve_time_s)
 
     def _cartesian(self, req: PlanRequest) -> PlanReply:
         """A straight gripper line from FK(q_start) to the goal, each waypoint's IK seeded by the last."""

@@ -290,13 +290,13 @@ def parse_spec(text: str, source: str = "spec") -> TaskSpec:
     oriented = top.names("oriented_keypoints", [])
     both = set(keypoints) & set(oriented)
     if both:
-        raise _invalid(f"{name}.oriented_keypoints", f"{sorted(both)} also listed in keypoints; list each once")
+        raise _invalid(f"{source}.oriented_keypoints", f"{sorted(both)} also listed in keypoints; list each once")
     raw_terms = top.get("terms")
     if not isinstance(raw_terms, list) or not raw_terms:
-        raise _invalid(f"{name}.terms", "expected at least one [[terms]] table")
+        raise _invalid(f"{source}.terms", "expected at least one [[terms]] table")
     terms, names = [], set()
     for i, raw in enumerate(raw_terms):
-        t = _Table(raw, f"{name}.terms[{i}]")
+        t = _Table(raw, f"{source}.terms[{i}]")
         term_name = t.text("name")
         if term_name in names:
             raise _invalid(f"{t.path}.name", f"{term_name!r} repeats; term names must be unique")
