@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 
 from common.errors import ErrorCode, KpamError
-from common.objects import mug, textures
+from common.objects import mug, shoe, textures
 
 
 @dataclass(frozen=True)
@@ -47,4 +47,13 @@ register(Category(
     sample_texture=textures.sample_texture,
     add_body=mug.add_mug,
     keypoints=mug.mug_keypoints,
+))
+
+register(Category(
+    name="shoe",
+    keypoint_names=("toe", "sole_center", "heel_bottom", "heel_top", "opening_center", "toe_top"),
+    sample_params=shoe.sample_shoe_params,
+    sample_texture=textures.sample_texture,
+    add_body=shoe.add_shoe,
+    keypoints=shoe.shoe_keypoints,
 ))

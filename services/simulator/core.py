@@ -26,6 +26,7 @@ from common.messages import (
     WorldTruth,
 )
 from services.simulator.render import Cameras
+from services.simulator.sensor_noise import SensorNoise
 from services.simulator.world import World
 
 MAX_WORLDS = 32
@@ -57,8 +58,9 @@ class SimulatorCore:
     ``hold_tick`` keep worlds moving between requests, holding their last reference.
     """
 
-    def __init__(self, realtime: bool = False, max_worlds: int = MAX_WORLDS):
+    def __init__(self, realtime: bool = False, max_worlds: int = MAX_WORLDS, sensor_noise: SensorNoise = SensorNoise()):
         self.realtime = realtime
+        self.sensor_noise = sensor_noise  # applied to RenderRequests with noise=True
         self.max_worlds = max_worlds
         self._worlds: dict[str, World] = {}
         self._cameras: dict[str, Cameras] = {}
@@ -159,6 +161,8 @@ class SimulatorCore:
             cam = cams.camera_id(req.camera)
             rgb, depth = cams.rgbd(world.data, cam, req.width, req.height, req.depth)
             K, X_WC = cams.calibration(world.data, cam, req.width, req.height)
+            if req.noise:
+                rgb, depth = self.sensor_noise.apply(rgb, depth, K, world.noise_rng)
             return RenderReply(req.camera, float(world.data.time), rgb, depth, K, X_WC)
 
     def state(self, world_id: str) -> RobotState:

@@ -37,6 +37,7 @@ UNSTABLE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_
 ZERO7 = np.zeros(7)
 EXPECT_TOL = 1e-6  # [rad] StepRequest.expect_q_cmd match
 GRIPPER_FORCE_DEFAULT = 40.0  # [N] per finger until a request sets another
+NOISE_STREAM = 1  # spawn key of the sensor-noise generator, (seed, NOISE_STREAM)
 
 
 class World:
@@ -45,7 +46,8 @@ class World:
     def __init__(self, world_id: str, scene: SceneSpec, seed: int):
         _check_limits(scene.q_init[None], Q_MIN, Q_MAX, "SceneSpec.q_init", clamp=False)
         self.world_id = world_id
-        self.seed = seed  # nothing in the world is random yet; sensor noise will draw from it
+        self.seed = seed
+        self.noise_rng = np.random.default_rng([seed, NOISE_STREAM])  # sensor noise only: physics stays deterministic
         self.model, self.objects = build_model(scene)
         self.data = mujoco.MjData(self.model)
         self.arm = ArmIndices.of(self.model)
