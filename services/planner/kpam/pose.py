@@ -24,8 +24,12 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 
 def exp_so3(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector w [rad]."""
-    return Rotation.from_rotvec(w).as_matrix()
+    """Rotation matrix of the rotation vector w [rad] (Rodrigues)."""
+    a = float(np.linalg.norm(w))
+    W = skew(w)
+    if a < SMALL_ANGLE:
+        return np.eye(3) + W + 0.5 * (W @ W)
+    return np.eye(3) + np.sin(a) / a * W + (1.0 - np.cos(a)) / a**2 * (W @ W)
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:

@@ -22,7 +22,7 @@ from common.geometry import apply, make_X
 from services.planner.kpam.pose import Parametrisation, PoseEval
 from services.planner.kpam.terms import Term
 
-FTOL = 1e-12  # SLSQP's tolerance on the cost [m^2] and on the constraint violation
+FTOL = 1e-10  # SLSQP's tolerance on the cost [m^2] (about 10 um of keypoint error) and on the constraint violation
 MAX_ITERATIONS = 100
 RANK_TOL = 1e-8  # relative singular value below which an equality row is dependent
 

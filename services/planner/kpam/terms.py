@@ -9,6 +9,7 @@ the residuals it reports [m or rad] and whether it holds within its tolerance (N
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -109,8 +110,15 @@ class AxisAlignment(Term):
         if self.tolerance is None:
             return _NONE
         v, Jv = self._axis(ev)
-        E = _across(self.axis_W)
-        return E @ v, E @ Jv
+        return self._across @ v, self._across @ Jv
+
+    @cached_property
+    def _across(self) -> np.ndarray:
+        """(2, 3): two unit rows orthogonal to the axis and to each other."""
+        helper = np.eye(3)[int(np.argmin(np.abs(self.axis_W)))]
+        e1 = np.cross(self.axis_W, helper)
+        e1 /= np.linalg.norm(e1)
+        return np.stack([e1, np.cross(self.axis_W, e1)])
 
     def residuals(self, ev):
         v, _ = self._axis(ev)
@@ -220,11 +228,3 @@ class OrientedTarget(Term):
 
     def anchors(self, p_W):
         return Anchors(T_action=self.X_WT @ inv(make_X(self.R_WK, p_W[self.index])))
-
-
-def _across(axis: np.ndarray) -> np.ndarray:
-    """(2, 3): two unit rows orthogonal to the unit ``axis`` and to each other."""
-    helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
-    e1 = np.cross(axis, helper)
-    e1 /= np.linalg.norm(e1)
-    return np.stack([e1, np.cross(axis, e1)])
