@@ -10,6 +10,10 @@ from common.robot.model import Q_HOME
 
 OBJECT_REGION_X = (0.45, 0.62)  # [m] where objects start on the table, in front of the robot
 OBJECT_REGION_Y = (-0.12, 0.12)  # [m]
+# A shoe (up to 32 cm long, its frame at the sole's centre) turned any way must clear the shelf
+# (edge at y = -0.22) and the bin (floor from x = 0.75): its centre stays nearer the middle.
+SHOE_REGION_X = (0.42, 0.58)  # [m]
+SHOE_REGION_Y = (-0.05, 0.05)  # [m]
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
@@ -40,7 +44,8 @@ def single_object_scene(category: str, seed: int) -> SceneSpec:
     """The tabletop with one object of ``category``, instance, texture, position and yaw drawn from ``seed``."""
     rng = np.random.default_rng(seed)
     instance_seed, texture_seed = (int(s) for s in rng.integers(0, 2**62, size=2))
-    p = [rng.uniform(*OBJECT_REGION_X), rng.uniform(*OBJECT_REGION_Y), 0.0]
+    region_x, region_y = (SHOE_REGION_X, SHOE_REGION_Y) if category == "shoe" else (OBJECT_REGION_X, OBJECT_REGION_Y)
+    p = [rng.uniform(*region_x), rng.uniform(*region_y), 0.0]
     X_WO = make_X(rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi)), p)
     obj = ObjectSpec(category, category, instance_seed, texture_seed, X_WO)
     return SceneSpec(tabletop_fixtures(), [obj], [external_camera()], q_init=Q_HOME.copy(), gripper_width_init=0.1)

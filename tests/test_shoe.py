@@ -87,18 +87,21 @@ def test_keypoints_match_the_compiled_geometry(seed):
     assert corners[:, 2].min() == pytest.approx(0.0, abs=1e-12)
     for name in ("toe", "sole_center", "heel_bottom"):
         assert kp[name][2] == 0.0
+    np.testing.assert_allclose(kp["sole_center"], 0.0)
     # the heel top is the top of the heel counter's back box (flat; the collar line slopes), mid-wall
     back = model.geom("shoe_heel_back").id
     assert kp["heel_top"][2] == pytest.approx(_geom_corners(model, data, back)[:, 2].max(), abs=1e-3)
-    assert 0.0 < kp["heel_top"][0] < p.wall_thickness
+    assert 0.0 < kp["heel_top"][0] - kp["heel_bottom"][0] < p.wall_thickness
     # the opening centre lies inside the collar: between heel counter and throat, above the insole,
     # and a vertical line through it meets no collision geom down to the insole
     c = kp["opening_center"]
-    assert p.wall_thickness < c[0] < p.throat_x and c[2] > p.insole_z(c[0])
+    c_H = c + shoe.p_SH(p)
+    assert p.wall_thickness < c_H[0] < p.throat_x and c[2] > p.insole_z(c_H[0])
     geomid = np.array([-1], dtype=np.int32)
     dist = mujoco.mj_ray(model, data, c + [0, 0, 0.01], np.array([0.0, 0.0, -1.0]), COLLISION_ONLY, 1, -1, geomid)
-    assert model.geom(geomid[0]).name == "shoe_sole_heel" and dist == pytest.approx(0.01 + c[2] - p.insole_z(c[0]), abs=1e-9)
+    assert model.geom(geomid[0]).name == "shoe_sole_heel" and dist == pytest.approx(0.01 + c[2] - p.insole_z(c_H[0]), abs=1e-9)
     assert kp["toe_top"][2] > p.insole_z(p.toe_start_x) and kp["toe_top"][0] > c[0]
+    assert kp["toe"][0] - kp["heel_bottom"][0] == pytest.approx(p.length)
 
 
 @pytest.mark.parametrize("seed", SEEDS[:10])
@@ -114,13 +117,17 @@ def test_visual_meshes_are_closed_outward_and_hidden_from_collisions(seed):
     assert len(_collision_geoms(model)) == len(shoe.collision_boxes(p)) == 12
 
 
-def test_scene_with_a_shoe_compiles_and_reports_its_keypoints():
-    for seed in range(3):
-        scene = single_object_scene("shoe", seed)
-        model, objects = build_model(scene)
+def test_scenes_with_a_shoe_compile_and_start_clear_of_the_fixtures():
+    for seed in range(100):
+        model, objects = build_model(single_object_scene("shoe", seed))
         (obj,) = objects
         assert obj.category == "shoe" and set(obj.keypoints_O) == set(get_category("shoe").keypoint_names)
-        assert model.body(obj.name).id > 0
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        shoe_body, table = model.body(obj.name).id, model.body("table").id
+        for c in data.contact[:data.ncon]:
+            bodies = {model.geom_bodyid[c.geom1], model.geom_bodyid[c.geom2]}
+            assert shoe_body not in bodies or bodies == {shoe_body, table}, f"seed {seed}: the shoe starts in a fixture"
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -130,7 +137,7 @@ def test_a_dropped_shoe_settles_upright_on_the_table_with_few_contacts(seed):
     for _ in range(int(1.5 / model.opt.timestep)):
         mujoco.mj_step(model, data)
     body = data.body("shoe")
-    assert body.xpos[2] == pytest.approx(0.0, abs=2e-3)  # heel bottom on the table top
+    assert body.xpos[2] == pytest.approx(0.0, abs=2e-3)  # sole on the table top
     assert body.xmat.reshape(3, 3)[2, 2] > 0.999  # upright
     assert np.abs(data.qvel).max() < 1e-2
     assert data.ncon <= 16
@@ -160,7 +167,7 @@ def _line(ik: IkSolver, X_from: np.ndarray, dz: float, q_seed: np.ndarray, n: in
 
 
 def _heel_grasp(seed: int, ik: IkSolver) -> tuple[float, float, float]:
-    """Grasp the heel counter from above, lift, hold. Returns the shoe's rise [m], its tilt [rad] in
+    """Grasp the heel counter from above, lift, hold. Returns the rise [m] of the grasped heel top, the shoe's tilt [rad] in
     the hand from grasp to the end of the lift (the toe sags), and the worst slip [m] of the toe in
     the hand during the hold."""
     rng = np.random.default_rng(seed)
@@ -204,7 +211,7 @@ def _heel_grasp(seed: int, ik: IkSolver) -> tuple[float, float, float]:
 
     track(descent, 1.5)
     track([descent[-1]], 1.0, fingers=lambda t: max(0.0, open_per_finger - FINGER_SPEED * t))
-    z0 = data.body("shoe").xpos[2]
+    z0 = data.site("shoe_heel_top").xpos[2]
     R_GS0 = _shoe_in_gripper(data)[0]
     track(lift, 1.5)
     R_GS1, p_GT1 = _shoe_in_gripper(data)
@@ -214,7 +221,7 @@ def _heel_grasp(seed: int, ik: IkSolver) -> tuple[float, float, float]:
         data.ctrl[arm.actuator] = joint_impedance_torque(data, arm, lift[-1])
         mujoco.mj_step(model, data)
         slip = max(slip, np.linalg.norm(_shoe_in_gripper(data)[1] - p_GT1))
-    return data.body("shoe").xpos[2] - z0, tilt, slip
+    return data.site("shoe_heel_top").xpos[2] - z0, tilt, slip
 
 
 def _shoe_in_gripper(data) -> tuple[np.ndarray, np.ndarray]:
@@ -229,7 +236,7 @@ def _shoe_in_gripper(data) -> tuple[np.ndarray, np.ndarray]:
 def test_shoes_grasped_by_the_heel_counter_rise_and_stay_in_hand():
     ik = IkSolver()
     results = {seed: _heel_grasp(seed, ik) for seed in GRASP_SEEDS}
-    # Measured: 10 of 10 rise 9.8-10 cm; the toe sags 2-11 deg at lift-off, then slips <= 5.2 mm in 2 s.
+    # Measured: 10 of 10; the heel top rises 9.7-9.8 cm, the toe sags 2-11 deg at lift-off, then slips <= 5.2 mm in 2 s.
     held = [s for s, (rise, tilt, slip) in results.items() if rise >= 0.09 and tilt < np.radians(20.0) and slip < 0.01]
     report = {s: f"rise {r * 100:.1f} cm, sag {np.degrees(t):.1f} deg, toe slip {d * 1000:.1f} mm"
               for s, (r, t, d) in results.items()}

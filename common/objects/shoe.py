@@ -1,13 +1,15 @@
 """The procedural `shoe` category: parameters, keypoints, MjSpec geometry and a visual mesh.
 
-Shoe frame S: origin at `heel_bottom`, the rearmost point of the sole on the ground plane; +x towards
+Shoe frame S: origin at `sole_center`, the middle of the sole's length on the ground plane; +x towards
 the toe along the shoe's centre line, +z up (the sole's bottom is the z = 0 plane), +y to the left.
+The geometry is built in the heel frame H (S shifted back by length / 2: x_H = 0 at the heel), in
+which every x below (`insole_z`, `collar_z`, `sole_outline`, ...) is measured.
 
 Keypoints (the six of the thesis's fig. 3-7 (a); §3.5.1 puts p1 = toe and p4 = heel bottom and
 presses p2..p4 onto the rack's surface, so three of them lie on the sole plane here):
-- `toe` (p1): front tip of the sole, on the ground (x = length).
-- `sole_center`: centre of the sole's outline, on the ground (x = length / 2).
-- `heel_bottom` (p4): back of the sole, on the ground: the origin of S.
+- `toe` (p1): front tip of the sole, on the ground (x_S = length / 2).
+- `sole_center`: middle of the sole's length, on the ground: the origin of S.
+- `heel_bottom` (p4): back of the sole, on the ground (x_S = -length / 2).
 - `heel_top`: top of the heel counter (the back of the collar), mid-wall; a heel grasp straddles it.
 - `opening_center`: centre of the collar opening, on the collar's top line.
 - `toe_top`: top of the toe box where the toe starts to round off.
@@ -141,14 +143,20 @@ def shoe_keypoints(params: ShoeParams) -> dict[str, np.ndarray]:
     """Semantic keypoints in the shoe frame S [m] (see the module docstring)."""
     p, t = params, params.wall_thickness
     x_open = 0.5 * (t + p.throat_x)
-    return {
-        "toe": np.array([p.length, 0.0, 0.0]),
-        "sole_center": np.array([p.length / 2.0, 0.0, 0.0]),
-        "heel_bottom": np.zeros(3),
-        "heel_top": np.array([t / 2.0, 0.0, float(p.collar_z(t / 2.0))]),
-        "opening_center": np.array([x_open, 0.0, float(p.collar_z(x_open))]),
-        "toe_top": np.array([p.toe_start_x, 0.0, float(p.insole_z(p.toe_start_x) + p.toe_height)]),
+    p_H = {
+        "toe": [p.length, 0.0, 0.0],
+        "sole_center": [p.length / 2.0, 0.0, 0.0],
+        "heel_bottom": [0.0, 0.0, 0.0],
+        "heel_top": [t / 2.0, 0.0, float(p.collar_z(t / 2.0))],
+        "opening_center": [x_open, 0.0, float(p.collar_z(x_open))],
+        "toe_top": [p.toe_start_x, 0.0, float(p.insole_z(p.toe_start_x) + p.toe_height)],
     }
+    return {name: np.asarray(v) - p_SH(p) for name, v in p_H.items()}
+
+
+def p_SH(params: ShoeParams) -> np.ndarray:
+    """[m] origin of the heel frame H in S."""
+    return np.array([params.length / 2.0, 0.0, 0.0])
 
 
 @lru_cache(maxsize=64)
@@ -191,7 +199,7 @@ def _box_on_segment(a: np.ndarray, b: np.ndarray, inward: float, z0: float, z1: 
 
 
 def collision_boxes(params: ShoeParams) -> dict[str, tuple[list, list, list]]:
-    """Named (half sizes, pos, quat) of every collision box, in S."""
+    """Named (half sizes, pos, quat) of every collision box, in H."""
     p, t = params, params.wall_thickness
     boxes = {}
     cuts = [0.0, SOLE_SPLIT[0] * p.length, SOLE_SPLIT[1] * p.length, p.length]
@@ -301,16 +309,16 @@ def _planar_uv(vertices: np.ndarray, params: ShoeParams) -> np.ndarray:
 
 
 def shoe_visual_meshes(params: ShoeParams) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """{"sole", "upper"}: (vertices, faces) of the visual meshes in S, wound outwards."""
+    """{"sole", "upper"}: (vertices, faces) of the visual meshes in H, wound outwards."""
     return {"sole": _sole_mesh(params), "upper": _upper_mesh(params)}
 
 
 def _inertia(params: ShoeParams) -> tuple[np.ndarray, np.ndarray]:
-    """CoM [m] and diagonal inertia [kg m^2] of a solid box of the shoe's mean size (an approximation)."""
+    """CoM [m, in S] and diagonal inertia [kg m^2] of a solid box of the shoe's mean size (an approximation)."""
     p = params
     h = 0.5 * (p.insole_z(0.0) + p.collar_z(0.0))  # [m] mean height
     size = np.array([p.length, 0.8 * p.width, h])
-    com = np.array([0.45 * p.length, 0.0, 0.4 * h])
+    com = np.array([-0.05 * p.length, 0.0, 0.4 * h])
     return com, p.mass / 12.0 * (size[[1, 0, 0]] ** 2 + size[[2, 2, 1]] ** 2)
 
 
@@ -335,15 +343,16 @@ def add_shoe(
     body.mass = params.mass
     body.ipos, body.inertia = (list(v) for v in _inertia(params))
 
+    shift = -p_SH(params)  # H to S
     for box, (half, pos_box, quat_box) in collision_boxes(params).items():
-        body.add_geom(name=f"{name}_{box}", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(pos_box),
+        body.add_geom(name=f"{name}_{box}", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(pos_box + shift),
                       quat=list(quat_box), group=COLLISION_GROUP, friction=[params.friction, 0.005, 0.0001],
                       solref=list(CONTACT_SOLREF))
 
     materials = {"sole": TextureSpec(TextureKind.SOLID, SOLE_RGB), "upper": texture}
     for part, (vertices, faces) in shoe_visual_meshes(params).items():
         geom_name = f"{name}_visual" if part == "upper" else f"{name}_{part}_visual"
-        spec.add_mesh(name=f"{geom_name}_mesh", uservert=vertices.ravel().tolist(), userface=faces.ravel().tolist(),
+        spec.add_mesh(name=f"{geom_name}_mesh", uservert=(vertices + shift).ravel().tolist(), userface=faces.ravel().tolist(),
                       usertexcoord=_planar_uv(vertices, params).ravel().tolist())
         add_material(spec, f"{geom_name}_material", materials[part])
         body.add_geom(name=geom_name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{geom_name}_mesh",
