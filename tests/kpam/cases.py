@@ -7,6 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from common.geometry import apply, make_X, rot_axis_angle
 from common.objects.mug import mug_keypoints, sample_mug_params
+from common.objects.shoe import sample_shoe_params, shoe_keypoints
 
 PEG_TILT = np.radians(15.0)  # [rad] as common/objects/fixtures.add_mug_rack
 X_W_RACK = make_X(rot_axis_angle([0, 0, 1], np.pi / 2), [0.5, 0.38, 0.0])  # as common/scenes.tabletop_fixtures
@@ -29,11 +30,6 @@ def mug_keypoints_W(seed: int) -> dict[str, np.ndarray]:
 
 
 def shoe_keypoints_W(seed: int) -> dict[str, np.ndarray]:
-    """A shoe-like keypoint set (names of common/tasks/shoe_on_rack.toml), length 22-30 cm, at a random pose."""
-    rng = np.random.default_rng(seed)
-    L = rng.uniform(0.22, 0.30)  # [m]
-    p_S = {"toe": [0.5 * L, 0.0, 0.015], "sole_front": [0.25 * L, 0.0, 0.0], "sole_center": [0.0, 0.0, 0.002],
-           "heel_bottom": [-0.45 * L, 0.0, 0.0], "heel_top": [-0.5 * L, 0.0, rng.uniform(0.06, 0.12)],
-           "tongue": [0.15 * L, 0.0, rng.uniform(0.06, 0.09)]}
-    X_WS = random_pose(rng)
-    return {k: apply(X_WS, np.array(p)) for k, p in p_S.items()}
+    """Shoe ``seed``'s keypoints (``common/objects/shoe.py``) at a random pose [m]."""
+    X_WS = random_pose(np.random.default_rng([seed, 1]))
+    return {k: apply(X_WS, p) for k, p in shoe_keypoints(sample_shoe_params(np.random.default_rng(seed))).items()}

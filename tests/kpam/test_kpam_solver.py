@@ -61,7 +61,7 @@ def test_shoe_on_rack(seed):
     goal = _in_frame("shelf_surface", sol.T_action, kp)
     heights = np.array([p[2] for p in goal.values()])
     assert heights.min() > -1e-6  # nothing below the surface
-    assert max(abs(goal[k][2]) for k in ("sole_front", "sole_center", "heel_bottom")) < 3e-3  # the sole on it
+    assert max(abs(goal[k][2]) for k in ("toe", "sole_center", "heel_bottom")) < 3e-3  # the sole on it
     assert goal["toe"][1] > 0.08 and goal["heel_bottom"][1] < -0.08  # toe towards +y
 
 

@@ -38,7 +38,7 @@ def test_the_task_files_load():
     assert [t.kind for t in load_task("mug_on_rack").terms] == [TermKind.POINT_TARGET, TermKind.KEYPOINT_L2]
     shoe = load_task("shoe_on_rack")
     assert [t.kind for t in shoe.terms] == [TermKind.KEYPOINT_L2, TermKind.POINT_TO_PLANE, TermKind.HALF_SPACE]
-    assert shoe.keypoints[0] == "toe" and shoe.keypoints[3] == "heel_bottom"
+    assert shoe.keypoints[0] == "toe" and shoe.keypoints[2] == "heel_bottom"
     load_task("mug_on_shelf").build(mug_keypoints_W(0), {}, FRAMES)
 
 
