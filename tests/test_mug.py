@@ -205,3 +205,10 @@ def test_fixtures_compile_with_their_semantic_sites():
     for name in ("shelf_support_left", "shelf_support_right", "rack_base", "bin_floor"):
         bottom = data.geom(name).xpos[2] - model.geom(name).size[2]
         assert bottom == pytest.approx(0.0, abs=1e-9), name  # stands on the table top
+
+
+def test_every_seed_samples_a_valid_mug():
+    """Seeds whose handle fills the mug's height once made the handle-height range negative by rounding."""
+    for seed in range(3000):
+        p = sample_mug_params(np.random.default_rng(seed))
+        assert 0.0 < p.handle_z - p.handle_height / 2.0 and p.handle_z + p.handle_height / 2.0 < p.height

@@ -77,6 +77,8 @@ def sample_mug_params(rng: np.random.Generator) -> MugParams:
     handle_height, handle_width = rng.permutation(opening)
     handle_height = min(float(handle_height), height - 2.0 * (thickness + _RIM_MARGIN))
     half_extent = handle_height / 2.0 + thickness  # [m] opening centre to the handle's top
+    z_low = _RIM_MARGIN + half_extent
+    z_high = max(z_low, height - _RIM_MARGIN - half_extent)  # equal, up to rounding, when the handle fills the height
     return MugParams(
         radius=u(RADIUS),
         taper=u(TAPER),
@@ -87,7 +89,7 @@ def sample_mug_params(rng: np.random.Generator) -> MugParams:
         handle_width=float(handle_width),
         handle_thickness=thickness,
         handle_exponent=u(HANDLE_EXPONENT),
-        handle_z=u((_RIM_MARGIN + half_extent, height - _RIM_MARGIN - half_extent)),
+        handle_z=u((z_low, z_high)),
         mass=u(MASS),
         friction=u(FRICTION),
     )
