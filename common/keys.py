@@ -114,3 +114,9 @@ def risk_progress(inst: str, campaign_id: str) -> str:
 def planner_kpam(inst: str) -> str:
     """KpamRequest -> KpamReply (query): the kPAM optimisation's T_action."""
     return f"{ROOT}/planner/{inst}/kpam"
+
+
+# ---- perception
+def perception_detect(inst: str) -> str:
+    """DetectRequest -> DetectReply (query): keypoints of one instance from RGB-D, calibration and a mask."""
+    return f"{ROOT}/perception/{inst}/detect"

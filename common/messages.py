@@ -500,3 +500,40 @@ class KpamReply(Message):
     cost: float = number(0.0, default=0.0)
     iterations: int = number(0, default=0)
     solve_time_s: float = number(0.0, default=0.0)  # [s] wall time of the solve
+
+
+# ---------------------------------------------------------------- perception
+
+
+@dataclass(eq=False)
+class DetectRequest(Message):
+    """Keypoints of one instance of ``category`` in an RGB-D frame with its calibration (as in ``RenderReply``).
+    ``mask`` (1 = the instance) selects it; None asks perception's own segmentation."""
+
+    category: str
+    rgb: np.ndarray = array((None, None, 3), kind="u")
+    depth: np.ndarray = array((None, None))  # [m], 0 = missing
+    K: np.ndarray = array((3, 3))
+    X_WC: np.ndarray = array((4, 4))  # camera in W, CV convention (+z forward, +y down)
+    mask: np.ndarray | None = array((None, None), kind="u", default=None)
+
+    def __post_init__(self):
+        super().__post_init__()
+        _rigid(self.X_WC, "DetectRequest.X_WC")
+        h, w = self.rgb.shape[:2]
+        if max(h, w) > MAX_IMAGE_SIDE:
+            raise _field_error(f"DetectRequest.rgb: {w}x{h} exceeds {MAX_IMAGE_SIDE} px a side")
+        for name in ("depth", "mask"):
+            value = getattr(self, name)
+            if value is not None and value.shape != (h, w):
+                raise _field_error(f"DetectRequest.{name}: shape {value.shape}, rgb is ({h}, {w})")
+
+
+@dataclass(eq=False)
+class DetectReply(Message):
+    """Detected keypoints by name: in W [m], and as pixel (u, v) with camera depth z [m]."""
+
+    keypoints_W: dict[str, np.ndarray] = array_map((3,))  # [m]
+    keypoints_uvz: dict[str, np.ndarray] = array_map((3,))  # [px, px, m]
+    latency_s: float = number(0.0, default=0.0)  # [s] wall time of the detection
+    mask_area: int = number(0, default=0)  # [px] of the instance mask used

@@ -59,6 +59,9 @@ EXAMPLES: dict[type, Message] = {
     m.KpamRequest: m.KpamRequest("mug_on_shelf", {"bottom_center": np.zeros(3), "top_center": np.ones(3)},
                                  {"shelf_surface": np.eye(4)}, {"bottom_center": np.eye(4)}),
     m.KpamReply: m.KpamReply(np.eye(4), {"bottom_on_shelf": 1e-9, "upright": 0.0}, {"bottom_on_shelf": True}, 1e-4, 3, 0.002),
+    m.DetectRequest: m.DetectRequest("mug", RNG.integers(0, 255, (48, 64, 3), dtype=np.uint8), RNG.random((48, 64)).astype(np.float32),
+                                     np.eye(3), np.eye(4), np.ones((48, 64), np.uint8)),
+    m.DetectReply: m.DetectReply({"top_center": np.ones(3)}, {"top_center": np.array([32.0, 24.0, 0.6])}, 0.004, 120),
 }
 
 
