@@ -17,6 +17,9 @@ SERVICE_MAINS = {
     "perception": "services.perception.service",
     "risk": "services.risk.service",
 }
+TOOL_MAINS = {  # commands that are not services but parse their own flags too
+    "data": ("services.perception.datagen", "render self-labelled RGB-D keypoint and mask data (docs/data_format.md)"),
+}
 
 
 def _run_dir(name: str) -> Path:
@@ -66,6 +69,10 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=f"run the {name} service alone", add_help=False)
         p.set_defaults(func=None, service=name)
 
+    for name, (_, help_text) in TOOL_MAINS.items():
+        p = sub.add_parser(name, help=help_text, add_help=False)
+        p.set_defaults(func=None)
+
     p = sub.add_parser("router", help="run a Zenoh router (Python session in router mode; no REST plugin)")
     p.add_argument("--listen", action="append", metavar="ENDPOINT", help=f"endpoint to listen on (repeatable; default {DEFAULT_ROUTER})")
     p.set_defaults(func=cmd_router)
@@ -90,6 +97,10 @@ def main(argv: list[str] | None = None) -> None:
 
         importlib.import_module(SERVICE_MAINS[argv[0]]).main(argv[1:])
         return
+    if argv and argv[0] in TOOL_MAINS:
+        import importlib
+
+        sys.exit(importlib.import_module(TOOL_MAINS[argv[0]][0]).main(argv[1:]))
     args = build_parser().parse_args(argv)
     sys.exit(args.func(args))
 

@@ -1,0 +1,139 @@
+"""Geometric instance segmentation of the object in front of the camera, from depth and calibration only.
+
+The thesis uses Mask R-CNN (3.3.2, app. A.2); this is the geometric baseline its data pipeline
+implies (app. A.1.1: crop what is above the table):
+1. back-project the pixels with depth into world points;
+2. fit the support plane with RANSAC among planes whose normal is within ``max_tilt_deg`` of world
+   up (gravity is known from X_WC; the plane's height is not assumed), refined by least squares on
+   its inliers, its normal turned towards the camera;
+3. keep the points more than ``min_height`` above it (and below ``max_height``);
+4. cluster them with DBSCAN in 3D;
+5. the target is the cluster whose pixel centroid is nearest the image centre (the caller aims the
+   camera at the object it wants), among clusters of at least ``min_cluster_pixels``, with the
+   clusters within ``merge_distance`` of it (parts of the same object split by missing depth);
+6. complete its mask: the sensor returns no depth on the object's silhouette edges, rims and grazing
+   sides, and a mug's inside bottom lies within ``min_height`` of the table, so the mask is closed
+   over nearby missing-depth pixels and its holes are filled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+from sklearn.cluster import DBSCAN
+
+from services.perception.camera import depth_points_W
+
+UP_W = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class SegmentationParams:
+    plane_tol: float = 0.006  # [m] RANSAC inlier distance (depth steps are ~5 mm at 0.65 m and 160 px wide)
+    max_tilt_deg: float = 30.0  # [deg] between the support plane's normal and world up
+    ransac_iters: int = 200
+    ransac_points: int = 3000  # points subsampled for RANSAC
+    min_height: float = 0.008  # [m] above the plane for an object point
+    max_height: float = 0.4  # [m]
+    cluster_eps: float = 0.015  # [m] DBSCAN neighbourhood
+    cluster_min_samples: int = 4
+    min_cluster_pixels: int = 15
+    merge_distance: float = 0.03  # [m] clusters this near the target's are parts of it (a rim broken by missing depth)
+    fill_radius_px: int = 2  # missing-depth pixels this close to the cluster may join its mask
+
+
+@dataclass(frozen=True)
+class Plane:
+    """Points p with n . p + d = 0; n (3,) unit, towards the camera."""
+
+    n: np.ndarray
+    d: float
+
+    def height(self, p_W: np.ndarray) -> np.ndarray:
+        """Signed distance [m] of points (N, 3) above the plane."""
+        return p_W @ self.n + self.d
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    mask: np.ndarray  # (H, W) uint8, 1 = the target; all zero when nothing stands on the plane
+    plane: Plane
+    n_clusters: int
+
+
+def fit_support_plane(p_W: np.ndarray, camera_W: np.ndarray, params: SegmentationParams, seed: int = 0) -> Plane:
+    """The near-horizontal plane with the most inliers (RANSAC), refined on them by least squares."""
+    if len(p_W) < 3:
+        raise ValueError(f"{len(p_W)} points with depth: the support plane needs at least 3 (is the camera too near or too far?)")
+    rng = np.random.default_rng(seed)
+    sample = p_W[rng.choice(len(p_W), min(len(p_W), params.ransac_points), replace=False)]
+    triples = sample[rng.integers(0, len(sample), (params.ransac_iters, 3))]
+    normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
+    norms = np.linalg.norm(normals, axis=1)
+    ok = norms > 1e-12
+    normals = normals[ok] / norms[ok, None]
+    offsets = -np.einsum("ij,ij->i", normals, triples[ok, 0])
+    level = np.abs(normals @ UP_W) >= np.cos(np.radians(params.max_tilt_deg))
+    if not level.any():
+        raise ValueError("no near-horizontal plane in view: point the camera at the table")
+    normals, offsets = normals[level], offsets[level]
+    inliers = np.abs(sample @ normals.T + offsets) < params.plane_tol  # (points, candidates)
+    best = int(np.argmax(inliers.sum(axis=0)))
+    on_plane = sample[inliers[:, best]]
+    centroid = on_plane.mean(axis=0)
+    n = np.linalg.svd(on_plane - centroid, full_matrices=False)[2][2]
+    if n @ (camera_W - centroid) < 0.0:
+        n = -n
+    return Plane(n, float(-n @ centroid))
+
+
+def segment_target(depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray, params: SegmentationParams = SegmentationParams(),
+                   seed: int = 0) -> Segmentation:
+    """The mask of the object nearest the image centre, from a depth image [m] (0 = missing), K and X_WC."""
+    p_W, pixels = depth_points_W(depth, K, X_WC)
+    plane = fit_support_plane(p_W, X_WC[:3, 3], params, seed)
+    height = plane.height(p_W)
+    above = (height > params.min_height) & (height < params.max_height)
+    mask = np.zeros(depth.shape, dtype=np.uint8)
+    if above.sum() < params.min_cluster_pixels:
+        return Segmentation(mask, plane, 0)
+    labels = DBSCAN(eps=params.cluster_eps, min_samples=params.cluster_min_samples).fit_predict(p_W[above])
+    pixels, points = pixels[above], p_W[above]
+    centre = (np.array(depth.shape) - 1) / 2.0
+    clusters = [labels == c for c in np.unique(labels[labels >= 0]) if (labels == c).sum() >= params.min_cluster_pixels]
+    if not clusters:
+        return Segmentation(mask, plane, 0)
+    target = min(clusters, key=lambda c: np.linalg.norm(pixels[c].mean(axis=0) - centre))
+    parts = [c for c in clusters if _distance(points[c], points[target]) <= params.merge_distance]
+    for c in parts:
+        mask[pixels[c, 0], pixels[c, 1]] = 1
+    mask = complete_mask(mask, depth == 0.0, params.fill_radius_px)
+    return Segmentation(mask, plane, len(clusters))
+
+
+def _distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Smallest distance [m] between two point sets."""
+    return float(cKDTree(b).query(a, k=1)[0].min())
+
+
+def complete_mask(mask: np.ndarray, missing: np.ndarray, radius_px: int) -> np.ndarray:
+    """The mask with the missing-depth pixels within radius_px of it, closed, holes filled."""
+    disk = _disk(radius_px)
+    grown = mask.astype(bool) | (missing & ndimage.binary_dilation(mask, disk))
+    closed = ndimage.binary_closing(grown, disk, border_value=0) | grown
+    return ndimage.binary_fill_holes(closed).astype(np.uint8)
+
+
+def _disk(radius_px: int) -> np.ndarray:
+    r = np.arange(-radius_px, radius_px + 1)
+    return (r[:, None] ** 2 + r[None, :] ** 2) <= radius_px ** 2
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two masks (1 when both are empty)."""
+    a, b = a.astype(bool), b.astype(bool)
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 1.0
