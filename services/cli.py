@@ -20,6 +20,7 @@ SERVICE_MAINS = {
 TOOL_MAINS = {  # commands that are not services but parse their own flags too
     "data": ("services.perception.datagen", "render self-labelled RGB-D keypoint and mask data (docs/data_format.md)"),
 }
+TRAIN_MAINS = {"keypoints": "services.perception.train_keypoints"}  # `kpam train <model> ...` parses its own flags
 
 
 def _run_dir(name: str) -> Path:
@@ -69,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=f"run the {name} service alone", add_help=False)
         p.set_defaults(func=None, service=name)
 
+    p = sub.add_parser("train", help="train a perception model: `kpam train keypoints --category mug` (see `kpam train keypoints --help`)")
+    p.add_argument("model", choices=TRAIN_MAINS)
+
     for name, (_, help_text) in TOOL_MAINS.items():
         p = sub.add_parser(name, help=help_text, add_help=False)
         p.set_defaults(func=None)
@@ -101,6 +105,10 @@ def main(argv: list[str] | None = None) -> None:
         import importlib
 
         sys.exit(importlib.import_module(TOOL_MAINS[argv[0]][0]).main(argv[1:]))
+    if argv[:1] == ["train"] and argv[1:2] and argv[1] in TRAIN_MAINS:
+        import importlib
+
+        sys.exit(importlib.import_module(TRAIN_MAINS[argv[1]]).main(argv[2:]))
     args = build_parser().parse_args(argv)
     sys.exit(args.func(args))
 

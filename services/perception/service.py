@@ -1,6 +1,27 @@
-"""The perception service. For now a skeleton on the bus (liveliness, health); the keypoint
-network and segmentation arrive with the kPAM issue."""
+"""The perception service on the bus: a thin shell over ``PerceptionCore``."""
 
-from common.service_shell import skeleton_main
+from __future__ import annotations
 
-main = skeleton_main("perception", "RGB-D + calibration -> keypoints (skeleton: liveliness and health only).")
+import argparse
+from pathlib import Path
+
+from common import keys
+from common.bus import Bus
+from common.messages import DetectRequest
+from common.service_shell import add_bus_args, bus_config, run_service
+from services.perception.core import WEIGHTS_DIR, PerceptionCore
+
+
+def declare(bus: Bus, core: PerceptionCore, inst: str):
+    bus.serve(keys.perception_detect(inst), DetectRequest, lambda r, _k: core.detect(r))
+    return lambda: {"weights_dir": str(core.weights_dir), "loaded": ",".join(core.loaded())}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="kpam perception", description="RGB-D + calibration + instance mask -> keypoints (integral network).")
+    parser.add_argument("--instance", default="perception0", help="instance name in the keys (default perception0)")
+    parser.add_argument("--weights-dir", type=Path, default=WEIGHTS_DIR, help=f"<category>.pt files, loaded on first use (default {WEIGHTS_DIR})")
+    add_bus_args(parser)
+    args = parser.parse_args(argv)
+    core = PerceptionCore(args.weights_dir)
+    run_service("perception", args.instance, bus_config(args), lambda bus: declare(bus, core, args.instance))

@@ -1,0 +1,85 @@
+"""The perception core: RGB-D, calibration and an instance mask -> the category's keypoints, messages in and out.
+
+Without a mask in the request, the geometric segmentation (``segmentation.segment_target``) picks the
+object standing nearest the image centre.
+
+Weights are loaded per category on first use from ``<weights_dir>/<category>.pt`` (``kpam train keypoints``).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from common.errors import ErrorCode, KpamError
+from common.messages import DetectReply, DetectRequest
+from common.objects.registry import get_category
+from services.perception.keypoint_net import KeypointDetector
+from services.perception.segmentation import segment_target
+
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+
+
+class PerceptionCore:
+    """Thread-safe: detectors are loaded once behind a lock; inference itself holds no state."""
+
+    def __init__(self, weights_dir: Path = WEIGHTS_DIR):
+        self.weights_dir = Path(weights_dir)
+        self._detectors: dict[str, KeypointDetector] = {}
+        self._lock = threading.Lock()
+
+    def loaded(self) -> list[str]:
+        """The categories whose weights are in memory."""
+        return sorted(self._detectors)
+
+    def detect(self, req: DetectRequest) -> DetectReply:
+        started = time.perf_counter()
+        detector = self._detector(req.category)
+        mask = self._mask(req)
+        area = int((mask > 0).sum())  # [px]
+        found = detector.detect(req.rgb, req.depth, mask, req.K, req.X_WC)
+        if found is None:
+            raise KpamError(ErrorCode.INVALID_FIELD, f"DetectRequest.depth: none of the mask's {area} px has depth: "
+                                                     "is the instance within the sensor's range?")
+        uvz, p_W = found
+        names = detector.keypoint_names
+        return DetectReply({n: p_W[k] for k, n in enumerate(names)}, {n: uvz[k] for k, n in enumerate(names)},
+                           time.perf_counter() - started, area)
+
+    @staticmethod
+    def _mask(req: DetectRequest) -> np.ndarray:
+        """The request's mask, else the geometric segmentation's; INVALID_FIELD when there is none or it is empty."""
+        if req.mask is not None:
+            if not req.mask.any():
+                raise KpamError(ErrorCode.INVALID_FIELD, "DetectRequest.mask: empty: the instance is not in view of this camera")
+            return req.mask
+        try:
+            mask = segment_target(req.depth, req.K, req.X_WC).mask
+        except ValueError as exc:  # no support plane in view
+            raise KpamError(ErrorCode.INVALID_FIELD, f"DetectRequest.mask: None and the segmentation failed ({exc}); "
+                                                     "or pass the instance's mask") from None
+        if not mask.any():
+            raise KpamError(ErrorCode.INVALID_FIELD, "DetectRequest.mask: None and the segmentation found no object on the "
+                                                     "support plane: aim the camera at it, or pass the instance's mask")
+        return mask
+
+    def _detector(self, category: str) -> KeypointDetector:
+        with self._lock:
+            if category not in self._detectors:
+                self._detectors[category] = self._load(category)
+            return self._detectors[category]
+
+    def _load(self, category: str) -> KeypointDetector:
+        keypoint_names = list(get_category(category).keypoint_names)
+        path = self.weights_dir / f"{category}.pt"
+        if not path.exists():
+            raise KpamError(ErrorCode.INVALID_FIELD, f"no keypoint weights for {category!r} at {path}: train them with "
+                                                     f"`kpam train keypoints --category {category} --out {path}`")
+        detector = KeypointDetector.load(path)
+        if detector.category != category or detector.keypoint_names != keypoint_names:
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{path} holds {detector.category!r} keypoints {detector.keypoint_names}, "
+                                                     f"not {category!r} {keypoint_names}: retrain with `kpam train keypoints --category {category}`")
+        return detector
