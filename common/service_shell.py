@@ -72,15 +72,3 @@ def _exit_if_stuck(log: logging.Logger) -> None:
     timer.daemon = True
     timer.start()
 
-
-def skeleton_main(service: str, description: str) -> Callable[[list[str] | None], None]:
-    """``main`` of a service whose core has not landed yet: it joins the bus, announces itself and answers health."""
-
-    def main(argv: list[str] | None = None) -> None:
-        parser = argparse.ArgumentParser(prog=f"kpam {service}", description=description)
-        parser.add_argument("--instance", default=f"{service}0", help=f"instance name in the keys (default {service}0)")
-        add_bus_args(parser)
-        args = parser.parse_args(argv)
-        run_service(service, args.instance, bus_config(args), lambda _bus: lambda: {"state": "skeleton: no models loaded"})
-
-    return main
