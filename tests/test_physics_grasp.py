@@ -1,9 +1,5 @@
-"""Raw MuJoCo: the arm grasps a random mug by its rim, by friction alone, and lifts it 10 cm.
-
-No services, welds or teleporting: the arm starts at a placo IK pre-grasp, then every motion is
-joint-impedance PD + gravity compensation tracking IK waypoints, and the fingers are force-limited
-position servos with ramped targets.
-"""
+"""Raw MuJoCo: the arm grasps a random mug by its rim, by friction alone, and lifts it 10 cm
+(the scripted pick of tests/raw_grasp.py)."""
 
 import mujoco
 import numpy as np
@@ -12,16 +8,12 @@ import pytest
 from common.objects.fixtures import add_table
 from common.objects.mug import add_mug, sample_mug_params
 from common.objects.textures import TextureKind, TextureSpec
-from common.robot.model import MJCF_PATH, TCP_SITE, ArmIndices, joint_impedance_torque
+from common.robot.model import MJCF_PATH, TCP_SITE
 from services.planner.ik import IkSolver
+from tests.raw_grasp import grasp_lift_hold
 
-GRIP_FORCE = 40.0  # [N] per finger
-FINGER_SPEED = 0.1  # [m/s] finger target ramp (a light finger sent straight to 0 tunnels)
 OPEN_PER_FINGER = 0.022  # [m] pre-grasp opening of each finger
 PAD_DEPTH = 0.014  # [m] TCP (pad centre) below the rim
-PREGRASP_HEIGHT = 0.10  # [m] above the grasp
-LIFT = 0.10  # [m]
-HOLD = 2.0  # [s]
 SEEDS = range(10)
 
 
@@ -44,61 +36,20 @@ def _build(seed: int):
     return model, params, X_WG
 
 
-def _line(ik: IkSolver, X_WG_from: np.ndarray, dz: float, q_seed: np.ndarray, n: int) -> list:
-    """IK solutions along a vertical line of dz [m] from X_WG_from, each seeded by the last."""
-    qs = []
-    for s in np.linspace(0.0, 1.0, n + 1)[1:]:
-        X = X_WG_from.copy()
-        X[2, 3] += s * dz
-        q_seed = ik.solve(X, q_seed=q_seed).q
-        qs.append(q_seed)
-    return qs
-
-
 def _grasp_and_lift(seed: int) -> tuple[float, float]:
     """Run one trial; returns (rise of the mug [m] after the hold, worst mug-in-hand drift [m])."""
     model, params, X_WG_grasp = _build(seed)
     data = mujoco.MjData(model)
-    arm = ArmIndices.of(model)
-    ik = IkSolver()
-    X_WG_pre = X_WG_grasp.copy()
-    X_WG_pre[2, 3] += PREGRASP_HEIGHT
-    q_pre = ik.solve(X_WG_pre, seed=seed).q
-    descent = _line(ik, X_WG_pre, -PREGRASP_HEIGHT, q_pre, 10)
-    lift = _line(ik, X_WG_grasp, LIFT, descent[-1], 10)
+    seen = {"drift": 0.0}
 
-    data.qpos[arm.qpos] = q_pre
-    finger_qpos = [model.joint(n).qposadr[0] for n in ("wsg_left", "wsg_right")]
-    data.qpos[finger_qpos] = OPEN_PER_FINGER
-    data.ctrl[arm.finger_actuator] = OPEN_PER_FINGER
-    model.actuator_forcerange[arm.finger_actuator] = [-GRIP_FORCE, GRIP_FORCE]
-    mujoco.mj_forward(model, data)
-    dt = model.opt.timestep
+    def on_phase(phase: str) -> None:
+        if phase == "grasped":
+            seen["z0"], seen["p_GM0"] = data.body("mug").xpos[2], _mug_in_gripper(model, data)
+        elif phase == "hold":
+            seen["drift"] = max(seen["drift"], np.linalg.norm(_mug_in_gripper(model, data) - seen["p_GM0"]))
 
-    def track(waypoints: list, duration: float, fingers=None) -> None:
-        """Track waypoints equally spaced in time; fingers(t) -> finger target [m]."""
-        path = np.array([data.qpos[arm.qpos].copy(), *waypoints])
-        steps = int(duration / dt)
-        for k in range(steps):
-            s = (len(path) - 1) * min(1.0, k / (0.8 * steps))  # last 20 %: settle at the end
-            i = min(int(s), len(path) - 2)
-            q_des = path[i] + (s - i) * (path[i + 1] - path[i])
-            data.ctrl[arm.actuator] = joint_impedance_torque(data, arm, q_des)
-            if fingers is not None:
-                data.ctrl[arm.finger_actuator] = fingers(k * dt)
-            mujoco.mj_step(model, data)
-
-    track(descent, 1.5)
-    track([descent[-1]], 1.0, fingers=lambda t: max(0.0, OPEN_PER_FINGER - FINGER_SPEED * t))
-    z0 = data.body("mug").xpos[2]
-    p_GM0 = _mug_in_gripper(model, data)
-    track(lift, 1.5)
-    drift = 0.0
-    for _ in range(int(HOLD / dt)):
-        data.ctrl[arm.actuator] = joint_impedance_torque(data, arm, lift[-1])
-        mujoco.mj_step(model, data)
-        drift = max(drift, np.linalg.norm(_mug_in_gripper(model, data) - p_GM0))
-    return data.body("mug").xpos[2] - z0, drift
+    grasp_lift_hold(model, data, X_WG_grasp, OPEN_PER_FINGER, IkSolver(), seed, on_phase)
+    return data.body("mug").xpos[2] - seen["z0"], seen["drift"]
 
 
 def _mug_in_gripper(model, data) -> np.ndarray:

@@ -12,10 +12,11 @@ from common.objects.fixtures import add_table
 from common.objects.registry import get_category
 from common.objects.shoe import COLLISION_GROUP, VISUAL_GROUP, add_shoe, sample_shoe_params, shoe_keypoints
 from common.objects.textures import TextureKind, TextureSpec
-from common.robot.model import MJCF_PATH, TCP_SITE, ArmIndices, joint_impedance_torque
+from common.robot.model import MJCF_PATH, TCP_SITE
 from common.scenes import single_object_scene
 from services.planner.ik import IkSolver
 from services.simulator.scene_builder import build_model
+from tests.raw_grasp import grasp_lift_hold
 
 SEEDS = range(60)
 SOLID = TextureSpec(TextureKind.SOLID, (0.8, 0.3, 0.2))
@@ -145,25 +146,9 @@ def test_a_dropped_shoe_settles_upright_on_the_table_with_few_contacts(seed):
 
 # ---- raw-MuJoCo heel grasp, in the style of test_physics_grasp.py
 
-GRIP_FORCE = 40.0  # [N] per finger
-FINGER_SPEED = 0.1  # [m/s] finger target ramp
 CLEARANCE = 0.015  # [m] between each open pad and the heel counter
 PAD_DEPTH = 0.018  # [m] TCP (pad centre) below the heel top: the 32 mm pads overlap the wall fully
-PREGRASP_HEIGHT = 0.10  # [m] above the grasp
-LIFT = 0.10  # [m]
-HOLD = 2.0  # [s]
 GRASP_SEEDS = range(10)
-
-
-def _line(ik: IkSolver, X_from: np.ndarray, dz: float, q_seed: np.ndarray, n: int) -> list:
-    """IK solutions along a vertical line of dz [m] from X_from, each seeded by the last."""
-    qs = []
-    for s in np.linspace(0.0, 1.0, n + 1)[1:]:
-        X = X_from.copy()
-        X[2, 3] += s * dz
-        q_seed = ik.solve(X, q_seed=q_seed).q
-        qs.append(q_seed)
-    return qs
 
 
 def _heel_grasp(seed: int, ik: IkSolver) -> tuple[float, float, float]:
@@ -178,50 +163,23 @@ def _heel_grasp(seed: int, ik: IkSolver) -> tuple[float, float, float]:
     pos = np.array([rng.uniform(0.5, 0.62), rng.uniform(-0.12, 0.12), 0.0]) - heel_top[0] * toe_W
     spec = mujoco.MjSpec.from_file(str(MJCF_PATH))
     model, data = _compile(p, table=True, pos=pos, quat=(np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)), spec=spec)
-    arm = ArmIndices.of(model)
     # G: z down, opening axis y along the shoe (across the heel counter), pads centred on the wall.
     X_WG = np.eye(4)
     X_WG[:3, :3] = np.stack([np.cross(toe_W, [0.0, 0.0, -1.0]), toe_W, [0.0, 0.0, -1.0]], axis=1)
     X_WG[:3, 3] = data.site("shoe_heel_top").xpos - [0.0, 0.0, PAD_DEPTH]
-    X_pre = X_WG.copy()
-    X_pre[2, 3] += PREGRASP_HEIGHT
-    q_pre = ik.solve(X_pre, seed=seed).q
-    descent = _line(ik, X_pre, -PREGRASP_HEIGHT, q_pre, 10)
-    lift = _line(ik, X_WG, LIFT, descent[-1], 10)
+    seen = {"slip": 0.0}
 
-    open_per_finger = p.wall_thickness / 2.0 + CLEARANCE
-    finger_qpos = [model.joint(n).qposadr[0] for n in ("wsg_left", "wsg_right")]
-    data.qpos[arm.qpos] = q_pre
-    data.qpos[finger_qpos] = open_per_finger
-    data.ctrl[arm.finger_actuator] = open_per_finger
-    model.actuator_forcerange[arm.finger_actuator] = [-GRIP_FORCE, GRIP_FORCE]
-    mujoco.mj_forward(model, data)
-    dt = model.opt.timestep
+    def on_phase(phase: str) -> None:
+        if phase == "grasped":
+            seen["z0"], seen["R_GS0"] = data.site("shoe_heel_top").xpos[2], _shoe_in_gripper(data)[0]
+        elif phase == "lifted":
+            R_GS1, seen["p_GT1"] = _shoe_in_gripper(data)
+            seen["tilt"] = np.arccos(np.clip((np.trace(seen["R_GS0"].T @ R_GS1) - 1.0) / 2.0, -1.0, 1.0))
+        else:
+            seen["slip"] = max(seen["slip"], np.linalg.norm(_shoe_in_gripper(data)[1] - seen["p_GT1"]))
 
-    def track(waypoints: list, duration: float, fingers=None) -> None:
-        path = np.array([data.qpos[arm.qpos].copy(), *waypoints])
-        steps = int(duration / dt)
-        for k in range(steps):
-            s = (len(path) - 1) * min(1.0, k / (0.8 * steps))
-            i = min(int(s), len(path) - 2)
-            data.ctrl[arm.actuator] = joint_impedance_torque(data, arm, path[i] + (s - i) * (path[i + 1] - path[i]))
-            if fingers is not None:
-                data.ctrl[arm.finger_actuator] = fingers(k * dt)
-            mujoco.mj_step(model, data)
-
-    track(descent, 1.5)
-    track([descent[-1]], 1.0, fingers=lambda t: max(0.0, open_per_finger - FINGER_SPEED * t))
-    z0 = data.site("shoe_heel_top").xpos[2]
-    R_GS0 = _shoe_in_gripper(data)[0]
-    track(lift, 1.5)
-    R_GS1, p_GT1 = _shoe_in_gripper(data)
-    tilt = np.arccos(np.clip((np.trace(R_GS0.T @ R_GS1) - 1.0) / 2.0, -1.0, 1.0))
-    slip = 0.0
-    for _ in range(int(HOLD / dt)):
-        data.ctrl[arm.actuator] = joint_impedance_torque(data, arm, lift[-1])
-        mujoco.mj_step(model, data)
-        slip = max(slip, np.linalg.norm(_shoe_in_gripper(data)[1] - p_GT1))
-    return data.site("shoe_heel_top").xpos[2] - z0, tilt, slip
+    grasp_lift_hold(model, data, X_WG, p.wall_thickness / 2.0 + CLEARANCE, ik, seed, on_phase)
+    return data.site("shoe_heel_top").xpos[2] - seen["z0"], seen["tilt"], seen["slip"]
 
 
 def _shoe_in_gripper(data) -> tuple[np.ndarray, np.ndarray]:
