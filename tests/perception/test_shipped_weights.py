@@ -17,7 +17,7 @@ N_VIEWS = 24
 
 @pytest.mark.slow
 def test_shipped_mug_weights_detect_held_out_keypoints_to_about_a_centimetre():
-    recorded = json.loads((WEIGHTS_DIR / "mug.metrics.json").read_text())["held_out"]["mean_cm"]
+    recorded = json.loads((WEIGHTS_DIR / "mug.metrics.json").read_text())["held_out"]
     core = PerceptionCore()
     errors = []
     for sample in generate("mug", N_VIEWS, split="test", seed=12345):
@@ -25,6 +25,9 @@ def test_shipped_mug_weights_detect_held_out_keypoints_to_about_a_centimetre():
         names = list(reply.keypoints_W)
         p_W = np.stack([reply.keypoints_W[n] for n in names])
         errors.append(np.linalg.norm(p_W - sample.keypoints_W, axis=1))
-    mean_cm = float(np.mean(errors)) * 100
-    # 24 views x 3 keypoints: the mean has a standard error of ~0.2 cm around the recorded 0.94 cm
-    assert 0.0 < mean_cm < recorded + 0.8, f"mean keypoint error {mean_cm:.2f} cm against the recorded {recorded:.2f} cm"
+    errors_cm = np.concatenate(errors) * 100
+    # The errors are heavy-tailed (recorded on 500 views: median 0.47 cm, mean 0.94 cm): on 24 views
+    # the median is the stable statistic (measured here: 0.65 cm); the mean gets a wide bound (1.56 cm).
+    median, mean = float(np.median(errors_cm)), float(errors_cm.mean())
+    assert 0.0 < median < recorded["median_cm"] + 0.5, f"median {median:.2f} cm, recorded {recorded['median_cm']:.2f} cm"
+    assert mean < 2.0 * recorded["mean_cm"], f"mean {mean:.2f} cm, recorded {recorded['mean_cm']:.2f} cm"
