@@ -46,24 +46,32 @@ def _batches(n: int, batch_size: int, generator: torch.Generator):
     return order.split(batch_size)
 
 
+def _fit(model: torch.nn.Module, optimiser: torch.optim.Optimizer, n: int, batch_loss, epochs: int, batch_size: int,
+         generator: torch.Generator, desc: str, progress: bool) -> list[float]:
+    """Minibatch descent of ``batch_loss(indices)`` over ``n`` items; returns each epoch's mean loss."""
+    losses = []
+    model.train()
+    for _ in tqdm(range(epochs), desc=desc, disable=not progress):
+        total = 0.0
+        for batch in _batches(n, batch_size, generator):
+            loss = batch_loss(batch)
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            total += loss.item() * len(batch)
+        losses.append(total / n)
+    return losses
+
+
 def fit_classifier(
     model: Classifier, images: torch.Tensor, labels: torch.Tensor, config: TrainConfig, epochs: int,
     generator: torch.Generator, progress: bool = False,
 ) -> list[float]:
     """Adam on cross-entropy of noise-augmented images; returns the mean loss of each epoch."""
     optimiser = torch.optim.Adam(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
-    losses = []
-    model.train()
-    for _ in tqdm(range(epochs), desc="classifier", disable=not progress):
-        total = 0.0
-        for batch in _batches(len(labels), config.batch_size, generator):
-            loss = F.cross_entropy(model(perturb(images[batch], config.rho_train, generator)), labels[batch])
-            optimiser.zero_grad()
-            loss.backward()
-            optimiser.step()
-            total += loss.item() * len(batch)
-        losses.append(total / len(labels))
-    return losses
+    return _fit(model, optimiser, len(labels),
+                lambda batch: F.cross_entropy(model(perturb(images[batch], config.rho_train, generator)), labels[batch]),
+                epochs, config.batch_size, generator, "classifier", progress)
 
 
 def vae_loss(model: Vae, images: torch.Tensor, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
@@ -80,18 +88,8 @@ def fit_vae(
 ) -> list[float]:
     """Adam on the negative ELBO; returns the mean loss of each epoch."""
     optimiser = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
-    losses = []
-    model.train()
-    for _ in tqdm(range(epochs), desc="vae", disable=not progress):
-        total = 0.0
-        for batch in _batches(len(images), config.batch_size, generator):
-            loss, _ = vae_loss(model, images[batch], generator)
-            optimiser.zero_grad()
-            loss.backward()
-            optimiser.step()
-            total += loss.item() * len(batch)
-        losses.append(total / len(images))
-    return losses
+    return _fit(model, optimiser, len(images), lambda batch: vae_loss(model, images[batch], generator)[0],
+                epochs, config.batch_size, generator, "vae", progress)
 
 
 @torch.inference_mode()
