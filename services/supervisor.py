@@ -20,9 +20,16 @@ PR_SET_PDEATHSIG = 1
 INSTANCES = {"simulator": "sim0", "planner": "planner0", "controller": "ctrl0", "perception": "perception0", "risk": "risk0"}
 
 
-def _die_with_parent() -> None:
-    """Child side: the kernel sends SIGTERM if the supervisor dies, even by SIGKILL (no orphans)."""
-    ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+def _die_with(parent_pid: int):
+    """Child side (before exec): the kernel sends SIGTERM if the supervisor dies, even by SIGKILL;
+    a supervisor that died before this ran is caught by the parent check (no orphans)."""
+
+    def arm() -> None:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        if os.getppid() != parent_pid:
+            os._exit(1)
+
+    return arm
 
 
 @dataclass
@@ -38,7 +45,7 @@ class Supervisor:
         log = open(self.log_dir / f"{name}.log", "w")
         self.procs[name] = subprocess.Popen(
             [sys.executable, "-m", "services.cli", *args], stdout=log, stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=_die_with_parent,
+            stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=_die_with(os.getpid()),
         )
         log.close()
 

@@ -13,7 +13,7 @@ from services.simulator.core import SimulatorCore
 REALTIME_TICK = 0.02  # [s] physics advanced per hold tick in real-time mode (50 Hz joint state)
 
 
-def world_of(key: str, inst: str) -> str:
+def world_of(key: str) -> str:
     """The world id in ``kpam/<svc>/<inst>/<world>/...``."""
     return key.split("/")[3]
 
@@ -36,11 +36,11 @@ def declare(bus: Bus, core: SimulatorCore, inst: str):
         return reply
 
     bus.serve(keys.sim_reset(inst), ResetRequest, on_reset)
-    bus.serve(keys.sim_step(inst, "*"), StepRequest, lambda r, k: publish_state(world_of(k, inst), core.step(world_of(k, inst), r)))
-    bus.serve(keys.sim_render(inst, "*"), RenderRequest, lambda r, k: core.render(world_of(k, inst), r))
-    bus.serve(keys.sim_record(inst, "*"), RecordRequest, lambda r, k: core.record(world_of(k, inst), r))
-    bus.serve(keys.truth(inst, "*"), TruthRequest, lambda _r, k: core.truth(world_of(k, inst)))
-    bus.serve(keys.truth_segmentation(inst, "*"), SegmentationRequest, lambda r, k: core.segmentation(world_of(k, inst), r))
+    bus.serve(keys.sim_step(inst, "*"), StepRequest, lambda r, k: publish_state(world_of(k), core.step(world_of(k), r)))
+    bus.serve(keys.sim_render(inst, "*"), RenderRequest, lambda r, k: core.render(world_of(k), r))
+    bus.serve(keys.sim_record(inst, "*"), RecordRequest, lambda r, k: core.record(world_of(k), r))
+    bus.serve(keys.truth(inst, "*"), TruthRequest, lambda _r, k: core.truth(world_of(k)))
+    bus.serve(keys.truth_segmentation(inst, "*"), SegmentationRequest, lambda r, k: core.segmentation(world_of(k), r))
     return lambda: {"worlds": ",".join(core.world_ids()), "realtime": str(core.realtime)}
 
 
