@@ -98,7 +98,7 @@ def cmd_worker(args) -> int:
 
     def declare(bus: Bus):
         bus.serve(keys.risk_worker_evaluate(args.instance), EvaluateRequest, lambda r, _k: core.evaluate(r))
-        return lambda: {"scenarios loaded": ",".join(core._loaded)}
+        return lambda: {"scenarios loaded": ",".join(core.loaded())}
 
     run_service("risk-worker", args.instance, bus_config(args), declare)
     return 0

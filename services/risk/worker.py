@@ -27,6 +27,10 @@ class WorkerCore:
         self.name = name
         self._loaded: dict[str, tuple[Scenario, SeededRisk]] = {}
 
+    def loaded(self) -> list[str]:
+        """The scenarios whose risk functions are in memory."""
+        return sorted(self._loaded)
+
     def _scenario(self, name: str) -> tuple[Scenario, SeededRisk]:
         if name not in self._loaded:
             try:
