@@ -1,0 +1,214 @@
+"""Keypoint-guided antipodal rim grasps for mugs (thesis 3.3.2, "Robot Grasping").
+
+The keypoints restrict the search to the rim: the mug axis runs from ``bottom_center`` to
+``top_center`` and candidates stay away from ``handle_center``. The local point cloud (the mug's
+depth points, in W) gives the geometry: the rim's radius, wall and height, and per candidate the
+points between the pads, the points the open fingers would hit and the wall's normal.
+
+Gripper frame G (site ``tcp``): +z the approach, +y the opening axis, the pads' centre at the origin.
+A candidate approaches along the mug's −axis (from above an upright mug, from the side of a lying
+one) with the opening axis radial, the pads RIM_DEPTH below the rim, straddling the wall.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.errors import ErrorCode, KpamError
+from common.geometry import apply, inv, make_X
+from common.robot.model import GRIPPER_WIDTH_MAX
+from services.planner.ik import IkSolver
+
+RIM_DEPTH = 0.014  # [m] pad centre below the rim
+PRE_GRASP_DISTANCE = 0.10  # [m] back along the approach
+N_ANGLES = 36  # candidate angles about the axis
+HANDLE_EXCLUSION = np.radians(60.0)  # [rad] either side of the handle: no candidates, no rim estimate
+RIM_BAND = (-0.03, 0.01)  # [m] along the axis from top_center: the points that may be the rim
+MAX_RIM_RADIUS = 0.08  # [m] from the axis
+MIN_RIM_POINTS = 10
+WALL_RANGE = (0.002, 0.012)  # [m] the estimated wall thickness is clipped to this
+SECTOR_HALF = np.radians(12.0)  # [rad] the local patch of a candidate, either side of its angle
+MIN_SUPPORT = 3  # wall points between the pads
+PAD_CLEARANCES = (0.02, 0.014, 0.009)  # [m] each pad to the wall when open, widest tried first
+COLLISION_MARGIN = 0.003  # [m] around the gripper boxes
+TABLE_MARGIN = 0.005  # [m] of every gripper box corner above the table plane
+IK_RESTARTS = 4
+
+# Gripper boxes in G at opening width w, (centre, half extents) [m], from common/robot/iiwa14_wsg50.xml:
+# each finger (pad + finger box) spans |y| in [w/2, w/2 + FINGER_THICKNESS], z in FINGER_Z; the hand base.
+PAD_HALF = np.array([0.011, 0.003, 0.016])  # [m] half extents of a pad
+FINGER_THICKNESS = 0.016  # [m] pad + finger along y
+FINGER_HALF_X = 0.011  # [m]
+FINGER_Z = (-0.050, 0.018)  # [m] along the approach, relative to the pads' centre
+HAND_CENTRE_G = np.array([0.0, 0.0, -0.086])  # [m] the WSG base box
+HAND_HALF = np.array([0.025, 0.073, 0.036])  # [m]
+
+
+@dataclass(frozen=True)
+class GraspCandidate:
+    X_WG: np.ndarray  # (4, 4) grasp pose
+    X_WG_pre: np.ndarray  # (4, 4) PRE_GRASP_DISTANCE back along the approach
+    width_open: float  # [m] opening width for the approach
+    score: float  # [-] higher is better
+    q: np.ndarray | None  # (7,) [rad] IK solution of X_WG, None when no IK was asked
+
+
+@dataclass(frozen=True)
+class RimEstimate:
+    """The rim seen in the cloud, in the mug's cylindrical coordinates about the keypoint axis."""
+
+    radius: float  # [m] of the wall's middle
+    wall: float  # [m] thickness
+    height: float  # [m] of the rim along the axis, from top_center (≈ 0 for exact keypoints)
+
+
+def gripper_boxes_G(width_open: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(centre, half extents) [m] in G of the two fingers and the hand base at ``width_open`` [m]."""
+    z_mid, z_half = np.mean(FINGER_Z), (FINGER_Z[1] - FINGER_Z[0]) / 2.0
+    y_mid = width_open / 2.0 + FINGER_THICKNESS / 2.0
+    half = np.array([FINGER_HALF_X, FINGER_THICKNESS / 2.0, z_half])
+    return [(np.array([0.0, y_mid, z_mid]), half), (np.array([0.0, -y_mid, z_mid]), half), (HAND_CENTRE_G, HAND_HALF)]
+
+
+def box_corners(centre: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """(8, 3) corners of an axis-aligned box."""
+    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+    return centre + signs * half
+
+
+def _axis_frame(keypoints_W: dict[str, np.ndarray]) -> np.ndarray:
+    """X_WA: origin at top_center, +z up the mug axis, +x towards the handle (perpendicular to the axis)."""
+    top, bottom, handle = (np.asarray(keypoints_W[k], float) for k in ("top_center", "bottom_center", "handle_center"))
+    z = top - bottom
+    z /= np.linalg.norm(z)
+    x = handle - top
+    x -= (x @ z) * z
+    if np.linalg.norm(x) < 1e-6:  # handle on the axis: any perpendicular
+        x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    return make_X(np.column_stack([x, np.cross(z, x), z]), top)
+
+
+def _cylindrical(p_A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Radius [m], angle from the handle [rad] in (-pi, pi] and height [m] of points in A."""
+    return np.hypot(p_A[:, 0], p_A[:, 1]), np.arctan2(p_A[:, 1], p_A[:, 0]), p_A[:, 2]
+
+
+def estimate_rim(p_A: np.ndarray) -> RimEstimate:
+    """Rim radius, wall and height from the ring of points near the top, the handle's sector left out."""
+    rho, theta, h = _cylindrical(p_A)
+    ring = (h > RIM_BAND[0]) & (h < RIM_BAND[1]) & (rho < MAX_RIM_RADIUS) & (np.abs(theta) > HANDLE_EXCLUSION)
+    if ring.sum() < MIN_RIM_POINTS:
+        raise KpamError(ErrorCode.UNREACHABLE, f"no rim points: {int(ring.sum())} of {len(p_A)} cloud points lie within "
+                        f"{RIM_BAND} m of top_center along the axis and {MAX_RIM_RADIUS} m of it, away from the handle "
+                        f"(need {MIN_RIM_POINTS}): is the rim in view, are the keypoints right?")
+    lo, hi = np.percentile(rho[ring], [10.0, 90.0])
+    wall_points = ring & (rho > lo - 0.002) & (rho < hi + 0.002)
+    return RimEstimate(radius=float((lo + hi) / 2.0), wall=float(np.clip(hi - lo, *WALL_RANGE)),
+                       height=float(np.percentile(h[wall_points], 95.0)))
+
+
+def _wall_alignment(p_W: np.ndarray, y_W: np.ndarray) -> float:
+    """|cos| between the wall's normal (least-variance direction of the patch) and the opening axis."""
+    if len(p_W) < 3:
+        return 0.0
+    _, _, vt = np.linalg.svd(p_W - p_W.mean(axis=0), full_matrices=False)
+    return float(abs(vt[-1] @ y_W))
+
+
+def _in_box(p_G: np.ndarray, centre: np.ndarray, half: np.ndarray) -> np.ndarray:
+    return np.all(np.abs(p_G - centre) < half, axis=1)
+
+
+def _candidate_pose(X_WA: np.ndarray, rim: RimEstimate, angle: float) -> np.ndarray:
+    """X_WG at ``angle`` about the axis: approach along −axis, opening axis radially outwards."""
+    radial_A = np.array([np.cos(angle), np.sin(angle), 0.0])
+    p_A = rim.radius * radial_A + np.array([0.0, 0.0, rim.height - RIM_DEPTH])
+    y, z = radial_A, np.array([0.0, 0.0, -1.0])
+    return X_WA @ make_X(np.column_stack([np.cross(y, z), y, z]), p_A)
+
+
+def plan_mug_rim_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], ik: IkSolver | None = None,
+                       q_seed: np.ndarray | None = None, seed: int = 0, table_z: float = 0.0,
+                       max_candidates: int = 8) -> list[GraspCandidate]:
+    """Antipodal rim grasps, best first (at most ``max_candidates`` with IK, all feasible ones without).
+
+    points_W: (N, 3) [m] the mug's cloud in W; keypoints_W: ``top_center``, ``bottom_center``,
+    ``handle_center`` in W; table_z: [m] the table plane z = table_z in W. KpamError UNREACHABLE,
+    saying why, when no candidate survives."""
+    points_W = np.asarray(points_W, float).reshape(-1, 3)
+    rng = np.random.default_rng(seed)
+    X_WA = _axis_frame(keypoints_W)
+    p_A = apply(inv(X_WA), points_W)
+    rim = estimate_rim(p_A)
+    rho, theta, h = _cylindrical(p_A)
+    step = 2.0 * np.pi / N_ANGLES
+    angles = rng.uniform(0.0, step) + step * np.arange(N_ANGLES)
+    angles = np.angle(np.exp(1j * angles))  # (-pi, pi]: 0 is the handle
+    angles = angles[np.abs(angles) > HANDLE_EXCLUSION]
+    rejected = {"no wall between the pads": 0, "fingers hit the cloud": 0, "fingers below the table": 0}
+    feasible = []
+    for angle in angles:
+        X_WG = _candidate_pose(X_WA, rim, angle)
+        p_G = apply(inv(X_WG), points_W)
+        sector = np.abs(np.angle(np.exp(1j * (theta - angle)))) < SECTOR_HALF
+        width_open, between = _open_width(p_G, rim, sector)
+        if width_open is None:
+            rejected["no wall between the pads" if between < MIN_SUPPORT else "fingers hit the cloud"] += 1
+            continue
+        corners_W = apply(X_WG, np.vstack([box_corners(c, hh) for c, hh in gripper_boxes_G(width_open)]))
+        if corners_W[:, 2].min() < table_z + TABLE_MARGIN:
+            rejected["fingers below the table"] += 1
+            continue
+        patch = sector & (h > rim.height - RIM_DEPTH - PAD_HALF[2]) & (h < rim.height) & (rho < MAX_RIM_RADIUS)
+        score = ((abs(angle) - HANDLE_EXCLUSION) / (np.pi - HANDLE_EXCLUSION)
+                 + min(between / (4 * MIN_SUPPORT), 1.0) + _wall_alignment(points_W[patch], X_WG[:3, 1]))
+        feasible.append((score, X_WG, width_open))
+    if not feasible:
+        raise KpamError(ErrorCode.UNREACHABLE, f"no feasible rim grasp among {len(angles)} angles (rim radius "
+                        f"{rim.radius * 1e3:.1f} mm, wall {rim.wall * 1e3:.1f} mm): "
+                        + ", ".join(f"{k}: {v}" for k, v in rejected.items()))
+    feasible.sort(key=lambda c: -c[0])
+    return _with_ik(feasible, ik, q_seed, seed, max_candidates) if ik else [
+        GraspCandidate(X_WG, _pre_grasp(X_WG), w, float(s), None) for s, X_WG, w in feasible]
+
+
+def _open_width(p_G: np.ndarray, rim: RimEstimate, sector: np.ndarray) -> tuple[float | None, int]:
+    """The widest opening in PAD_CLEARANCES whose fingers miss the cloud, or None; and the wall
+    points of the sector between the pads (within the pad's footprint)."""
+    pad_region = (np.abs(p_G[:, 0]) < PAD_HALF[0]) & (np.abs(p_G[:, 2]) < PAD_HALF[2]) & sector
+    for clearance in PAD_CLEARANCES:
+        width_open = min(rim.wall + 2.0 * clearance, GRIPPER_WIDTH_MAX)
+        between = int((pad_region & (np.abs(p_G[:, 1]) < width_open / 2.0 - COLLISION_MARGIN)).sum())
+        if between < MIN_SUPPORT:
+            return None, between
+        hit = any(_in_box(p_G, c, hh + COLLISION_MARGIN).any() for c, hh in gripper_boxes_G(width_open))
+        if not hit:
+            return width_open, between
+    return None, between
+
+
+def _pre_grasp(X_WG: np.ndarray) -> np.ndarray:
+    return X_WG @ make_X(p=np.array([0.0, 0.0, -PRE_GRASP_DISTANCE]))
+
+
+def _with_ik(feasible: list[tuple[float, np.ndarray, float]], ik: IkSolver, q_seed: np.ndarray | None, seed: int,
+             max_candidates: int) -> list[GraspCandidate]:
+    """The first ``max_candidates`` feasible grasps whose pre-grasp and grasp poses both have IK."""
+    out = []
+    for score, X_WG, width_open in feasible:
+        X_WG_pre = _pre_grasp(X_WG)
+        try:
+            q_pre = ik.solve(X_WG_pre, q_seed=q_seed, restarts=IK_RESTARTS, seed=seed).q
+            q = ik.solve(X_WG, q_seed=q_pre, restarts=IK_RESTARTS, seed=seed).q
+        except KpamError:
+            continue
+        out.append(GraspCandidate(X_WG, X_WG_pre, width_open, float(score), q))
+        if len(out) == max_candidates:
+            break
+    if not out:
+        raise KpamError(ErrorCode.UNREACHABLE, f"all {len(feasible)} feasible rim grasps are unreachable "
+                        "(no IK for the pre-grasp or the grasp)")
+    return out

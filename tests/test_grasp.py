@@ -1,0 +1,90 @@
+"""Rim grasps on generated upright mug views: truth mask and keypoints in, checked against the mug's parameters."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common.errors import ErrorCode, KpamError
+from common.geometry import apply, pose_error
+from common.objects.registry import get_category
+from services.perception.camera import depth_points_W
+from services.perception.datagen import generate
+from services.planner.grasp import RIM_DEPTH, box_corners, gripper_boxes_G, plan_mug_rim_grasp
+from services.planner.ik import IkSolver
+
+KEYPOINT_NAMES = get_category("mug").keypoint_names
+
+
+def _view(sample):
+    """The truth-masked cloud, truth keypoints and mug parameters of one sample."""
+    points_W, _ = depth_points_W(np.where(sample.mask > 0, sample.depth, 0.0), sample.K, sample.X_WC)
+    keypoints_W = dict(zip(KEYPOINT_NAMES, sample.keypoints_W))
+    params = get_category("mug").sample_params(np.random.default_rng(sample.scene.spec.objects[0].instance_seed))
+    return points_W, keypoints_W, params
+
+
+@pytest.fixture(scope="module")
+def upright_views():
+    views = [_view(s) for s in generate("mug", 8, split="test", seed=1) if not s.scene.lying]
+    assert len(views) >= 4
+    return views
+
+
+def test_best_grasp_straddles_the_rim_away_from_the_handle(upright_views):
+    for points_W, keypoints_W, params in upright_views:
+        best = plan_mug_rim_grasp(points_W, keypoints_W, seed=0)[0]
+        axis = keypoints_W["top_center"] - keypoints_W["bottom_center"]
+        axis /= np.linalg.norm(axis)
+        d = best.X_WG[:3, 3] - keypoints_W["bottom_center"]
+        height = d @ axis
+        radial = d - height * axis
+        r = np.linalg.norm(radial)
+        assert abs(r - (params.outer_radius(params.height) - params.wall_thickness / 2.0)) < 0.01
+        assert abs(height - (params.height - RIM_DEPTH)) < 0.01
+        opening_vs_radial = np.arccos(np.clip(abs(best.X_WG[:3, 1] @ radial) / r, 0.0, 1.0))
+        assert np.degrees(opening_vs_radial) < 15.0
+        handle = keypoints_W["handle_center"] - keypoints_W["bottom_center"]
+        handle -= (handle @ axis) * axis
+        assert np.degrees(np.arccos(handle @ radial / (np.linalg.norm(handle) * r))) > 45.0
+        corners_W = np.vstack([apply(best.X_WG, box_corners(c, h)) for c, h in gripper_boxes_G(best.width_open)])
+        assert corners_W[:, 2].min() > 0.0
+        assert 0.0 < best.width_open <= 0.11
+        assert np.allclose(best.X_WG_pre[:3, 3], best.X_WG[:3, 3] - 0.10 * best.X_WG[:3, 2])
+
+
+def test_candidates_are_sorted_and_deterministic(upright_views):
+    points_W, keypoints_W, _ = upright_views[0]
+    first = plan_mug_rim_grasp(points_W, keypoints_W, seed=3)
+    again = plan_mug_rim_grasp(points_W, keypoints_W, seed=3)
+    scores = [c.score for c in first]
+    assert scores == sorted(scores, reverse=True)
+    assert all(np.array_equal(a.X_WG, b.X_WG) for a, b in zip(first, again))
+
+
+def test_ik_solutions_reach_the_grasp(upright_views):
+    points_W, keypoints_W, _ = upright_views[0]
+    ik = IkSolver()
+    candidates = plan_mug_rim_grasp(points_W, keypoints_W, ik, seed=0, max_candidates=2)
+    assert 1 <= len(candidates) <= 2
+    for c in candidates:
+        assert pose_error(ik.fk(c.q), c.X_WG)[0] < 1e-3
+
+
+def test_no_rim_points_is_unreachable(upright_views):
+    points_W, keypoints_W, _ = upright_views[0]
+    low = points_W[points_W[:, 2] < keypoints_W["top_center"][2] - 0.04]
+    with pytest.raises(KpamError, match="no rim points") as err:
+        plan_mug_rim_grasp(low, keypoints_W)
+    assert err.value.code is ErrorCode.UNREACHABLE
+
+
+def test_fingers_in_clutter_are_unreachable(upright_views):
+    points_W, keypoints_W, _ = upright_views[0]
+    angle = np.linspace(0.0, 2.0 * np.pi, 720)
+    ring = np.column_stack([np.cos(angle), np.sin(angle), np.zeros_like(angle)])
+    axis_W = keypoints_W["top_center"] - [0.0, 0.0, 0.02]
+    clutter = np.vstack([axis_W + r * ring for r in np.arange(0.01, 0.09, 0.002)])  # a disc at the pads' height
+    with pytest.raises(KpamError, match="fingers hit the cloud") as err:
+        plan_mug_rim_grasp(np.vstack([points_W, clutter]), keypoints_W)
+    assert err.value.code is ErrorCode.UNREACHABLE
