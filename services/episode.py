@@ -20,15 +20,14 @@ from common.messages import ControlMode, ExecStatus, ExecuteReply, PathKind, Ste
 from common.robot.model import Q_HOME
 from common.scenes import single_object_scene
 from services.controller.core import PHYSICS_DT
+from services.planner.grasp import PRE_GRASP_DISTANCE, RIM_DEPTH
 from services.stack import Stack
 
-PRE_GRASP_HEIGHT = 0.10  # [m] above the grasp
 LIFT_HEIGHT = 0.10  # [m]
 HOLD_S = 2.0  # [s] simulated hold after the lift
 HOLD_TARGET_S = 0.02  # [s] per hold target
 PRE_GRASP_WIDTH = 0.045  # [m] fingers straddle the rim without touching the far wall
 GRIP_FORCE = 40.0  # [N] per finger
-RIM_DEPTH = 0.014  # [m] pad centre below the rim
 LIFT_TOL = 0.09  # [m] the mug must rise at least this much
 SLIP_TOL = 0.01  # [m] mug motion relative to the gripper during the hold
 VIDEO_FPS = 15.0  # [frames/s] of simulated time
@@ -94,7 +93,7 @@ def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Pat
     truth0 = stack.truth(world_id).objects["mug"]
     X_WG_grasp = scripted_rim_grasp(truth0.X_WO, truth0.params)
     X_WG_pre = X_WG_grasp.copy()
-    X_WG_pre[2, 3] += PRE_GRASP_HEIGHT
+    X_WG_pre[2, 3] += PRE_GRASP_DISTANCE
     clock.lap("reset")
     result = LiftResult(seed, False, "")
     try:
