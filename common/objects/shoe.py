@@ -1,4 +1,4 @@
-"""The procedural `shoe` category: parameters, keypoints, MjSpec geometry and a visual mesh.
+"""The procedural `shoe` category: parameters, keypoints, MjSpec geometry, visual meshes and a trimesh surface.
 
 Shoe frame S: origin at `sole_center`, the middle of the sole's length on the ground plane; +x towards
 the toe along the shoe's centre line, +z up (the sole's bottom is the z = 0 plane), +y to the left.
@@ -30,6 +30,7 @@ from functools import lru_cache
 
 import mujoco
 import numpy as np
+import trimesh
 
 from common.objects.textures import TextureKind, TextureSpec, add_material
 
@@ -311,6 +312,12 @@ def _planar_uv(vertices: np.ndarray, params: ShoeParams) -> np.ndarray:
 def shoe_visual_meshes(params: ShoeParams) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """{"sole", "upper"}: (vertices, faces) of the visual meshes in H, wound outwards."""
     return {"sole": _sole_mesh(params), "upper": _upper_mesh(params)}
+
+
+def shoe_trimesh(params: ShoeParams) -> trimesh.Trimesh:
+    """Surface of the shoe in S: the sole and upper visual meshes (two closed shells, not unioned)."""
+    meshes = [trimesh.Trimesh(v - p_SH(params), f, process=True) for v, f in shoe_visual_meshes(params).values()]
+    return trimesh.util.concatenate(meshes)
 
 
 def _inertia(params: ShoeParams) -> tuple[np.ndarray, np.ndarray]:
