@@ -110,7 +110,7 @@ def estimate_rim(p_A: np.ndarray) -> RimEstimate:
                        height=float(np.percentile(h[wall_points], 95.0)))
 
 
-def _wall_alignment(p_W: np.ndarray, y_W: np.ndarray) -> float:
+def wall_alignment(p_W: np.ndarray, y_W: np.ndarray) -> float:
     """|cos| between the wall's normal (least-variance direction of the patch) and the opening axis."""
     if len(p_W) < 3:
         return 0.0
@@ -154,7 +154,7 @@ def plan_mug_rim_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray],
         X_WG = _candidate_pose(X_WA, rim, angle)
         p_G = apply(inv(X_WG), points_W)
         sector = np.abs(np.angle(np.exp(1j * (theta - angle)))) < SECTOR_HALF
-        width_open, between = _open_width(p_G, rim, sector)
+        width_open, between = open_width(p_G, rim.wall, sector)
         if width_open is None:
             rejected["no wall between the pads" if between < MIN_SUPPORT else "fingers hit the cloud"] += 1
             continue
@@ -164,23 +164,24 @@ def plan_mug_rim_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray],
             continue
         patch = sector & (h > rim.height - RIM_DEPTH - PAD_HALF[2]) & (h < rim.height) & (rho < MAX_RIM_RADIUS)
         score = ((abs(angle) - HANDLE_EXCLUSION) / (np.pi - HANDLE_EXCLUSION)
-                 + min(between / (4 * MIN_SUPPORT), 1.0) + _wall_alignment(points_W[patch], X_WG[:3, 1]))
+                 + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[patch], X_WG[:3, 1]))
         feasible.append((score, X_WG, width_open))
     if not feasible:
         raise KpamError(ErrorCode.UNREACHABLE, f"no feasible rim grasp among {len(angles)} angles (rim radius "
                         f"{rim.radius * 1e3:.1f} mm, wall {rim.wall * 1e3:.1f} mm): "
                         + ", ".join(f"{k}: {v}" for k, v in rejected.items()))
     feasible.sort(key=lambda c: -c[0])
-    return _with_ik(feasible, ik, q_seed, seed, max_candidates) if ik else [
-        GraspCandidate(X_WG, _pre_grasp(X_WG), w, float(s), None) for s, X_WG, w in feasible]
+    return with_ik(feasible, ik, q_seed, seed, max_candidates) if ik else [
+        GraspCandidate(X_WG, pre_grasp(X_WG), w, float(s), None) for s, X_WG, w in feasible]
 
 
-def _open_width(p_G: np.ndarray, rim: RimEstimate, sector: np.ndarray) -> tuple[float | None, int]:
-    """The widest opening in PAD_CLEARANCES whose fingers miss the cloud, or None; and the wall
-    points of the sector between the pads (within the pad's footprint)."""
-    pad_region = (np.abs(p_G[:, 0]) < PAD_HALF[0]) & (np.abs(p_G[:, 2]) < PAD_HALF[2]) & sector
+def open_width(p_G: np.ndarray, wall: float, region: np.ndarray) -> tuple[float | None, int]:
+    """The widest opening in PAD_CLEARANCES around a ``wall`` [m] thick whose fingers miss the cloud
+    (p_G, in G), or None; and the points of ``region`` (a mask of p_G) between the pads (within the
+    pad's footprint)."""
+    pad_region = (np.abs(p_G[:, 0]) < PAD_HALF[0]) & (np.abs(p_G[:, 2]) < PAD_HALF[2]) & region
     for clearance in PAD_CLEARANCES:
-        width_open = min(rim.wall + 2.0 * clearance, GRIPPER_WIDTH_MAX)
+        width_open = min(wall + 2.0 * clearance, GRIPPER_WIDTH_MAX)
         between = int((pad_region & (np.abs(p_G[:, 1]) < width_open / 2.0 - COLLISION_MARGIN)).sum())
         if between < MIN_SUPPORT:
             return None, between
@@ -190,16 +191,17 @@ def _open_width(p_G: np.ndarray, rim: RimEstimate, sector: np.ndarray) -> tuple[
     return None, between
 
 
-def _pre_grasp(X_WG: np.ndarray) -> np.ndarray:
+def pre_grasp(X_WG: np.ndarray) -> np.ndarray:
+    """X_WG_pre: PRE_GRASP_DISTANCE back along the approach of X_WG."""
     return X_WG @ make_X(p=np.array([0.0, 0.0, -PRE_GRASP_DISTANCE]))
 
 
-def _with_ik(feasible: list[tuple[float, np.ndarray, float]], ik: IkSolver, q_seed: np.ndarray | None, seed: int,
-             max_candidates: int) -> list[GraspCandidate]:
+def with_ik(feasible: list[tuple[float, np.ndarray, float]], ik: IkSolver, q_seed: np.ndarray | None, seed: int,
+            max_candidates: int) -> list[GraspCandidate]:
     """The first ``max_candidates`` feasible grasps whose pre-grasp and grasp poses both have IK."""
     out = []
     for score, X_WG, width_open in feasible:
-        X_WG_pre = _pre_grasp(X_WG)
+        X_WG_pre = pre_grasp(X_WG)
         try:
             q_pre = ik.solve(X_WG_pre, q_seed=q_seed, restarts=IK_RESTARTS, seed=seed).q
             q = ik.solve(X_WG, q_seed=q_pre, restarts=IK_RESTARTS, seed=seed).q
@@ -209,6 +211,6 @@ def _with_ik(feasible: list[tuple[float, np.ndarray, float]], ik: IkSolver, q_se
         if len(out) == max_candidates:
             break
     if not out:
-        raise KpamError(ErrorCode.UNREACHABLE, f"all {len(feasible)} feasible rim grasps are unreachable "
+        raise KpamError(ErrorCode.UNREACHABLE, f"all {len(feasible)} feasible grasps are unreachable "
                         "(no IK for the pre-grasp or the grasp)")
     return out
