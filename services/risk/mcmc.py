@@ -8,11 +8,13 @@ Each step picks, per chain, an X move or a Y move at random (probability
 `y_move_probability` for Y), the random switching of thesis sec. 7.4.1. A mixture of
 kernels that each satisfy detailed balance with fixed mixing weights does too.
 
-X move: component-wise Gaussian random walk ("modified Metropolis", Au & Beck 2001).
-Each coordinate j proposes x'_j = x_j + w_j * N(0, 1) and keeps it with probability
-min(1, p_j(x'_j) / p_j(x_j)) under its own prior marginal (a coordinate leaving a box
-has density 0 and stays put). That candidate kernel is reversible for p_x, so the
-level-set indicator is the only remaining acceptance test.
+X move: conditional sampling (Papaioannou et al. 2015; preconditioned Crank–Nicolson) in
+the prior's standard-normal space u = T(x) (`Prior.to_standard_normal`): per coordinate
+v_j = rho_j u_j + sigma_j N(0, 1), rho_j = sqrt(1 - sigma_j^2). That candidate kernel is
+reversible for N(0, I), hence for p_x after x' = T^-1(v), so the level-set indicator is the
+only acceptance test. It is the thesis's Gaussian proposal around x_k, shrunk towards the
+prior's centre by rho so that no prior ratio is needed: unlike a random walk, it never
+rejects for the prior's sake, and it stays inside a box by construction.
 
 Y move: y' ~ q(. | y), pre-accepted with probability min(1, q(y | y') / q(y' | y)) (the
 uniform p_y cancels), then accepted only if r(x, y') > level.
@@ -63,19 +65,20 @@ class LevelSetSampler:
             return np.zeros(n, dtype=bool)
         return draws >= self.y_move_probability
 
-    def propose(self, rng: np.random.Generator, xs: np.ndarray, ys: np.ndarray, x_widths: np.ndarray) -> Candidates:
-        """Candidates for chains at (xs, ys); x_widths (d,) are the random-walk standard deviations."""
+    def propose(self, rng: np.random.Generator, xs: np.ndarray, ys: np.ndarray, x_step_std: np.ndarray) -> Candidates:
+        """Candidates for chains at (xs, ys); x_step_std (d,) holds sigma_j in (0, 1], the
+        conditional-sampling step in the prior's standard-normal space."""
         n = len(ys)
         is_x_move = self._x_move_mask(rng, n)
         new_xs, new_ys = xs.copy(), ys.copy()
         changed = np.zeros(n, dtype=bool)
         if self.x_prior is not None:
-            steps = xs + x_widths * rng.standard_normal(xs.shape)
-            log_ratio = self.x_prior.coordinate_log_density(steps) - self.x_prior.coordinate_log_density(xs)
-            keep = np.log(rng.random(xs.shape)) < log_ratio
-            keep &= is_x_move[:, None]
-            new_xs = np.where(keep, steps, xs)
-            changed |= keep.any(axis=1)
+            if np.any(~(x_step_std > 0) | (x_step_std > 1)):
+                raise ValueError(f"x_step_std must lie in (0, 1], got {x_step_std}")
+            us = self.x_prior.to_standard_normal(xs)
+            vs = np.sqrt(1.0 - x_step_std**2) * us + x_step_std * rng.standard_normal(xs.shape)
+            new_xs[is_x_move] = self.x_prior.from_standard_normal(vs[is_x_move])
+            changed |= is_x_move
         if self.y_proposal is not None:
             proposed = self.y_proposal.propose(rng, ys)
             pre_accept = np.log(rng.random(n)) < self.y_proposal.log_ratio(proposed, ys)

@@ -1,9 +1,9 @@
 """Priors over the continuous input space X.
 
 Every prior here has independent coordinates, so it factors into one marginal per
-coordinate. The component-wise sampler in `mcmc.py` relies on that: it updates each
-coordinate against its own marginal. A correlated Gaussian belongs in the risk
-function, as a linear map applied to standard normal coordinates.
+coordinate, and its isoprobabilistic transform u_j = Phi^-1(F_j(x_j)) maps it onto the
+standard normal N(0, I): the space where `mcmc.py` moves X. A correlated Gaussian belongs
+in the risk function, as a linear map applied to standard normal coordinates.
 """
 
 from __future__ import annotations
@@ -12,8 +12,10 @@ from dataclasses import dataclass
 from typing import Protocol, Sequence
 
 import numpy as np
+from scipy.special import ndtr, ndtri
 
 _LOG_SQRT_2PI = 0.5 * np.log(2.0 * np.pi)
+_TINY = np.finfo(float).tiny  # keeps Phi^-1 finite (|u| <= 37.5) on a box's faces
 
 
 class Prior(Protocol):
@@ -22,17 +24,20 @@ class Prior(Protocol):
     @property
     def dim(self) -> int: ...
 
-    @property
-    def scale(self) -> np.ndarray:
-        """Standard deviation of each coordinate's marginal, shape (dim,)."""
-        ...
-
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """Draw n points, shape (n, dim)."""
         ...
 
     def coordinate_log_density(self, xs: np.ndarray) -> np.ndarray:
         """Log density of each coordinate's marginal, shape (n, dim); -inf outside the support."""
+        ...
+
+    def to_standard_normal(self, xs: np.ndarray) -> np.ndarray:
+        """u = Phi^-1(F(x)) per coordinate, shape (n, dim): N(0, I) when x is drawn from the prior."""
+        ...
+
+    def from_standard_normal(self, us: np.ndarray) -> np.ndarray:
+        """The inverse map x = F^-1(Phi(u)), shape (n, dim)."""
         ...
 
 
@@ -77,10 +82,6 @@ class BoxUniform:
     def dim(self) -> int:
         return self.low.size
 
-    @property
-    def scale(self) -> np.ndarray:
-        return (self.high - self.low) / np.sqrt(12.0)
-
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         return rng.uniform(self.low, self.high, size=(n, self.dim))
 
@@ -88,6 +89,19 @@ class BoxUniform:
         points = _check_points(xs, self.dim)
         inside = (points >= self.low) & (points <= self.high)
         return np.where(inside, -np.log(self.high - self.low), -np.inf)
+
+    def to_standard_normal(self, xs: np.ndarray) -> np.ndarray:
+        points = _check_points(xs, self.dim)
+        width = self.high - self.low
+        # each half from its own end, so that neither tail loses precision
+        below = np.maximum((points - self.low) / width, _TINY)
+        above = np.maximum((self.high - points) / width, _TINY)
+        return np.where(below < 0.5, ndtri(below), -ndtri(above))
+
+    def from_standard_normal(self, us: np.ndarray) -> np.ndarray:
+        u = _check_points(us, self.dim)
+        width = self.high - self.low
+        return np.clip(np.where(u < 0, self.low + width * ndtr(u), self.high - width * ndtr(-u)), self.low, self.high)
 
 
 @dataclass(frozen=True, eq=False)
@@ -117,16 +131,18 @@ class Gaussian:
     def dim(self) -> int:
         return self.mean.size
 
-    @property
-    def scale(self) -> np.ndarray:
-        return self.std
-
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         return self.mean + self.std * rng.standard_normal((n, self.dim))
 
     def coordinate_log_density(self, xs: np.ndarray) -> np.ndarray:
         z = (_check_points(xs, self.dim) - self.mean) / self.std
         return -0.5 * z**2 - np.log(self.std) - _LOG_SQRT_2PI
+
+    def to_standard_normal(self, xs: np.ndarray) -> np.ndarray:
+        return (_check_points(xs, self.dim) - self.mean) / self.std
+
+    def from_standard_normal(self, us: np.ndarray) -> np.ndarray:
+        return self.mean + self.std * _check_points(us, self.dim)
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,17 +161,22 @@ class ProductPrior:
     def dim(self) -> int:
         return sum(part.dim for part in self.parts)
 
-    @property
-    def scale(self) -> np.ndarray:
-        return np.concatenate([part.scale for part in self.parts])
-
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         return np.concatenate([part.sample(rng, n) for part in self.parts], axis=1)
 
     def coordinate_log_density(self, xs: np.ndarray) -> np.ndarray:
-        points = _check_points(xs, self.dim)
+        return self._per_part("coordinate_log_density", xs)
+
+    def to_standard_normal(self, xs: np.ndarray) -> np.ndarray:
+        return self._per_part("to_standard_normal", xs)
+
+    def from_standard_normal(self, us: np.ndarray) -> np.ndarray:
+        return self._per_part("from_standard_normal", us)
+
+    def _per_part(self, method: str, points: np.ndarray) -> np.ndarray:
+        """Each part's `method` on its own columns, stacked back along the coordinates."""
+        points = _check_points(points, self.dim)
         bounds = np.cumsum([0] + [part.dim for part in self.parts])
         return np.concatenate(
-            [part.coordinate_log_density(points[:, a:b]) for part, a, b in zip(self.parts, bounds[:-1], bounds[1:])],
-            axis=1,
+            [getattr(part, method)(points[:, a:b]) for part, a, b in zip(self.parts, bounds[:-1], bounds[1:])], axis=1
         )

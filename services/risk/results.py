@@ -38,7 +38,7 @@ class LevelStats:
     gamma: float
     coefficient_of_variation: float
     acceptance_rate: float  # of the MCMC moves that produced the population (nan for i.i.d.)
-    proposal_width: float  # relative width lambda of the X random walk (nan for i.i.d.)
+    proposal_scaling: float  # lambda of the X conditional sampling at the start of the level (nan for i.i.d.)
 
 
 @dataclass(frozen=True, eq=False)

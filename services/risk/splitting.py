@@ -6,9 +6,13 @@ p(x, y) 1(r > level) (`mcmc.LevelSetSampler`); every chain state, seed included,
 (Au & Beck 2001), so each level costs about N (1 - p0) evaluations per MCMC step kept.
 Alg. 2's per-particle MCMC run of `iteration_limit` steps is `mcmc_steps_per_sample`.
 
-The X random-walk width is w_j = lambda * std_j(seeds), with lambda adapted between
-levels towards `target_acceptance` from the previous level's X-move acceptance; the
-kernel is fixed while a level's chains run.
+X moves are adaptive conditional sampling (aCS, Papaioannou et al. 2015) in the prior's
+standard-normal space: sigma_j = min(lambda * std_j(seeds in that space), 1). After each
+lockstep step with X moves, lambda <- lambda * exp((a - target_acceptance) / sqrt(i)), a
+that step's X-move acceptance over the chains and i the step's number within the level,
+capped where every sigma_j reaches 1; lambda carries over to the next level. Each step's kernel is reversible for the level's
+target; like the level and the seeds' spread, lambda depends on the chains' past through
+statistics pooled over all chains (an O(1 / chains) effect).
 
 Estimator: each intermediate level Z_t is the k-th largest risk (k = round(N p0)); the k-1
 particles strictly above it seed the chains, and the factor is (k-1)/N. Under exact
@@ -54,7 +58,7 @@ class SplittingConfig:
     mcmc_steps_per_sample: int = 1
     y_move_probability: float = 0.5
     target_acceptance: float = 0.44
-    initial_width: float = 1.0  # lambda at the first level
+    initial_scaling: float = 0.6  # lambda at the first level (Papaioannou et al. 2015)
     confidence: float = 0.95
 
     def __post_init__(self) -> None:
@@ -74,8 +78,8 @@ class SplittingConfig:
             raise ValueError(f"mcmc_steps_per_sample must be at least 1, got {self.mcmc_steps_per_sample}")
         if not 0.0 < self.target_acceptance < 1.0:
             raise ValueError(f"target_acceptance must be in (0, 1), got {self.target_acceptance}")
-        if self.initial_width <= 0:
-            raise ValueError(f"initial_width must be positive, got {self.initial_width}")
+        if self.initial_scaling <= 0:
+            raise ValueError(f"initial_scaling must be positive, got {self.initial_scaling}")
         if not 0.0 < self.confidence < 1.0:
             raise ValueError(f"confidence must be in (0, 1), got {self.confidence}")
 
@@ -160,10 +164,10 @@ class MultilevelSplitting:
         self._phase = _Phase.INITIAL
         self._levels: list[LevelStats] = []
         self._root_contributions = np.zeros(config.samples_per_level)
-        self._width = config.initial_width
+        self._scaling = config.initial_scaling
         self._reached_threshold = True
         self._population: _Population | None = None
-        self._population_moves = (np.nan, np.nan)  # (acceptance rate, width) that produced it
+        self._population_moves = (np.nan, np.nan)  # (acceptance rate, lambda) that produced it
 
     # --- ask–tell -----------------------------------------------------------------
     def ask(self) -> EvaluationRequest | None:
@@ -176,7 +180,7 @@ class MultilevelSplitting:
                 continue
             active = self._samples_left > 0
             self._candidates = self._sampler.propose(
-                self._rng, self._chain_x[active], self._chain_y[active], self._x_widths
+                self._rng, self._chain_x[active], self._chain_y[active], self._x_step_std()
             )
             if self._candidates.needs_evaluation.any():
                 mask = self._candidates.needs_evaluation
@@ -261,8 +265,8 @@ class MultilevelSplitting:
         cov = np.sqrt((1.0 - p) / (n * p) * (1.0 + gamma)) if p > 0 else np.inf
         if p > 0:
             np.add.at(self._root_contributions, population.root, (hits - p) / (n * p))
-        acceptance, width = self._population_moves
-        self._levels.append(LevelStats(float(level), float(p), n, float(gamma), float(cov), acceptance, width))
+        acceptance, scaling = self._population_moves
+        self._levels.append(LevelStats(float(level), float(p), n, float(gamma), float(cov), acceptance, scaling))
 
     def _next_level(self) -> None:
         level = self._choose_level(self._population.risks)
@@ -289,13 +293,18 @@ class MultilevelSplitting:
         self._substep = 0
         self._x_moves = 0
         self._x_accepted = 0
-        if self._x_prior is not None:
-            spread = self._chain_x.std(axis=0) if n_chains > 1 else np.zeros(self._dim)
-            self._x_widths = self._width * np.where(spread > 0, spread, self._x_prior.scale)
-        else:
-            self._x_widths = np.empty(0)
+        self._level_scaling = self._scaling
+        self._adaptations = 0
+        spread = np.zeros(self._dim)
+        if self._x_prior is not None and n_chains > 1:
+            spread = self._x_prior.to_standard_normal(self._chain_x).std(axis=0, ddof=1)
+        self._seed_spread = np.where(spread > 0, spread, 1.0)
         chains = np.arange(n_chains)
         self._record = [(self._chain_x, self._chain_y, self._chain_r, chains, np.zeros(n_chains, int), self._chain_root)]
+
+    def _x_step_std(self) -> np.ndarray:
+        """sigma_j = min(lambda * std_j(seeds in standard-normal space), 1)."""
+        return np.minimum(self._scaling * self._seed_spread, 1.0)
 
     def _step_chains(self, candidate_risks: np.ndarray) -> None:
         active = self._samples_left > 0
@@ -303,8 +312,13 @@ class MultilevelSplitting:
         xs, ys, risks, moved = self._sampler.accept(
             self._chain_x[active], self._chain_y[active], self._chain_r[active], candidates, candidate_risks, self._level
         )
-        self._x_moves += int(candidates.is_x_move.sum())
-        self._x_accepted += int((moved & candidates.is_x_move).sum())
+        x_moves, x_accepted = int(candidates.is_x_move.sum()), int((moved & candidates.is_x_move).sum())
+        self._x_moves += x_moves
+        self._x_accepted += x_accepted
+        if x_moves:
+            self._adaptations += 1
+            step = np.exp((x_accepted / x_moves - self.config.target_acceptance) / np.sqrt(self._adaptations))
+            self._scaling = min(self._scaling * step, 1.0 / self._seed_spread.min())  # beyond it, every sigma_j is 1
         self._chain_x[active], self._chain_y[active], self._chain_r[active] = xs, ys, risks
         self._substep += 1
         if self._substep % self.config.mcmc_steps_per_sample:
@@ -317,7 +331,5 @@ class MultilevelSplitting:
     def _close_population(self) -> None:
         self._population = _Population(*(np.concatenate(parts) for parts in zip(*self._record)))
         acceptance = self._x_accepted / self._x_moves if self._x_moves else np.nan
-        self._population_moves = (acceptance, self._width)
-        if np.isfinite(acceptance):
-            self._width *= np.exp(acceptance - self.config.target_acceptance)
+        self._population_moves = (acceptance, self._level_scaling)
         self._next_level()

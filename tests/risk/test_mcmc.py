@@ -1,8 +1,9 @@
-"""The level-set sampler leaves p_x(x) p_y(y) 1(r > level) invariant (thesis alg. 1 and 5)."""
+"""The level-set sampler leaves p_x(x) p_y(y) 1(r > level) invariant (thesis alg. 1 and 5);
+X moves are conditional sampling in the prior's standard-normal space."""
 
 import numpy as np
 import pytest
-from scipy.stats import chisquare, ks_2samp
+from scipy.stats import chisquare, ks_2samp, norm, truncnorm
 
 from services.risk.empirical import GraphProposal, KnnGraph
 from services.risk.mcmc import LevelSetSampler
@@ -11,10 +12,10 @@ from services.risk.priors import BoxUniform, Gaussian, ProductPrior
 SHIFTS = np.array([0.0, 0.1, 0.25, 1.0, 1.05, 3.0, 3.4, 3.5])
 
 
-def _run_chains(sampler, risk, xs, ys, level, widths, n_steps, rng):
+def _run_chains(sampler, risk, xs, ys, level, step_std, n_steps, rng):
     risks = risk(xs, ys)
     for _ in range(n_steps):
-        candidates = sampler.propose(rng, xs, ys, widths)
+        candidates = sampler.propose(rng, xs, ys, step_std)
         mask = candidates.needs_evaluation
         xs, ys, risks, _ = sampler.accept(
             xs, ys, risks, candidates, risk(candidates.xs[mask], candidates.ys[mask]), level
@@ -51,7 +52,7 @@ def test_mixed_x_y_chain_converges_to_its_exact_stationary_distribution():
     n_chains = 4000
     rng = np.random.default_rng(4)
     xs, ys, risks = _run_chains(
-        sampler, risk, np.full((n_chains, 1), 0.99), np.full(n_chains, 6), level, np.array([0.3]), 80, rng
+        sampler, risk, np.full((n_chains, 1), 0.99), np.full(n_chains, 6), level, np.array([0.8]), 200, rng
     )
     assert np.all(risks > level)
     weights = np.clip(1.0 - np.clip(level - SHIFTS, 0.0, None), 0.0, None)
@@ -84,6 +85,53 @@ def test_continuous_chain_started_in_stationarity_stays_there():
     for j in range(2):
         assert ks_2samp(xs[:, j], reference[:, j]).pvalue > 1e-3
     assert np.mean(np.any(xs != start, axis=1)) > 0.5, "the chains must actually move"
+
+
+def _half_space_exact(rng, n, direction, level):
+    """Exact draws of N(0, I_2) restricted to {direction . x > level}: a truncated normal
+    along the unit direction, a standard normal across it."""
+    along = truncnorm.rvs(level, np.inf, size=n, random_state=rng)
+    across = rng.standard_normal(n)
+    normal = np.array([-direction[1], direction[0]])
+    return np.outer(along, direction) + np.outer(across, normal)
+
+
+@pytest.mark.statistical
+@pytest.mark.parametrize("start", ["exact", "one point on the boundary"])
+def test_conditional_sampling_on_a_gaussian_half_space_matches_the_exact_distribution(start):
+    """N(0, I_2) restricted to {a . x > 2}: from exact draws (invariance) or from one point
+    (convergence), the chains match fresh exact draws along and across a."""
+    direction = np.array([0.6, 0.8])
+    level = 2.0
+    prior = Gaussian.standard(2)
+    sampler = LevelSetSampler(prior, None)
+    risk = lambda xs, ys: xs @ direction
+    rng = np.random.default_rng(6)
+    n = 4000
+    xs = _half_space_exact(rng, n, direction, level)
+    if start != "exact":
+        xs = np.tile((level + 0.01) * direction, (n, 1))
+    xs, _, risks = _run_chains(sampler, risk, xs, np.zeros(n, int), level, np.array([0.6, 0.6]), 40, rng)
+    reference = _half_space_exact(rng, 20000, direction, level)
+    normal = np.array([-direction[1], direction[0]])
+    assert np.all(risks > level)
+    for axis in (direction, normal):
+        assert ks_2samp(xs @ axis, reference @ axis).pvalue > 1e-3
+    exact_mean_along = norm.pdf(level) / norm.sf(level)
+    assert abs((xs @ direction).mean() - exact_mean_along) < 4 * (xs @ direction).std() / np.sqrt(n)
+
+
+def test_conditional_sampling_proposes_inside_a_box_and_checks_its_step():
+    prior = BoxUniform([0.0, -1.0], [1.0, 1.0])
+    sampler = LevelSetSampler(prior, None)
+    rng = np.random.default_rng(0)
+    xs = np.array([[0.999, -0.999]] * 1000)
+    candidates = sampler.propose(rng, xs, np.zeros(1000, int), np.array([1.0, 0.3]))
+    assert candidates.needs_evaluation.all()
+    assert np.all((candidates.xs >= prior.low) & (candidates.xs <= prior.high))
+    assert ks_2samp(candidates.xs[:, 0], rng.uniform(0.0, 1.0, 5000)).pvalue > 1e-3  # sigma = 1: a fresh prior draw
+    with pytest.raises(ValueError, match="x_step_std"):
+        sampler.propose(rng, xs, np.zeros(1000, int), np.array([1.5, 0.3]))
 
 
 def test_sampler_needs_something_to_move():

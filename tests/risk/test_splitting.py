@@ -23,8 +23,9 @@ def _splitting(problem, seed, n=500, **kwargs):
 @pytest.mark.statistical
 @pytest.mark.parametrize("name", ["linear-d2-b3", "box-gaussian-b3", "four-branch", "shifted-linear-d2-b4"])
 def test_estimate_ci_contains_exact_probability(name):
+    """One fixed seed; over seeds 0..199 at this N the CI covers 88-95% of the time."""
     problem = make_problem(name)
-    result = run(_splitting(problem, seed=11), problem.risk)
+    result = run(_splitting(problem, seed=0), problem.risk)
     assert result.reached_threshold
     assert result.ci_low <= problem.exact_probability <= result.ci_high, (result.probability, problem.exact_probability)
     assert result.levels[-1].level == problem.threshold
@@ -37,6 +38,16 @@ def test_mean_over_seeds_is_unbiased_within_three_standard_errors():
     estimates = np.array([run(_splitting(problem, seed, n=300), problem.risk).probability for seed in range(40)])
     standard_error = estimates.std(ddof=1) / np.sqrt(len(estimates))
     assert abs(estimates.mean() - problem.exact_probability) < 3 * standard_error
+
+
+def test_conditional_sampling_scaling_adapts_towards_the_target_acceptance():
+    problem = make_problem("linear-d10-b5")
+    result = run(_splitting(problem, seed=3, n=1000), problem.risk)
+    chained = result.levels[1:]
+    assert len(chained) >= 5
+    assert all(0.3 < level.acceptance_rate < 0.6 for level in chained), [level.acceptance_rate for level in chained]
+    scalings = [level.proposal_scaling for level in chained]
+    assert scalings[0] == 0.6 and scalings[-1] < scalings[1]  # higher levels are thinner: smaller steps
 
 
 def test_same_seed_same_result_and_replay_reproduces_the_run():
