@@ -116,6 +116,11 @@ def planner_kpam(inst: str) -> str:
     return f"{ROOT}/planner/{inst}/kpam"
 
 
+def planner_grasp(inst: str) -> str:
+    """GraspRequest -> GraspReply (query): keypoint-guided grasp candidates with IK."""
+    return f"{ROOT}/planner/{inst}/grasp"
+
+
 # ---- perception
 def perception_detect(inst: str) -> str:
     """DetectRequest -> DetectReply (query): keypoints of one instance from RGB-D, calibration and a mask."""

@@ -19,6 +19,7 @@ N_ARM = 7  # arm joints
 MAX_CHUNK = 10_000  # [targets] per step request
 MAX_STEPS_PER_REQUEST = 100_000  # physics steps per step request (about 4 s of wall time)
 MAX_IMAGE_SIDE = 1024  # [px]
+MAX_GRASP_POINTS = 100_000  # cloud points per grasp request
 
 
 def _rigid(X, name):
@@ -158,6 +159,7 @@ class ResetReply(Message):
     objects: list[str]
     cameras: list[str]
     timestep: float  # [s] physics step
+    fixture_frames: dict[str, np.ndarray] = array_map((4, 4))  # X_WF of every fixture site (the workcell's calibration)
 
 
 @dataclass(eq=False)
@@ -334,6 +336,35 @@ class PlanReply(Message):
     path: np.ndarray = array((None, N_ARM))  # [rad] waypoints, first = q_start
     pos_err: float = 0.0  # [m] at the goal
     rot_err: float = 0.0  # [rad] at the goal
+
+
+@dataclass(eq=False)
+class GraspRequest(Message):
+    """Keypoint-guided antipodal grasps of one instance of ``category`` (mug: rim; shoe: heel)."""
+
+    category: str
+    points_W: np.ndarray = array((None, 3))  # [m] the instance's local cloud
+    keypoints_W: dict[str, np.ndarray] = array_map((3,))  # [m] detected
+    q_seed: np.ndarray | None = array((N_ARM,), default=None)  # [rad] IK seed, e.g. the current q
+    table_z: float = number(-1.0, 2.0, default=0.0)  # [m] support plane height in W
+    max_candidates: int = number(1, 64, default=8)
+    seed: int = number(0, 2**63 - 1, default=0)
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not 0 < len(self.points_W) <= MAX_GRASP_POINTS:
+            raise _field_error(f"GraspRequest.points_W: {len(self.points_W)} points; give 1 to {MAX_GRASP_POINTS}")
+
+
+@dataclass(eq=False)
+class GraspReply(Message):
+    """Candidates best first, each with IK solutions of its grasp pose."""
+
+    X_WG: np.ndarray = array((None, 4, 4))  # grasp poses
+    X_WG_pre: np.ndarray = array((None, 4, 4))  # pre-grasp poses, back along the approach
+    width_open: np.ndarray = array((None,))  # [m] opening for the approach
+    score: np.ndarray = array((None,))  # [-] higher is better
+    q: np.ndarray = array((None, N_ARM))  # [rad] IK of X_WG
 
 
 # ---------------------------------------------------------------- controller
@@ -537,3 +568,4 @@ class DetectReply(Message):
     keypoints_uvz: dict[str, np.ndarray] = array_map((3,))  # [px, px, m]
     latency_s: float = number(0.0, default=0.0)  # [s] wall time of the detection
     mask_area: int = number(0, default=0)  # [px] of the instance mask used
+    points_W: np.ndarray = array((None, 3), default=np.zeros((0, 3)))  # [m] the instance's depth points (subsampled)

@@ -6,6 +6,7 @@ import numpy as np
 
 from common.geometry import make_X, rot_axis_angle
 from common.messages import CameraSpec, FixtureKind, FixtureSpec, ObjectSpec, SceneSpec
+from common.objects.splits import draw_instance_seed
 from common.robot.model import Q_HOME
 
 OBJECT_REGION_X = (0.45, 0.62)  # [m] where objects start on the table, in front of the robot
@@ -14,6 +15,7 @@ OBJECT_REGION_Y = (-0.12, 0.12)  # [m]
 # (edge at y = -0.22) and the bin (floor from x = 0.75): its centre stays nearer the middle.
 SHOE_REGION_X = (0.42, 0.58)  # [m]
 SHOE_REGION_Y = (-0.05, 0.05)  # [m]
+DROP_HEIGHT = 0.13  # [m] of a lying object's frame above the table when dropped (clears any mug)
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
@@ -40,12 +42,33 @@ def external_camera() -> CameraSpec:
     return CameraSpec("external", look_at(np.array([1.35, 0.75, 0.65]), np.array([0.5, 0.0, 0.12])), fovy_deg=50.0)
 
 
+def object_region(category: str) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(x, y) ranges [m] where an object of ``category`` starts on the table."""
+    return (SHOE_REGION_X, SHOE_REGION_Y) if category == "shoe" else (OBJECT_REGION_X, OBJECT_REGION_Y)
+
+
 def single_object_scene(category: str, seed: int) -> SceneSpec:
     """The tabletop with one object of ``category``, instance, texture, position and yaw drawn from ``seed``."""
     rng = np.random.default_rng(seed)
     instance_seed, texture_seed = (int(s) for s in rng.integers(0, 2**62, size=2))
-    region_x, region_y = (SHOE_REGION_X, SHOE_REGION_Y) if category == "shoe" else (OBJECT_REGION_X, OBJECT_REGION_Y)
+    region_x, region_y = object_region(category)
     p = [rng.uniform(*region_x), rng.uniform(*region_y), 0.0]
     X_WO = make_X(rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi)), p)
     obj = ObjectSpec(category, category, instance_seed, texture_seed, X_WO)
+    return SceneSpec(tabletop_fixtures(), [obj], [external_camera()], q_init=Q_HOME.copy(), gripper_width_init=0.1)
+
+
+def split_object_scene(category: str, split: str, seed: int, lying: bool = False) -> SceneSpec:
+    """The tabletop with one instance of ``split`` (``common.objects.splits``): texture, position and
+    yaw from ``seed``; ``lying`` drops it on its side from DROP_HEIGHT, turned about its own axis
+    (step the world before looking: it falls and rolls to rest)."""
+    rng = np.random.default_rng([seed, 0])
+    instance_seed, texture_seed = draw_instance_seed(split, rng), int(rng.integers(0, 2**62))
+    region_x, region_y = object_region(category)
+    p = np.array([rng.uniform(*region_x), rng.uniform(*region_y), 0.0])
+    R = rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi))
+    if lying:
+        R = R @ rot_axis_angle([1, 0, 0], np.pi / 2) @ rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi))
+        p[2] = DROP_HEIGHT
+    obj = ObjectSpec(category, category, instance_seed, texture_seed, make_X(R, p))
     return SceneSpec(tabletop_fixtures(), [obj], [external_camera()], q_init=Q_HOME.copy(), gripper_width_init=0.1)

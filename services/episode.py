@@ -63,17 +63,17 @@ def scripted_rim_grasp(X_WO: np.ndarray, params: dict[str, float]) -> np.ndarray
     return make_X(np.column_stack([np.cross(y, z), y, z]), p_W)
 
 
-class _PhaseFailed(Exception):
+class PhaseFailed(Exception):
     """A motion that ended other than DONE: the episode fails with its reason."""
 
 
-def _executed(reply: ExecuteReply, phase: str) -> ExecuteReply:
+def executed(reply: ExecuteReply, phase: str) -> ExecuteReply:
     if reply.status is not ExecStatus.DONE:
-        raise _PhaseFailed(f"{phase}: {reply.status.value}: {reply.message}")
+        raise PhaseFailed(f"{phase}: {reply.status.value}: {reply.message}")
     return reply
 
 
-class _Clock:
+class Clock:
     def __init__(self):
         self.timings: dict[str, float] = {}
         self._t = time.perf_counter()
@@ -87,9 +87,9 @@ class _Clock:
 def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Path | None = None) -> LiftResult:
     """One physical lift of a random mug; never raises for a failed episode, only for a broken stack."""
     t0 = time.perf_counter()
-    clock = _Clock()
+    clock = Clock()
     stack.reset(world_id, single_object_scene("mug", seed), seed)
-    recorder = _Recorder(stack, world_id) if video else None
+    recorder = Recorder(stack, world_id) if video else None
     truth0 = stack.truth(world_id).objects["mug"]
     X_WG_grasp = scripted_rim_grasp(truth0.X_WO, truth0.params)
     X_WG_pre = X_WG_grasp.copy()
@@ -99,11 +99,11 @@ def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Pat
     try:
         stack.gripper(world_id, PRE_GRASP_WIDTH)
         plan = stack.plan(Q_HOME, X_WG_pre, PathKind.JOINT, seed=seed)
-        done = _executed(stack.execute(world_id, plan.path), "pre-grasp")
+        done = executed(stack.execute(world_id, plan.path), "pre-grasp")
         result.pre_grasp_pos_err, result.pre_grasp_rot_err = pose_error(done.state.X_WG, X_WG_pre)
         clock.lap("pre_grasp")
         down = stack.plan(done.state.q_cmd, X_WG_grasp, PathKind.CARTESIAN, seed=seed)
-        _executed(stack.execute(world_id, down.path, speed=0.2), "descent")
+        executed(stack.execute(world_id, down.path, speed=0.2), "descent")
         grip = stack.gripper(world_id, 0.0, GRIP_FORCE)
         clock.lap("grasp")
         if not grip.stalled:
@@ -112,7 +112,7 @@ def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Pat
         X_WG_lift = X_WG_grasp.copy()
         X_WG_lift[2, 3] += LIFT_HEIGHT
         up = stack.plan(grip.state.q_cmd, X_WG_lift, PathKind.CARTESIAN, seed=seed)
-        lifted = _executed(stack.execute(world_id, up.path, speed=0.2), "lift")
+        lifted = executed(stack.execute(world_id, up.path, speed=0.2), "lift")
         clock.lap("lift")
         mug_lifted = stack.truth(world_id).objects["mug"]
         X_GO_before = np.linalg.inv(lifted.state.X_WG) @ mug_lifted.X_WO
@@ -134,7 +134,7 @@ def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Pat
     except KpamError as exc:
         result.reason = f"{exc.code.value}: {exc.message}"
         return result
-    except _PhaseFailed as exc:
+    except PhaseFailed as exc:
         result.reason = str(exc)
         return result
     finally:
@@ -144,7 +144,7 @@ def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Pat
             recorder.save(video)
 
 
-class _Recorder:
+class Recorder:
     """Drains wrist and external frames from the simulator on a thread while the episode runs."""
 
     CAMERAS = ["external", "wrist_camera"]

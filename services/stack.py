@@ -8,14 +8,20 @@ from common import keys
 from common.bus import Bus
 from common.local_bus import LocalBus
 from common.messages import (
+    DetectReply,
+    DetectRequest,
     ExecuteReply,
     ExecuteRequest,
+    GraspReply,
+    GraspRequest,
     GripperReply,
     GripperRequest,
     HealthReply,
     HealthRequest,
     IkReply,
     IkRequest,
+    KpamReply,
+    KpamRequest,
     PathKind,
     PlanReply,
     PlanRequest,
@@ -38,10 +44,11 @@ CALL_TIMEOUT = 120.0  # [s] wall; an execute call lasts as long as its motion ta
 
 
 class Stack:
-    """Calls to one simulator, planner and controller instance, by name."""
+    """Calls to one simulator, planner, controller and perception instance, by name."""
 
-    def __init__(self, bus: Bus | LocalBus, sim: str = "sim0", planner: str = "planner0", ctrl: str = "ctrl0"):
-        self.bus, self.sim, self.planner, self.ctrl = bus, sim, planner, ctrl
+    def __init__(self, bus: Bus | LocalBus, sim: str = "sim0", planner: str = "planner0", ctrl: str = "ctrl0",
+                 perception: str = "perception0"):
+        self.bus, self.sim, self.planner, self.ctrl, self.perception = bus, sim, planner, ctrl, perception
 
     # simulator
     def reset(self, world_id: str, scene: SceneSpec, seed: int) -> ResetReply:
@@ -72,6 +79,16 @@ class Stack:
     def plan(self, q_start: np.ndarray, X_WG_goal: np.ndarray, kind: PathKind = PathKind.JOINT, seed: int = 0) -> PlanReply:
         return self.bus.call(keys.planner_plan(self.planner), PlanRequest(q_start, X_WG_goal, kind, seed), PlanReply, CALL_TIMEOUT)
 
+    def grasp(self, req: GraspRequest) -> GraspReply:
+        return self.bus.call(keys.planner_grasp(self.planner), req, GraspReply, CALL_TIMEOUT)
+
+    def kpam(self, req: KpamRequest) -> KpamReply:
+        return self.bus.call(keys.planner_kpam(self.planner), req, KpamReply, CALL_TIMEOUT)
+
+    # perception
+    def detect(self, req: DetectRequest) -> DetectReply:
+        return self.bus.call(keys.perception_detect(self.perception), req, DetectReply, CALL_TIMEOUT)
+
     # controller
     def execute(self, world_id: str, path: np.ndarray, speed: float = 0.5, settle_s: float = 0.2) -> ExecuteReply:
         req = ExecuteRequest(self.sim, world_id, path, speed, settle_s)
@@ -87,6 +104,8 @@ class Stack:
 def local_stack() -> tuple[Stack, LocalBus]:
     """Every core in this process, declared on a ``LocalBus`` exactly as the services declare them."""
     from services.controller import service as controller
+    from services.perception import service as perception
+    from services.perception.core import PerceptionCore
     from services.planner import service as planner
     from services.planner.core import PlannerCore
     from services.simulator import service as simulator
@@ -96,4 +115,5 @@ def local_stack() -> tuple[Stack, LocalBus]:
     simulator.declare(bus, SimulatorCore(), "sim0")
     planner.declare(bus, PlannerCore(), "planner0")
     controller.declare(bus, "ctrl0", watchdog_s=0.25)
+    perception.declare(bus, PerceptionCore(), "perception0")
     return Stack(bus), bus

@@ -27,7 +27,7 @@ EXAMPLES: dict[type, Message] = {
     m.SceneSpec: SCENE,
     m.ResetRequest: m.ResetRequest("w0", SCENE, 7),
     m.RobotState: STATE,
-    m.ResetReply: m.ResetReply("w0", STATE, ["mug"], ["external", "wrist_camera"], 0.002),
+    m.ResetReply: m.ResetReply("w0", STATE, ["mug"], ["external", "wrist_camera"], 0.002, {"shelf_surface": np.eye(4)}),
     m.StepRequest: m.StepRequest(m.ControlMode.POSITION, RNG.normal(size=(3, 7)) * 0.1, dq_ff=np.zeros((3, 7)),
                                  gripper_width=np.array([0.1, 0.05, 0.0]), gripper_force=30.0, n_steps=2, clamp=True, record=True,
                                  expect_q_cmd=np.zeros(7)),
@@ -46,6 +46,9 @@ EXAMPLES: dict[type, Message] = {
     m.IkReply: m.IkReply(np.zeros(7), 1e-4, 1e-3, 2),
     m.PlanRequest: m.PlanRequest(np.zeros(7), np.eye(4), m.PathKind.CARTESIAN, 3, 0.02),
     m.PlanReply: m.PlanReply(np.zeros((5, 7)), 1e-4, 1e-3),
+    m.GraspRequest: m.GraspRequest("mug", np.zeros((50, 3)), {"top_center": np.ones(3)}, np.zeros(7), seed=3),
+    m.GraspReply: m.GraspReply(np.tile(np.eye(4), (2, 1, 1)), np.tile(np.eye(4), (2, 1, 1)), np.full(2, 0.04),
+                               np.array([2.1, 1.7]), np.zeros((2, 7))),
     m.ExecuteRequest: m.ExecuteRequest("sim0", "w0", np.zeros((2, 7)), 0.3, 0.1),
     m.ExecuteReply: m.ExecuteReply(m.ExecStatus.DONE, STATE, 1.2, 0.01, ""),
     m.GripperRequest: m.GripperRequest("sim0", "w0", 0.02, 30.0, 1.0),
@@ -61,7 +64,8 @@ EXAMPLES: dict[type, Message] = {
     m.KpamReply: m.KpamReply(np.eye(4), {"bottom_on_shelf": 1e-9, "upright": 0.0}, {"bottom_on_shelf": True}, 1e-4, 3, 0.002),
     m.DetectRequest: m.DetectRequest("mug", RNG.integers(0, 255, (48, 64, 3), dtype=np.uint8), RNG.random((48, 64)).astype(np.float32),
                                      np.eye(3), np.eye(4), np.ones((48, 64), np.uint8)),
-    m.DetectReply: m.DetectReply({"top_center": np.ones(3)}, {"top_center": np.array([32.0, 24.0, 0.6])}, 0.004, 120),
+    m.DetectReply: m.DetectReply({"top_center": np.ones(3)}, {"top_center": np.array([32.0, 24.0, 0.6])}, 0.004, 120,
+                                 np.zeros((120, 3))),
 }
 
 

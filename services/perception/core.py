@@ -17,10 +17,12 @@ import numpy as np
 from common.errors import ErrorCode, KpamError
 from common.messages import DetectReply, DetectRequest
 from common.objects.registry import get_category
+from services.perception.camera import depth_points_W
 from services.perception.keypoint_net import KeypointDetector
 from services.perception.segmentation import segment_target
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
+MAX_CLOUD_POINTS = 20_000  # in a DetectReply
 
 
 class PerceptionCore:
@@ -47,7 +49,14 @@ class PerceptionCore:
         uvz, p_W = found
         names = detector.keypoint_names
         return DetectReply({n: p_W[k] for k, n in enumerate(names)}, {n: uvz[k] for k, n in enumerate(names)},
-                           time.perf_counter() - started, area)
+                           time.perf_counter() - started, area, self._cloud(req, mask))
+
+    @staticmethod
+    def _cloud(req: DetectRequest, mask: np.ndarray) -> np.ndarray:
+        """The instance's depth points in W, at most MAX_CLOUD_POINTS (a fixed-stride subsample)."""
+        points_W, _ = depth_points_W(np.where(mask > 0, req.depth, 0.0), req.K, req.X_WC)
+        stride = int(np.ceil(len(points_W) / MAX_CLOUD_POINTS))
+        return points_W[::max(stride, 1)]
 
     @staticmethod
     def _mask(req: DetectRequest) -> np.ndarray:

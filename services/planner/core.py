@@ -9,13 +9,16 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import make_X, pose_error
-from common.messages import IkReply, IkRequest, KpamReply, KpamRequest, PathKind, PlanReply, PlanRequest
+from common.objects.registry import get_category
+from common.messages import GraspReply, GraspRequest, IkReply, IkRequest, KpamReply, KpamRequest, PathKind, PlanReply, PlanRequest
+from services.planner.grasp import plan_mug_rim_grasp
 from services.planner.ik import IkSolver
 from services.planner.kpam.solver import solve
 from services.planner.kpam.spec import load_task, parse_spec
 
 MAX_JOINT_JUMP = 0.35  # [rad] between consecutive Cartesian waypoints: more means a branch switch
 ROT_STEP = np.radians(5.0)  # [rad] max rotation between Cartesian waypoints
+GRASP_PLANNERS = {"mug": plan_mug_rim_grasp}  # category -> keypoint-guided grasp search
 
 
 class PlannerCore:
@@ -36,6 +39,20 @@ class PlannerCore:
                 sol = self.ik.solve(req.X_WG_goal, req.q_start, seed=req.seed)
                 return PlanReply(np.stack([req.q_start, sol.q]), sol.pos_err, sol.rot_err)
             return self._cartesian(req)
+
+    def plan_grasp(self, req: GraspRequest) -> GraspReply:
+        planner = GRASP_PLANNERS.get(req.category)
+        if planner is None:
+            raise KpamError(ErrorCode.INVALID_FIELD, f"GraspRequest.category: no grasp planner for {req.category!r}; "
+                                                     f"known: {sorted(GRASP_PLANNERS)}")
+        missing = [k for k in get_category(req.category).keypoint_names if k not in req.keypoints_W]
+        if missing:
+            raise KpamError(ErrorCode.INVALID_FIELD, f"GraspRequest.keypoints_W: {req.category} keypoints {missing} missing")
+        with self._lock:
+            found = planner(req.points_W, req.keypoints_W, self.ik, req.q_seed, req.seed, req.table_z, req.max_candidates)
+        return GraspReply(np.stack([c.X_WG for c in found]), np.stack([c.X_WG_pre for c in found]),
+                          np.array([c.width_open for c in found]), np.array([c.score for c in found]),
+                          np.stack([c.q for c in found]))
 
     def solve_kpam(self, req: KpamRequest) -> KpamReply:
         spec = load_task(req.task) if req.task else parse_spec(req.spec_toml, "spec_toml")

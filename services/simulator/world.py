@@ -56,6 +56,8 @@ class World:
         self._f_adr = self.model.sensor("wrist_force").adr[0]
         self._t_adr = self.model.sensor("wrist_torque").adr[0]
         self._bodies = {o.name: self.model.body(o.name).id for o in self.objects}
+        fixture_bodies = {self.model.body(f.name).id for f in scene.fixtures}
+        self._fixture_sites = [i for i in range(self.model.nsite) if self.model.site_bodyid[i] in fixture_bodies]
         self._limit_rows = mujoco.mjtConstraint.mjCNSTR_LIMIT_JOINT
 
         self.data.qpos[self.arm.qpos] = scene.q_init
@@ -188,7 +190,9 @@ class World:
 
     def reset_reply(self) -> ResetReply:
         cams = [self.model.camera(i).name for i in range(self.model.ncam)]
-        return ResetReply(self.world_id, self.state(), [o.name for o in self.objects], cams, float(self.model.opt.timestep))
+        d = self.data
+        frames = {self.model.site(i).name: make_X(d.site_xmat[i].reshape(3, 3), d.site_xpos[i]) for i in self._fixture_sites}
+        return ResetReply(self.world_id, self.state(), [o.name for o in self.objects], cams, float(self.model.opt.timestep), frames)
 
 
 def _targets_within_limits(req: StepRequest) -> tuple[np.ndarray, bool]:

@@ -39,7 +39,7 @@ def _invalid(path: str, why: str) -> KpamError:
     return KpamError(ErrorCode.INVALID_FIELD, f"{path}: {why}")
 
 
-class _Table:
+class TomlTable:
     """Reads one TOML table, naming ``path.key`` in every error; ``done()`` refuses unknown keys."""
 
     def __init__(self, data: Any, path: str):
@@ -204,7 +204,7 @@ class OrientedTargetSpec(TermSpec):
                               frames.X(self.frame, self.path) @ self.X_FT, self.tolerance, self.rot_tolerance)
 
 
-def _term(t: _Table, name: str, kind: TermKind, frame: str) -> TermSpec:
+def _term(t: TomlTable, name: str, kind: TermKind, frame: str) -> TermSpec:
     common = dict(name=name, kind=kind, frame=frame, path=t.path)
     if kind is TermKind.POINT_TARGET:
         return PointTargetSpec(**common, keypoint=t.text("keypoint"), target_F=t.vectors("target", (3,)),
@@ -278,13 +278,22 @@ def _check_point_targets(terms: list[Term], specs: tuple[TermSpec, ...]) -> None
             seen[term.index] = (term, spec)
 
 
+def task_path(name: str) -> Path:
+    """``common/tasks/<name>.toml``; INVALID_FIELD listing the known tasks when there is none."""
+    path = TASKS_DIR / f"{name}.toml"
+    if "/" in name or not path.is_file():
+        known = sorted(p.stem for p in TASKS_DIR.glob("*.toml"))
+        raise _invalid("task", f"no task {name!r}; known tasks are {known} (or send the spec text)")
+    return path
+
+
 def parse_spec(text: str, source: str = "spec") -> TaskSpec:
     """A TaskSpec from TOML text; ``source`` names it in errors."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise _invalid(source, f"not valid TOML: {exc}") from None
-    top = _Table(data, source)
+    top = TomlTable(data, source)
     name = top.text("name")
     keypoints = top.names("keypoints")
     oriented = top.names("oriented_keypoints", [])
@@ -296,7 +305,7 @@ def parse_spec(text: str, source: str = "spec") -> TaskSpec:
         raise _invalid(f"{source}.terms", "expected at least one [[terms]] table")
     terms, names = [], set()
     for i, raw in enumerate(raw_terms):
-        t = _Table(raw, f"{source}.terms[{i}]")
+        t = TomlTable(raw, f"{source}.terms[{i}]")
         term_name = t.text("name")
         if term_name in names:
             raise _invalid(f"{t.path}.name", f"{term_name!r} repeats; term names must be unique")
@@ -315,6 +324,7 @@ def parse_spec(text: str, source: str = "spec") -> TaskSpec:
         names.add(term_name)
         terms.append(term)
     description = top.get("description", "")
+    top.used.add("episode")  # how the task is executed and scored: services/task_episode.py reads it
     top.done()
     return TaskSpec(name, str(description), keypoints, oriented, tuple(terms))
 
@@ -322,8 +332,4 @@ def parse_spec(text: str, source: str = "spec") -> TaskSpec:
 @lru_cache(maxsize=32)
 def load_task(name: str) -> TaskSpec:
     """The spec ``common/tasks/<name>.toml``."""
-    path = TASKS_DIR / f"{name}.toml"
-    if "/" in name or not path.is_file():
-        known = sorted(p.stem for p in TASKS_DIR.glob("*.toml"))
-        raise _invalid("task", f"no task {name!r}; known tasks are {known} (or send the spec text)")
-    return parse_spec(path.read_text(), name)
+    return parse_spec(task_path(name).read_text(), name)

@@ -1,0 +1,238 @@
+"""The kPAM pick-and-place episode (thesis ch. 3), a client of the services.
+
+1. reset a held-out instance (``split_object_scene``), let it settle;
+2. look: the wrist camera over the table finds the object, then a second view aimed at it, as the
+   training views were taken (``services.perception.datagen``), gives keypoints and the local cloud
+   (perception sees only RGB-D and calibration);
+3. plan: T_action from the kPAM optimisation on the keypoints (planner), keypoint-guided grasps (planner);
+4. pick: pre-grasp, grasp, close, lift; place: the gripper goes to T_action X_WG (the object is held
+   rigidly), first to the task's approach pose, then straight to the place pose; release, retreat;
+5. score on the ground truth: the task's success checks, keypoint and placement errors.
+
+``method="pose"`` is the 6-DoF pose baseline (thesis 3.4): the detected keypoints are replaced by
+those of the category template fitted to the cloud, and the same task is solved on them.
+Failures are categorised: perception, planning, grasp, execution.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from common.errors import KpamError
+from common.geometry import inv, make_X, rot_axis_angle
+from common.messages import ControlMode, DetectRequest, GraspRequest, KpamRequest, PathKind, StepRequest, StepStatus
+from common.robot.model import Q_HOME, WRIST_CAMERA
+from common.scenes import look_at, split_object_scene
+from services.controller.core import PHYSICS_DT
+from services.episode import GRIP_FORCE, LIFT_HEIGHT, Clock, PhaseFailed, Recorder, executed
+from services.stack import Stack
+from services.task_episode import EpisodeSpec, load_episode
+
+LOOK_RAISE = 0.2  # [m] the overview: the wrist camera's home pose raised this much (the whole region in view)
+VIEW_DISTANCE = 0.5  # [m] aimed view: camera to the object's keypoint centroid (inside datagen's range)
+# Aimed views tried in turn until IK reaches one: elevation above the horizontal, azimuth from the
+# direction towards the robot's base (inside datagen's ranges), roll about the optical axis.
+VIEW_ELEVATIONS = np.radians([60.0, 75.0])  # [rad]
+VIEW_AZIMUTHS = np.radians([0.0, 45.0, -45.0, 90.0, -90.0])  # [rad]
+VIEW_ROLLS = np.radians([0.0, 45.0, -45.0, 90.0, -90.0])  # [rad]
+IMAGE_SIZE = (320, 240)  # [px] perception frames
+SETTLE_S = 1.0  # [s] simulated, before looking (a lying object rolls to rest) and after release
+PLACE_SPEED = 0.15  # fraction of the limits on the approach-to-place and retreat lines
+CARRY_SPEED = 0.3  # fraction of the limits while the object hangs in the gripper
+CARRY_RAISE = 0.10  # [m] the carry height: this much above the higher of the lift and the approach poses
+RETREAT = 0.10  # [m] back along the gripper's approach axis after release
+RELEASE_MARGIN = 0.02  # [m] opening beyond the grasp width on release
+LIFTED_MIN = 0.05  # [m] the object must rise this much with the gripper, else the grasp failed
+PERCEPTION_TOL = 0.02  # [m] a failed episode whose worst keypoint error exceeds this is a perception failure
+CATEGORIES = ("perception", "planning", "grasp", "execution")
+
+
+@dataclass
+class PickPlaceResult:
+    task: str
+    seed: int
+    method: str
+    lying: bool
+    instance_seed: int = 0
+    success: bool = False
+    failure: str = ""  # one of CATEGORIES when not a success
+    reason: str = ""
+    keypoint_errors: dict[str, float] = field(default_factory=dict)  # [m] detected vs true, at detection
+    placement_errors: dict[str, float] = field(default_factory=dict)  # [m] final true keypoints vs task targets
+    failed_checks: list[str] = field(default_factory=list)
+    perception_latency_s: float = 0.0  # [s]
+    kpam_solve_s: float = 0.0  # [s]
+    sim_time: float = 0.0  # [s]
+    wall_time: float = 0.0  # [s]
+    timings: dict[str, float] = field(default_factory=dict)  # [s] wall per phase
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class _Failed(Exception):
+    def __init__(self, category: str, reason: str):
+        super().__init__(reason)
+        self.category, self.reason = category, reason
+
+
+def _phase(category: str, call, *args, **kw):
+    """``call(*args, **kw)``; a typed error or a failed motion becomes a ``_Failed`` of ``category``."""
+    try:
+        return call(*args, **kw)
+    except KpamError as exc:
+        raise _Failed(category, f"{exc.code.value}: {exc.message}") from None
+    except PhaseFailed as exc:
+        raise _Failed(category, str(exc)) from None
+
+
+class _Episode:
+    """The state an episode's phases share: the commanded configuration, the measured grasp."""
+
+    def __init__(self, stack: Stack, spec: EpisodeSpec, world_id: str, seed: int):
+        self.stack, self.spec, self.world_id, self.seed = stack, spec, world_id, seed
+        self.q = Q_HOME.copy()  # [rad] commanded arm configuration
+        self.X_WG_grasp = np.eye(4)  # the gripper once closed on the object (measured)
+        self.X_WG_lifted = np.eye(4)  # the lift's goal
+
+    def hold(self, duration: float):
+        reply = self.stack.step(self.world_id, StepRequest(ControlMode.POSITION, self.q[None], n_steps=round(duration / PHYSICS_DT)))
+        if reply.status is StepStatus.UNSTABLE:
+            raise _Failed("execution", reply.message)
+        return reply
+
+    def move(self, X_WG: np.ndarray, kind: PathKind, phase: str, category: str, speed: float = 0.5):
+        plan = _phase("planning", self.stack.plan, self.q, X_WG, kind, seed=self.seed)
+        done = _phase(category, lambda: executed(self.stack.execute(self.world_id, plan.path, speed=speed), phase))
+        self.q = done.state.q_cmd
+        return done
+
+    def look(self, X_GC: np.ndarray, views_WC: list[np.ndarray], phase: str):
+        """Move the wrist camera to the first of ``views_WC`` IK reaches, render and detect."""
+        for X_WC in views_WC:
+            try:
+                self.stack.ik(X_WC @ inv(X_GC), self.q, seed=self.seed)
+                break
+            except KpamError:
+                continue
+        self.move(X_WC @ inv(X_GC), PathKind.JOINT, phase, "planning")
+        frame = self.stack.render(self.world_id, WRIST_CAMERA, *IMAGE_SIZE)
+        req = DetectRequest(self.spec.category, frame.rgb, frame.depth, frame.K, frame.X_WC)
+        return _phase("perception", self.stack.detect, req)
+
+
+def aimed_views(aim_W: np.ndarray) -> list[np.ndarray]:
+    """X_WC looking at ``aim_W`` from VIEW_DISTANCE, in the order of VIEW_ELEVATIONS, VIEW_AZIMUTHS, VIEW_ROLLS."""
+    towards_base = np.arctan2(-aim_W[1], -aim_W[0])
+    views = []
+    for elevation in VIEW_ELEVATIONS:
+        for azimuth in towards_base + VIEW_AZIMUTHS:
+            direction = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+            X_WC = look_at(aim_W + VIEW_DISTANCE * direction, aim_W)
+            views += [X_WC @ make_X(rot_axis_angle([0, 0, 1], roll)) for roll in VIEW_ROLLS]
+    return views
+
+
+def run_pick_place(stack: Stack, task: str, seed: int, split: str = "test", method: str = "kpam", lying: bool = False,
+                   world_id: str = "eval", video: Path | None = None) -> PickPlaceResult:
+    """One physical pick-and-place episode; never raises for a failed episode, only for a broken stack."""
+    if method not in ("kpam", "pose"):
+        raise ValueError(f"method {method!r}: one of 'kpam', 'pose'")
+    t0, clock = time.perf_counter(), Clock()
+    spec = load_episode(task)
+    scene = split_object_scene(spec.category, split, seed, lying)
+    result = PickPlaceResult(task, seed, method, lying, instance_seed=scene.objects[0].instance_seed)
+    reset = stack.reset(world_id, scene, seed)
+    X_WF = reset.fixture_frames
+    recorder = Recorder(stack, world_id) if video else None
+    ep = _Episode(stack, spec, world_id, seed)
+    name = scene.objects[0].name
+    try:
+        ep.hold(SETTLE_S)
+        X_WC_home = stack.render(world_id, WRIST_CAMERA, 8, 8, depth=False).X_WC
+        X_GC = inv(reset.state.X_WG) @ X_WC_home
+        clock.lap("reset")
+        first = ep.look(X_GC, [X_WC_home @ make_X(p=inv(X_WC_home)[:3, :3] @ [0.0, 0.0, LOOK_RAISE])], "overview")
+        aim_W = np.mean(list(first.keypoints_W.values()), axis=0)
+        found = ep.look(X_GC, aimed_views(aim_W), "aimed view")
+        truth = stack.truth(world_id).objects[name]
+        result.keypoint_errors = {k: float(np.linalg.norm(p - truth.keypoints_W[k])) for k, p in found.keypoints_W.items()}
+        result.perception_latency_s = found.latency_s
+        keypoints_W = found.keypoints_W
+        if method == "pose":
+            from services.perception.pose_baseline import fit_template
+
+            keypoints_W = fit_template(spec.category, found.points_W, found.keypoints_W, seed=seed).keypoints_W
+        clock.lap("perception")
+        sol = _phase("planning", stack.kpam, KpamRequest(task, keypoints_W={k: keypoints_W[k] for k in spec.kpam.keypoints},
+                                                         fixture_frames=X_WF))
+        result.kpam_solve_s = sol.solve_time_s
+        grasps = _phase("planning", stack.grasp, GraspRequest(spec.category, found.points_W, keypoints_W, q_seed=ep.q,
+                                                              seed=seed, max_candidates=4))
+        clock.lap("plan")
+        _pick(ep, grasps, truth.X_WO[2, 3], name)
+        clock.lap("pick")
+        _place(ep, sol.T_action, X_WF, grasps.width_open[0])
+        clock.lap("place")
+        final = stack.truth(world_id)
+        result.sim_time = final.time
+        keypoints_final = final.objects[name].keypoints_W
+        result.placement_errors = spec.placement_errors(keypoints_final, X_WF)
+        result.failed_checks = spec.failed_checks(keypoints_final, X_WF)
+        result.success = not result.failed_checks
+        result.reason = "placed" if result.success else "not placed: " + ", ".join(result.failed_checks)
+        if not result.success:
+            result.failure = _blame(result, "execution")
+    except _Failed as exc:
+        result.failure, result.reason = _blame(result, exc.category), exc.reason
+    finally:
+        result.timings = clock.timings
+        result.wall_time = time.perf_counter() - t0
+        if recorder:
+            recorder.save(video)
+    return result
+
+
+def _blame(result: PickPlaceResult, category: str) -> str:
+    """Bad keypoints explain any later failure; otherwise the phase that failed."""
+    errors = result.keypoint_errors
+    return "perception" if errors and max(errors.values()) > PERCEPTION_TOL else category
+
+
+def _pick(ep: _Episode, grasps, z0: float, name: str) -> None:
+    """The first grasp candidate: open, pre-grasp, straight to the grasp, close, lift LIFT_HEIGHT."""
+    X_WG, X_WG_pre, width = grasps.X_WG[0], grasps.X_WG_pre[0], float(grasps.width_open[0])
+    _phase("grasp", ep.stack.gripper, ep.world_id, width)
+    ep.move(X_WG_pre, PathKind.JOINT, "pre-grasp", "execution")
+    ep.move(X_WG, PathKind.CARTESIAN, "grasp approach", "grasp", speed=0.2)
+    grip = _phase("grasp", ep.stack.gripper, ep.world_id, 0.0, GRIP_FORCE)
+    if not grip.stalled:
+        raise _Failed("grasp", "the gripper closed on nothing")
+    ep.X_WG_grasp = grip.state.X_WG  # measured: the object is held rigidly from here
+    ep.X_WG_lifted = make_X(X_WG[:3, :3], X_WG[:3, 3] + [0.0, 0.0, LIFT_HEIGHT])
+    ep.move(ep.X_WG_lifted, PathKind.CARTESIAN, "lift", "grasp", speed=0.2)
+    rise = ep.stack.truth(ep.world_id).objects[name].X_WO[2, 3] - z0
+    if rise < LIFTED_MIN:
+        raise _Failed("grasp", f"the object rose {rise * 100:.1f} cm with the gripper (slipped)")
+
+
+def _place(ep: _Episode, T_action: np.ndarray, X_WF: dict[str, np.ndarray], width_grasp: float) -> None:
+    """Up to the carry height, over to above the approach pose, down to it; place, release, retreat, settle.
+    (Collision-free by construction for these fixtures: no planner sees them before kPAM-SC.)"""
+    X_WG_place = T_action @ ep.X_WG_grasp
+    X_WG_approach = X_WG_place.copy()
+    X_WG_approach[:3, 3] += ep.spec.approach_shift_W(X_WF)
+    carry_z = max(ep.X_WG_lifted[2, 3], X_WG_approach[2, 3]) + CARRY_RAISE
+    up, over = ep.X_WG_lifted.copy(), X_WG_approach.copy()
+    up[2, 3] = over[2, 3] = carry_z
+    ep.move(up, PathKind.CARTESIAN, "carry up", "execution", speed=CARRY_SPEED)
+    ep.move(over, PathKind.JOINT, "transport", "execution", speed=CARRY_SPEED)
+    ep.move(X_WG_approach, PathKind.CARTESIAN, "approach", "execution", speed=CARRY_SPEED)
+    ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED)
+    _phase("execution", ep.stack.gripper, ep.world_id, width_grasp + RELEASE_MARGIN)
+    ep.move(X_WG_place @ make_X(p=[0.0, 0.0, -RETREAT]), PathKind.CARTESIAN, "retreat", "execution", speed=PLACE_SPEED)
+    ep.hold(SETTLE_S)

@@ -1,0 +1,152 @@
+"""The ``[episode]`` table of a task file: what a pick-and-place episode of the task is and how it is scored.
+
+The kPAM terms of the same file (``services.planner.kpam.spec``) say where the keypoints must go;
+this table says what the executor needs besides (the category, the approach) and what counts as
+success, checked on the ground truth after release:
+
+    [episode]
+    category = "mug"
+    approach_frame = "rack_peg_tip"
+    approach_offset = [0.10, 0.0, 0.0]  # [m] approach pose = place pose shifted by this, in the frame's axes
+
+    [[episode.success]]
+    kind = "in_box"                # the keypoint lies in the box [lo, hi] of the frame
+    keypoint = "handle_center"
+    frame = "rack_peg_tip"
+    lo = [-0.09, -0.02, -0.03]     # [m]
+    hi = [0.0, 0.02, 0.01]         # [m]
+
+    [[episode.success]]
+    kind = "axis_within"           # the axis from -> to within max_angle_deg of axis, in the frame
+    from = "bottom_center"
+    to = "top_center"
+    frame = "shelf_surface"
+    axis = [0.0, 0.0, 1.0]
+    max_angle_deg = 15.0
+
+Placement errors (thesis fig. 3-8) are the final distances of the keypoints of the spec's
+``point_target`` and ``keypoint_l2`` terms to their targets.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from common.errors import ErrorCode, KpamError
+from common.geometry import apply, inv
+from common.objects.registry import get_category
+from services.planner.kpam.spec import WORLD, KeypointL2Spec, PointTargetSpec, TaskSpec, TomlTable, load_task, task_path
+
+
+def _frame(X_WF: dict[str, np.ndarray], frame: str) -> np.ndarray:
+    if frame == WORLD:
+        return np.eye(4)
+    if frame not in X_WF:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"frame {frame!r} is not a fixture site of this scene: {sorted(X_WF)}")
+    return X_WF[frame]
+
+
+@dataclass(frozen=True)
+class InBox:
+    name: str
+    keypoint: str
+    frame: str
+    lo_F: np.ndarray  # [m]
+    hi_F: np.ndarray  # [m]
+
+    def holds(self, keypoints_W: dict[str, np.ndarray], X_WF: dict[str, np.ndarray]) -> bool:
+        p_F = apply(inv(_frame(X_WF, self.frame)), keypoints_W[self.keypoint])
+        return bool(np.all(p_F >= self.lo_F) and np.all(p_F <= self.hi_F))
+
+
+@dataclass(frozen=True)
+class AxisWithin:
+    name: str
+    keypoint_from: str
+    keypoint_to: str
+    frame: str
+    axis_F: np.ndarray  # unit
+    max_angle: float  # [rad]
+
+    def holds(self, keypoints_W: dict[str, np.ndarray], X_WF: dict[str, np.ndarray]) -> bool:
+        v_W = keypoints_W[self.keypoint_to] - keypoints_W[self.keypoint_from]
+        v_F = _frame(X_WF, self.frame)[:3, :3].T @ v_W
+        cos = v_F @ self.axis_F / max(np.linalg.norm(v_F), 1e-12)
+        return bool(np.arccos(np.clip(cos, -1.0, 1.0)) <= self.max_angle)
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    task: str
+    category: str
+    approach_frame: str
+    approach_offset_F: np.ndarray  # [m]
+    success: tuple[InBox | AxisWithin, ...]
+    kpam: TaskSpec
+
+    def approach_shift_W(self, X_WF: dict[str, np.ndarray]) -> np.ndarray:
+        """[m] in W from the place pose to the approach pose."""
+        return _frame(X_WF, self.approach_frame)[:3, :3] @ self.approach_offset_F
+
+    def failed_checks(self, keypoints_W: dict[str, np.ndarray], X_WF: dict[str, np.ndarray]) -> list[str]:
+        """Names of the success checks that do not hold for these (true, final) keypoints."""
+        return [c.name for c in self.success if not c.holds(keypoints_W, X_WF)]
+
+    def placement_errors(self, keypoints_W: dict[str, np.ndarray], X_WF: dict[str, np.ndarray]) -> dict[str, float]:
+        """[m] per keypoint of the spec's point and L2 targets: distance to its target."""
+        out = {}
+        for term in self.kpam.terms:
+            if isinstance(term, PointTargetSpec):
+                pairs = [(term.keypoint, term.target_F)]
+            elif isinstance(term, KeypointL2Spec):
+                pairs = list(zip(term.keypoint_names, term.targets_F))
+            else:
+                continue
+            X = _frame(X_WF, term.frame)
+            for k, target_F in pairs:
+                out[k] = float(np.linalg.norm(keypoints_W[k] - apply(X, target_F)))
+        return out
+
+
+def _check(t: TomlTable, i: int, keypoints: tuple[str, ...]) -> InBox | AxisWithin:
+    kind = t.text("kind")
+    name = t.text("name", f"{kind}[{i}]")
+    if kind == "in_box":
+        check = InBox(name, t.text("keypoint"), t.text("frame", WORLD), t.vectors("lo", (3,)), t.vectors("hi", (3,)))
+        used = (check.keypoint,)
+        if np.any(check.lo_F > check.hi_F):
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: lo {check.lo_F} exceeds hi {check.hi_F}")
+    elif kind == "axis_within":
+        axis = t.vectors("axis", (3,), nonzero=True)
+        check = AxisWithin(name, t.text("from"), t.text("to"), t.text("frame", WORLD), axis / np.linalg.norm(axis),
+                           np.radians(t.number("max_angle_deg")))
+        used = (check.keypoint_from, check.keypoint_to)
+    else:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}.kind: unknown {kind!r}; one of ['in_box', 'axis_within']")
+    unknown = [k for k in used if k not in keypoints]
+    if unknown:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: unknown keypoints {unknown}; the task's are {list(keypoints)}")
+    t.done()
+    return check
+
+
+@lru_cache(maxsize=32)
+def load_episode(task: str) -> EpisodeSpec:
+    """The episode of ``common/tasks/<task>.toml``; INVALID_FIELD naming what is wrong."""
+    kpam = load_task(task)
+    table = TomlTable(tomllib.loads(task_path(task).read_text()).get("episode"), f"{task}.episode")
+    category = table.text("category")
+    missing = [k for k in kpam.keypoints if k not in get_category(category).keypoint_names]
+    if missing:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{task}: keypoints {missing} are not {category} keypoints")
+    raw = table.get("success")
+    if not isinstance(raw, list) or not raw:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{task}.episode.success: expected at least one [[episode.success]] table")
+    checks = tuple(_check(TomlTable(c, f"{task}.episode.success[{i}]"), i, kpam.keypoints) for i, c in enumerate(raw))
+    spec = EpisodeSpec(task, category, table.text("approach_frame"), table.vectors("approach_offset", (3,)), checks, kpam)
+    table.done()
+    return spec
