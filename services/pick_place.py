@@ -24,7 +24,7 @@ import numpy as np
 
 from common.errors import KpamError
 from common.geometry import inv, make_X, rot_axis_angle
-from common.messages import ControlMode, DetectRequest, GraspRequest, KpamRequest, PathKind, StepRequest, StepStatus
+from common.messages import ControlMode, DetectReply, DetectRequest, GraspRequest, KpamRequest, PathKind, StepRequest, StepStatus
 from common.robot.model import Q_HOME, WRIST_CAMERA
 from common.scenes import look_at, split_object_scene
 from services.controller.core import PHYSICS_DT
@@ -39,6 +39,7 @@ VIEW_DISTANCE = 0.5  # [m] aimed view: camera to the object's keypoint centroid 
 VIEW_ELEVATIONS = np.radians([60.0, 75.0])  # [rad]
 VIEW_AZIMUTHS = np.radians([0.0, 45.0, -45.0, 90.0, -90.0])  # [rad]
 VIEW_ROLLS = np.radians([0.0, 45.0, -45.0, 90.0, -90.0])  # [rad]
+N_VIEWS = 3  # aimed views fused
 IMAGE_SIZE = (320, 240)  # [px] perception frames
 SETTLE_S = 1.0  # [s] simulated, before looking (a lying object rolls to rest) and after release
 PLACE_SPEED = 0.15  # fraction of the limits on the approach-to-place and retreat lines
@@ -111,30 +112,53 @@ class _Episode:
         self.q = done.state.q_cmd
         return done
 
-    def look(self, X_GC: np.ndarray, views_WC: list[np.ndarray], phase: str):
-        """Move the wrist camera to the first of ``views_WC`` IK reaches, render and detect."""
+    def reachable(self, X_GC: np.ndarray, views_WC: list[np.ndarray]) -> np.ndarray | None:
+        """The first of ``views_WC`` whose gripper pose IK reaches, or None."""
         for X_WC in views_WC:
             try:
                 self.stack.ik(X_WC @ inv(X_GC), self.q, seed=self.seed)
-                break
+                return X_WC
             except KpamError:
                 continue
+        return None
+
+    def look(self, X_GC: np.ndarray, X_WC: np.ndarray, phase: str) -> DetectReply:
+        """Move the wrist camera to X_WC, render and detect."""
         self.move(X_WC @ inv(X_GC), PathKind.JOINT, phase, "planning")
         frame = self.stack.render(self.world_id, WRIST_CAMERA, *IMAGE_SIZE)
         req = DetectRequest(self.spec.category, frame.rgb, frame.depth, frame.K, frame.X_WC)
         return _phase("perception", self.stack.detect, req)
 
+    def look_around(self, X_GC: np.ndarray, aim_W: np.ndarray) -> DetectReply:
+        """N_VIEWS aimed views (the first reachable roll of each direction), fused: the per-axis
+        median of each keypoint across the views, the clouds together."""
+        replies = []
+        for group in aimed_views(aim_W):
+            X_WC = self.reachable(X_GC, group)
+            if X_WC is not None:
+                replies.append(self.look(X_GC, X_WC, f"view {len(replies) + 1}"))
+            if len(replies) == N_VIEWS:
+                break
+        if not replies:
+            raise _Failed("planning", "no aimed wrist-camera view of the object is reachable")
+        names = replies[0].keypoints_W
+        return DetectReply({k: np.median([r.keypoints_W[k] for r in replies], axis=0) for k in names},
+                           {k: replies[-1].keypoints_uvz[k] for k in names},
+                           float(np.mean([r.latency_s for r in replies])), replies[-1].mask_area,
+                           np.vstack([r.points_W for r in replies]))
 
-def aimed_views(aim_W: np.ndarray) -> list[np.ndarray]:
-    """X_WC looking at ``aim_W`` from VIEW_DISTANCE, in the order of VIEW_ELEVATIONS, VIEW_AZIMUTHS, VIEW_ROLLS."""
+
+def aimed_views(aim_W: np.ndarray) -> list[list[np.ndarray]]:
+    """X_WC looking at ``aim_W`` from VIEW_DISTANCE: per direction (VIEW_AZIMUTHS, then
+    VIEW_ELEVATIONS), one pose per roll in VIEW_ROLLS."""
     towards_base = np.arctan2(-aim_W[1], -aim_W[0])
-    views = []
+    groups = []
     for elevation in VIEW_ELEVATIONS:
         for azimuth in towards_base + VIEW_AZIMUTHS:
             direction = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
             X_WC = look_at(aim_W + VIEW_DISTANCE * direction, aim_W)
-            views += [X_WC @ make_X(rot_axis_angle([0, 0, 1], roll)) for roll in VIEW_ROLLS]
-    return views
+            groups.append([X_WC @ make_X(rot_axis_angle([0, 0, 1], roll)) for roll in VIEW_ROLLS])
+    return groups
 
 
 def run_pick_place(stack: Stack, task: str, seed: int, split: str = "test", method: str = "kpam", lying: bool = False,
@@ -156,9 +180,8 @@ def run_pick_place(stack: Stack, task: str, seed: int, split: str = "test", meth
         X_WC_home = stack.render(world_id, WRIST_CAMERA, 8, 8, depth=False).X_WC
         X_GC = inv(reset.state.X_WG) @ X_WC_home
         clock.lap("reset")
-        first = ep.look(X_GC, [X_WC_home @ make_X(p=inv(X_WC_home)[:3, :3] @ [0.0, 0.0, LOOK_RAISE])], "overview")
-        aim_W = np.mean(list(first.keypoints_W.values()), axis=0)
-        found = ep.look(X_GC, aimed_views(aim_W), "aimed view")
+        first = ep.look(X_GC, X_WC_home @ make_X(p=inv(X_WC_home)[:3, :3] @ [0.0, 0.0, LOOK_RAISE]), "overview")
+        found = ep.look_around(X_GC, np.mean(list(first.keypoints_W.values()), axis=0))
         truth = stack.truth(world_id).objects[name]
         result.keypoint_errors = {k: float(np.linalg.norm(p - truth.keypoints_W[k])) for k, p in found.keypoints_W.items()}
         result.perception_latency_s = found.latency_s

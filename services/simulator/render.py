@@ -1,6 +1,13 @@
-"""Offscreen RGB-D and segmentation rendering with calibration (CV camera convention)."""
+"""Offscreen RGB-D and segmentation rendering with calibration (CV camera convention).
+
+Every GL call runs on one thread (``_GL_THREAD``): a GL context is current in one thread at a time
+(EGL refuses another with EGL_BAD_ACCESS), and the service answers renders and steps (which
+capture video frames) on different threads.
+"""
 
 from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
 
 import mujoco
 import numpy as np
@@ -12,6 +19,15 @@ from services.simulator.scene_builder import R_CV_TO_MJ
 
 MAX_RENDERERS = 4  # image sizes kept per world (each holds a GL context and buffers)
 HIDDEN_GEOM_GROUPS = (3,)  # collision-only geoms (see common/objects): never drawn
+_GL_THREAD = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gl")
+
+
+def _on_gl_thread(method):
+    def run(*args, **kw):
+        return _GL_THREAD.submit(method, *args, **kw).result()
+
+    run.__doc__ = method.__doc__
+    return run
 
 
 class Cameras:
@@ -51,6 +67,7 @@ class Cameras:
         X_WC = make_X(data.cam_xmat[cam].reshape(3, 3) @ R_CV_TO_MJ, data.cam_xpos[cam])
         return K, X_WC
 
+    @_on_gl_thread
     def rgbd(self, data: mujoco.MjData, cam: int, width: int, height: int, depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
         r = self._renderer(width, height)
         r.update_scene(data, camera=cam, scene_option=self._option)
@@ -64,6 +81,7 @@ class Cameras:
         z[z >= 0.99 * self.model.vis.map.zfar * self.model.stat.extent] = 0.0  # nothing hit
         return rgb, z
 
+    @_on_gl_thread
     def segmentation(self, data: mujoco.MjData, cam: int, width: int, height: int) -> np.ndarray:
         """(H, W) geom ids, -1 for background."""
         r = self._renderer(width, height)
@@ -75,6 +93,7 @@ class Cameras:
         geom[seg[..., 1] != mujoco.mjtObj.mjOBJ_GEOM] = -1
         return geom
 
+    @_on_gl_thread
     def close(self) -> None:
         for r in self._renderers.values():
             r.close()

@@ -1,0 +1,137 @@
+"""`kpam eval TASK`: full pick-and-place episodes over the services on held-out instances (thesis fig. 3-8).
+
+Trial i of a run with seed S uses scene seed ``trial_seed(S, i)`` (stored with its result), so
+``--method kpam`` and ``--method pose`` see the same instances, poses and sensor noise. Each trial
+is appended to ``trials.jsonl`` as it ends; ``summary.json`` and ``summary.md`` (success rate with a
+95% Wilson interval, keypoint detection error, final placement error of the task's keypoints,
+failures by category) are written at the end, with videos of the first ``--videos`` trials.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import binomtest
+from tqdm import tqdm
+
+from common.bus import Bus, BusConfig
+from services.pick_place import CATEGORIES, PickPlaceResult, run_pick_place
+from services.planner.kpam.spec import TASKS_DIR
+from services.stack import Stack, local_stack
+from services.supervisor import Supervisor
+
+METHODS = ("kpam", "pose")
+STARTS = ("upright", "lying", "mixed")
+
+
+def trial_seed(seed: int, index: int) -> int:
+    """The scene seed of trial ``index`` of a run with ``seed``."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1, np.uint32)[0])
+
+
+def trial_lying(start: str, index: int) -> bool:
+    """Whether trial ``index`` starts lying: always, never, or every other trial for ``mixed``."""
+    return start == "lying" or (start == "mixed" and index % 2 == 1)
+
+
+def summarise(results: list[PickPlaceResult]) -> dict:
+    """Success rate with its 95% Wilson interval, mean errors [m] and failure counts of one method's trials."""
+    n, k = len(results), sum(r.success for r in results)
+    ci = binomtest(k, n).proportion_ci(0.95, method="wilson") if n else None
+    keypoints = sorted({name for r in results for name in r.keypoint_errors})
+    placed = sorted({name for r in results for name in r.placement_errors})
+
+    def mean(values):
+        return float(np.mean(values)) if values else float("nan")
+
+    return {
+        "trials": n,
+        "successes": k,
+        "success_rate": k / n if n else float("nan"),
+        "ci95": [float(ci.low), float(ci.high)] if ci else None,
+        "keypoint_error_m": {name: mean([r.keypoint_errors[name] for r in results if name in r.keypoint_errors]) for name in keypoints},
+        "placement_error_m": {name: mean([r.placement_errors[name] for r in results if r.success and name in r.placement_errors])
+                              for name in placed},
+        "failures": {c: sum(r.failure == c for r in results) for c in CATEGORIES},
+        "perception_latency_p50_s": float(np.median([r.perception_latency_s for r in results if r.perception_latency_s])) if n else None,
+        "kpam_solve_p50_s": float(np.median([r.kpam_solve_s for r in results if r.kpam_solve_s])) if n else None,
+    }
+
+
+def markdown(task: str, summaries: dict[str, dict], command: str) -> str:
+    """The fig. 3-8 table: one row per method."""
+    lines = [f"# `{task}`: {next(iter(summaries.values()))['trials']} held-out trials", "", f"`{command}`", "",
+             "| method | success | 95% CI | keypoint error [cm] | placement error of successes [cm] | failures (perception / planning / grasp / execution) |",
+             "|---|---|---|---|---|---|"]
+    for method, s in summaries.items():
+        kp = ", ".join(f"{k} {v * 100:.2f}" for k, v in s["keypoint_error_m"].items())
+        pl = ", ".join(f"{k} {v * 100:.2f}" for k, v in s["placement_error_m"].items())
+        ci = f"{s['ci95'][0]:.0%}–{s['ci95'][1]:.0%}" if s["ci95"] else "–"
+        fails = " / ".join(str(s["failures"][c]) for c in CATEGORIES)
+        lines.append(f"| {method} | {s['successes']}/{s['trials']} ({s['success_rate']:.0%}) | {ci} | {kp} | {pl} | {fails} |")
+    return "\n".join(lines) + "\n"
+
+
+def run_eval(stack: Stack, args: argparse.Namespace, out: Path) -> dict[str, list[PickPlaceResult]]:
+    methods = METHODS if args.method == "both" else (args.method,)
+    results: dict[str, list[PickPlaceResult]] = {m: [] for m in methods}
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "trials.jsonl", "a") as log, tqdm(total=args.trials * len(methods), desc=f"eval {args.task}", unit="episode") as bar:
+        for i in range(args.trials):
+            seed = trial_seed(args.seed, i)
+            for method in methods:
+                video = out / f"trial{i:03d}-{method}.mp4" if i < args.videos else None
+                r = run_pick_place(stack, args.task, seed, args.split, method, trial_lying(args.start, i), video=video)
+                results[method].append(r)
+                log.write(json.dumps({"index": i, **r.to_dict()}) + "\n")
+                log.flush()
+                bar.set_postfix({m: f"{sum(x.success for x in rs)}/{len(rs)}" for m, rs in results.items()})
+                bar.update()
+    return results
+
+
+def build_parser() -> argparse.ArgumentParser:
+    tasks = sorted(p.stem for p in TASKS_DIR.glob("*.toml"))
+    p = argparse.ArgumentParser(prog="kpam eval", description="Full pick-and-place episodes over the services on held-out instances: "
+                                "success rate, keypoint and placement errors, failure categories (thesis fig. 3-8).")
+    p.add_argument("task", choices=tasks, help="a task file in common/tasks")
+    p.add_argument("--split", default="test", help="instance split (default test: never seen in training)")
+    p.add_argument("--trials", type=int, default=20, help="episodes per method (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="run seed: trial i uses scene seed trial_seed(seed, i) (default 0)")
+    p.add_argument("--method", choices=(*METHODS, "both"), default="kpam", help="kpam, the pose baseline, or both on the same trials")
+    p.add_argument("--start", choices=STARTS, default="upright", help="object start pose: upright, lying on its side, or alternating")
+    p.add_argument("--videos", type=int, default=2, help="record the first N trials per method (default 2)")
+    p.add_argument("--out", type=Path, help="output folder (default runs/eval-<task>-<time>)")
+    p.add_argument("--in-process", action="store_true", help="run the service cores in this process (same cores, no bus): for debugging")
+    p.add_argument("--endpoint", default="tcp/127.0.0.1:7449", help="router endpoint of the evaluation's own stack")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    out = args.out or Path("runs") / f"eval-{args.task}-{time.strftime('%Y%m%d-%H%M%S')}"
+    command = "kpam eval " + shlex.join(sys.argv[1:] if argv is None else argv)
+    if args.in_process:
+        results = run_eval(local_stack()[0], args, out)
+    else:
+        sup = Supervisor(args.endpoint, out / "logs")
+        try:
+            sup.start_stack()
+            sup.wait_ready()
+            with Bus(BusConfig(connect=(args.endpoint,))) as bus:
+                results = run_eval(Stack(bus), args, out)
+        finally:
+            sup.stop()
+    summaries = {m: summarise(rs) for m, rs in results.items()}
+    (out / "summary.json").write_text(json.dumps({"command": command, "task": args.task, "split": args.split, "seed": args.seed,
+                                                  "start": args.start, "methods": summaries}, indent=2))
+    table = markdown(args.task, summaries, command)
+    (out / "summary.md").write_text(table)
+    print(table + f"\nwritten to {out}")
+    return 0
