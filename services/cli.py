@@ -88,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_bus_args(p)
     p.set_defaults(func=cmd_spy)
 
-    p = sub.add_parser("demo", help="the main job: start the services and lift a random procedural mug, with a video under runs/")
+    p = sub.add_parser("demo", help="the main job: start the services and hang a held-out mug on the rack with kPAM, with a video under runs/")
     p.add_argument("--seed", type=int, default=None, help="scene seed (default: random, printed)")
     p.add_argument("--endpoint", default="tcp/127.0.0.1:7448", help="router endpoint for the demo's own stack")
     p.set_defaults(func=cmd_demo)

@@ -1,5 +1,6 @@
-"""`kpam demo`: the main job. Starts the services as processes, lifts a random mug through
-planner and controller, prints what happened, and writes a video."""
+"""`kpam demo`: the main job. Starts the services as processes and hangs a held-out mug on the rack
+by its handle with the kPAM pipeline (perception -> kPAM optimisation -> keypoint-guided grasp ->
+pick and place), prints the outcome and the keypoint errors, and writes a video."""
 
 from __future__ import annotations
 
@@ -8,12 +9,19 @@ import secrets
 from pathlib import Path
 
 from common.bus import Bus, BusConfig
-from services.episode import run_lift_episode
+from services.pick_place import run_pick_place
 from services.stack import Stack
 from services.supervisor import Supervisor
 
+TASK = "mug_on_rack"
+
+
+def _cm(errors: dict[str, float]) -> str:
+    return ", ".join(f"{k} {v * 100:.2f}" for k, v in errors.items()) or "-"
+
 
 def run_demo(seed: int | None, endpoint: str, out_dir: Path) -> int:
+    """0 when the episode ran to an outcome (success or a categorised failure), 1 when the stack broke."""
     seed = secrets.randbelow(2**31) if seed is None else seed
     sup = Supervisor(endpoint, out_dir / "logs")
     try:
@@ -21,18 +29,18 @@ def run_demo(seed: int | None, endpoint: str, out_dir: Path) -> int:
         sup.start_stack()
         sup.wait_ready()
         with Bus(BusConfig(connect=(endpoint,))) as bus:
-            print(f"kpam demo: lifting a random procedural mug, seed {seed}", flush=True)
-            result = run_lift_episode(Stack(bus), seed, video=out_dir / "lift.mp4")
+            print(f"kpam demo: {TASK}, a held-out mug, seed {seed}", flush=True)
+            result = run_pick_place(Stack(bus), TASK, seed, video=out_dir / "episode.mp4")
     finally:
         sup.stop()
     (out_dir / "result.json").write_text(json.dumps(result.to_dict(), indent=2))
-    print(f"  outcome:            {'SUCCESS' if result.success else 'FAILURE'}: {result.reason}")
-    print(f"  mug rise (truth):   {result.rise * 100:.1f} cm; slip in the grasp during 2 s: {result.slip * 1000:.1f} mm")
-    print(f"  pre-grasp error:    {result.pre_grasp_pos_err * 1000:.2f} mm, {result.pre_grasp_rot_err * 57.2958:.3f} deg")
-    print(f"  simulated / wall:   {result.sim_time:.1f} s / {result.wall_time:.1f} s "
-          f"(real-time factor {result.sim_time / max(result.wall_time, 1e-9):.1f}x)")
+    outcome = "SUCCESS" if result.success else f"FAILURE ({result.failure})"
+    print(f"  outcome:            {outcome}: {result.reason}")
+    print(f"  keypoint error [cm]: {_cm(result.keypoint_errors)} (detected vs true, {result.perception_latency_s * 1000:.0f} ms per view)")
+    print(f"  placement [cm]:     {_cm(result.placement_errors)} (final vs the task's targets)")
+    print(f"  simulated / wall:   {result.sim_time:.1f} s / {result.wall_time:.1f} s")
     print("  phases (wall):      " + ", ".join(f"{k} {v:.2f} s" for k, v in result.timings.items()))
-    print(f"  video:              {out_dir / 'lift.mp4'}")
+    print(f"  video:              {out_dir / 'episode.mp4'}")
     print(f"  result:             {out_dir / 'result.json'}")
     print(f"  replay:             kpam demo --seed {seed}")
-    return 0 if result.success else 1
+    return 0

@@ -13,12 +13,13 @@ from common.objects.registry import get_category
 from common.messages import GraspReply, GraspRequest, IkReply, IkRequest, KpamReply, KpamRequest, PathKind, PlanReply, PlanRequest
 from services.planner.grasp import plan_mug_rim_grasp
 from services.planner.ik import IkSolver
+from services.planner.shoe_grasp import plan_shoe_heel_grasp
 from services.planner.kpam.solver import solve
 from services.planner.kpam.spec import load_task, parse_spec
 
 MAX_JOINT_JUMP = 0.35  # [rad] between consecutive Cartesian waypoints: more means a branch switch
 ROT_STEP = np.radians(5.0)  # [rad] max rotation between Cartesian waypoints
-GRASP_PLANNERS = {"mug": plan_mug_rim_grasp}  # category -> keypoint-guided grasp search
+GRASP_PLANNERS = {"mug": plan_mug_rim_grasp, "shoe": plan_shoe_heel_grasp}  # category -> keypoint-guided grasp search
 
 
 class PlannerCore:

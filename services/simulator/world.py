@@ -37,6 +37,7 @@ UNSTABLE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_
 ZERO7 = np.zeros(7)
 EXPECT_TOL = 1e-6  # [rad] StepRequest.expect_q_cmd match
 GRIPPER_FORCE_DEFAULT = 40.0  # [N] per finger until a request sets another
+LIMIT_ROUNDING = 1e-3  # [rad], [rad/s] or [N m] beyond a limit that is rounding, not a request
 NOISE_STREAM = 1  # spawn key of the sensor-noise generator, (seed, NOISE_STREAM)
 
 
@@ -207,10 +208,11 @@ def _targets_within_limits(req: StepRequest) -> tuple[np.ndarray, bool]:
 
 
 def _check_limits(values: np.ndarray, lo: np.ndarray, hi: np.ndarray, name: str, clamp: bool) -> tuple[np.ndarray, bool]:
-    """Clamp into [lo, hi], or refuse with OUT_OF_LIMITS naming the first offending joint."""
-    bad = (values < lo) | (values > hi)
+    """Clamp into [lo, hi], or refuse with OUT_OF_LIMITS naming the first offending joint (values
+    within LIMIT_ROUNDING outside are rounding, clamped silently)."""
+    bad = (values < lo - LIMIT_ROUNDING) | (values > hi + LIMIT_ROUNDING)
     if not bad.any():
-        return values, False
+        return np.clip(values, lo, hi), False
     if clamp:
         return np.clip(values, lo, hi), True
     row, joint = np.argwhere(bad)[0]
