@@ -88,3 +88,23 @@ def test_fingers_in_clutter_are_unreachable(upright_views):
     with pytest.raises(KpamError, match="fingers hit the cloud") as err:
         plan_mug_rim_grasp(np.vstack([points_W, clutter]), keypoints_W)
     assert err.value.code is ErrorCode.UNREACHABLE
+
+
+def test_planner_core_serves_grasps_as_messages(upright_views):
+    from common.messages import GraspReply, GraspRequest
+    from services.planner.core import PlannerCore
+
+    points_W, keypoints_W, _ = upright_views[0]
+    core = PlannerCore()
+    reply = core.plan_grasp(GraspRequest("mug", points_W, keypoints_W, max_candidates=2))
+    assert isinstance(reply, GraspReply) and 1 <= len(reply.X_WG) <= 2
+    assert len(reply.q) == len(reply.X_WG_pre) == len(reply.width_open) == len(reply.X_WG)
+    assert pose_error(core.ik.fk(reply.q[0]), reply.X_WG[0])[0] < 1e-3
+    for category, kp, says in (("teapot", keypoints_W, "no grasp planner"),
+                               ("mug", {"top_center": keypoints_W["top_center"]}, "missing")):
+        with pytest.raises(KpamError) as exc:
+            core.plan_grasp(GraspRequest(category, points_W, kp))
+        assert exc.value.code is ErrorCode.INVALID_FIELD and says in exc.value.message
+    with pytest.raises(KpamError) as exc:
+        GraspRequest("mug", np.zeros((0, 3)), keypoints_W)
+    assert exc.value.code is ErrorCode.INVALID_FIELD

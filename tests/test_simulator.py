@@ -173,3 +173,13 @@ def test_gripper_widths_outside_the_stroke_are_refused_or_clamped(core):
         core.step("w", req)
     assert err.value.code is ErrorCode.OUT_OF_LIMITS
     assert core.step("w", req.replace(clamp=True)).clamped
+
+
+def test_reset_reports_the_fixture_sites_as_the_workcell_calibration(core):
+    reply = core.reset(ResetRequest("frames", single_object_scene("mug", 0), 0))
+    frames = reply.fixture_frames
+    assert {"table_surface", "shelf_surface", "rack_peg_root", "rack_peg_tip", "bin_floor"} <= set(frames)
+    assert "tcp" not in frames and not any(name.startswith("mug") for name in frames)  # robot and object sites are not calibration
+    np.testing.assert_allclose(frames["shelf_surface"][:3, 3], [0.45, -0.42, 0.10], atol=1e-9)
+    peg = frames["rack_peg_tip"][:3, 3] - frames["rack_peg_root"][:3, 3]
+    np.testing.assert_allclose(peg / np.linalg.norm(peg), frames["rack_peg_tip"][:3, 0], atol=1e-9)  # +x along the peg

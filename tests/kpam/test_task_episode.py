@@ -1,0 +1,82 @@
+"""Task files' [episode] tables: loading, success checks and placement errors against hand-computed values."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common.errors import ErrorCode, KpamError
+from common.geometry import make_X, rot_axis_angle
+from services import task_episode
+from services.planner.kpam.spec import TASKS_DIR, parse_spec
+from services.task_episode import load_episode
+
+X_WS = make_X(p=[0.45, -0.42, 0.10])  # shelf_surface as in the standard scene
+FRAMES = {"shelf_surface": X_WS}
+
+
+def on_shelf(tilt: float = 0.0, shift=(0.0, 0.0, 0.0)) -> dict[str, np.ndarray]:
+    """Mug keypoints standing at the shelf's centre, tilted about x by ``tilt`` [rad], shifted [m]."""
+    R = rot_axis_angle([1, 0, 0], tilt)
+    base = X_WS[:3, 3] + np.asarray(shift)
+    return {"bottom_center": base, "top_center": base + R @ [0, 0, 0.1], "handle_center": base + R @ [0, 0.07, 0.05]}
+
+
+@pytest.mark.parametrize("task", sorted(p.stem for p in TASKS_DIR.glob("*.toml")))
+def test_every_task_file_has_an_episode(task):
+    spec = load_episode(task)
+    assert spec.success and spec.category in ("mug", "shoe")
+    assert np.linalg.norm(spec.approach_offset_F) > 0.0
+
+
+def test_shelf_checks_and_placement_errors_by_hand():
+    spec = load_episode("mug_on_shelf")
+    assert spec.failed_checks(on_shelf(), FRAMES) == []
+    assert spec.failed_checks(on_shelf(tilt=np.radians(20.0)), FRAMES) == ["upright"]  # 20 deg > 15 deg
+    assert spec.failed_checks(on_shelf(tilt=np.radians(10.0)), FRAMES) == []
+    assert spec.failed_checks(on_shelf(shift=(0.0, 0.25, 0.0)), FRAMES) == ["on_shelf"]  # off the 20 cm half-length
+    errors = spec.placement_errors(on_shelf(shift=(0.03, 0.0, 0.0)), FRAMES)
+    # bottom_center's target is the surface's centre; handle_center's L2 target is (0, 0.07, 0.05) in S
+    assert errors["bottom_center"] == pytest.approx(0.03)
+    assert errors["handle_center"] == pytest.approx(0.03)
+
+
+def test_approach_shift_is_expressed_in_the_frame():
+    spec = load_episode("mug_on_rack")
+    X_WP = make_X(rot_axis_angle([0, 0, 1], np.pi / 2), [0.5, 0.48, 0.22])
+    np.testing.assert_allclose(spec.approach_shift_W({"rack_peg_tip": X_WP}), [0.0, 0.10, 0.0], atol=1e-12)
+
+
+EPISODE = """
+name = "t"
+keypoints = ["bottom_center", "top_center"]
+[[terms]]
+name = "p"
+kind = "point_target"
+keypoint = "bottom_center"
+target = [0.0, 0.0, 0.0]
+[episode]
+category = "mug"
+approach_frame = "world"
+approach_offset = [0.0, 0.0, 0.1]
+"""
+
+
+@pytest.mark.parametrize("extra, says", [
+    ("", "success"),
+    ('[[episode.success]]\nkind = "near"\nkeypoint = "top_center"', "unknown 'near'"),
+    ('[[episode.success]]\nkind = "in_box"\nkeypoint = "handle_center"\nlo = [0, 0, 0]\nhi = [1, 1, 1]', "unknown keypoints"),
+    ('[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 0, 2]\nhi = [1, 1, 1]', "exceeds hi"),
+    ('[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 0, 0]\nhi = [1, 1, 1]\ncolour = 1', "unknown keys"),
+])
+def test_bad_episode_tables_are_typed_errors(tmp_path, monkeypatch, extra, says):
+    (tmp_path / "t.toml").write_text(EPISODE + extra)
+    monkeypatch.setattr(task_episode, "task_path", lambda name: tmp_path / f"{name}.toml")
+    monkeypatch.setattr(task_episode, "load_task", lambda name: parse_spec(EPISODE, name))
+    load_episode.cache_clear()
+    try:
+        with pytest.raises(KpamError) as exc:
+            load_episode("t")
+    finally:
+        load_episode.cache_clear()
+    assert exc.value.code is ErrorCode.INVALID_FIELD and says in exc.value.message

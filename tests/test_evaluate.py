@@ -1,0 +1,42 @@
+"""`kpam eval`'s bookkeeping: per-trial seeds and the fig. 3-8 summary, on hand-made results."""
+
+from __future__ import annotations
+
+import pytest
+
+from services.evaluate import build_parser, markdown, summarise, trial_lying, trial_seed
+from services.pick_place import PickPlaceResult
+
+
+def result(success: bool, failure: str = "", handle: float = 0.01) -> PickPlaceResult:
+    return PickPlaceResult("mug_on_rack", 1, "kpam", False, success=success, failure=failure,
+                           keypoint_errors={"handle_center": handle}, placement_errors={"handle_center": 2 * handle},
+                           perception_latency_s=0.03, kpam_solve_s=0.002)
+
+
+def test_trial_seeds_are_deterministic_distinct_and_depend_on_the_run_seed():
+    seeds = [trial_seed(0, i) for i in range(200)]
+    assert seeds == [trial_seed(0, i) for i in range(200)]
+    assert len(set(seeds)) == 200
+    assert trial_seed(1, 0) != trial_seed(0, 0)
+    assert [trial_lying("mixed", i) for i in range(4)] == [False, True, False, True]
+    assert not trial_lying("upright", 1) and trial_lying("lying", 0)
+
+
+def test_summary_by_hand():
+    rs = [result(True, handle=0.01), result(True, handle=0.03), result(False, "grasp", 0.02), result(False, "perception", 0.06)]
+    s = summarise(rs)
+    assert (s["trials"], s["successes"], s["success_rate"]) == (4, 2, 0.5)
+    assert s["ci95"][0] == pytest.approx(0.150, abs=1e-3) and s["ci95"][1] == pytest.approx(0.850, abs=1e-3)  # Wilson, 2 of 4
+    assert s["keypoint_error_m"]["handle_center"] == pytest.approx(0.03)  # every trial that detected
+    assert s["placement_error_m"]["handle_center"] == pytest.approx(0.04)  # successes only
+    assert s["failures"] == {"perception": 1, "planning": 0, "grasp": 1, "execution": 0}
+    table = markdown("mug_on_rack", {"kpam": s}, "kpam eval mug_on_rack")
+    assert "| kpam | 2/4 (50%) | 15%–85% |" in table and "handle_center 3.00" in table
+
+
+def test_cli_defaults_are_held_out_and_kpam():
+    args = build_parser().parse_args(["mug_on_shelf"])
+    assert (args.split, args.method, args.start, args.seed) == ("test", "kpam", "upright", 0)
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["no_such_task"])
