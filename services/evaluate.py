@@ -59,6 +59,9 @@ def summarise(results: list[PickPlaceResult]) -> dict:
         "placement_error_m": {name: mean([r.placement_errors[name] for r in results if r.success and name in r.placement_errors])
                               for name in placed},
         "failures": {c: sum(r.failure == c for r in results) for c in CATEGORIES},
+        "by_subset": {sub: {"trials": len(rs), "successes": sum(r.success for r in rs)}
+                      for sub in sorted({r.subset for r in results if r.subset})
+                      for rs in [[r for r in results if r.subset == sub]]},
         "perception_latency_p50_s": float(np.median([r.perception_latency_s for r in results if r.perception_latency_s])) if n else None,
         "kpam_solve_p50_s": float(np.median([r.kpam_solve_s for r in results if r.kpam_solve_s])) if n else None,
     }
@@ -75,6 +78,8 @@ def markdown(task: str, summaries: dict[str, dict], command: str) -> str:
         ci = f"{s['ci95'][0]:.0%}–{s['ci95'][1]:.0%}" if s["ci95"] else "–"
         fails = " / ".join(str(s["failures"][c]) for c in CATEGORIES)
         lines.append(f"| {method} | {s['successes']}/{s['trials']} ({s['success_rate']:.0%}) | {ci} | {kp} | {pl} | {fails} |")
+        for sub, c in s["by_subset"].items():
+            lines.append(f"| {method}, {sub} mugs | {c['successes']}/{c['trials']} | | | | |")
     return "\n".join(lines) + "\n"
 
 

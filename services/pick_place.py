@@ -25,6 +25,8 @@ import numpy as np
 from common.errors import KpamError
 from common.geometry import inv, make_X, rot_axis_angle
 from common.messages import ControlMode, DetectReply, DetectRequest, GraspRequest, KpamRequest, PathKind, StepRequest, StepStatus
+from common.objects.mug import is_small
+from common.objects.registry import get_category
 from common.robot.model import Q_HOME, WRIST_CAMERA
 from common.scenes import look_at, split_object_scene
 from services.controller.core import PHYSICS_DT
@@ -34,17 +36,18 @@ from services.task_episode import EpisodeSpec, load_episode
 
 LOOK_RAISE = 0.2  # [m] the overview: the wrist camera's home pose raised this much (the whole region in view)
 VIEW_DISTANCE = 0.5  # [m] aimed view: camera to the object's keypoint centroid (inside datagen's range)
-# Aimed views tried in turn until IK reaches one: elevation above the horizontal, azimuth from the
-# direction towards the robot's base (inside datagen's ranges), roll about the optical axis.
+# Aimed views (inside datagen's ranges), tried in turn until IK reaches one: elevation above the
+# horizontal, azimuth (the side facing the object's most telling keypoint first), roll about the optical axis.
 VIEW_ELEVATIONS = np.radians([60.0, 75.0])  # [rad]
-VIEW_AZIMUTHS = np.radians([0.0, 45.0, -45.0, 90.0, -90.0])  # [rad]
+VIEW_AZIMUTHS = np.radians(np.arange(0.0, 360.0, 45.0))  # [rad] in W
 VIEW_ROLLS = np.radians([0.0, 45.0, -45.0, 90.0, -90.0])  # [rad]
 N_VIEWS = 3  # aimed views fused
+FACING = {"mug": "handle_center"}  # the keypoint whose side the views favour (else the robot's side)
 IMAGE_SIZE = (320, 240)  # [px] perception frames
 SETTLE_S = 1.0  # [s] simulated, before looking (a lying object rolls to rest) and after release
 PLACE_SPEED = 0.15  # fraction of the limits on the approach-to-place and retreat lines
 CARRY_SPEED = 0.15  # fraction of the limits while the object hangs in the gripper
-CARRY_RAISE = 0.10  # [m] the carry height: this much above the higher of the lift and the approach poses
+CARRY_RAISE = 0.20  # [m] the carry height: this much above the higher of the lift and the approach poses
 RETREAT = 0.10  # [m] back along the gripper's approach axis after release
 RELEASE_MARGIN = 0.02  # [m] opening beyond the grasp width on release
 LIFTED_MIN = 0.05  # [m] the object must rise this much with the gripper, else the grasp failed
@@ -59,6 +62,7 @@ class PickPlaceResult:
     method: str
     lying: bool
     instance_seed: int = 0
+    subset: str = ""  # mugs: "small" (handle opening under 2 cm, common.objects.mug.is_small) or "regular"
     success: bool = False
     failure: str = ""  # one of CATEGORIES when not a success
     reason: str = ""
@@ -129,11 +133,14 @@ class _Episode:
         req = DetectRequest(self.spec.category, frame.rgb, frame.depth, frame.K, frame.X_WC)
         return _phase("perception", self.stack.detect, req)
 
-    def look_around(self, X_GC: np.ndarray, aim_W: np.ndarray) -> DetectReply:
-        """N_VIEWS aimed views (the first reachable roll of each direction), fused: the per-axis
-        median of each keypoint across the views, the clouds together."""
+    def look_around(self, X_GC: np.ndarray, coarse_W: dict[str, np.ndarray]) -> DetectReply:
+        """N_VIEWS aimed views at the coarse keypoints' centroid (the first reachable roll of each
+        direction, the category's FACING keypoint's side first), fused: the per-axis median of each
+        keypoint across the views, the clouds together."""
+        aim_W = np.mean(list(coarse_W.values()), axis=0)
+        facing_W = coarse_W[FACING[self.spec.category]] - aim_W if self.spec.category in FACING else -aim_W
         replies = []
-        for group in aimed_views(aim_W):
+        for group in aimed_views(aim_W, facing_W):
             X_WC = self.reachable(X_GC, group)
             if X_WC is not None:
                 replies.append(self.look(X_GC, X_WC, f"view {len(replies) + 1}"))
@@ -148,13 +155,15 @@ class _Episode:
                            np.vstack([r.points_W for r in replies]))
 
 
-def aimed_views(aim_W: np.ndarray) -> list[list[np.ndarray]]:
-    """X_WC looking at ``aim_W`` from VIEW_DISTANCE: per direction (VIEW_AZIMUTHS, then
-    VIEW_ELEVATIONS), one pose per roll in VIEW_ROLLS."""
-    towards_base = np.arctan2(-aim_W[1], -aim_W[0])
+def aimed_views(aim_W: np.ndarray, facing_W: np.ndarray) -> list[list[np.ndarray]]:
+    """X_WC looking at ``aim_W`` from VIEW_DISTANCE, one group per direction, the directions whose
+    azimuth is nearest ``facing_W`` (horizontal: where the camera should be) first; per group one
+    pose per roll in VIEW_ROLLS."""
+    facing = np.arctan2(facing_W[1], facing_W[0])
+    azimuths = sorted(VIEW_AZIMUTHS, key=lambda a: abs(np.angle(np.exp(1j * (a - facing)))))
     groups = []
-    for elevation in VIEW_ELEVATIONS:
-        for azimuth in towards_base + VIEW_AZIMUTHS:
+    for azimuth in azimuths:
+        for elevation in VIEW_ELEVATIONS:
             direction = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
             X_WC = look_at(aim_W + VIEW_DISTANCE * direction, aim_W)
             groups.append([X_WC @ make_X(rot_axis_angle([0, 0, 1], roll)) for roll in VIEW_ROLLS])
@@ -169,7 +178,8 @@ def run_pick_place(stack: Stack, task: str, seed: int, split: str = "test", meth
     t0, clock = time.perf_counter(), Clock()
     spec = load_episode(task)
     scene = split_object_scene(spec.category, split, seed, lying)
-    result = PickPlaceResult(task, seed, method, lying, instance_seed=scene.objects[0].instance_seed)
+    instance_seed = scene.objects[0].instance_seed
+    result = PickPlaceResult(task, seed, method, lying, instance_seed, subset_of(spec.category, instance_seed))
     reset = stack.reset(world_id, scene, seed)
     X_WF = reset.fixture_frames
     recorder = Recorder(stack, world_id) if video else None
@@ -181,7 +191,7 @@ def run_pick_place(stack: Stack, task: str, seed: int, split: str = "test", meth
         X_GC = inv(reset.state.X_WG) @ X_WC_home
         clock.lap("reset")
         first = ep.look(X_GC, X_WC_home @ make_X(p=inv(X_WC_home)[:3, :3] @ [0.0, 0.0, LOOK_RAISE]), "overview")
-        found = ep.look_around(X_GC, np.mean(list(first.keypoints_W.values()), axis=0))
+        found = ep.look_around(X_GC, first.keypoints_W)
         truth = stack.truth(world_id).objects[name]
         result.keypoint_errors = {k: float(np.linalg.norm(p - truth.keypoints_W[k])) for k, p in found.keypoints_W.items()}
         result.perception_latency_s = found.latency_s
@@ -220,6 +230,13 @@ def run_pick_place(stack: Stack, task: str, seed: int, split: str = "test", meth
     return result
 
 
+def subset_of(category: str, instance_seed: int) -> str:
+    """The documented subset an instance belongs to: for mugs "small" or "regular", else ""."""
+    if category != "mug":
+        return ""
+    return "small" if is_small(get_category("mug").sample_params(np.random.default_rng(instance_seed))) else "regular"
+
+
 def _blame(result: PickPlaceResult, category: str) -> str:
     """Bad keypoints explain any later failure; otherwise the phase that failed."""
     errors = result.keypoint_errors
@@ -254,7 +271,7 @@ def _place(ep: _Episode, T_action: np.ndarray, X_WF: dict[str, np.ndarray], widt
     up[2, 3] = over[2, 3] = carry_z
     ep.move(up, PathKind.CARTESIAN, "carry up", "execution", speed=CARRY_SPEED)
     ep.move(over, PathKind.JOINT, "transport", "execution", speed=CARRY_SPEED)
-    ep.move(X_WG_approach, PathKind.CARTESIAN, "approach", "execution", speed=CARRY_SPEED)
+    ep.move(X_WG_approach, PathKind.JOINT, "approach", "execution", speed=CARRY_SPEED)
     ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED)
     _phase("execution", ep.stack.gripper, ep.world_id, width_grasp + RELEASE_MARGIN)
     ep.move(X_WG_place @ make_X(p=[0.0, 0.0, -RETREAT]), PathKind.CARTESIAN, "retreat", "execution", speed=PLACE_SPEED)
