@@ -125,3 +125,8 @@ def planner_grasp(inst: str) -> str:
 def perception_detect(inst: str) -> str:
     """DetectRequest -> DetectReply (query): keypoints of one instance from RGB-D, calibration and a mask."""
     return f"{ROOT}/perception/{inst}/detect"
+
+
+def perception_fit_template(inst: str) -> str:
+    """FitTemplateRequest -> FitTemplateReply (query): the pose baseline's template fit."""
+    return f"{ROOT}/perception/{inst}/fit_template"

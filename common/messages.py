@@ -19,7 +19,7 @@ N_ARM = 7  # arm joints
 MAX_CHUNK = 10_000  # [targets] per step request
 MAX_STEPS_PER_REQUEST = 100_000  # physics steps per step request (about 4 s of wall time)
 MAX_IMAGE_SIDE = 1024  # [px]
-MAX_GRASP_POINTS = 100_000  # cloud points per grasp request
+MAX_REQUEST_POINTS = 100_000  # cloud points per grasp or template-fit request
 
 
 def _rigid(X, name):
@@ -352,8 +352,8 @@ class GraspRequest(Message):
 
     def __post_init__(self):
         super().__post_init__()
-        if not 0 < len(self.points_W) <= MAX_GRASP_POINTS:
-            raise _field_error(f"GraspRequest.points_W: {len(self.points_W)} points; give 1 to {MAX_GRASP_POINTS}")
+        if not 0 < len(self.points_W) <= MAX_REQUEST_POINTS:
+            raise _field_error(f"GraspRequest.points_W: {len(self.points_W)} points; give 1 to {MAX_REQUEST_POINTS}")
 
 
 @dataclass(eq=False)
@@ -569,3 +569,28 @@ class DetectReply(Message):
     latency_s: float = number(0.0, default=0.0)  # [s] wall time of the detection
     mask_area: int = number(0, default=0)  # [px] of the instance mask used
     points_W: np.ndarray = array((None, 3), default=np.zeros((0, 3)))  # [m] the instance's depth points (subsampled)
+
+
+@dataclass(eq=False)
+class FitTemplateRequest(Message):
+    """The 6-DoF pose baseline (thesis 3.4): fit the category's template to a cloud, initialised by keypoints."""
+
+    category: str
+    points_W: np.ndarray = array((None, 3))  # [m] the instance's cloud
+    keypoints_W: dict[str, np.ndarray] = array_map((3,))  # [m] detected, for the initial alignment
+    seed: int = number(0, 2**63 - 1, default=0)
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not 0 < len(self.points_W) <= MAX_REQUEST_POINTS:
+            raise _field_error(f"FitTemplateRequest.points_W: {len(self.points_W)} points; give 1 to {MAX_REQUEST_POINTS}")
+
+
+@dataclass(eq=False)
+class FitTemplateReply(Message):
+    """The template's pose X_WT and its keypoints there (what the baseline plans on)."""
+
+    X_WT: np.ndarray = array((4, 4))
+    keypoints_W: dict[str, np.ndarray] = array_map((3,))  # [m]
+    rmse: float = number(0.0, default=0.0)  # [m] over the points kept
+    fitness: float = number(0.0, 1.0, default=0.0)  # fraction of the points kept

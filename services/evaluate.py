@@ -74,7 +74,7 @@ def markdown(task: str, summaries: dict[str, dict], command: str) -> str:
              "|---|---|---|---|---|---|"]
     for method, s in summaries.items():
         kp = ", ".join(f"{k} {v * 100:.2f}" for k, v in s["keypoint_error_m"].items())
-        pl = ", ".join(f"{k} {v * 100:.2f}" for k, v in s["placement_error_m"].items())
+        pl = ", ".join(f"{k} {v * 100:.2f}" for k, v in s["placement_error_m"].items() if np.isfinite(v)) or "–"
         ci = f"{s['ci95'][0]:.0%}–{s['ci95'][1]:.0%}" if s["ci95"] else "–"
         fails = " / ".join(str(s["failures"][c]) for c in CATEGORIES)
         lines.append(f"| {method} | {s['successes']}/{s['trials']} ({s['success_rate']:.0%}) | {ci} | {kp} | {pl} | {fails} |")

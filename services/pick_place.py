@@ -24,7 +24,7 @@ import numpy as np
 
 from common.errors import KpamError
 from common.geometry import inv, make_X, rot_axis_angle
-from common.messages import ControlMode, DetectReply, DetectRequest, GraspRequest, KpamRequest, PathKind, StepRequest, StepStatus
+from common.messages import ControlMode, DetectReply, DetectRequest, FitTemplateRequest, GraspRequest, KpamRequest, PathKind, StepRequest, StepStatus
 from common.objects.mug import is_small
 from common.objects.registry import get_category
 from common.robot.model import Q_HOME, WRIST_CAMERA
@@ -66,7 +66,7 @@ class PickPlaceResult:
     success: bool = False
     failure: str = ""  # one of CATEGORIES when not a success
     reason: str = ""
-    keypoint_errors: dict[str, float] = field(default_factory=dict)  # [m] detected vs true, at detection
+    keypoint_errors: dict[str, float] = field(default_factory=dict)  # [m] planned-on (detected, or the fitted template's) vs true
     placement_errors: dict[str, float] = field(default_factory=dict)  # [m] final true keypoints vs task targets
     failed_checks: list[str] = field(default_factory=list)
     perception_latency_s: float = 0.0  # [s]
@@ -193,13 +193,12 @@ def run_pick_place(stack: Stack, task: str, seed: int, split: str = "test", meth
         first = ep.look(X_GC, X_WC_home @ make_X(p=inv(X_WC_home)[:3, :3] @ [0.0, 0.0, LOOK_RAISE]), "overview")
         found = ep.look_around(X_GC, first.keypoints_W)
         truth = stack.truth(world_id).objects[name]
-        result.keypoint_errors = {k: float(np.linalg.norm(p - truth.keypoints_W[k])) for k, p in found.keypoints_W.items()}
         result.perception_latency_s = found.latency_s
         keypoints_W = found.keypoints_W
         if method == "pose":
-            from services.perception.pose_baseline import fit_template
-
-            keypoints_W = fit_template(spec.category, found.points_W, found.keypoints_W, seed=seed).keypoints_W
+            fit = _phase("perception", stack.fit_template, FitTemplateRequest(spec.category, found.points_W, found.keypoints_W, seed))
+            keypoints_W = fit.keypoints_W
+        result.keypoint_errors = {k: float(np.linalg.norm(p - truth.keypoints_W[k])) for k, p in keypoints_W.items()}
         clock.lap("perception")
         sol = _phase("planning", stack.kpam, KpamRequest(task, keypoints_W={k: keypoints_W[k] for k in spec.kpam.keypoints},
                                                          fixture_frames=X_WF))

@@ -12,6 +12,8 @@ from common.messages import (
     DetectRequest,
     ExecuteReply,
     ExecuteRequest,
+    FitTemplateReply,
+    FitTemplateRequest,
     GraspReply,
     GraspRequest,
     GripperReply,
@@ -88,6 +90,9 @@ class Stack:
     # perception
     def detect(self, req: DetectRequest) -> DetectReply:
         return self.bus.call(keys.perception_detect(self.perception), req, DetectReply, CALL_TIMEOUT)
+
+    def fit_template(self, req: FitTemplateRequest) -> FitTemplateReply:
+        return self.bus.call(keys.perception_fit_template(self.perception), req, FitTemplateReply, CALL_TIMEOUT)
 
     # controller
     def execute(self, world_id: str, path: np.ndarray, speed: float = 0.5, settle_s: float = 0.2) -> ExecuteReply:

@@ -15,10 +15,11 @@ from pathlib import Path
 import numpy as np
 
 from common.errors import ErrorCode, KpamError
-from common.messages import DetectReply, DetectRequest
+from common.messages import DetectReply, DetectRequest, FitTemplateReply, FitTemplateRequest
 from common.objects.registry import get_category
 from services.perception.camera import depth_points_W
 from services.perception.keypoint_net import KeypointDetector
+from services.perception.pose_baseline import fit_template
 from services.perception.segmentation import segment_target
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
@@ -50,6 +51,11 @@ class PerceptionCore:
         names = detector.keypoint_names
         return DetectReply({n: p_W[k] for k, n in enumerate(names)}, {n: uvz[k] for k, n in enumerate(names)},
                            time.perf_counter() - started, area, self._cloud(req, mask))
+
+    @staticmethod
+    def fit_template(req: FitTemplateRequest) -> FitTemplateReply:
+        fit = fit_template(req.category, req.points_W, req.keypoints_W, req.seed)
+        return FitTemplateReply(fit.X_WT, fit.keypoints_W, fit.rmse, fit.fitness)
 
     @staticmethod
     def _cloud(req: DetectRequest, mask: np.ndarray) -> np.ndarray:
