@@ -113,12 +113,19 @@
     <motor name="iiwa_joint_5" joint="iiwa_joint_5" ctrlrange="-110 110"/>
     <motor name="iiwa_joint_6" joint="iiwa_joint_6" ctrlrange="-40 40"/>
     <motor name="iiwa_joint_7" joint="iiwa_joint_7" ctrlrange="-40 40"/>
-    <!-- Finger position servos; the simulator ramps ctrl and rewrites actuator_forcerange. -->
-    <general name="wsg_left" joint="wsg_left" ctrlrange="0 0.055" forcerange="-60 60"
+    <!-- Finger position servos; the simulator ramps ctrl, rewrites actuator_forcerange and, for a finger
+         blocked while closing, commands it forcerange / kp further in (ctrl down to -60 / 3000 m). -->
+    <general name="wsg_left" joint="wsg_left" ctrlrange="-0.02 0.055" forcerange="-60 60"
              gainprm="3000" biastype="affine" biasprm="0 -3000 -40"/>
-    <general name="wsg_right" joint="wsg_right" ctrlrange="0 0.055" forcerange="-60 60"
+    <general name="wsg_right" joint="wsg_right" ctrlrange="-0.02 0.055" forcerange="-60 60"
              gainprm="3000" biastype="affine" biasprm="0 -3000 -40"/>
   </actuator>
+
+  <!-- The WSG 50's fingers are belt-coupled: they stay symmetric about the tcp, so two fingers pressing
+       at their force limits still centre what they hold. -->
+  <equality>
+    <joint joint1="wsg_left" joint2="wsg_right" polycoef="0 1 0 0 0"/>
+  </equality>
 
   <sensor>
     <force name="wrist_force" site="wrist_ft"/>

@@ -37,6 +37,7 @@ UNSTABLE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_
 ZERO7 = np.zeros(7)
 EXPECT_TOL = 1e-6  # [rad] StepRequest.expect_q_cmd match
 GRIPPER_FORCE_DEFAULT = 40.0  # [N] per finger until a request sets another
+FINGER_BLOCKED = 0.001  # [m] a finger this far outside its reached goal is held open by something
 LIMIT_ROUNDING = 1e-3  # [rad], [rad/s] or [N m] beyond a limit that is rounding, not a request
 NOISE_STREAM = 1  # spawn key of the sensor-noise generator, (seed, NOISE_STREAM)
 
@@ -147,7 +148,17 @@ class World:
         if self.finger_ref != self.finger_goal:
             step = GRIPPER_SPEED / 2.0 * dt  # per finger
             self.finger_ref += min(max(self.finger_goal - self.finger_ref, -step), step)
-            d.ctrl[arm.finger_actuator] = self.finger_ref
+        d.ctrl[arm.finger_actuator] = self.finger_ref - self._squeeze()
+
+    def _squeeze(self) -> np.ndarray:
+        """[m] per finger below the reference: once the ramp has reached its goal, a finger held open
+        by an object is commanded force / kp further in, so that it presses with the force limit (the
+        position servo alone would press with kp × the few mm it is short of its goal)."""
+        blocked = self.data.qpos[self._finger_qpos] > self.finger_goal + FINGER_BLOCKED
+        if self.finger_ref != self.finger_goal or not blocked.any():
+            return np.zeros(2)
+        force = self.model.actuator_forcerange[self.arm.finger_actuator, 1]
+        return np.where(blocked, force / self.model.actuator_gainprm[self.arm.finger_actuator, 0], 0.0)
 
     # ---- observations
     def state(self) -> RobotState:
