@@ -8,13 +8,13 @@ Each step picks, per chain, an X move or a Y move at random (probability
 `y_move_probability` for Y), the random switching of thesis sec. 7.4.1. A mixture of
 kernels that each satisfy detailed balance with fixed mixing weights does too.
 
-X move: conditional sampling (Papaioannou et al. 2015; preconditioned Crank–Nicolson) in
-the prior's standard-normal space u = T(x) (`Prior.to_standard_normal`): per coordinate
-v_j = rho_j u_j + sigma_j N(0, 1), rho_j = sqrt(1 - sigma_j^2). That candidate kernel is
-reversible for N(0, I), hence for p_x after x' = T^-1(v), so the level-set indicator is the
-only acceptance test. It is the thesis's Gaussian proposal around x_k, shrunk towards the
-prior's centre by rho so that no prior ratio is needed: unlike a random walk, it never
-rejects for the prior's sake, and it stays inside a box by construction.
+X move: a candidate from a kernel reversible for p_x itself (`Prior.propose_move`), so the
+level-set indicator is the only acceptance test and no move is rejected for the prior's sake:
+for a Gaussian, conditional sampling (Papaioannou et al. 2015), v = rho u + sigma N(0, 1) in
+standard coordinates with rho = sqrt(1 - sigma^2); for a box, a Gaussian random walk folded
+back at the faces. (Conditional sampling through the box's isoprobabilistic map to N(0, 1)
+shrinks the steps near the faces, where corner-seeking risks fail: the digits failure search
+found 9.6 failing images against 16.4 with the folded walk.)
 
 Y move: y' ~ q(. | y), pre-accepted with probability min(1, q(y | y') / q(y' | y)) (the
 uniform p_y cancels), then accepted only if r(x, y') > level.
@@ -66,8 +66,8 @@ class LevelSetSampler:
         return draws >= self.y_move_probability
 
     def propose(self, rng: np.random.Generator, xs: np.ndarray, ys: np.ndarray, x_step_std: np.ndarray) -> Candidates:
-        """Candidates for chains at (xs, ys); x_step_std (d,) holds sigma_j in (0, 1], the
-        conditional-sampling step in the prior's standard-normal space."""
+        """Candidates for chains at (xs, ys); x_step_std (d,) in (0, 1] is each coordinate's step
+        in the prior's standardized unit."""
         n = len(ys)
         is_x_move = self._x_move_mask(rng, n)
         new_xs, new_ys = xs.copy(), ys.copy()
@@ -75,9 +75,7 @@ class LevelSetSampler:
         if self.x_prior is not None:
             if np.any(~(x_step_std > 0) | (x_step_std > 1)):
                 raise ValueError(f"x_step_std must lie in (0, 1], got {x_step_std}")
-            us = self.x_prior.to_standard_normal(xs)
-            vs = np.sqrt(1.0 - x_step_std**2) * us + x_step_std * rng.standard_normal(xs.shape)
-            new_xs[is_x_move] = self.x_prior.from_standard_normal(vs[is_x_move])
+            new_xs[is_x_move] = self.x_prior.propose_move(rng, xs, x_step_std)[is_x_move]
             changed |= is_x_move
         if self.y_proposal is not None:
             proposed = self.y_proposal.propose(rng, ys)

@@ -1,9 +1,9 @@
 """Priors over the continuous input space X.
 
 Every prior here has independent coordinates, so it factors into one marginal per
-coordinate, and its isoprobabilistic transform u_j = Phi^-1(F_j(x_j)) maps it onto the
-standard normal N(0, I): the space where `mcmc.py` moves X. A correlated Gaussian belongs
-in the risk function, as a linear map applied to standard normal coordinates.
+coordinate, and it proposes the candidate moves of `mcmc.py` itself: a kernel reversible for
+the prior, coordinate by coordinate, with steps in the prior's own unit. A correlated
+Gaussian belongs in the risk function, as a linear map applied to standard normal coordinates.
 """
 
 from __future__ import annotations
@@ -12,10 +12,8 @@ from dataclasses import dataclass
 from typing import Protocol, Sequence
 
 import numpy as np
-from scipy.special import ndtr, ndtri
 
 _LOG_SQRT_2PI = 0.5 * np.log(2.0 * np.pi)
-_TINY = np.finfo(float).tiny  # keeps Phi^-1 finite (|u| <= 37.5) on a box's faces
 
 
 class Prior(Protocol):
@@ -32,12 +30,13 @@ class Prior(Protocol):
         """Log density of each coordinate's marginal, shape (n, dim); -inf outside the support."""
         ...
 
-    def to_standard_normal(self, xs: np.ndarray) -> np.ndarray:
-        """u = Phi^-1(F(x)) per coordinate, shape (n, dim): N(0, I) when x is drawn from the prior."""
+    def standardize(self, xs: np.ndarray) -> np.ndarray:
+        """Coordinates in the prior's own unit, shape (n, dim): the unit of `propose_move`'s steps."""
         ...
 
-    def from_standard_normal(self, us: np.ndarray) -> np.ndarray:
-        """The inverse map x = F^-1(Phi(u)), shape (n, dim)."""
+    def propose_move(self, rng: np.random.Generator, xs: np.ndarray, step_std: np.ndarray) -> np.ndarray:
+        """One candidate per row, shape (n, dim), from a kernel reversible for the prior; step_std
+        (dim,) in (0, 1] is each coordinate's step in the standardized unit."""
         ...
 
 
@@ -90,18 +89,15 @@ class BoxUniform:
         inside = (points >= self.low) & (points <= self.high)
         return np.where(inside, -np.log(self.high - self.low), -np.inf)
 
-    def to_standard_normal(self, xs: np.ndarray) -> np.ndarray:
-        points = _check_points(xs, self.dim)
-        width = self.high - self.low
-        # each half from its own end, so that neither tail loses precision
-        below = np.maximum((points - self.low) / width, _TINY)
-        above = np.maximum((self.high - points) / width, _TINY)
-        return np.where(below < 0.5, ndtri(below), -ndtri(above))
+    def standardize(self, xs: np.ndarray) -> np.ndarray:
+        """(x - low) / (high - low): the box as the unit cube."""
+        return (_check_points(xs, self.dim) - self.low) / (self.high - self.low)
 
-    def from_standard_normal(self, us: np.ndarray) -> np.ndarray:
-        u = _check_points(us, self.dim)
-        width = self.high - self.low
-        return np.clip(np.where(u < 0, self.low + width * ndtr(u), self.high - width * ndtr(-u)), self.low, self.high)
+    def propose_move(self, rng: np.random.Generator, xs: np.ndarray, step_std: np.ndarray) -> np.ndarray:
+        """Gaussian random walk on the unit cube, folded back at the faces: the folded step is
+        symmetric, so reversible for the uniform, and it never leaves the box."""
+        z = np.abs(self.standardize(xs) + step_std * rng.standard_normal(xs.shape)) % 2.0
+        return self.low + (self.high - self.low) * np.where(z > 1.0, 2.0 - z, z)
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,11 +134,15 @@ class Gaussian:
         z = (_check_points(xs, self.dim) - self.mean) / self.std
         return -0.5 * z**2 - np.log(self.std) - _LOG_SQRT_2PI
 
-    def to_standard_normal(self, xs: np.ndarray) -> np.ndarray:
+    def standardize(self, xs: np.ndarray) -> np.ndarray:
+        """(x - mean) / std: standard normal coordinates."""
         return (_check_points(xs, self.dim) - self.mean) / self.std
 
-    def from_standard_normal(self, us: np.ndarray) -> np.ndarray:
-        return self.mean + self.std * _check_points(us, self.dim)
+    def propose_move(self, rng: np.random.Generator, xs: np.ndarray, step_std: np.ndarray) -> np.ndarray:
+        """Conditional sampling (Papaioannou et al. 2015; preconditioned Crank–Nicolson): in
+        standard coordinates v = sqrt(1 - s^2) u + s N(0, 1), an AR(1) step reversible for N(0, 1)."""
+        u = self.standardize(xs)
+        return self.mean + self.std * (np.sqrt(1.0 - step_std**2) * u + step_std * rng.standard_normal(u.shape))
 
 
 @dataclass(frozen=True, eq=False)
@@ -165,18 +165,16 @@ class ProductPrior:
         return np.concatenate([part.sample(rng, n) for part in self.parts], axis=1)
 
     def coordinate_log_density(self, xs: np.ndarray) -> np.ndarray:
-        return self._per_part("coordinate_log_density", xs)
+        return self._per_part(lambda part, columns: part.coordinate_log_density(xs[:, columns]), xs)
 
-    def to_standard_normal(self, xs: np.ndarray) -> np.ndarray:
-        return self._per_part("to_standard_normal", xs)
+    def standardize(self, xs: np.ndarray) -> np.ndarray:
+        return self._per_part(lambda part, columns: part.standardize(xs[:, columns]), xs)
 
-    def from_standard_normal(self, us: np.ndarray) -> np.ndarray:
-        return self._per_part("from_standard_normal", us)
+    def propose_move(self, rng: np.random.Generator, xs: np.ndarray, step_std: np.ndarray) -> np.ndarray:
+        return self._per_part(lambda part, columns: part.propose_move(rng, xs[:, columns], step_std[columns]), xs)
 
-    def _per_part(self, method: str, points: np.ndarray) -> np.ndarray:
-        """Each part's `method` on its own columns, stacked back along the coordinates."""
-        points = _check_points(points, self.dim)
+    def _per_part(self, apply, xs: np.ndarray) -> np.ndarray:
+        """apply(part, its columns) for each part, stacked back along the coordinates."""
+        _check_points(xs, self.dim)
         bounds = np.cumsum([0] + [part.dim for part in self.parts])
-        return np.concatenate(
-            [getattr(part, method)(points[:, a:b]) for part, a, b in zip(self.parts, bounds[:-1], bounds[1:])], axis=1
-        )
+        return np.concatenate([apply(part, slice(a, b)) for part, a, b in zip(self.parts, bounds[:-1], bounds[1:])], axis=1)

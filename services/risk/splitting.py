@@ -6,8 +6,9 @@ p(x, y) 1(r > level) (`mcmc.LevelSetSampler`); every chain state, seed included,
 (Au & Beck 2001), so each level costs about N (1 - p0) evaluations per MCMC step kept.
 Alg. 2's per-particle MCMC run of `iteration_limit` steps is `mcmc_steps_per_sample`.
 
-X moves are adaptive conditional sampling (aCS, Papaioannou et al. 2015) in the prior's
-standard-normal space: sigma_j = min(lambda * std_j(seeds in that space), 1). After each
+X moves (`Prior.propose_move`: conditional sampling for a Gaussian, a folded random walk for
+a box) are adapted as in aCS (Papaioannou et al. 2015): step sigma_j = min(lambda *
+std_j(seeds in the prior's standardized unit), 1). After each
 lockstep step with X moves, lambda <- lambda * exp((a - target_acceptance) / sqrt(i)), a
 that step's X-move acceptance over the chains and i the step's number within the level,
 capped where every sigma_j reaches 1; lambda carries over to the next level. Each step's kernel is reversible for the level's
@@ -297,13 +298,13 @@ class MultilevelSplitting:
         self._adaptations = 0
         spread = np.zeros(self._dim)
         if self._x_prior is not None and n_chains > 1:
-            spread = self._x_prior.to_standard_normal(self._chain_x).std(axis=0, ddof=1)
+            spread = self._x_prior.standardize(self._chain_x).std(axis=0, ddof=1)
         self._seed_spread = np.where(spread > 0, spread, 1.0)
         chains = np.arange(n_chains)
         self._record = [(self._chain_x, self._chain_y, self._chain_r, chains, np.zeros(n_chains, int), self._chain_root)]
 
     def _x_step_std(self) -> np.ndarray:
-        """sigma_j = min(lambda * std_j(seeds in standard-normal space), 1)."""
+        """sigma_j = min(lambda * std_j(standardized seeds), 1)."""
         return np.minimum(self._scaling * self._seed_spread, 1.0)
 
     def _step_chains(self, candidate_risks: np.ndarray) -> None:

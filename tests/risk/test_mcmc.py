@@ -1,5 +1,4 @@
-"""The level-set sampler leaves p_x(x) p_y(y) 1(r > level) invariant (thesis alg. 1 and 5);
-X moves are conditional sampling in the prior's standard-normal space."""
+"""The level-set sampler leaves p_x(x) p_y(y) 1(r > level) invariant (thesis alg. 1 and 5)."""
 
 import numpy as np
 import pytest
@@ -121,7 +120,7 @@ def test_conditional_sampling_on_a_gaussian_half_space_matches_the_exact_distrib
     assert abs((xs @ direction).mean() - exact_mean_along) < 4 * (xs @ direction).std() / np.sqrt(n)
 
 
-def test_conditional_sampling_proposes_inside_a_box_and_checks_its_step():
+def test_x_candidates_stay_inside_a_box_and_the_step_is_checked():
     prior = BoxUniform([0.0, -1.0], [1.0, 1.0])
     sampler = LevelSetSampler(prior, None)
     rng = np.random.default_rng(0)
@@ -129,7 +128,6 @@ def test_conditional_sampling_proposes_inside_a_box_and_checks_its_step():
     candidates = sampler.propose(rng, xs, np.zeros(1000, int), np.array([1.0, 0.3]))
     assert candidates.needs_evaluation.all()
     assert np.all((candidates.xs >= prior.low) & (candidates.xs <= prior.high))
-    assert ks_2samp(candidates.xs[:, 0], rng.uniform(0.0, 1.0, 5000)).pvalue > 1e-3  # sigma = 1: a fresh prior draw
     with pytest.raises(ValueError, match="x_step_std"):
         sampler.propose(rng, xs, np.zeros(1000, int), np.array([1.5, 0.3]))
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from scipy.stats import chisquare, kstest, norm
+from scipy.stats import chisquare, ks_2samp, norm
 
 from services.risk.empirical import EmpiricalSet, GraphProposal, KnnGraph, UniformProposal
 from services.risk.priors import BoxUniform, Gaussian, ProductPrior, log_density
@@ -20,17 +20,17 @@ def test_product_prior_density_matches_its_parts():
 
 
 @pytest.mark.statistical
-def test_standard_normal_transform_maps_the_prior_onto_n01_and_back():
+def test_each_prior_proposes_moves_that_leave_it_invariant():
+    """From exact draws, one candidate step (large and small) is again distributed as the prior."""
     prior = ProductPrior((BoxUniform([0.0, -1.0], [2.0, 1.0]), Gaussian([1.0], [0.5])))
-    xs = prior.sample(np.random.default_rng(1), 4000)
-    us = prior.to_standard_normal(xs)
+    rng = np.random.default_rng(1)
+    xs = prior.sample(rng, 5000)
+    moved = prior.propose_move(rng, xs, np.array([0.9, 0.05, 0.5]))
+    assert np.all(np.isfinite(log_density(prior, moved)))  # inside the box
+    reference = prior.sample(rng, 20000)
     for j in range(prior.dim):
-        assert kstest(us[:, j], "norm").pvalue > 1e-3
-    np.testing.assert_allclose(prior.from_standard_normal(us), xs, atol=1e-12)
-    box = BoxUniform([0.0], [1.0])
-    faces = box.to_standard_normal(np.array([[0.0], [1.0], [1.0 - 1e-15]]))
-    assert np.all(np.isfinite(faces)) and faces[2, 0] > 7.9  # the upper tail keeps its precision
-    np.testing.assert_array_equal(box.from_standard_normal(np.array([[-40.0], [40.0]])), [[0.0], [1.0]])
+        assert ks_2samp(moved[:, j], reference[:, j]).pvalue > 1e-3
+    np.testing.assert_allclose(prior.standardize(np.array([[2.0, -1.0, 2.0]])), [[1.0, 0.0, 2.0]])
 
 
 def test_prior_validation_names_the_field():
