@@ -62,7 +62,7 @@ def test_shoe_on_rack(seed):
     heights = np.array([p[2] for p in goal.values()])
     assert heights.min() > -1e-6  # nothing below the surface
     assert max(abs(goal[k][2]) for k in ("toe", "sole_center", "heel_bottom")) < 3e-3  # the sole on it
-    assert goal["toe"][1] > 0.08 and goal["heel_bottom"][1] < -0.08  # toe towards +y
+    assert goal["toe"][1] < -0.08 and goal["heel_bottom"][1] > 0.08  # toe towards -y
 
 
 def test_solve_is_deterministic():
