@@ -116,6 +116,16 @@ class _Episode:
         self.q = done.state.q_cmd
         return done
 
+    def carry(self, X_WG: np.ndarray, phase: str):
+        """A straight line to X_WG at CARRY_SPEED, or a joint move where the line has no IK: a joint
+        move may swing the load low, into the fixtures."""
+        try:
+            return self.move(X_WG, PathKind.CARTESIAN, phase, "execution", speed=CARRY_SPEED)
+        except _Failed as exc:
+            if exc.category != "planning":
+                raise
+        return self.move(X_WG, PathKind.JOINT, phase, "execution", speed=CARRY_SPEED)
+
     def reachable(self, X_GC: np.ndarray, views_WC: list[np.ndarray]) -> np.ndarray | None:
         """The first of ``views_WC`` whose gripper pose IK reaches, or None."""
         for X_WC in views_WC:
@@ -269,8 +279,8 @@ def _place(ep: _Episode, T_action: np.ndarray, X_WF: dict[str, np.ndarray], widt
     up, over = ep.X_WG_lifted.copy(), X_WG_approach.copy()
     up[2, 3] = over[2, 3] = carry_z
     ep.move(up, PathKind.CARTESIAN, "carry up", "execution", speed=CARRY_SPEED)
-    ep.move(over, PathKind.JOINT, "transport", "execution", speed=CARRY_SPEED)
-    ep.move(X_WG_approach, PathKind.JOINT, "approach", "execution", speed=CARRY_SPEED)
+    ep.carry(over, "transport")
+    ep.carry(X_WG_approach, "approach")
     ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED)
     _phase("execution", ep.stack.gripper, ep.world_id, width_grasp + RELEASE_MARGIN)
     ep.move(X_WG_place @ make_X(p=[0.0, 0.0, -RETREAT]), PathKind.CARTESIAN, "retreat", "execution", speed=PLACE_SPEED)
