@@ -1,5 +1,5 @@
 # kpam: two commands on a fresh machine. Each creates or reuses .venv and installs what is missing.
-#   make demo   the main job: services as processes, a physical mug lift, a video under runs/ (SEED=n to replay)
+#   make demo   the main job: services as processes, a held-out mug hung on the rack by kPAM, a video under runs/ (SEED=n to replay)
 #   make test   the test suite (fast and slow; `make test-fast` skips the slow ones)
 
 PYTHON ?= python3.11
