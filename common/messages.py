@@ -26,6 +26,11 @@ def _rigid(X, name):
     check_rigid(X, name)
 
 
+def _check_cloud(points: np.ndarray, name: str) -> None:
+    if not 0 < len(points) <= MAX_REQUEST_POINTS:
+        raise _field_error(f"{name}: {len(points)} points; give 1 to {MAX_REQUEST_POINTS}")
+
+
 # ---------------------------------------------------------------- generic
 
 
@@ -352,8 +357,7 @@ class GraspRequest(Message):
 
     def __post_init__(self):
         super().__post_init__()
-        if not 0 < len(self.points_W) <= MAX_REQUEST_POINTS:
-            raise _field_error(f"GraspRequest.points_W: {len(self.points_W)} points; give 1 to {MAX_REQUEST_POINTS}")
+        _check_cloud(self.points_W, "GraspRequest.points_W")
 
 
 @dataclass(eq=False)
@@ -582,8 +586,7 @@ class FitTemplateRequest(Message):
 
     def __post_init__(self):
         super().__post_init__()
-        if not 0 < len(self.points_W) <= MAX_REQUEST_POINTS:
-            raise _field_error(f"FitTemplateRequest.points_W: {len(self.points_W)} points; give 1 to {MAX_REQUEST_POINTS}")
+        _check_cloud(self.points_W, "FitTemplateRequest.points_W")
 
 
 @dataclass(eq=False)

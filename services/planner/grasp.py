@@ -148,20 +148,15 @@ def plan_mug_rim_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray],
     angles = rng.uniform(0.0, step) + step * np.arange(N_ANGLES)
     angles = np.angle(np.exp(1j * angles))  # (-pi, pi]: 0 is the handle
     angles = angles[np.abs(angles) > HANDLE_EXCLUSION]
-    rejected = {"no wall between the pads": 0, "fingers hit the cloud": 0, "fingers below the table": 0}
+    rejected = new_rejections()
     feasible = []
     for angle in angles:
         X_WG = _candidate_pose(X_WA, rim, angle)
-        p_G = apply(inv(X_WG), points_W)
         sector = np.abs(np.angle(np.exp(1j * (theta - angle)))) < SECTOR_HALF
-        width_open, between = open_width(p_G, rim.wall, sector)
-        if width_open is None:
-            rejected["no wall between the pads" if between < MIN_SUPPORT else "fingers hit the cloud"] += 1
+        fit = fit_fingers(X_WG, points_W, rim.wall, sector, table_z, rejected)
+        if fit is None:
             continue
-        corners_W = apply(X_WG, np.vstack([box_corners(c, hh) for c, hh in gripper_boxes_G(width_open)]))
-        if corners_W[:, 2].min() < table_z + TABLE_MARGIN:
-            rejected["fingers below the table"] += 1
-            continue
+        width_open, between, _ = fit
         patch = sector & (h > rim.height - RIM_DEPTH - PAD_HALF[2]) & (h < rim.height) & (rho < MAX_RIM_RADIUS)
         score = ((abs(angle) - HANDLE_EXCLUSION) / (np.pi - HANDLE_EXCLUSION)
                  + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[patch], X_WG[:3, 1]))
@@ -173,6 +168,28 @@ def plan_mug_rim_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray],
     feasible.sort(key=lambda c: -c[0])
     return with_ik(feasible, ik, q_seed, seed, max_candidates) if ik else [
         GraspCandidate(X_WG, pre_grasp(X_WG), w, float(s), None) for s, X_WG, w in feasible]
+
+
+def new_rejections() -> dict[str, int]:
+    """Counts of rejected candidates by reason, for the UNREACHABLE message."""
+    return {"no wall between the pads": 0, "fingers hit the cloud": 0, "fingers below the table": 0}
+
+
+def fit_fingers(X_WG: np.ndarray, points_W: np.ndarray, wall: float, mask: np.ndarray, table_z: float,
+                rejected: dict[str, int]) -> tuple[float, int, np.ndarray] | None:
+    """For a candidate X_WG: the opening width whose open fingers miss the cloud (``open_width``), the
+    wall points between the pads and the cloud in G; None, counted in ``rejected``, when there is no
+    such width or a gripper box corner is within TABLE_MARGIN of the table."""
+    p_G = apply(inv(X_WG), points_W)
+    width_open, between = open_width(p_G, wall, mask)
+    if width_open is None:
+        rejected["no wall between the pads" if between < MIN_SUPPORT else "fingers hit the cloud"] += 1
+        return None
+    corners_W = apply(X_WG, np.vstack([box_corners(c, hh) for c, hh in gripper_boxes_G(width_open)]))
+    if corners_W[:, 2].min() < table_z + TABLE_MARGIN:
+        rejected["fingers below the table"] += 1
+        return None
+    return width_open, between, p_G
 
 
 def open_width(p_G: np.ndarray, wall: float, region: np.ndarray) -> tuple[float | None, int]:

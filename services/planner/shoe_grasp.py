@@ -23,12 +23,10 @@ from common.geometry import apply, inv, make_X, rot_axis_angle
 from services.planner.grasp import (
     MIN_SUPPORT,
     PAD_HALF,
-    TABLE_MARGIN,
     WALL_RANGE,
     GraspCandidate,
-    box_corners,
-    gripper_boxes_G,
-    open_width,
+    fit_fingers,
+    new_rejections,
     pre_grasp,
     wall_alignment,
     with_ik,
@@ -108,19 +106,14 @@ def plan_shoe_heel_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray
     heel = estimate_heel(p_H)
     near = np.linalg.norm(p_H[:, :2] - [heel.x, 0.0], axis=1) < HEEL_RADIUS
     grid = list(itertools.product(LATERAL_OFFSETS, DEPTHS, YAWS, TILTS))
-    rejected = {"no wall between the pads": 0, "fingers hit the cloud": 0, "fingers below the table": 0}
+    rejected = new_rejections()
     feasible = []
     for lateral, depth, yaw, tilt in grid:
         X_WG = _candidate_pose(X_WH, heel, lateral, depth, yaw, tilt)
-        p_G = apply(inv(X_WG), points_W)
-        width_open, between = open_width(p_G, heel.wall, near)
-        if width_open is None:
-            rejected["no wall between the pads" if between < MIN_SUPPORT else "fingers hit the cloud"] += 1
+        fit = fit_fingers(X_WG, points_W, heel.wall, near, table_z, rejected)
+        if fit is None:
             continue
-        corners_W = apply(X_WG, np.vstack([box_corners(c, hh) for c, hh in gripper_boxes_G(width_open)]))
-        if corners_W[:, 2].min() < table_z + TABLE_MARGIN:
-            rejected["fingers below the table"] += 1
-            continue
+        width_open, between, p_G = fit
         patch = (near & (np.abs(p_G[:, 0]) < PAD_HALF[0]) & (np.abs(p_G[:, 2]) < PAD_HALF[2])
                  & (np.abs(p_G[:, 1]) < width_open / 2.0))  # the wall between the pads
         centred = 1.0 - (abs(lateral) / max(LATERAL_OFFSETS) + abs(yaw) / max(YAWS) + abs(tilt) / max(TILTS)
