@@ -48,8 +48,8 @@ def main(problems: list[str], runs: int, samples_per_level: int, level_probabili
         )
     text = header("Risk: multi-level splitting on analytic problems") + (
         f"{runs} independent runs per problem (seeds 0..{runs - 1}), N = {samples_per_level} per level, "
-        f"p0 = {level_probability}, one MCMC step per sample, X moves by adaptive conditional sampling (aCS) "
-        "in the prior's standard-normal space. CI method: "
+        f"p0 = {level_probability}, one MCMC step per sample, X moves adapted as in aCS (conditional sampling "
+        "for Gaussian coordinates, a folded random walk for box ones). CI method: "
         f"{results[0].ci_method}, 95%.\n\n"
         "| problem | exact P | mean | rel. bias | rel. RMSE | mean reported c.o.v. | 95% CI coverage | "
         "evaluations | naive-MC n for same rel. std |\n|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n"

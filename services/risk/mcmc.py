@@ -14,7 +14,7 @@ for a Gaussian, conditional sampling (Papaioannou et al. 2015), v = rho u + sigm
 standard coordinates with rho = sqrt(1 - sigma^2); for a box, a Gaussian random walk folded
 back at the faces. (Conditional sampling through the box's isoprobabilistic map to N(0, 1)
 shrinks the steps near the faces, where corner-seeking risks fail: the digits failure search
-found 9.6 failing images against 16.4 with the folded walk.)
+at rho = 0.3, threshold 8, found 9.6 failing images against 16.4 with the folded walk.)
 
 Y move: y' ~ q(. | y), pre-accepted with probability min(1, q(y | y') / q(y' | y)) (the
 uniform p_y cancels), then accepted only if r(x, y') > level.
