@@ -1,6 +1,7 @@
 """Keypoint perception on held-out data: 3D keypoint error and latency of the perception core,
 with the truth mask (the network alone) and with its own geometric segmentation (the whole
-perception pipeline), on a `kpam data --split test` folder."""
+perception pipeline), on a `kpam data --split test` folder; for mugs also split into upright and
+lying (axis within 60 degrees of horizontal) views."""
 
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ def main() -> None:
     names, category = meta["keypoint_names"], meta["category"]
     core = PerceptionCore()
     errors = {"truth mask": [], "own segmentation": []}
+    lying = {"truth mask": [], "own segmentation": []}
     latency = {"truth mask": [], "own segmentation": []}
     failed = {"truth mask": 0, "own segmentation": 0}
     done = 0
@@ -42,18 +44,32 @@ def main() -> None:
                     continue
                 p_W = np.stack([reply.keypoints_W[n] for n in names])
                 errors[mode].append(np.linalg.norm(p_W - d["keypoints_W"][i], axis=1))
+                lying[mode].append(_lying(names, d["keypoints_W"][i]))
                 latency[mode].append(reply.latency_s)
             done += 1
     rows = ["| mask | images | failed | mean error [cm] | median [cm] | " + " | ".join(f"{n} mean [cm]" for n in names)
             + " | latency p50 [ms] |", "|---" * (6 + len(names)) + "|"]
     for mode, errs in errors.items():
-        e = np.array(errs) * 100
-        rows.append(f"| {mode} | {len(e)} | {failed[mode]} | {e.mean():.2f} | {np.median(e):.2f} | "
-                    + " | ".join(f"{v:.2f}" for v in e.mean(axis=0)) + f" | {np.median(latency[mode]) * 1e3:.1f} |")
+        e, lie, lat = np.array(errs) * 100, np.array(lying[mode]), np.array(latency[mode])
+        for label, rows_of in (("", np.ones(len(e), bool)), (", upright", ~lie), (", lying", lie)):
+            if label and (category != "mug" or not rows_of.any()):
+                continue
+            es = e[rows_of]
+            rows.append(f"| {mode}{label} | {len(es)} | {failed[mode] if not label else ''} | {es.mean():.2f} | "
+                        f"{np.median(es):.2f} | " + " | ".join(f"{v:.2f}" for v in es.mean(axis=0))
+                        + f" | {np.median(lat[rows_of]) * 1e3:.1f} |")
     body = ("\n".join(rows) + f"\n\nWeights: `services/perception/weights/{category}.pt`; data: `{args.data}` "
             f"({meta['width']}x{meta['height']}, noise on). Latency is the perception core's (crop, network, integral, "
             "back-projection; plus segmentation when it has no mask), in this process on the 2-core CPU.\n")
     write("perception_eval", f"Keypoint perception on held-out {category}s", body)
+
+
+def _lying(names: list[str], keypoints_W: np.ndarray) -> bool:
+    """A mug view whose axis (bottom_center -> top_center) is within 60 degrees of horizontal."""
+    if "top_center" not in names or "bottom_center" not in names:
+        return False
+    axis = keypoints_W[names.index("top_center")] - keypoints_W[names.index("bottom_center")]
+    return bool(abs(axis[2]) < 0.5 * np.linalg.norm(axis))
 
 
 if __name__ == "__main__":
