@@ -6,8 +6,8 @@ direction (heel to toe, horizontal), +y lateral. The local point cloud (the shoe
 W) gives the heel counter: its middle along x, its thickness and its top. A candidate approaches
 from above (G's +z = −z world) with the opening axis along +x, so one pad lies behind the heel and
 the other inside the collar opening, the pads HEEL_DEPTH below the counter's top; candidates vary
-the lateral offset, the depth, the yaw about the vertical and the approach's tilt about the opening
-axis. The gripper frame, its boxes, the opening widths, the collision and table checks and the IK
+the lateral offset, the depth, the yaw about the vertical, the approach's tilt about the opening
+axis and a pitch that leans the hand over the opening (for heels facing the robot). The gripper frame, its boxes, the opening widths, the collision and table checks and the IK
 filter are those of the mug rim grasp (``services.planner.grasp``).
 """
 
@@ -39,6 +39,8 @@ LATERAL_OFFSETS = (0.0, -0.004, 0.004)  # [m] along H's y: the pads stay on the 
 YAWS = np.radians((0.0, -8.0, 8.0))  # [rad] about the vertical, from the length direction
 TILTS = np.radians((0.0, 15.0, -15.0))  # [rad] of the approach from the vertical about the opening axis (the pads stay
 # parallel to the counter): near the robot's base the arm reaches the heel only with a tilted hand
+PITCHES = np.radians((0.0, 20.0))  # [rad] of the hand about G's x, leaning it over the shoe's opening: the pads meet
+# the counter at 20 deg, but a heel that faces the robot's base (x < 0.4 m) has no IK for an upright hand
 COUNTER_HALF_WIDTH = 0.02  # [m] |y_H| of the points that may be the heel counter's back (its flat back is 15 mm each side)
 COUNTER_BAND_X = (-0.03, 0.03)  # [m] along H's x from heel_top: where the counter may be
 COUNTER_BAND_Z = (-0.03, 0.01)  # [m] along z from heel_top: the counter's top part
@@ -83,12 +85,13 @@ def estimate_heel(p_H: np.ndarray) -> HeelEstimate:
 
 
 def _candidate_pose(X_WH: np.ndarray, heel: HeelEstimate, lateral: float, depth: float, yaw: float,
-                    tilt: float) -> np.ndarray:
+                    tilt: float, pitch: float) -> np.ndarray:
     """X_WG: opening axis along H's x turned by ``yaw`` about the vertical, approach −z tilted by ``tilt``
-    about the opening axis, pads ``depth`` below the counter's top."""
+    about the opening axis and by ``pitch`` about G's x, pads ``depth`` below the counter's top."""
     y = rot_axis_angle([0.0, 0.0, 1.0], yaw)[:, 0]
     z = np.array([0.0, 0.0, -1.0])
-    R_HG = np.column_stack([np.cross(y, z), y, z]) @ rot_axis_angle([0.0, 1.0, 0.0], tilt)
+    R_HG = (np.column_stack([np.cross(y, z), y, z]) @ rot_axis_angle([0.0, 1.0, 0.0], tilt)
+            @ rot_axis_angle([1.0, 0.0, 0.0], pitch))
     return X_WH @ make_X(R_HG, np.array([heel.x, lateral, heel.top - depth]))
 
 
@@ -105,11 +108,11 @@ def plan_shoe_heel_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray
     p_H = apply(inv(X_WH), points_W)
     heel = estimate_heel(p_H)
     near = np.linalg.norm(p_H[:, :2] - [heel.x, 0.0], axis=1) < HEEL_RADIUS
-    grid = list(itertools.product(LATERAL_OFFSETS, DEPTHS, YAWS, TILTS))
+    grid = list(itertools.product(LATERAL_OFFSETS, DEPTHS, YAWS, TILTS, PITCHES))
     rejected = new_rejections()
     feasible = []
-    for lateral, depth, yaw, tilt in grid:
-        X_WG = _candidate_pose(X_WH, heel, lateral, depth, yaw, tilt)
+    for lateral, depth, yaw, tilt, pitch in grid:
+        X_WG = _candidate_pose(X_WH, heel, lateral, depth, yaw, tilt, pitch)
         fit = fit_fingers(X_WG, points_W, heel.wall, near, table_z, rejected)
         if fit is None:
             continue
@@ -117,7 +120,7 @@ def plan_shoe_heel_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray
         patch = (near & (np.abs(p_G[:, 0]) < PAD_HALF[0]) & (np.abs(p_G[:, 2]) < PAD_HALF[2])
                  & (np.abs(p_G[:, 1]) < width_open / 2.0))  # the wall between the pads
         centred = 1.0 - (abs(lateral) / max(LATERAL_OFFSETS) + abs(yaw) / max(YAWS) + abs(tilt) / max(TILTS)
-                         + abs(depth - HEEL_DEPTH) / (max(DEPTHS) - HEEL_DEPTH)) / 4.0
+                         + abs(pitch) / max(PITCHES) + abs(depth - HEEL_DEPTH) / (max(DEPTHS) - HEEL_DEPTH)) / 5.0
         score = centred + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[patch], X_WG[:3, 1])
         feasible.append((score, X_WG, width_open))
     if not feasible:
