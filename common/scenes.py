@@ -58,6 +58,13 @@ def single_object_scene(category: str, seed: int) -> SceneSpec:
     return SceneSpec(tabletop_fixtures(), [obj], [external_camera()], q_init=Q_HOME.copy(), gripper_width_init=0.1)
 
 
+def on_its_side(X_WO: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """An upright object's pose X_WO laid on its side, turned about its own axis by a random angle,
+    DROP_HEIGHT above the table: step the world and it falls and rolls to rest."""
+    R = X_WO[:3, :3] @ rot_axis_angle([1, 0, 0], np.pi / 2) @ rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi))
+    return make_X(R, [X_WO[0, 3], X_WO[1, 3], DROP_HEIGHT])
+
+
 def split_object_scene(category: str, split: str, seed: int, lying: bool = False) -> SceneSpec:
     """The tabletop with one instance of ``split`` (``common.objects.splits``): texture, position and
     yaw from ``seed``; ``lying`` drops it on its side from DROP_HEIGHT, turned about its own axis
@@ -66,9 +73,8 @@ def split_object_scene(category: str, split: str, seed: int, lying: bool = False
     instance_seed, texture_seed = draw_instance_seed(split, rng), int(rng.integers(0, 2**62))
     region_x, region_y = object_region(category)
     p = np.array([rng.uniform(*region_x), rng.uniform(*region_y), 0.0])
-    R = rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi))
+    X_WO = make_X(rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi)), p)
     if lying:
-        R = R @ rot_axis_angle([1, 0, 0], np.pi / 2) @ rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi))
-        p[2] = DROP_HEIGHT
-    obj = ObjectSpec(category, category, instance_seed, texture_seed, make_X(R, p))
+        X_WO = on_its_side(X_WO, rng)
+    obj = ObjectSpec(category, category, instance_seed, texture_seed, X_WO)
     return SceneSpec(tabletop_fixtures(), [obj], [external_camera()], q_init=Q_HOME.copy(), gripper_width_init=0.1)

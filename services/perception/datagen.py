@@ -43,7 +43,7 @@ from common.messages import (
 from common.objects.registry import get_category
 from common.objects.splits import SPLITS, draw_instance_seed
 from common.robot.model import Q_HOME, TCP_SITE, WRIST_CAMERA
-from common.scenes import OBJECT_REGION_X, OBJECT_REGION_Y, SHOE_REGION_X, SHOE_REGION_Y, look_at, tabletop_fixtures
+from common.scenes import look_at, object_region, on_its_side, tabletop_fixtures
 from services.perception.camera import in_image, project
 from services.planner.ik import IkSolver
 from services.simulator.core import SimulatorCore
@@ -69,7 +69,6 @@ MIN_TARGET_FRACTION = 0.01  # [-] of the image the target must cover in a view
 IK_RESTARTS = 4
 
 LYING_PROBABILITY = {"mug": 0.35}  # categories not listed are always upright
-DROP_HEIGHT = 0.13  # [m] of a lying object's frame above the table when dropped (clears any mug)
 SETTLE_STEPS = 600  # physics steps (1.2 s) before any view: lying mugs roll to rest
 DISTRACTOR_PROBABILITY = 0.5
 DISTRACTOR_CATEGORY = "mug"
@@ -117,15 +116,14 @@ def draw_scene(category: str, split: str, scene_seed: int) -> SceneDraw:
     """The scene of ``scene_seed``: target (and maybe distractor) instances of ``split``, pose, lighting."""
     get_category(category)
     rng = np.random.default_rng([scene_seed, 0])
-    region_x, region_y = (SHOE_REGION_X, SHOE_REGION_Y) if category == "shoe" else (OBJECT_REGION_X, OBJECT_REGION_Y)
+    region_x, region_y = object_region(category)
     instance_seed = draw_instance_seed(split, rng)
     p_WO = np.array([rng.uniform(*region_x), rng.uniform(*region_y), 0.0])
-    R_WO = rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi))
+    X_WO = make_X(rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi)), p_WO)
     lying = bool(rng.random() < LYING_PROBABILITY.get(category, 0.0))
-    if lying:  # on its side, turned about its own axis; it falls and rolls to rest while settling
-        R_WO = R_WO @ rot_axis_angle([1, 0, 0], np.pi / 2) @ rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi))
-        p_WO[2] = DROP_HEIGHT
-    objects = [ObjectSpec(TARGET, category, instance_seed, int(rng.integers(0, 2**62)), make_X(R_WO, p_WO))]
+    if lying:  # it falls and rolls to rest while settling
+        X_WO = on_its_side(X_WO, rng)
+    objects = [ObjectSpec(TARGET, category, instance_seed, int(rng.integers(0, 2**62)), X_WO)]
     distractor = bool(rng.random() < DISTRACTOR_PROBABILITY)
     if distractor:
         p_WD = _separated_position(rng, p_WO)
