@@ -1,12 +1,13 @@
 """The kPAM pick-and-place episode (thesis ch. 3), a client of the services.
 
 1. reset a held-out instance (``split_object_scene``), let it settle;
-2. look: the wrist camera over the table finds the object, then a second view aimed at it, as the
-   training views were taken (``services.perception.datagen``), gives keypoints and the local cloud
-   (perception sees only RGB-D and calibration);
+2. look: the wrist camera over the table finds the object, then three views aimed at it, as the
+   training views were taken (``services.perception.datagen``), give keypoints and the local cloud,
+   fused (perception sees only RGB-D and calibration);
 3. plan: T_action from the kPAM optimisation on the keypoints (planner), keypoint-guided grasps (planner);
 4. pick: pre-grasp, grasp, close, lift; place: the gripper goes to T_action X_WG (the object is held
-   rigidly), first to the task's approach pose, then straight to the place pose; release, retreat;
+   rigidly), over a carry height to the task's approach pose, then straight to the place pose;
+   release, retreat;
 5. score on the ground truth: the task's success checks, keypoint and placement errors.
 
 ``method="pose"`` is the 6-DoF pose baseline (thesis 3.4): the detected keypoints are replaced by
@@ -112,7 +113,10 @@ class _Episode:
 
     def move(self, X_WG: np.ndarray, kind: PathKind, phase: str, category: str, speed: float = 0.5):
         plan = _phase("planning", self.stack.plan, self.q, X_WG, kind, seed=self.seed)
-        done = _phase(category, lambda: executed(self.stack.execute(self.world_id, plan.path, speed=speed), phase))
+        return self.follow(plan.path, phase, category, speed)
+
+    def follow(self, path: np.ndarray, phase: str, category: str, speed: float = 0.5):
+        done = _phase(category, lambda: executed(self.stack.execute(self.world_id, path, speed=speed), phase))
         self.q = done.state.q_cmd
         return done
 
@@ -127,18 +131,17 @@ class _Episode:
         return self.move(X_WG, PathKind.JOINT, phase, "execution", speed=CARRY_SPEED)
 
     def reachable(self, X_GC: np.ndarray, views_WC: list[np.ndarray]) -> np.ndarray | None:
-        """The first of ``views_WC`` whose gripper pose IK reaches, or None."""
+        """A joint path to the first of ``views_WC`` the planner reaches, or None."""
         for X_WC in views_WC:
             try:
-                self.stack.ik(X_WC @ inv(X_GC), self.q, seed=self.seed)
-                return X_WC
+                return self.stack.plan(self.q, X_WC @ inv(X_GC), PathKind.JOINT, seed=self.seed).path
             except KpamError:
                 continue
         return None
 
-    def look(self, X_GC: np.ndarray, X_WC: np.ndarray, phase: str) -> DetectReply:
-        """Move the wrist camera to X_WC, render and detect."""
-        self.move(X_WC @ inv(X_GC), PathKind.JOINT, phase, "planning")
+    def look(self, path: np.ndarray, phase: str) -> DetectReply:
+        """Move the wrist camera along a joint path, render and detect."""
+        self.follow(path, phase, "planning")
         frame = self.stack.render(self.world_id, WRIST_CAMERA, *IMAGE_SIZE)
         req = DetectRequest(self.spec.category, frame.rgb, frame.depth, frame.K, frame.X_WC)
         return _phase("perception", self.stack.detect, req)
@@ -151,9 +154,9 @@ class _Episode:
         facing_W = coarse_W[FACING[self.spec.category]] - aim_W if self.spec.category in FACING else -aim_W
         replies = []
         for group in aimed_views(aim_W, facing_W):
-            X_WC = self.reachable(X_GC, group)
-            if X_WC is not None:
-                replies.append(self.look(X_GC, X_WC, f"view {len(replies) + 1}"))
+            path = self.reachable(X_GC, group)
+            if path is not None:
+                replies.append(self.look(path, f"view {len(replies) + 1}"))
             if len(replies) == N_VIEWS:
                 break
         if not replies:
@@ -200,7 +203,9 @@ def run_pick_place(stack: Stack, task: str, seed: int, split: str = "test", meth
         X_WC_home = stack.render(world_id, WRIST_CAMERA, 8, 8, depth=False).X_WC
         X_GC = inv(reset.state.X_WG) @ X_WC_home
         clock.lap("reset")
-        first = ep.look(X_GC, X_WC_home @ make_X(p=inv(X_WC_home)[:3, :3] @ [0.0, 0.0, LOOK_RAISE]), "overview")
+        X_WC_overview = X_WC_home @ make_X(p=inv(X_WC_home)[:3, :3] @ [0.0, 0.0, LOOK_RAISE])
+        first = ep.look(_phase("planning", stack.plan, ep.q, X_WC_overview @ inv(X_GC), PathKind.JOINT, seed=seed).path,
+                        "overview")
         found = ep.look_around(X_GC, first.keypoints_W)
         truth = stack.truth(world_id).objects[name]
         result.perception_latency_s = found.latency_s
@@ -270,8 +275,9 @@ def _pick(ep: _Episode, grasps, z0: float, name: str) -> None:
 
 
 def _place(ep: _Episode, T_action: np.ndarray, X_WF: dict[str, np.ndarray], width_grasp: float) -> None:
-    """Up to the carry height, over to above the approach pose, down to it; place, release, retreat, settle.
-    (Collision-free by construction for these fixtures: no planner sees them before kPAM-SC.)"""
+    """Up to the carry height, over to above the approach pose, down to it; place, release, retreat,
+    settle. No planner sees the fixtures before kPAM-SC: the carry height and straight lines keep
+    the load clear of them."""
     X_WG_place = T_action @ ep.X_WG_grasp
     X_WG_approach = X_WG_place.copy()
     X_WG_approach[:3, 3] += ep.spec.approach_shift_W(X_WF)
