@@ -150,13 +150,15 @@ class World:
             self.finger_ref += min(max(self.finger_goal - self.finger_ref, -step), step)
         d.ctrl[arm.finger_actuator] = self.finger_ref - self._squeeze()
 
-    def _squeeze(self) -> np.ndarray:
+    def _squeeze(self) -> np.ndarray | float:
         """[m] per finger below the reference: once the ramp has reached its goal, a finger held open
         by an object is commanded force / kp further in, so that it presses with the force limit (the
         position servo alone would press with kp × the few mm it is short of its goal)."""
+        if self.finger_ref != self.finger_goal:
+            return 0.0
         blocked = self.data.qpos[self._finger_qpos] > self.finger_goal + FINGER_BLOCKED
-        if self.finger_ref != self.finger_goal or not blocked.any():
-            return np.zeros(2)
+        if not blocked.any():
+            return 0.0
         force = self.model.actuator_forcerange[self.arm.finger_actuator, 1]
         return np.where(blocked, force / self.model.actuator_gainprm[self.arm.finger_actuator, 0], 0.0)
 
