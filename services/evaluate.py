@@ -59,12 +59,21 @@ def summarise(results: list[PickPlaceResult]) -> dict:
         "placement_error_m": {name: mean([r.placement_errors[name] for r in results if r.success and name in r.placement_errors])
                               for name in placed},
         "failures": {c: sum(r.failure == c for r in results) for c in CATEGORIES},
-        "by_subset": {sub: {"trials": len(rs), "successes": sum(r.success for r in rs)}
-                      for sub in sorted({r.subset for r in results if r.subset})
-                      for rs in [[r for r in results if r.subset == sub]]},
+        "by_subset": _by_subset(results),
         "perception_latency_p50_s": float(np.median([r.perception_latency_s for r in results if r.perception_latency_s])) if n else None,
         "kpam_solve_p50_s": float(np.median([r.kpam_solve_s for r in results if r.kpam_solve_s])) if n else None,
     }
+
+
+def _by_subset(results: list[PickPlaceResult]) -> dict[str, dict[str, int]]:
+    """Trials and successes per documented subset (small / regular mugs), in name order."""
+    counts: dict[str, dict[str, int]] = {}
+    for r in results:
+        if r.subset:
+            c = counts.setdefault(r.subset, {"trials": 0, "successes": 0})
+            c["trials"] += 1
+            c["successes"] += int(r.success)
+    return dict(sorted(counts.items()))
 
 
 def markdown(task: str, summaries: dict[str, dict], command: str) -> str:

@@ -31,6 +31,9 @@ def test_summary_by_hand():
     assert s["keypoint_error_m"]["handle_center"] == pytest.approx(0.03)  # every trial that detected
     assert s["placement_error_m"]["handle_center"] == pytest.approx(0.04)  # successes only
     assert s["failures"] == {"perception": 1, "planning": 0, "grasp": 1, "execution": 0}
+    assert s["by_subset"] == {}  # no documented subset: not a mug task
+    rs[0].subset, rs[1].subset, rs[2].subset, rs[3].subset = "small", "regular", "regular", "small"
+    assert summarise(rs)["by_subset"] == {"regular": {"trials": 2, "successes": 1}, "small": {"trials": 2, "successes": 1}}
     table = markdown("mug_on_rack", {"kpam": s}, "kpam eval mug_on_rack")
     assert "| kpam | 2/4 (50%) | 15%–85% |" in table and "handle_center 3.00" in table
 
