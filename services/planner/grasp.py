@@ -161,13 +161,19 @@ def plan_mug_rim_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray],
         score = ((abs(angle) - HANDLE_EXCLUSION) / (np.pi - HANDLE_EXCLUSION)
                  + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[patch], X_WG[:3, 1]))
         feasible.append((score, X_WG, width_open))
+    searched = f"rim grasp among {len(angles)} angles (rim radius {rim.radius * 1e3:.1f} mm, wall {rim.wall * 1e3:.1f} mm)"
+    return best_first(feasible, rejected, searched, ik, q_seed, seed, max_candidates)
+
+
+def best_first(feasible: list[tuple[float, np.ndarray, float]], rejected: dict[str, int], searched: str,
+               ik: IkSolver | None, q_seed: np.ndarray | None, seed: int, max_candidates: int) -> list[GraspCandidate]:
+    """The feasible (score, X_WG, width_open) grasps best first: filtered by IK (``_with_ik``) when ``ik``
+    is given, else all of them; UNREACHABLE naming what was ``searched`` and the rejections when none is."""
     if not feasible:
-        raise KpamError(ErrorCode.UNREACHABLE, f"no feasible rim grasp among {len(angles)} angles (rim radius "
-                        f"{rim.radius * 1e3:.1f} mm, wall {rim.wall * 1e3:.1f} mm): "
-                        + ", ".join(f"{k}: {v}" for k, v in rejected.items()))
+        raise KpamError(ErrorCode.UNREACHABLE, f"no feasible {searched}: " + ", ".join(f"{k}: {v}" for k, v in rejected.items()))
     feasible.sort(key=lambda c: -c[0])
-    return with_ik(feasible, ik, q_seed, seed, max_candidates) if ik else [
-        GraspCandidate(X_WG, pre_grasp(X_WG), w, float(s), None) for s, X_WG, w in feasible]
+    return _with_ik(feasible, ik, q_seed, seed, max_candidates) if ik else [
+        GraspCandidate(X_WG, _pre_grasp(X_WG), w, float(s), None) for s, X_WG, w in feasible]
 
 
 def new_rejections() -> dict[str, int]:
@@ -177,11 +183,11 @@ def new_rejections() -> dict[str, int]:
 
 def fit_fingers(X_WG: np.ndarray, points_W: np.ndarray, wall: float, mask: np.ndarray, table_z: float,
                 rejected: dict[str, int]) -> tuple[float, int, np.ndarray] | None:
-    """For a candidate X_WG: the opening width whose open fingers miss the cloud (``open_width``), the
+    """For a candidate X_WG: the opening width whose open fingers miss the cloud (``_open_width``), the
     wall points between the pads and the cloud in G; None, counted in ``rejected``, when there is no
     such width or a gripper box corner is within TABLE_MARGIN of the table."""
     p_G = apply(inv(X_WG), points_W)
-    width_open, between = open_width(p_G, wall, mask)
+    width_open, between = _open_width(p_G, wall, mask)
     if width_open is None:
         rejected["no wall between the pads" if between < MIN_SUPPORT else "fingers hit the cloud"] += 1
         return None
@@ -192,7 +198,7 @@ def fit_fingers(X_WG: np.ndarray, points_W: np.ndarray, wall: float, mask: np.nd
     return width_open, between, p_G
 
 
-def open_width(p_G: np.ndarray, wall: float, region: np.ndarray) -> tuple[float | None, int]:
+def _open_width(p_G: np.ndarray, wall: float, region: np.ndarray) -> tuple[float | None, int]:
     """The widest opening in PAD_CLEARANCES around a ``wall`` [m] thick whose fingers miss the cloud
     (p_G, in G), or None; and the points of ``region`` (a mask of p_G) between the pads (within the
     pad's footprint)."""
@@ -208,17 +214,17 @@ def open_width(p_G: np.ndarray, wall: float, region: np.ndarray) -> tuple[float 
     return None, between
 
 
-def pre_grasp(X_WG: np.ndarray) -> np.ndarray:
+def _pre_grasp(X_WG: np.ndarray) -> np.ndarray:
     """X_WG_pre: PRE_GRASP_DISTANCE back along the approach of X_WG."""
     return X_WG @ make_X(p=np.array([0.0, 0.0, -PRE_GRASP_DISTANCE]))
 
 
-def with_ik(feasible: list[tuple[float, np.ndarray, float]], ik: IkSolver, q_seed: np.ndarray | None, seed: int,
+def _with_ik(feasible: list[tuple[float, np.ndarray, float]], ik: IkSolver, q_seed: np.ndarray | None, seed: int,
             max_candidates: int) -> list[GraspCandidate]:
     """The first ``max_candidates`` feasible grasps whose pre-grasp and grasp poses both have IK."""
     out = []
     for score, X_WG, width_open in feasible:
-        X_WG_pre = pre_grasp(X_WG)
+        X_WG_pre = _pre_grasp(X_WG)
         try:
             q_pre = ik.solve(X_WG_pre, q_seed=q_seed, restarts=IK_RESTARTS, seed=seed).q
             q = ik.solve(X_WG, q_seed=q_pre, restarts=IK_RESTARTS, seed=seed).q

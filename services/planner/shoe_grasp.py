@@ -25,11 +25,10 @@ from services.planner.grasp import (
     PAD_HALF,
     WALL_RANGE,
     GraspCandidate,
+    best_first,
     fit_fingers,
     new_rejections,
-    pre_grasp,
     wall_alignment,
-    with_ik,
 )
 from services.planner.ik import IkSolver
 
@@ -123,10 +122,6 @@ def plan_shoe_heel_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray
                          + abs(pitch) / max(PITCHES) + abs(depth - HEEL_DEPTH) / (max(DEPTHS) - HEEL_DEPTH)) / 5.0
         score = centred + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[patch], X_WG[:3, 1])
         feasible.append((score, X_WG, width_open))
-    if not feasible:
-        raise KpamError(ErrorCode.UNREACHABLE, f"no feasible heel grasp among {len(grid)} candidates (counter "
-                        f"{heel.wall * 1e3:.1f} mm thick, top {heel.top * 1e3:+.1f} mm from heel_top): "
-                        + ", ".join(f"{k}: {v}" for k, v in rejected.items()))
-    feasible.sort(key=lambda c: -c[0])
-    return with_ik(feasible, ik, q_seed, seed, max_candidates) if ik else [
-        GraspCandidate(X_WG, pre_grasp(X_WG), w, float(s), None) for s, X_WG, w in feasible]
+    searched = (f"heel grasp among {len(grid)} candidates (counter {heel.wall * 1e3:.1f} mm thick, "
+                f"top {heel.top * 1e3:+.1f} mm from heel_top)")
+    return best_first(feasible, rejected, searched, ik, q_seed, seed, max_candidates)
