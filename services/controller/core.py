@@ -126,7 +126,7 @@ class ControllerCore:
             path = np.vstack([path, path])
         samples = plan_path(path, CONTROL_DT, req.speed)  # the reference starts at rest
         n_settle = round(req.settle_s / CONTROL_DT)  # the settle hold rides in the last chunk
-        # waypoints are within the limits, so the spline between them is too, up to rounding at a limit
+        # waypoints are within the limits; the spline between them may pass one by a few mrad (seen: 2 mrad)
         q_all = np.clip(np.vstack([samples.q, np.tile(path[-1], (n_settle, 1))]), Q_MIN, Q_MAX)
         dq_all = np.vstack([samples.dq, np.zeros((n_settle, 7))])
         max_err = 0.0
