@@ -354,6 +354,7 @@ class GraspRequest(Message):
     table_z: float = number(-1.0, 2.0, default=0.0)  # [m] support plane height in W
     max_candidates: int = number(1, 64, default=8)
     seed: int = number(0, 2**63 - 1, default=0)
+    precise_keypoint: str = ""  # the keypoint the task places most precisely: grasps that keep it near the pads' axis first
 
     def __post_init__(self):
         super().__post_init__()

@@ -43,13 +43,15 @@ VIEW_ELEVATIONS = np.radians([60.0, 75.0])  # [rad]
 VIEW_AZIMUTHS = np.radians(np.arange(0.0, 360.0, 45.0))  # [rad] in W
 VIEW_ROLLS = np.radians([0.0, 45.0, -45.0, 90.0, -90.0])  # [rad]
 N_VIEWS = 3  # aimed views fused
+MAX_GRASPS = 8  # grasp candidates asked for (each with IK); the first whose place pose has IK is used
 FACING = {"mug": "handle_center", "shoe": "heel_top"}  # the keypoint whose side the views favour
 IMAGE_SIZE = (320, 240)  # [px] perception frames
 SETTLE_S = 1.0  # [s] simulated, before looking (a lying object rolls to rest) and after release
 PLACE_SPEED = 0.15  # fraction of the limits on the approach-to-place and retreat lines
 CARRY_SPEED = 0.15  # fraction of the limits while the object hangs in the gripper
 CARRY_RAISE = 0.20  # [m] the carry height: this much above the higher of the lift and the approach poses
-RETREAT = 0.10  # [m] back along the gripper's approach axis after release
+RETREATS = (0.10, 0.05)  # [m] back along the gripper's approach axis after release, the first with a straight path
+# (5 cm already takes the pads, at most 3 cm deep, off what they held)
 RELEASE_MARGIN = 0.02  # [m] opening beyond the grasp width on release
 LIFTED_MIN = 0.05  # [m] the object must rise this much with the gripper, else the grasp failed
 PERCEPTION_TOL = 0.02  # [m] a failed episode whose worst keypoint error exceeds this is a perception failure
@@ -112,7 +114,10 @@ class _Episode:
         return reply
 
     def move(self, X_WG: np.ndarray, kind: PathKind, phase: str, category: str, speed: float = 0.5):
-        plan = _phase("planning", self.stack.plan, self.q, X_WG, kind, seed=self.seed)
+        try:
+            plan = _phase("planning", self.stack.plan, self.q, X_WG, kind, seed=self.seed)
+        except _Failed as exc:
+            raise _Failed(exc.category, f"{phase}: {exc.reason}") from None
         return self.follow(plan.path, phase, category, speed)
 
     def follow(self, path: np.ndarray, phase: str, category: str, speed: float = 0.5):
@@ -219,11 +224,13 @@ def run_pick_place(stack: Stack, task: str, seed: int, split: str = "test", meth
                                                          fixture_frames=X_WF))
         result.kpam_solve_s = sol.solve_time_s
         grasps = _phase("planning", stack.grasp, GraspRequest(spec.category, found.points_W, keypoints_W, q_seed=ep.q,
-                                                              seed=seed, max_candidates=4))
+                                                              seed=seed, max_candidates=MAX_GRASPS,
+                                                              precise_keypoint=spec.precise_keypoint))
+        chosen = _placeable(ep, grasps, sol.T_action, X_WF)
         clock.lap("plan")
-        _pick(ep, grasps, truth.X_WO[2, 3], name)
+        _pick(ep, grasps, chosen, truth.X_WO[2, 3], name)
         clock.lap("pick")
-        _place(ep, sol.T_action, X_WF, grasps.width_open[0])
+        _place(ep, sol.T_action, X_WF, grasps.width_open[chosen])
         clock.lap("place")
         final = stack.truth(world_id)
         result.sim_time = final.time
@@ -257,9 +264,37 @@ def _blame(result: PickPlaceResult, category: str) -> str:
     return "perception" if errors and max(errors.values()) > PERCEPTION_TOL else category
 
 
-def _pick(ep: _Episode, grasps, z0: float, name: str) -> None:
-    """The first grasp candidate: open, pre-grasp, straight to the grasp, close, lift LIFT_HEIGHT."""
-    X_WG, X_WG_pre, width = grasps.X_WG[0], grasps.X_WG_pre[0], float(grasps.width_open[0])
+def _placeable(ep: _Episode, grasps, T_action: np.ndarray, X_WF: dict[str, np.ndarray]) -> int:
+    """The first grasp candidate whose approach pose (T_action X_WG, shifted) has IK and whose place
+    and retreat lines from there have Cartesian paths."""
+    for i, X_WG in enumerate(grasps.X_WG):
+        X_WG_place, X_WG_approach = _place_poses(ep.spec, T_action @ X_WG, X_WF)
+        try:
+            q = ep.stack.ik(X_WG_approach, q_seed=grasps.q[i], seed=ep.seed).q
+            q = ep.stack.plan(q, X_WG_place, PathKind.CARTESIAN, seed=ep.seed).path[-1]
+            ep.stack.plan(q, _retreat(X_WG_place, RETREATS[-1]), PathKind.CARTESIAN, seed=ep.seed)
+        except KpamError:
+            continue
+        return i
+    raise _Failed("planning", f"none of the {len(grasps.X_WG)} grasp candidates reaches its approach pose with "
+                              "straight place and retreat lines")
+
+
+def _place_poses(spec: EpisodeSpec, X_WG_place: np.ndarray, X_WF: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(X_WG_place, X_WG_approach): the approach pose is the place pose shifted by the task's approach offset."""
+    X_WG_approach = X_WG_place.copy()
+    X_WG_approach[:3, 3] += spec.approach_shift_W(X_WF)
+    return X_WG_place, X_WG_approach
+
+
+def _retreat(X_WG_place: np.ndarray, distance: float) -> np.ndarray:
+    """``distance`` [m] back along the gripper's approach axis from the place pose."""
+    return X_WG_place @ make_X(p=[0.0, 0.0, -distance])
+
+
+def _pick(ep: _Episode, grasps, i: int, z0: float, name: str) -> None:
+    """Grasp candidate i: open, pre-grasp, straight to the grasp, close, lift LIFT_HEIGHT."""
+    X_WG, X_WG_pre, width = grasps.X_WG[i], grasps.X_WG_pre[i], float(grasps.width_open[i])
     _phase("grasp", ep.stack.gripper, ep.world_id, width)
     ep.move(X_WG_pre, PathKind.JOINT, "pre-grasp", "execution")
     ep.move(X_WG, PathKind.CARTESIAN, "grasp approach", "grasp", speed=0.2)
@@ -278,9 +313,7 @@ def _place(ep: _Episode, T_action: np.ndarray, X_WF: dict[str, np.ndarray], widt
     """Up to the carry height, over to above the approach pose, down to it; place, release, retreat,
     settle. No planner sees the fixtures before kPAM-SC: the carry height and straight lines keep
     the load clear of them."""
-    X_WG_place = T_action @ ep.X_WG_grasp
-    X_WG_approach = X_WG_place.copy()
-    X_WG_approach[:3, 3] += ep.spec.approach_shift_W(X_WF)
+    X_WG_place, X_WG_approach = _place_poses(ep.spec, T_action @ ep.X_WG_grasp, X_WF)
     carry_z = max(ep.X_WG_lifted[2, 3], X_WG_approach[2, 3]) + CARRY_RAISE
     up, over = ep.X_WG_lifted.copy(), X_WG_approach.copy()
     up[2, 3] = over[2, 3] = carry_z
@@ -289,5 +322,11 @@ def _place(ep: _Episode, T_action: np.ndarray, X_WF: dict[str, np.ndarray], widt
     ep.carry(X_WG_approach, "approach")
     ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED)
     _phase("execution", ep.stack.gripper, ep.world_id, width_grasp + RELEASE_MARGIN)
-    ep.move(X_WG_place @ make_X(p=[0.0, 0.0, -RETREAT]), PathKind.CARTESIAN, "retreat", "execution", speed=PLACE_SPEED)
+    for distance in RETREATS:
+        try:
+            ep.move(_retreat(X_WG_place, distance), PathKind.CARTESIAN, "retreat", "execution", speed=PLACE_SPEED)
+            break
+        except _Failed as exc:
+            if exc.category != "planning" or distance == RETREATS[-1]:
+                raise
     ep.hold(SETTLE_S)

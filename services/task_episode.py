@@ -8,6 +8,7 @@ success, checked on the ground truth after release:
     category = "mug"
     approach_frame = "rack_peg_tip"
     approach_offset = [0.10, 0.0, 0.0]  # [m] approach pose = place pose shifted by this, in the frame's axes
+    precise_keypoint = "handle_center"  # optional: the keypoint placed most precisely (grasps keep it near the pads)
 
     [[episode.success]]
     kind = "in_box"                # the keypoint lies in the box [lo, hi] of the frame
@@ -87,6 +88,7 @@ class EpisodeSpec:
     approach_offset_F: np.ndarray  # [m]
     success: tuple[InBox | AxisWithin, ...]
     kpam: TaskSpec
+    precise_keypoint: str = ""  # the keypoint the task places most precisely ("" for none)
 
     def approach_shift_W(self, X_WF: dict[str, np.ndarray]) -> np.ndarray:
         """[m] in W from the place pose to the approach pose."""
@@ -147,6 +149,11 @@ def load_episode(task: str) -> EpisodeSpec:
     if not isinstance(raw, list) or not raw:
         raise KpamError(ErrorCode.INVALID_FIELD, f"{task}.episode.success: expected at least one [[episode.success]] table")
     checks = tuple(_check(TomlTable(c, f"{task}.episode.success[{i}]"), i, kpam.keypoints) for i, c in enumerate(raw))
-    spec = EpisodeSpec(task, category, table.text("approach_frame"), table.vectors("approach_offset", (3,)), checks, kpam)
+    precise = table.text("precise_keypoint") if "precise_keypoint" in table.data else ""
+    if precise and precise not in kpam.keypoints:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{task}.episode.precise_keypoint: {precise!r} is not one of the task's "
+                                                 f"keypoints {list(kpam.keypoints)}")
+    spec = EpisodeSpec(task, category, table.text("approach_frame"), table.vectors("approach_offset", (3,)), checks, kpam,
+                       precise)
     table.done()
     return spec

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from common.errors import ErrorCode, KpamError
-from common.geometry import apply, pose_error
+from common.geometry import apply, make_X, pose_error, rot_axis_angle
 from common.objects.registry import get_category
 from services.perception.camera import depth_points_W
 from services.perception.datagen import generate
-from services.planner.grasp import RIM_DEPTH, box_corners, gripper_boxes_G, plan_mug_rim_grasp
+from services.planner.grasp import (PRECISE_LEVER_MAX, PRECISE_WEIGHT, RIM_DEPTH, box_corners, gripper_boxes_G,
+                                    plan_mug_rim_grasp, precise_term)
 from services.planner.ik import IkSolver
 
 KEYPOINT_NAMES = get_category("mug").keypoint_names
@@ -51,6 +52,30 @@ def test_best_grasp_straddles_the_rim_away_from_the_handle(upright_views):
         assert corners_W[:, 2].min() > 0.0
         assert 0.0 < best.width_open <= 0.11
         assert np.allclose(best.X_WG_pre[:3, 3], best.X_WG[:3, 3] - 0.10 * best.X_WG[:3, 2])
+
+
+def test_precise_term_by_hand():
+    X_WG = make_X(rot_axis_angle([0, 0, 1], np.pi / 2), [0.1, 0.2, 0.3])  # G's x axis along W's y
+    on_axis = np.array([0.1, 0.7, 0.3])
+    assert precise_term(X_WG, on_axis) == pytest.approx(PRECISE_WEIGHT)
+    assert precise_term(X_WG, on_axis + [0.03, -0.2, 0.04]) == pytest.approx(PRECISE_WEIGHT * (1.0 - 0.05 / PRECISE_LEVER_MAX))
+    assert precise_term(X_WG, on_axis + [0.0, 0.0, PRECISE_LEVER_MAX + 0.01]) == 0.0
+
+
+def _lever(X_WG: np.ndarray, p_W: np.ndarray) -> float:
+    """[m] from p_W to the pads' tangential axis (G's x through the tcp)."""
+    d = p_W - X_WG[:3, 3]
+    return float(np.linalg.norm(d - (d @ X_WG[:3, 0]) * X_WG[:3, 0]))
+
+
+def test_a_precise_handle_brings_the_grasp_near_it(upright_views):
+    default, precise = [], []
+    for points_W, keypoints_W, _ in upright_views:
+        handle = keypoints_W["handle_center"]
+        default.append(_lever(plan_mug_rim_grasp(points_W, keypoints_W, seed=0)[0].X_WG, handle))
+        precise.append(_lever(plan_mug_rim_grasp(points_W, keypoints_W, seed=0, precise="handle_center")[0].X_WG, handle))
+    assert all(p <= d + 1e-9 for p, d in zip(precise, default))
+    assert np.mean(precise) < 0.8 * np.mean(default)
 
 
 def test_candidates_are_sorted_and_deterministic(upright_views):
@@ -100,10 +125,11 @@ def test_planner_core_serves_grasps_as_messages(upright_views):
     assert isinstance(reply, GraspReply) and 1 <= len(reply.X_WG) <= 2
     assert len(reply.q) == len(reply.X_WG_pre) == len(reply.width_open) == len(reply.X_WG)
     assert pose_error(core.ik.fk(reply.q[0]), reply.X_WG[0])[0] < 1e-3
-    for category, kp, says in (("teapot", keypoints_W, "no grasp planner"),
-                               ("mug", {"top_center": keypoints_W["top_center"]}, "missing")):
+    for category, kp, precise, says in (("teapot", keypoints_W, "", "no grasp planner"),
+                                        ("mug", {"top_center": keypoints_W["top_center"]}, "", "missing"),
+                                        ("mug", keypoints_W, "toe", "precise_keypoint")):
         with pytest.raises(KpamError) as exc:
-            core.plan_grasp(GraspRequest(category, points_W, kp))
+            core.plan_grasp(GraspRequest(category, points_W, kp, precise_keypoint=precise))
         assert exc.value.code is ErrorCode.INVALID_FIELD and says in exc.value.message
     with pytest.raises(KpamError) as exc:
         GraspRequest("mug", np.zeros((0, 3)), keypoints_W)

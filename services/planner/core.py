@@ -49,8 +49,12 @@ class PlannerCore:
         missing = [k for k in get_category(req.category).keypoint_names if k not in req.keypoints_W]
         if missing:
             raise KpamError(ErrorCode.INVALID_FIELD, f"GraspRequest.keypoints_W: {req.category} keypoints {missing} missing")
+        if req.precise_keypoint and req.precise_keypoint not in req.keypoints_W:
+            raise KpamError(ErrorCode.INVALID_FIELD, f"GraspRequest.precise_keypoint: {req.precise_keypoint!r} is not "
+                                                     f"among keypoints_W {sorted(req.keypoints_W)}")
         with self._lock:
-            found = planner(req.points_W, req.keypoints_W, self.ik, req.q_seed, req.seed, req.table_z, req.max_candidates)
+            found = planner(req.points_W, req.keypoints_W, self.ik, req.q_seed, req.seed, req.table_z, req.max_candidates,
+                            req.precise_keypoint)
         return GraspReply(np.stack([c.X_WG for c in found]), np.stack([c.X_WG_pre for c in found]),
                           np.array([c.width_open for c in found]), np.array([c.score for c in found]),
                           np.stack([c.q for c in found]))

@@ -35,6 +35,11 @@ PAD_CLEARANCES = (0.02, 0.014, 0.009)  # [m] each pad to the wall when open, wid
 COLLISION_MARGIN = 0.003  # [m] around the gripper boxes
 TABLE_MARGIN = 0.005  # [m] of every gripper box corner above the table plane
 IK_RESTARTS = 4
+# A pinched object turns in the pads mostly about the pads' tangential axis (G's x through the tcp):
+# gravity's torque about it is resisted by the pads' pressure alone. A keypoint the task must place
+# precisely moves by (its distance to that axis) x (the turn); candidates that keep it near rank higher.
+PRECISE_WEIGHT = 2.0  # [-] score of a precise keypoint on the axis, falling linearly to 0 at PRECISE_LEVER_MAX
+PRECISE_LEVER_MAX = 0.12  # [m]
 
 # Gripper boxes in G at opening width w, (centre, half extents) [m], from common/robot/iiwa14_wsg50.xml:
 # each finger (pad + finger box) spans |y| in [w/2, w/2 + FINGER_THICKNESS], z in FINGER_Z; the hand base.
@@ -132,12 +137,13 @@ def _candidate_pose(X_WA: np.ndarray, rim: RimEstimate, angle: float) -> np.ndar
 
 def plan_mug_rim_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], ik: IkSolver | None = None,
                        q_seed: np.ndarray | None = None, seed: int = 0, table_z: float = 0.0,
-                       max_candidates: int = 8) -> list[GraspCandidate]:
+                       max_candidates: int = 8, precise: str = "") -> list[GraspCandidate]:
     """Antipodal rim grasps, best first (at most ``max_candidates`` with IK, all feasible ones without).
 
     points_W: (N, 3) [m] the mug's cloud in W; keypoints_W: ``top_center``, ``bottom_center``,
-    ``handle_center`` in W; table_z: [m] the table plane z = table_z in W. KpamError UNREACHABLE,
-    saying why, when no candidate survives."""
+    ``handle_center`` in W; table_z: [m] the table plane z = table_z in W; precise: the keypoint the
+    task places most precisely (``precise_term``), which replaces the preference for grasps far from
+    the handle. KpamError UNREACHABLE, saying why, when no candidate survives."""
     points_W = np.asarray(points_W, float).reshape(-1, 3)
     rng = np.random.default_rng(seed)
     X_WA = _axis_frame(keypoints_W)
@@ -158,19 +164,30 @@ def plan_mug_rim_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray],
             continue
         width_open, between, _ = fit
         patch = sector & (h > rim.height - RIM_DEPTH - PAD_HALF[2]) & (h < rim.height) & (rho < MAX_RIM_RADIUS)
-        score = ((abs(angle) - HANDLE_EXCLUSION) / (np.pi - HANDLE_EXCLUSION)
-                 + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[patch], X_WG[:3, 1]))
+        away = 0.0 if precise else (abs(angle) - HANDLE_EXCLUSION) / (np.pi - HANDLE_EXCLUSION)
+        score = away + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[patch], X_WG[:3, 1])
         feasible.append((score, X_WG, width_open))
     searched = f"rim grasp among {len(angles)} angles (rim radius {rim.radius * 1e3:.1f} mm, wall {rim.wall * 1e3:.1f} mm)"
-    return best_first(feasible, rejected, searched, ik, q_seed, seed, max_candidates)
+    return best_first(feasible, rejected, searched, ik, q_seed, seed, max_candidates, keypoints_W.get(precise))
+
+
+def precise_term(X_WG: np.ndarray, p_W: np.ndarray) -> float:
+    """PRECISE_WEIGHT for a keypoint p_W on the pads' tangential axis of X_WG, falling linearly with its
+    distance to that axis to 0 at PRECISE_LEVER_MAX."""
+    p_G = apply(inv(X_WG), p_W[None])[0]
+    return PRECISE_WEIGHT * max(0.0, 1.0 - np.hypot(p_G[1], p_G[2]) / PRECISE_LEVER_MAX)
 
 
 def best_first(feasible: list[tuple[float, np.ndarray, float]], rejected: dict[str, int], searched: str,
-               ik: IkSolver | None, q_seed: np.ndarray | None, seed: int, max_candidates: int) -> list[GraspCandidate]:
-    """The feasible (score, X_WG, width_open) grasps best first: filtered by IK (``_with_ik``) when ``ik``
-    is given, else all of them; UNREACHABLE naming what was ``searched`` and the rejections when none is."""
+               ik: IkSolver | None, q_seed: np.ndarray | None, seed: int, max_candidates: int,
+               precise_W: np.ndarray | None = None) -> list[GraspCandidate]:
+    """The feasible (score, X_WG, width_open) grasps best first, each score plus ``precise_term`` of
+    ``precise_W`` when given: filtered by IK (``_with_ik``) when ``ik`` is given, else all of them;
+    UNREACHABLE naming what was ``searched`` and the rejections when none is."""
     if not feasible:
         raise KpamError(ErrorCode.UNREACHABLE, f"no feasible {searched}: " + ", ".join(f"{k}: {v}" for k, v in rejected.items()))
+    if precise_W is not None:
+        feasible = [(s + precise_term(X_WG, precise_W), X_WG, w) for s, X_WG, w in feasible]
     feasible.sort(key=lambda c: -c[0])
     return _with_ik(feasible, ik, q_seed, seed, max_candidates) if ik else [
         GraspCandidate(X_WG, _pre_grasp(X_WG), w, float(s), None) for s, X_WG, w in feasible]

@@ -41,6 +41,11 @@ def test_shelf_checks_and_placement_errors_by_hand():
     assert errors["handle_center"] == pytest.approx(0.03)
 
 
+def test_only_the_rack_names_a_precise_keypoint():
+    assert load_episode("mug_on_rack").precise_keypoint == "handle_center"
+    assert load_episode("mug_on_shelf").precise_keypoint == ""
+
+
 def test_approach_shift_is_expressed_in_the_frame():
     spec = load_episode("mug_on_rack")
     X_WP = make_X(rot_axis_angle([0, 0, 1], np.pi / 2), [0.5, 0.48, 0.22])
@@ -68,6 +73,8 @@ approach_offset = [0.0, 0.0, 0.1]
     ('[[episode.success]]\nkind = "in_box"\nkeypoint = "handle_center"\nlo = [0, 0, 0]\nhi = [1, 1, 1]', "unknown keypoints"),
     ('[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 0, 2]\nhi = [1, 1, 1]', "exceeds hi"),
     ('[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 0, 0]\nhi = [1, 1, 1]\ncolour = 1', "unknown keys"),
+    ('precise_keypoint = "handle_center"\n[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 0, 0]\n'
+     'hi = [1, 1, 1]', "precise_keypoint"),
 ])
 def test_bad_episode_tables_are_typed_errors(tmp_path, monkeypatch, extra, says):
     (tmp_path / "t.toml").write_text(EPISODE + extra)
