@@ -319,7 +319,14 @@ def _place(ep: _Episode, T_action: np.ndarray, X_WF: dict[str, np.ndarray], widt
     up[2, 3] = over[2, 3] = carry_z
     ep.move(up, PathKind.CARTESIAN, "carry up", "execution", speed=CARRY_SPEED)
     ep.carry(over, "transport")
-    ep.carry(X_WG_approach, "approach")
+    arrived = ep.carry(X_WG_approach, "approach")
+    # The servos hold the load a few mm low (no payload in the gravity model): command the approach
+    # and the place line shifted by the tcp's measured static error at the approach pose.
+    droop_W = arrived.state.X_WG[:3, 3] - X_WG_approach[:3, 3]
+    X_WG_approach[:3, 3] -= droop_W
+    X_WG_place = X_WG_place.copy()
+    X_WG_place[:3, 3] -= droop_W
+    ep.move(X_WG_approach, PathKind.CARTESIAN, "approach correction", "execution", speed=PLACE_SPEED)
     ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED)
     _phase("execution", ep.stack.gripper, ep.world_id, width_grasp + RELEASE_MARGIN)
     for distance in RETREATS:
