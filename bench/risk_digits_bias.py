@@ -10,13 +10,15 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+import torch
 
 from bench.report import write
 from bench.risk_digits import Settings, load, splitting_estimates, stratified_reference
 
 
 def main(rho: float, threshold: float, runs: int, draws_per_y: int) -> None:
-    settings = Settings(estimate_runs=runs, reference_draws_per_y=draws_per_y)
+    torch.set_num_threads(1)  # as bench.risk_digits
+    settings = Settings(estimate_runs=runs)
     loaded = load(rho, settings.knn)
     reference, reference_se = stratified_reference(loaded, [threshold], draws_per_y)[threshold]
     rows = []

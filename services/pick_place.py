@@ -23,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import KpamError
+from common.errors import ErrorCode, KpamError
 from common.geometry import inv, make_X, rot_axis_angle
 from common.messages import ControlMode, DetectReply, DetectRequest, FitTemplateRequest, GraspRequest, KpamRequest, PathKind, StepRequest, StepStatus
 from common.objects.mug import is_small
 from common.objects.registry import get_category
-from common.robot.model import Q_HOME, WRIST_CAMERA
+from common.robot.model import GRIPPER_WIDTH_MAX, Q_HOME, WRIST_CAMERA
 from common.scenes import look_at, split_object_scene
 from services.controller.core import PHYSICS_DT
 from services.episode import GRIP_FORCE, LIFT_HEIGHT, Clock, PhaseFailed, Recorder, executed
@@ -43,7 +43,8 @@ VIEW_ELEVATIONS = np.radians([60.0, 75.0])  # [rad]
 VIEW_AZIMUTHS = np.radians(np.arange(0.0, 360.0, 45.0))  # [rad] in W
 VIEW_ROLLS = np.radians([0.0, 45.0, -45.0, 90.0, -90.0])  # [rad]
 N_VIEWS = 3  # aimed views fused
-MAX_GRASPS = 8  # grasp candidates asked for (each with IK); the first whose place pose has IK is used
+MAX_GRASPS = 8  # grasp candidates asked for (each with IK); the first that `_placeable` accepts is used
+DROOP_MAX = 0.01  # [m] a larger static tcp error at the approach is not droop (a contact?): not compensated
 FACING = {"mug": "handle_center", "shoe": "heel_top"}  # the keypoint whose side the views favour
 IMAGE_SIZE = (320, 240)  # [px] perception frames
 SETTLE_S = 1.0  # [s] simulated, before looking (a lying object rolls to rest) and after release
@@ -266,25 +267,35 @@ def _blame(result: PickPlaceResult, category: str) -> str:
 
 def _placeable(ep: _Episode, grasps, T_action: np.ndarray, X_WF: dict[str, np.ndarray]) -> int:
     """The first grasp candidate whose approach pose (T_action X_WG, shifted) has IK and whose place
-    and retreat lines from there have Cartesian paths."""
+    and retreat lines have Cartesian paths from there. An approximation: the carry may reach the
+    approach in another arm configuration, and the droop shift is not known yet."""
+    reason = ""
     for i, X_WG in enumerate(grasps.X_WG):
         X_WG_place, X_WG_approach = _place_poses(ep.spec, T_action @ X_WG, X_WF)
         try:
             q = ep.stack.ik(X_WG_approach, q_seed=grasps.q[i], seed=ep.seed).q
             q = ep.stack.plan(q, X_WG_place, PathKind.CARTESIAN, seed=ep.seed).path[-1]
             ep.stack.plan(q, _retreat(X_WG_place, RETREATS[-1]), PathKind.CARTESIAN, seed=ep.seed)
-        except KpamError:
+        except KpamError as exc:
+            if exc.code is not ErrorCode.UNREACHABLE:
+                raise
+            reason = exc.message
             continue
         return i
     raise _Failed("planning", f"none of the {len(grasps.X_WG)} grasp candidates reaches its approach pose with "
-                              "straight place and retreat lines")
+                              f"straight place and retreat lines (last: {reason})")
 
 
 def _place_poses(spec: EpisodeSpec, X_WG_place: np.ndarray, X_WF: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """(X_WG_place, X_WG_approach): the approach pose is the place pose shifted by the task's approach offset."""
-    X_WG_approach = X_WG_place.copy()
-    X_WG_approach[:3, 3] += spec.approach_shift_W(X_WF)
-    return X_WG_place, X_WG_approach
+    return X_WG_place, _shifted(X_WG_place, spec.approach_shift_W(X_WF))
+
+
+def _shifted(X: np.ndarray, p_W: np.ndarray) -> np.ndarray:
+    """A copy of pose X translated by p_W [m] in W."""
+    out = X.copy()
+    out[:3, 3] += p_W
+    return out
 
 
 def _retreat(X_WG_place: np.ndarray, distance: float) -> np.ndarray:
@@ -310,8 +321,8 @@ def _pick(ep: _Episode, grasps, i: int, z0: float, name: str) -> None:
 
 
 def _place(ep: _Episode, T_action: np.ndarray, X_WF: dict[str, np.ndarray], width_grasp: float) -> None:
-    """Up to the carry height, over to above the approach pose, down to it; place, release, retreat,
-    settle. No planner sees the fixtures before kPAM-SC: the carry height and straight lines keep
+    """Up to the carry height, over to above the approach pose, down to it; a droop correction; place,
+    release, retreat (10 cm, else 5 cm), settle. No planner sees the fixtures before kPAM-SC: the carry height and straight lines keep
     the load clear of them."""
     X_WG_place, X_WG_approach = _place_poses(ep.spec, T_action @ ep.X_WG_grasp, X_WF)
     carry_z = max(ep.X_WG_lifted[2, 3], X_WG_approach[2, 3]) + CARRY_RAISE
@@ -320,15 +331,14 @@ def _place(ep: _Episode, T_action: np.ndarray, X_WF: dict[str, np.ndarray], widt
     ep.move(up, PathKind.CARTESIAN, "carry up", "execution", speed=CARRY_SPEED)
     ep.carry(over, "transport")
     arrived = ep.carry(X_WG_approach, "approach")
-    # The servos hold the load a few mm low (no payload in the gravity model): command the approach
-    # and the place line shifted by the tcp's measured static error at the approach pose.
+    # The servos hold the load a few mm low (no payload in the gravity model): a correction move, and
+    # the place line, commanded shifted by the tcp's measured static error at the approach pose.
     droop_W = arrived.state.X_WG[:3, 3] - X_WG_approach[:3, 3]
-    X_WG_approach[:3, 3] -= droop_W
-    X_WG_place = X_WG_place.copy()
-    X_WG_place[:3, 3] -= droop_W
-    ep.move(X_WG_approach, PathKind.CARTESIAN, "approach correction", "execution", speed=PLACE_SPEED)
+    if np.linalg.norm(droop_W) < DROOP_MAX:
+        X_WG_approach, X_WG_place = _shifted(X_WG_approach, -droop_W), _shifted(X_WG_place, -droop_W)
+        ep.move(X_WG_approach, PathKind.CARTESIAN, "approach correction", "execution", speed=PLACE_SPEED)
     ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED)
-    _phase("execution", ep.stack.gripper, ep.world_id, width_grasp + RELEASE_MARGIN)
+    _phase("execution", ep.stack.gripper, ep.world_id, min(width_grasp + RELEASE_MARGIN, GRIPPER_WIDTH_MAX))
     for distance in RETREATS:
         try:
             ep.move(_retreat(X_WG_place, distance), PathKind.CARTESIAN, "retreat", "execution", speed=PLACE_SPEED)

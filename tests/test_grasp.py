@@ -11,7 +11,7 @@ from common.objects.registry import get_category
 from services.perception.camera import depth_points_W
 from services.perception.datagen import generate
 from services.planner.grasp import (PRECISE_LEVER_MAX, PRECISE_WEIGHT, RIM_DEPTH, box_corners, gripper_boxes_G,
-                                    plan_mug_rim_grasp, precise_term)
+                                    plan_mug_grasp, precise_term)
 from services.planner.ik import IkSolver
 
 KEYPOINT_NAMES = get_category("mug").keypoint_names
@@ -34,7 +34,7 @@ def upright_views():
 
 def test_best_grasp_straddles_the_rim_away_from_the_handle(upright_views):
     for points_W, keypoints_W, params in upright_views:
-        best = plan_mug_rim_grasp(points_W, keypoints_W, seed=0)[0]
+        best = plan_mug_grasp(points_W, keypoints_W, seed=0)[0]
         axis = keypoints_W["top_center"] - keypoints_W["bottom_center"]
         axis /= np.linalg.norm(axis)
         d = best.X_WG[:3, 3] - keypoints_W["bottom_center"]
@@ -72,16 +72,35 @@ def test_a_precise_handle_brings_the_grasp_near_it(upright_views):
     default, precise = [], []
     for points_W, keypoints_W, _ in upright_views:
         handle = keypoints_W["handle_center"]
-        default.append(_lever(plan_mug_rim_grasp(points_W, keypoints_W, seed=0)[0].X_WG, handle))
-        precise.append(_lever(plan_mug_rim_grasp(points_W, keypoints_W, seed=0, precise="handle_center")[0].X_WG, handle))
+        default.append(_lever(plan_mug_grasp(points_W, keypoints_W, seed=0)[0].X_WG, handle))
+        precise.append(_lever(plan_mug_grasp(points_W, keypoints_W, seed=0, precise="handle_center")[0].X_WG, handle))
     assert all(p <= d + 1e-9 for p, d in zip(precise, default))
     assert np.mean(precise) < 0.8 * np.mean(default)
 
 
+def test_a_lying_mug_is_held_across_its_body_from_above():
+    views = [_view(s) for s in generate("mug", 40, split="test", seed=1) if s.scene.lying]
+    assert len(views) >= 3
+    held = 0
+    for points_W, keypoints_W, params in views:
+        try:
+            best = plan_mug_grasp(points_W, keypoints_W, seed=0)[0]
+        except KpamError:
+            continue
+        if best.X_WG[2, 2] > -0.99:  # not a top-down body grasp
+            continue
+        held += 1
+        axis = keypoints_W["top_center"] - keypoints_W["bottom_center"]
+        assert abs(best.X_WG[:3, 1] @ axis) / np.linalg.norm(axis) < np.sin(np.radians(20.0))  # opening across the axis
+        assert best.width_open <= 0.11 and best.width_open > 2.0 * params.radius
+        assert abs(best.X_WG[2, 3] - keypoints_W["bottom_center"][2]) < 0.02  # pads at the axis' height
+    assert held >= 1
+
+
 def test_candidates_are_sorted_and_deterministic(upright_views):
     points_W, keypoints_W, _ = upright_views[0]
-    first = plan_mug_rim_grasp(points_W, keypoints_W, seed=3)
-    again = plan_mug_rim_grasp(points_W, keypoints_W, seed=3)
+    first = plan_mug_grasp(points_W, keypoints_W, seed=3)
+    again = plan_mug_grasp(points_W, keypoints_W, seed=3)
     scores = [c.score for c in first]
     assert scores == sorted(scores, reverse=True)
     assert all(np.array_equal(a.X_WG, b.X_WG) for a, b in zip(first, again))
@@ -90,7 +109,7 @@ def test_candidates_are_sorted_and_deterministic(upright_views):
 def test_ik_solutions_reach_the_grasp(upright_views):
     points_W, keypoints_W, _ = upright_views[0]
     ik = IkSolver()
-    candidates = plan_mug_rim_grasp(points_W, keypoints_W, ik, seed=0, max_candidates=2)
+    candidates = plan_mug_grasp(points_W, keypoints_W, ik, seed=0, max_candidates=2)
     assert 1 <= len(candidates) <= 2
     for c in candidates:
         assert pose_error(ik.fk(c.q), c.X_WG)[0] < 1e-3
@@ -100,7 +119,7 @@ def test_no_rim_points_is_unreachable(upright_views):
     points_W, keypoints_W, _ = upright_views[0]
     low = points_W[points_W[:, 2] < keypoints_W["top_center"][2] - 0.04]
     with pytest.raises(KpamError, match="no rim points") as err:
-        plan_mug_rim_grasp(low, keypoints_W)
+        plan_mug_grasp(low, keypoints_W)
     assert err.value.code is ErrorCode.UNREACHABLE
 
 
@@ -111,7 +130,7 @@ def test_fingers_in_clutter_are_unreachable(upright_views):
     axis_W = keypoints_W["top_center"] - [0.0, 0.0, 0.02]
     clutter = np.vstack([axis_W + r * ring for r in np.arange(0.01, 0.09, 0.002)])  # a disc at the pads' height
     with pytest.raises(KpamError, match="fingers hit the cloud") as err:
-        plan_mug_rim_grasp(np.vstack([points_W, clutter]), keypoints_W)
+        plan_mug_grasp(np.vstack([points_W, clutter]), keypoints_W)
     assert err.value.code is ErrorCode.UNREACHABLE
 
 

@@ -11,7 +11,7 @@ from common.errors import ErrorCode, KpamError
 from common.geometry import make_X, pose_error
 from common.objects.registry import get_category
 from common.messages import GraspReply, GraspRequest, IkReply, IkRequest, KpamReply, KpamRequest, PathKind, PlanReply, PlanRequest
-from services.planner.grasp import plan_mug_rim_grasp
+from services.planner.grasp import plan_mug_grasp
 from services.planner.ik import IkSolver
 from services.planner.shoe_grasp import plan_shoe_heel_grasp
 from services.planner.kpam.solver import solve
@@ -19,7 +19,7 @@ from services.planner.kpam.spec import load_task, parse_spec
 
 MAX_JOINT_JUMP = 0.35  # [rad] between consecutive Cartesian waypoints: more means a branch switch
 ROT_STEP = np.radians(5.0)  # [rad] max rotation between Cartesian waypoints
-GRASP_PLANNERS = {"mug": plan_mug_rim_grasp, "shoe": plan_shoe_heel_grasp}  # category -> keypoint-guided grasp search
+GRASP_PLANNERS = {"mug": plan_mug_grasp, "shoe": plan_shoe_heel_grasp}  # category -> keypoint-guided grasp search
 
 
 class PlannerCore:
@@ -49,9 +49,6 @@ class PlannerCore:
         missing = [k for k in get_category(req.category).keypoint_names if k not in req.keypoints_W]
         if missing:
             raise KpamError(ErrorCode.INVALID_FIELD, f"GraspRequest.keypoints_W: {req.category} keypoints {missing} missing")
-        if req.precise_keypoint and req.precise_keypoint not in req.keypoints_W:
-            raise KpamError(ErrorCode.INVALID_FIELD, f"GraspRequest.precise_keypoint: {req.precise_keypoint!r} is not "
-                                                     f"among keypoints_W {sorted(req.keypoints_W)}")
         with self._lock:
             found = planner(req.points_W, req.keypoints_W, self.ik, req.q_seed, req.seed, req.table_z, req.max_candidates,
                             req.precise_keypoint)

@@ -1,4 +1,4 @@
-"""Keypoint-guided antipodal rim grasps for mugs (thesis 3.3.2, "Robot Grasping").
+"""Keypoint-guided antipodal grasps for mugs (thesis 3.3.2, "Robot Grasping").
 
 The keypoints restrict the search to the rim: the mug axis runs from ``bottom_center`` to
 ``top_center`` and candidates stay away from ``handle_center``. The local point cloud (the mug's
@@ -6,18 +6,21 @@ depth points, in W) gives the geometry: the rim's radius, wall and height, and p
 points between the pads, the points the open fingers would hit and the wall's normal.
 
 Gripper frame G (site ``tcp``): +z the approach, +y the opening axis, the pads' centre at the origin.
-A candidate approaches along the mug's −axis (from above an upright mug, from the side of a lying
-one) with the opening axis radial, the pads RIM_DEPTH below the rim, straddling the wall.
+A rim candidate approaches along the mug's −axis (from above an upright mug, from the side of a
+lying one) with the opening axis radial, the pads RIM_DEPTH below the rim, straddling the wall. A
+lying mug also gets body candidates: from above, the pads either side of the body at the axis'
+height, the opening across the axis (the thesis's robot held lying mugs so, within its stroke).
 """
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
 
 from common.errors import ErrorCode, KpamError
-from common.geometry import apply, inv, make_X
+from common.geometry import apply, inv, make_X, rot_axis_angle
 from common.robot.model import GRIPPER_WIDTH_MAX
 from services.planner.ik import IkSolver
 
@@ -35,6 +38,10 @@ PAD_CLEARANCES = (0.02, 0.014, 0.009)  # [m] each pad to the wall when open, wid
 COLLISION_MARGIN = 0.003  # [m] around the gripper boxes
 TABLE_MARGIN = 0.005  # [m] of every gripper box corner above the table plane
 IK_RESTARTS = 4
+LYING_TILT = np.radians(30.0)  # [rad] a mug axis within this of horizontal is lying: body grasps join the rim grasps
+BODY_FRACTIONS = (0.35, 0.5, 0.65)  # body grasp centres, as fractions of the way from bottom_center to top_center
+BODY_YAWS = np.radians([0.0, -15.0, 15.0])  # [rad] of the hand about the vertical, from across the axis
+BODY_SIDE_BAND = 0.01  # [m] the body's sides: points this far in from the widest ones, for the wall alignment
 # A pinched object turns in the pads mostly about the pads' tangential axis (G's x through the tcp):
 # gravity's torque about it is resisted by the pads' pressure alone. A keypoint the task must place
 # precisely moves by (its distance to that axis) x (the turn); candidates that keep it near rank higher.
@@ -135,10 +142,11 @@ def _candidate_pose(X_WA: np.ndarray, rim: RimEstimate, angle: float) -> np.ndar
     return X_WA @ make_X(np.column_stack([np.cross(y, z), y, z]), p_A)
 
 
-def plan_mug_rim_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], ik: IkSolver | None = None,
-                       q_seed: np.ndarray | None = None, seed: int = 0, table_z: float = 0.0,
-                       max_candidates: int = 8, precise: str = "") -> list[GraspCandidate]:
-    """Antipodal rim grasps, best first (at most ``max_candidates`` with IK, all feasible ones without).
+def plan_mug_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], ik: IkSolver | None = None,
+                   q_seed: np.ndarray | None = None, seed: int = 0, table_z: float = 0.0,
+                   max_candidates: int = 8, precise: str = "") -> list[GraspCandidate]:
+    """Antipodal rim grasps and, for a lying mug, body grasps from above (``_body_candidates``), best
+    first (at most ``max_candidates`` with IK, all feasible ones without).
 
     points_W: (N, 3) [m] the mug's cloud in W; keypoints_W: ``top_center``, ``bottom_center``,
     ``handle_center`` in W; table_z: [m] the table plane z = table_z in W; precise: the keypoint the
@@ -147,6 +155,23 @@ def plan_mug_rim_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray],
     points_W = np.asarray(points_W, float).reshape(-1, 3)
     rng = np.random.default_rng(seed)
     X_WA = _axis_frame(keypoints_W)
+    rejected = new_rejections()
+    lying = abs(X_WA[2, 2]) < np.sin(LYING_TILT)
+    try:
+        feasible, searched = _rim_candidates(points_W, X_WA, rng, table_z, precise, rejected)
+    except KpamError:
+        if not lying:
+            raise
+        feasible, searched = [], "rim grasp (no rim points)"
+    if lying:
+        body, body_searched = _body_candidates(points_W, keypoints_W, table_z, rejected)
+        feasible, searched = feasible + body, f"{searched} or {body_searched}"
+    return best_first(feasible, rejected, searched, ik, q_seed, seed, max_candidates, precise_point(keypoints_W, precise))
+
+
+def _rim_candidates(points_W: np.ndarray, X_WA: np.ndarray, rng: np.random.Generator, table_z: float, precise: str,
+                    rejected: dict[str, int]) -> tuple[list[tuple[float, np.ndarray, float]], str]:
+    """Feasible (score, X_WG, width_open) rim grasps at N_ANGLES angles about the axis, and what was searched."""
     p_A = apply(inv(X_WA), points_W)
     rim = estimate_rim(p_A)
     rho, theta, h = _cylindrical(p_A)
@@ -154,7 +179,6 @@ def plan_mug_rim_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray],
     angles = rng.uniform(0.0, step) + step * np.arange(N_ANGLES)
     angles = np.angle(np.exp(1j * angles))  # (-pi, pi]: 0 is the handle
     angles = angles[np.abs(angles) > HANDLE_EXCLUSION]
-    rejected = new_rejections()
     feasible = []
     for angle in angles:
         X_WG = _candidate_pose(X_WA, rim, angle)
@@ -167,8 +191,52 @@ def plan_mug_rim_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray],
         away = 0.0 if precise else (abs(angle) - HANDLE_EXCLUSION) / (np.pi - HANDLE_EXCLUSION)
         score = away + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[patch], X_WG[:3, 1])
         feasible.append((score, X_WG, width_open))
-    searched = f"rim grasp among {len(angles)} angles (rim radius {rim.radius * 1e3:.1f} mm, wall {rim.wall * 1e3:.1f} mm)"
-    return best_first(feasible, rejected, searched, ik, q_seed, seed, max_candidates, keypoints_W.get(precise))
+    return feasible, f"rim grasp among {len(angles)} angles (rim radius {rim.radius * 1e3:.1f} mm, wall {rim.wall * 1e3:.1f} mm)"
+
+
+def _body_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], table_z: float,
+                     rejected: dict[str, int]) -> tuple[list[tuple[float, np.ndarray, float]], str]:
+    """Feasible (score, X_WG, width_open) grasps of a lying mug's body from above (thesis 3.5: lying mugs
+    are held across the body, within the stroke): the pads at the axis' height on either side of it,
+    at BODY_FRACTIONS of the way from the bottom, the hand yawed by BODY_YAWS; scored above any rim grasp
+    (a lying mug's rim grasp needs the hand horizontal near the table)."""
+    bottom, top = np.asarray(keypoints_W["bottom_center"], float), np.asarray(keypoints_W["top_center"], float)
+    axis_h = (top - bottom) * [1.0, 1.0, 0.0]
+    axis_h /= np.linalg.norm(axis_h)
+    z = np.array([0.0, 0.0, -1.0])
+    feasible, n = [], 0
+    for fraction, yaw in itertools.product(BODY_FRACTIONS, BODY_YAWS):
+        n += 1
+        x = rot_axis_angle([0.0, 0.0, 1.0], yaw) @ axis_h
+        y = np.cross(z, x)
+        centre_W = bottom + fraction * (top - bottom)
+        X_WG = make_X(np.column_stack([x, y, z]), centre_W)
+        p_G = apply(inv(X_WG), points_W)
+        radius = np.hypot(p_G[:, 1], p_G[:, 2])  # [m] from the axis
+        ring = (np.abs(p_G[:, 0]) < PAD_HALF[0]) & (radius < MAX_RIM_RADIUS)  # a slice across the body: often one side seen
+        if ring.sum() < MIN_SUPPORT:
+            rejected["no wall between the pads"] += 1
+            continue
+        diameter = 2.0 * float(np.percentile(radius[ring], 90.0))
+        slab = ring & (np.abs(p_G[:, 2]) < PAD_HALF[2])
+        fit = fit_fingers(X_WG, points_W, diameter, slab, table_z, rejected)
+        if fit is None:
+            continue
+        width_open, between, _ = fit
+        sides = slab & (np.abs(p_G[:, 1]) > diameter / 2.0 - BODY_SIDE_BAND)
+        score = 2.0 + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[sides], X_WG[:3, 1])
+        feasible.append((score, X_WG, width_open))
+    return feasible, f"lying body grasp among {n} candidates"
+
+
+def precise_point(keypoints_W: dict[str, np.ndarray], precise: str) -> np.ndarray | None:
+    """keypoints_W[precise], None for no precise keypoint (""); INVALID_FIELD for an unknown one."""
+    if not precise:
+        return None
+    if precise not in keypoints_W:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"precise_keypoint: {precise!r} is not among the keypoints "
+                                                 f"{sorted(keypoints_W)}")
+    return np.asarray(keypoints_W[precise], float)
 
 
 def precise_term(X_WG: np.ndarray, p_W: np.ndarray) -> float:

@@ -28,6 +28,7 @@ from services.planner.grasp import (
     best_first,
     fit_fingers,
     new_rejections,
+    precise_point,
     wall_alignment,
 )
 from services.planner.ik import IkSolver
@@ -101,7 +102,8 @@ def plan_shoe_heel_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray
 
     points_W: (N, 3) [m] the shoe's cloud in W; keypoints_W: the six shoe keypoints in W (``toe``,
     ``toe_top``, ``heel_bottom``, ``heel_top`` are used); seed: of the IK restarts; table_z: [m] the
-    table plane z = table_z in W; precise: the keypoint the task places most precisely (``precise_term``). KpamError UNREACHABLE, saying why, when no candidate survives."""
+    table plane z = table_z in W; precise: the keypoint the task places most precisely
+    (``precise_term``). KpamError UNREACHABLE, saying why, when no candidate survives."""
     points_W = np.asarray(points_W, float).reshape(-1, 3)
     X_WH = heel_frame(keypoints_W)
     p_H = apply(inv(X_WH), points_W)
@@ -124,4 +126,4 @@ def plan_shoe_heel_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray
         feasible.append((score, X_WG, width_open))
     searched = (f"heel grasp among {len(grid)} candidates (counter {heel.wall * 1e3:.1f} mm thick, "
                 f"top {heel.top * 1e3:+.1f} mm from heel_top)")
-    return best_first(feasible, rejected, searched, ik, q_seed, seed, max_candidates, keypoints_W.get(precise))
+    return best_first(feasible, rejected, searched, ik, q_seed, seed, max_candidates, precise_point(keypoints_W, precise))

@@ -41,9 +41,9 @@ def test_shelf_checks_and_placement_errors_by_hand():
     assert errors["handle_center"] == pytest.approx(0.03)
 
 
-def test_only_the_rack_names_a_precise_keypoint():
-    assert load_episode("mug_on_rack").precise_keypoint == "handle_center"
-    assert load_episode("mug_on_shelf").precise_keypoint == ""
+@pytest.mark.parametrize("task", sorted(p.stem for p in TASKS_DIR.glob("*.toml")))
+def test_only_the_rack_names_a_precise_keypoint(task):
+    assert load_episode(task).precise_keypoint == ("handle_center" if task == "mug_on_rack" else "")
 
 
 def test_approach_shift_is_expressed_in_the_frame():
@@ -74,7 +74,7 @@ approach_offset = [0.0, 0.0, 0.1]
     ('[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 0, 2]\nhi = [1, 1, 1]', "exceeds hi"),
     ('[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 0, 0]\nhi = [1, 1, 1]\ncolour = 1', "unknown keys"),
     ('precise_keypoint = "handle_center"\n[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 0, 0]\n'
-     'hi = [1, 1, 1]', "precise_keypoint"),
+     'hi = [1, 1, 1]', "is not one of the task's keypoints"),
 ])
 def test_bad_episode_tables_are_typed_errors(tmp_path, monkeypatch, extra, says):
     (tmp_path / "t.toml").write_text(EPISODE + extra)
