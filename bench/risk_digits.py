@@ -11,6 +11,7 @@ means) against random search in Y, at equal budgets counted in risk evaluations.
 
     python -m bench.risk_digits            # ~12 minutes on 2 cores
     python -m bench.risk_digits --quick    # a smoke run
+    python -m bench.risk_digits --search-only 0.1 --runs 30   # (a) alone for one rho, to its own file
 """
 
 from __future__ import annotations
@@ -111,9 +112,9 @@ def _ratio(a: float, b: float) -> str:
     return f"{a / b:.2f}" if b > 0 else "n/a"
 
 
-def part_a(s: Settings) -> tuple[str, dict]:
+def part_a(s: Settings, rhos: tuple[float, ...] = tuple(SEARCH_CELLS)) -> tuple[str, dict]:
     rows, curves = [], {}
-    cells = [(rho, t) for rho, ts in SEARCH_CELLS.items() for t in ts]
+    cells = [(rho, t) for rho, ts in SEARCH_CELLS.items() if rho in rhos for t in ts]
     loaded = {}
     for rho, t in tqdm(cells, desc="(a) failure search"):
         loaded.setdefault(rho, load(rho, s.knn))
@@ -224,9 +225,18 @@ if __name__ == "__main__":
                         help="splitting runs per cell and proposal")
     parser.add_argument("--search-budget", type=int, default=defaults.search_budget)
     parser.add_argument("--quick", action="store_true", help="3 runs, small budgets: checks the pipeline only")
+    parser.add_argument("--search-only", type=float, choices=list(SEARCH_CELLS), metavar="RHO",
+                        help="only part (a), for this rho, written to risk_digits_a_rho<RHO>.md")
     args = parser.parse_args()
     if args.quick:
         settings = Settings(runs=3, estimate_runs=3, search_budget=3000, reference_draws_per_y=20)
     else:
         settings = Settings(runs=args.runs, estimate_runs=args.estimate_runs, search_budget=args.search_budget)
-    main(settings)
+    if args.search_only is not None:
+        torch.set_num_threads(1)
+        table, _ = part_a(settings, (args.search_only,))
+        write(f"risk_digits_a_rho{args.search_only:g}", f"Risk: digits failure search (fig. 7-5a), rho = {args.search_only:g}",
+              f"{settings.runs} runs per cell (seeds 0..{settings.runs - 1}), budget {settings.search_budget:,} "
+              f"evaluations each, otherwise as `python -m bench.risk_digits` part (a).\n\n{table}")
+    else:
+        main(settings)
