@@ -189,7 +189,6 @@ def plot_b(points: list, path) -> None:
 
 
 def main(s: Settings) -> None:
-    torch.set_num_threads(1)
     table_a, curves = part_a(s)
     table_b, points = part_b(s)
     RESULTS.mkdir(exist_ok=True)
@@ -232,8 +231,8 @@ if __name__ == "__main__":
         settings = Settings(runs=3, estimate_runs=3, search_budget=3000, reference_draws_per_y=20)
     else:
         settings = Settings(runs=args.runs, estimate_runs=args.estimate_runs, search_budget=args.search_budget)
+    torch.set_num_threads(1)
     if args.search_only is not None:
-        torch.set_num_threads(1)
         table, _ = part_a(settings, (args.search_only,))
         write(f"risk_digits_a_rho{args.search_only:g}", f"Risk: digits failure search (fig. 7-5a), rho = {args.search_only:g}",
               f"{settings.runs} runs per cell (seeds 0..{settings.runs - 1}), budget {settings.search_budget:,} "

@@ -271,7 +271,8 @@ def _placeable(ep: _Episode, grasps, T_action: np.ndarray, X_WF: dict[str, np.nd
     approach in another arm configuration, and the droop shift is not known yet."""
     reason = ""
     for i, X_WG in enumerate(grasps.X_WG):
-        X_WG_place, X_WG_approach = _place_poses(ep.spec, T_action @ X_WG, X_WF)
+        X_WG_place = T_action @ X_WG
+        X_WG_approach = _approach_pose(ep.spec, X_WG_place, X_WF)
         try:
             q = ep.stack.ik(X_WG_approach, q_seed=grasps.q[i], seed=ep.seed).q
             q = ep.stack.plan(q, X_WG_place, PathKind.CARTESIAN, seed=ep.seed).path[-1]
@@ -286,9 +287,9 @@ def _placeable(ep: _Episode, grasps, T_action: np.ndarray, X_WF: dict[str, np.nd
                               f"straight place and retreat lines (last: {reason})")
 
 
-def _place_poses(spec: EpisodeSpec, X_WG_place: np.ndarray, X_WF: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """(X_WG_place, X_WG_approach): the approach pose is the place pose shifted by the task's approach offset."""
-    return X_WG_place, _shifted(X_WG_place, spec.approach_shift_W(X_WF))
+def _approach_pose(spec: EpisodeSpec, X_WG_place: np.ndarray, X_WF: dict[str, np.ndarray]) -> np.ndarray:
+    """X_WG_approach: the place pose shifted by the task's approach offset."""
+    return _shifted(X_WG_place, spec.approach_shift_W(X_WF))
 
 
 def _shifted(X: np.ndarray, p_W: np.ndarray) -> np.ndarray:
@@ -322,9 +323,10 @@ def _pick(ep: _Episode, grasps, i: int, z0: float, name: str) -> None:
 
 def _place(ep: _Episode, T_action: np.ndarray, X_WF: dict[str, np.ndarray], width_grasp: float) -> None:
     """Up to the carry height, over to above the approach pose, down to it; a droop correction; place,
-    release, retreat (10 cm, else 5 cm), settle. No planner sees the fixtures before kPAM-SC: the carry height and straight lines keep
-    the load clear of them."""
-    X_WG_place, X_WG_approach = _place_poses(ep.spec, T_action @ ep.X_WG_grasp, X_WF)
+    release, retreat (10 cm, else 5 cm), settle. No planner sees the fixtures before kPAM-SC: the carry
+    height and straight lines keep the load clear of them."""
+    X_WG_place = T_action @ ep.X_WG_grasp
+    X_WG_approach = _approach_pose(ep.spec, X_WG_place, X_WF)
     carry_z = max(ep.X_WG_lifted[2, 3], X_WG_approach[2, 3]) + CARRY_RAISE
     up, over = ep.X_WG_lifted.copy(), X_WG_approach.copy()
     up[2, 3] = over[2, 3] = carry_z

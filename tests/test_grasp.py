@@ -12,7 +12,7 @@ from services.perception.camera import depth_points_W
 from services.perception.datagen import generate
 from services.planner.grasp import (PRECISE_LEVER_MAX, PRECISE_WEIGHT, RIM_DEPTH, box_corners, gripper_boxes_G,
                                     plan_mug_grasp, precise_term)
-from services.planner.ik import IkSolver
+from tests.grasp_checks import check_ik_reaches_the_grasp, check_sorted_and_deterministic
 
 KEYPOINT_NAMES = get_category("mug").keypoint_names
 
@@ -99,20 +99,12 @@ def test_a_lying_mug_is_held_across_its_body_from_above():
 
 def test_candidates_are_sorted_and_deterministic(upright_views):
     points_W, keypoints_W, _ = upright_views[0]
-    first = plan_mug_grasp(points_W, keypoints_W, seed=3)
-    again = plan_mug_grasp(points_W, keypoints_W, seed=3)
-    scores = [c.score for c in first]
-    assert scores == sorted(scores, reverse=True)
-    assert all(np.array_equal(a.X_WG, b.X_WG) for a, b in zip(first, again))
+    check_sorted_and_deterministic(plan_mug_grasp, points_W, keypoints_W)
 
 
 def test_ik_solutions_reach_the_grasp(upright_views):
     points_W, keypoints_W, _ = upright_views[0]
-    ik = IkSolver()
-    candidates = plan_mug_grasp(points_W, keypoints_W, ik, seed=0, max_candidates=2)
-    assert 1 <= len(candidates) <= 2
-    for c in candidates:
-        assert pose_error(ik.fk(c.q), c.X_WG)[0] < 1e-3
+    check_ik_reaches_the_grasp(plan_mug_grasp, points_W, keypoints_W)
 
 
 def test_no_rim_points_is_unreachable(upright_views):

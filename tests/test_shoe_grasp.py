@@ -9,13 +9,14 @@ import numpy as np
 import pytest
 
 from common.errors import ErrorCode, KpamError
-from common.geometry import apply, inv, pose_error
+from common.geometry import apply, inv
 from common.objects.registry import get_category
 from common.robot.model import TCP_SITE
 from services.perception.camera import depth_points_W
 from services.perception.datagen import TARGET, WORLD_ID, Sample, SceneRenderer, draw_scene
 from services.planner.grasp import box_corners, gripper_boxes_G
 from services.planner.ik import IkSolver
+from tests.grasp_checks import check_ik_reaches_the_grasp, check_sorted_and_deterministic
 from services.planner.shoe_grasp import HEEL_DEPTH, heel_frame, plan_shoe_heel_grasp
 from services.simulator.world import World
 from tests.raw_grasp import grasp_lift_hold
@@ -78,20 +79,12 @@ def test_best_grasp_straddles_the_heel_counter_from_above(views):
 
 def test_candidates_are_sorted_and_deterministic(views):
     points_W, keypoints_W, _ = views[0]
-    first = plan_shoe_heel_grasp(points_W, keypoints_W, seed=3)
-    again = plan_shoe_heel_grasp(points_W, keypoints_W, seed=3)
-    scores = [c.score for c in first]
-    assert scores == sorted(scores, reverse=True)
-    assert all(np.array_equal(a.X_WG, b.X_WG) for a, b in zip(first, again))
+    check_sorted_and_deterministic(plan_shoe_heel_grasp, points_W, keypoints_W)
 
 
 def test_ik_solutions_reach_the_grasp(views):
     points_W, keypoints_W, _ = views[0]
-    ik = IkSolver()
-    candidates = plan_shoe_heel_grasp(points_W, keypoints_W, ik, seed=0, max_candidates=2)
-    assert 1 <= len(candidates) <= 2
-    for c in candidates:
-        assert pose_error(ik.fk(c.q), c.X_WG)[0] < 1e-3
+    check_ik_reaches_the_grasp(plan_shoe_heel_grasp, points_W, keypoints_W)
 
 
 def test_no_heel_points_is_unreachable(views):

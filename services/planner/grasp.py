@@ -41,6 +41,7 @@ IK_RESTARTS = 4
 LYING_TILT = np.radians(30.0)  # [rad] a mug axis within this of horizontal is lying: body grasps join the rim grasps
 BODY_FRACTIONS = (0.35, 0.5, 0.65)  # body grasp centres, as fractions of the way from bottom_center to top_center
 BODY_YAWS = np.radians([0.0, -15.0, 15.0])  # [rad] of the hand about the vertical, from across the axis
+BODY_PREFERENCE = 2.0  # [-] added to a body grasp's score (a rim grasp scores at most 3)
 BODY_SIDE_BAND = 0.01  # [m] the body's sides: points this far in from the widest ones, for the wall alignment
 # A pinched object turns in the pads mostly about the pads' tangential axis (G's x through the tcp):
 # gravity's torque about it is resisted by the pads' pressure alone. A keypoint the task must place
@@ -156,9 +157,10 @@ def plan_mug_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], ik:
     rng = np.random.default_rng(seed)
     X_WA = _axis_frame(keypoints_W)
     rejected = new_rejections()
+    precise_W = precise_point(keypoints_W, precise)
     lying = abs(X_WA[2, 2]) < np.sin(LYING_TILT)
     try:
-        feasible, searched = _rim_candidates(points_W, X_WA, rng, table_z, precise, rejected)
+        feasible, searched = _rim_candidates(points_W, X_WA, rng, table_z, precise_W is not None, rejected)
     except KpamError:
         if not lying:
             raise
@@ -166,12 +168,13 @@ def plan_mug_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], ik:
     if lying:
         body, body_searched = _body_candidates(points_W, keypoints_W, table_z, rejected)
         feasible, searched = feasible + body, f"{searched} or {body_searched}"
-    return best_first(feasible, rejected, searched, ik, q_seed, seed, max_candidates, precise_point(keypoints_W, precise))
+    return best_first(feasible, rejected, searched, ik, q_seed, seed, max_candidates, precise_W)
 
 
-def _rim_candidates(points_W: np.ndarray, X_WA: np.ndarray, rng: np.random.Generator, table_z: float, precise: str,
+def _rim_candidates(points_W: np.ndarray, X_WA: np.ndarray, rng: np.random.Generator, table_z: float, precise: bool,
                     rejected: dict[str, int]) -> tuple[list[tuple[float, np.ndarray, float]], str]:
-    """Feasible (score, X_WG, width_open) rim grasps at N_ANGLES angles about the axis, and what was searched."""
+    """Feasible (score, X_WG, width_open) rim grasps at N_ANGLES angles about the axis, and what was
+    searched; ``precise``: a precise keypoint is scored, so no preference for grasps far from the handle."""
     p_A = apply(inv(X_WA), points_W)
     rim = estimate_rim(p_A)
     rho, theta, h = _cylindrical(p_A)
@@ -198,15 +201,14 @@ def _body_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], t
                      rejected: dict[str, int]) -> tuple[list[tuple[float, np.ndarray, float]], str]:
     """Feasible (score, X_WG, width_open) grasps of a lying mug's body from above (thesis 3.5: lying mugs
     are held across the body, within the stroke): the pads at the axis' height on either side of it,
-    at BODY_FRACTIONS of the way from the bottom, the hand yawed by BODY_YAWS; scored above any rim grasp
-    (a lying mug's rim grasp needs the hand horizontal near the table)."""
+    at BODY_FRACTIONS of the way from the bottom, the hand yawed by BODY_YAWS; BODY_PREFERENCE ahead of
+    the rim grasps (a lying mug's rim grasp needs the hand horizontal near the table)."""
     bottom, top = np.asarray(keypoints_W["bottom_center"], float), np.asarray(keypoints_W["top_center"], float)
     axis_h = (top - bottom) * [1.0, 1.0, 0.0]
     axis_h /= np.linalg.norm(axis_h)
     z = np.array([0.0, 0.0, -1.0])
-    feasible, n = [], 0
+    feasible = []
     for fraction, yaw in itertools.product(BODY_FRACTIONS, BODY_YAWS):
-        n += 1
         x = rot_axis_angle([0.0, 0.0, 1.0], yaw) @ axis_h
         y = np.cross(z, x)
         centre_W = bottom + fraction * (top - bottom)
@@ -224,9 +226,9 @@ def _body_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], t
             continue
         width_open, between, _ = fit
         sides = slab & (np.abs(p_G[:, 1]) > diameter / 2.0 - BODY_SIDE_BAND)
-        score = 2.0 + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[sides], X_WG[:3, 1])
+        score = BODY_PREFERENCE + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[sides], X_WG[:3, 1])
         feasible.append((score, X_WG, width_open))
-    return feasible, f"lying body grasp among {n} candidates"
+    return feasible, f"lying body grasp among {len(BODY_FRACTIONS) * len(BODY_YAWS)} candidates"
 
 
 def precise_point(keypoints_W: dict[str, np.ndarray], precise: str) -> np.ndarray | None:
