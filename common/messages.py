@@ -132,6 +132,7 @@ class StepStatus(str, enum.Enum):
     OK = "ok"
     UNSTABLE = "unstable"  # MuJoCo diverged (warning or non-finite state): reset the world
     TRACKING = "tracking"  # stopped early: |q - target| exceeded abort_tracking_err
+    CONTACT = "contact"  # stopped early: the wrist force changed by more than abort_force
 
 
 @dataclass(eq=False)
@@ -152,7 +153,7 @@ class RobotState(Message):
     dq: np.ndarray = array((N_ARM,))  # [rad/s]
     q_cmd: np.ndarray = array((N_ARM,))  # [rad] the joint servo's current reference (as the iiwa reports it)
     tau_ext: np.ndarray = array((N_ARM,))  # [N m] external joint torques (contacts on the arm and what it holds)
-    wrench_S: np.ndarray = array((6,))  # [N, N m] wrist force/torque sensor, in the sensor frame S
+    wrench_S: np.ndarray = array((6,))  # [N, N m] wrist force/torque sensor, in the sensor frame S (low-passed: world.WRENCH_FILTER_S)
     gripper_width: float = 0.0  # [m] between the pads
     X_WG: np.ndarray = array((4, 4), default=np.eye(4))  # gripper (tcp) pose from forward kinematics
 
@@ -185,6 +186,9 @@ class StepRequest(Message):
     record: bool = False  # return the state after every target
     expect_q_cmd: np.ndarray | None = array((N_ARM,), default=None)  # [rad] refuse (CONFLICT) unless the servo reference is here
     abort_tracking_err: float | None = number(0.0, default=None)  # [rad] position mode: stop after the first target beyond it
+    abort_force: float | None = number(0.0, default=None)  # [N] stop after the first target where the wrist force's change exceeds it:
+    force_ref_S: np.ndarray | None = array((3,), default=None)  # [N] from this (None: the wrist force at the start),
+    force_axis_S: np.ndarray | None = array((3,), default=None)  # along this unit axis of the sensor frame (None: in any direction)
 
     def __post_init__(self):
         super().__post_init__()
@@ -198,6 +202,12 @@ class StepRequest(Message):
             v = getattr(self, name)
             if v is not None and len(v) != k:
                 raise _field_error(f"StepRequest.{name}: {len(v)} rows, targets has {k}")
+        _check_unit("StepRequest.force_axis_S", self.force_axis_S)
+
+
+def _check_unit(name: str, axis: np.ndarray | None) -> None:
+    if axis is not None and abs(np.linalg.norm(axis) - 1.0) > 1e-6:
+        raise _field_error(f"{name}: a unit vector, got norm {np.linalg.norm(axis):.6g}")
 
 
 @dataclass(eq=False)
@@ -384,17 +394,21 @@ class ExecuteRequest(Message):
     path: np.ndarray = array((None, N_ARM))  # [rad], at least one waypoint
     speed: float = number(0.01, 1.0, default=0.5)  # fraction of the velocity/acceleration/jerk limits
     settle_s: float = number(0.0, 10.0, default=0.2)  # [s] hold at the end
+    abort_force: float | None = number(0.0, default=None)  # [N] a guarded move: stop where the wrist force has changed by more than this since the start (a contact),
+    force_axis_S: np.ndarray | None = array((3,), default=None)  # along this unit axis of the sensor frame (None: in any direction)
 
     def __post_init__(self):
         super().__post_init__()
         if len(self.path) < 1:
             raise _field_error("ExecuteRequest.path: at least one waypoint")
+        _check_unit("ExecuteRequest.force_axis_S", self.force_axis_S)
 
 
 class ExecStatus(str, enum.Enum):
     DONE = "done"
     UNSTABLE = "unstable"
     TRACKING = "tracking"  # tracking error exceeded its bound
+    CONTACT = "contact"  # a guarded move stopped: the wrist force changed by more than abort_force
 
 
 @dataclass(eq=False)

@@ -25,7 +25,7 @@ import numpy as np
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import inv, make_X, rot_axis_angle
-from common.messages import ControlMode, DetectReply, DetectRequest, FitTemplateRequest, GraspRequest, KpamRequest, PathKind, StepRequest, StepStatus
+from common.messages import ControlMode, DetectReply, DetectRequest, ExecStatus, FitTemplateRequest, GraspRequest, KpamRequest, PathKind, StepRequest, StepStatus
 from common.objects.mug import is_small
 from common.objects.registry import get_category
 from common.robot.model import GRIPPER_WIDTH_MAX, Q_HOME, WRIST_CAMERA
@@ -49,10 +49,12 @@ FACING = {"mug": "handle_center", "shoe": "heel_top"}  # the keypoint whose side
 IMAGE_SIZE = (320, 240)  # [px] perception frames
 SETTLE_S = 1.0  # [s] simulated, before looking (a lying object rolls to rest) and after release
 PLACE_SPEED = 0.15  # fraction of the limits on the approach-to-place and retreat lines
+GUARDED_SPEED = 0.05  # fraction of the limits on a guarded line (the wrist feels the load's inertia, m a, as a force)
 CARRY_SPEED = 0.15  # fraction of the limits while the object hangs in the gripper
 CARRY_RAISE = 0.20  # [m] the carry height: this much above the higher of the lift and the approach poses
 RETREATS = (0.10, 0.05)  # [m] back along the gripper's approach axis after release, the first with a straight path
 # (5 cm already takes the pads, at most 3 cm deep, off what they held)
+SEARCH_BACKOFF = 0.015  # [m] a blocked insertion backs off this much along the approach before its next try
 RELEASE_MARGIN = 0.02  # [m] opening beyond the grasp width on release
 LIFTED_MIN = 0.05  # [m] the object must rise this much with the gripper, else the grasp failed
 PERCEPTION_TOL = 0.02  # [m] a failed episode whose worst keypoint error exceeds this is a perception failure
@@ -125,6 +127,21 @@ class _Episode:
         done = _phase(category, lambda: executed(self.stack.execute(self.world_id, path, speed=speed), phase))
         self.q = done.state.q_cmd
         return done
+
+    def guarded(self, X_WG: np.ndarray, axis_W: np.ndarray, force: float, phase: str):
+        """A straight line to X_WG that stops where the wrist force along the unit ``axis_W`` changes by
+        more than ``force`` [N] (a load coming to rest across the axis does not stop it): the reply,
+        DONE or CONTACT."""
+        try:
+            plan = _phase("planning", self.stack.plan, self.q, X_WG, PathKind.CARTESIAN, seed=self.seed)
+        except _Failed as exc:
+            raise _Failed(exc.category, f"{phase}: {exc.reason}") from None
+        axis_S = X_WG[:3, :3].T @ axis_W  # a line keeps the orientation, and the sensor frame S is aligned with G
+        reply = self.stack.execute(self.world_id, plan.path, speed=GUARDED_SPEED, abort_force=force, force_axis_S=axis_S)
+        if reply.status is not ExecStatus.CONTACT:
+            _phase("execution", executed, reply, phase)
+        self.q = reply.state.q_cmd  # on a contact, the controller holds the arm where it stopped
+        return reply
 
     def carry(self, X_WG: np.ndarray, phase: str):
         """A straight line to X_WG at CARRY_SPEED, or a joint move where the line has no IK: a joint
@@ -339,7 +356,11 @@ def _place(ep: _Episode, T_action: np.ndarray, X_WF: dict[str, np.ndarray], widt
     if np.linalg.norm(droop_W) < DROOP_MAX:
         X_WG_approach, X_WG_place = _shifted(X_WG_approach, -droop_W), _shifted(X_WG_place, -droop_W)
         ep.move(X_WG_approach, PathKind.CARTESIAN, "approach correction", "execution", speed=PLACE_SPEED)
-    ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED)
+    if ep.spec.insertion is not None:
+        X_WG_place = _insert(ep, X_WG_place, X_WG_approach[:3, 3] - X_WG_place[:3, 3], ep.spec.insertion_offsets_W(X_WF),
+                             ep.spec.insertion_probe_W(X_WF))
+    else:
+        ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED)
     _phase("execution", ep.stack.gripper, ep.world_id, min(width_grasp + RELEASE_MARGIN, GRIPPER_WIDTH_MAX))
     for distance in RETREATS:
         try:
@@ -349,3 +370,36 @@ def _place(ep: _Episode, T_action: np.ndarray, X_WF: dict[str, np.ndarray], widt
             if exc.category != "planning" or distance == RETREATS[-1]:
                 raise
     ep.hold(SETTLE_S)
+
+
+def _insert(ep: _Episode, X_WG_place: np.ndarray, back_W: np.ndarray, offsets_W: list[np.ndarray],
+            probe_W: np.ndarray) -> np.ndarray:
+    """A guarded place line, and where it arrives a guarded probe by ``probe_W``: a contact on the
+    probe (the object engaged, resting on the fixture) ends the insertion there. A line blocked by a
+    contact backs off SEARCH_BACKOFF along ``back_W`` (place to approach); a free probe (a miss: the
+    line passed beside) goes back the whole way; either then tries the line shifted by the next of
+    ``offsets_W``. Returns the pose reached; an execution failure once every offset was tried."""
+    d_W = back_W / np.linalg.norm(back_W)
+    force = ep.spec.insertion.force
+    misses = 0
+    for i, offset_W in enumerate(offsets_W):
+        goal = _shifted(X_WG_place, offset_W)
+        line = ep.guarded(goal, -d_W, force, "place")
+        if line.status is ExecStatus.DONE:
+            try:
+                probe = ep.guarded(_shifted(goal, probe_W), probe_W / np.linalg.norm(probe_W), force, "engagement probe")
+            except _Failed as exc:
+                if exc.category != "planning":
+                    raise
+                return goal  # the probe has no straight path here: released where the line arrived, unverified
+            if probe.status is ExecStatus.CONTACT:
+                return probe.state.X_WG
+            misses += 1
+            back = float(np.linalg.norm(back_W))  # [m] the whole line
+        else:
+            back = float(d_W @ (line.state.X_WG[:3, 3] - goal[:3, 3])) + SEARCH_BACKOFF  # [m] from the contact
+        if i + 1 < len(offsets_W):  # back along the approach, onto the next offset's line
+            ep.move(_shifted(X_WG_place, offsets_W[i + 1] + back * d_W), PathKind.CARTESIAN, "insertion search", "execution",
+                    speed=PLACE_SPEED)
+    raise _Failed("execution", f"place: no insertion at any of {len(offsets_W)} offsets of the search "
+                               f"({len(offsets_W) - misses} blocked, {misses} passed beside)")

@@ -95,8 +95,9 @@ class Stack:
         return self.bus.call(keys.perception_fit_template(self.perception), req, FitTemplateReply, CALL_TIMEOUT)
 
     # controller
-    def execute(self, world_id: str, path: np.ndarray, speed: float = 0.5, settle_s: float = 0.2) -> ExecuteReply:
-        req = ExecuteRequest(self.sim, world_id, path, speed, settle_s)
+    def execute(self, world_id: str, path: np.ndarray, speed: float = 0.5, settle_s: float = 0.2,
+                abort_force: float | None = None, force_axis_S: np.ndarray | None = None) -> ExecuteReply:
+        req = ExecuteRequest(self.sim, world_id, path, speed, settle_s, abort_force, force_axis_S)
         return self.bus.call(keys.ctrl_execute(self.ctrl), req, ExecuteReply, CALL_TIMEOUT)
 
     def gripper(self, world_id: str, width: float, force: float = 40.0) -> GripperReply:

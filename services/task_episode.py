@@ -10,6 +10,13 @@ success, checked on the ground truth after release:
     approach_offset = [0.10, 0.0, 0.0]  # [m] approach pose = place pose shifted by this, in the frame's axes
     precise_keypoint = "handle_center"  # optional: the keypoint placed most precisely (grasps keep it near the pads)
 
+    [episode.insertion]            # optional: the place line is a guarded insertion
+    force = 2.0                    # [N] a change of the wrist force along the line beyond this stops it (a contact)
+    search = [0.0, 0.02, 0.008]    # [m] then it is tried again at offsets on a grid within this ellipsoid
+    step = 0.004                   # [m] (semi-axes in the approach frame's axes), nearest first
+    probe = [0.0, 0.0, -0.015]     # [m] in the approach frame: a line that arrives is probed by a guarded move
+                                   # by this; only a contact on the way (the object engaged) ends the search
+
     [[episode.success]]
     kind = "in_box"                # the keypoint lies in the box [lo, hi] of the frame
     keypoint = "handle_center"
@@ -80,6 +87,26 @@ class AxisWithin:
         return bool(np.arccos(np.clip(cos, -1.0, 1.0)) <= self.max_angle)
 
 
+MAX_SEARCH_OFFSETS = 100  # an insertion search's grid is at most this many offsets
+
+
+@dataclass(frozen=True)
+class InsertionSpec:
+    force: float  # [N]
+    search_F: np.ndarray  # [m] semi-axes, in the approach frame (0: no search along that axis)
+    step: float  # [m]
+    probe_F: np.ndarray  # [m] the engagement probe, in the approach frame
+
+    def offsets_F(self) -> list[np.ndarray]:
+        """[m] the grid points within the search ellipsoid, zero first, by ellipsoidal distance."""
+        n = np.floor(self.search_F / self.step + 1e-9).astype(int)
+        grid = np.stack(np.meshgrid(*[np.arange(-k, k + 1) * self.step for k in n], indexing="ij"), axis=-1).reshape(-1, 3)
+        scaled = np.divide(grid, self.search_F, out=np.zeros_like(grid), where=self.search_F > 0)
+        norm = np.sum(scaled**2, axis=1)
+        keep = np.flatnonzero(norm <= 1.0 + 1e-9)
+        return [grid[i] for i in keep[np.argsort(norm[keep], kind="stable")]]
+
+
 @dataclass(frozen=True)
 class EpisodeSpec:
     task: str
@@ -89,10 +116,20 @@ class EpisodeSpec:
     success: tuple[InBox | AxisWithin, ...]
     kpam: TaskSpec
     precise_keypoint: str = ""  # the keypoint the task places most precisely ("" for none)
+    insertion: InsertionSpec | None = None  # the place line is a guarded insertion (None: a plain line)
 
     def approach_shift_W(self, X_WF: dict[str, np.ndarray]) -> np.ndarray:
         """[m] in W from the place pose to the approach pose."""
         return _frame(X_WF, self.approach_frame)[:3, :3] @ self.approach_offset_F
+
+    def insertion_offsets_W(self, X_WF: dict[str, np.ndarray]) -> list[np.ndarray]:
+        """[m] in W: where a blocked insertion is tried, in turn (the first is zero)."""
+        R_WF = _frame(X_WF, self.approach_frame)[:3, :3]
+        return [R_WF @ p_F for p_F in self.insertion.offsets_F()]
+
+    def insertion_probe_W(self, X_WF: dict[str, np.ndarray]) -> np.ndarray:
+        """[m] in W: the engagement probe of an insertion that arrived."""
+        return _frame(X_WF, self.approach_frame)[:3, :3] @ self.insertion.probe_F
 
     def failed_checks(self, keypoints_W: dict[str, np.ndarray], X_WF: dict[str, np.ndarray]) -> list[str]:
         """Names of the success checks that do not hold for these (true, final) keypoints."""
@@ -136,6 +173,23 @@ def _check(t: TomlTable, i: int, keypoints: tuple[str, ...]) -> InBox | AxisWith
     return check
 
 
+def _insertion(t: TomlTable, approach_offset_F: np.ndarray) -> InsertionSpec:
+    if not np.any(approach_offset_F):
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: an insertion needs a nonzero approach_offset")
+    search = t.vectors("search", (3,))
+    if np.any(search < 0.0):
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}.search: semi-axes >= 0, got {search.tolist()}")
+    spec = InsertionSpec(t.number("force"), search, t.number("step"), t.vectors("probe", (3,), nonzero=True))
+    if spec.force <= 0.0 or spec.step <= 0.0:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: force and step must be > 0")
+    n = len(spec.offsets_F())
+    if n > MAX_SEARCH_OFFSETS:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: the search grid has {n} offsets, more than {MAX_SEARCH_OFFSETS}; "
+                                                 "a coarser step or a smaller search")
+    t.done()
+    return spec
+
+
 @lru_cache(maxsize=32)
 def load_episode(task: str) -> EpisodeSpec:
     """The episode of ``common/tasks/<task>.toml``; INVALID_FIELD naming what is wrong."""
@@ -153,7 +207,9 @@ def load_episode(task: str) -> EpisodeSpec:
     if precise and precise not in kpam.keypoints:
         raise KpamError(ErrorCode.INVALID_FIELD, f"{task}.episode.precise_keypoint: {precise!r} is not one of the task's "
                                                  f"keypoints {list(kpam.keypoints)}")
-    spec = EpisodeSpec(task, category, table.text("approach_frame"), table.vectors("approach_offset", (3,)), checks, kpam,
-                       precise)
+    approach_offset_F = table.vectors("approach_offset", (3,))
+    insertion = _insertion(TomlTable(table.get("insertion"), f"{task}.episode.insertion"), approach_offset_F) \
+        if "insertion" in table.data else None
+    spec = EpisodeSpec(task, category, table.text("approach_frame"), approach_offset_F, checks, kpam, precise, insertion)
     table.done()
     return spec

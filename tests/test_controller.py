@@ -15,7 +15,9 @@ from common.messages import (
     ControllerStatus,
     ControlMode,
     ExecStatus,
+    ExecuteRequest,
     GripperRequest,
+    PathKind,
     ServoCommand,
     StatusRequest,
     StepRequest,
@@ -133,3 +135,28 @@ def test_out_of_limit_servo_setpoints_are_refused(stack):
 def test_a_single_waypoint_path_holds(stack):
     reply = stack.execute("w", Q_HOME[None], settle_s=0.1)
     assert reply.status is ExecStatus.DONE and np.abs(reply.state.q - Q_HOME).max() < 1e-3
+
+
+def _down_to_the_table(stack):
+    """A straight line from home to the gripper 2 cm into the table (top at z = 0)."""
+    X = _home_pose(stack)
+    X[:3, 3] += [0.0, 0.25, 0.0]  # beside the mug
+    X[2, 3] = -0.02
+    return X, stack.plan(stack.execute("w", np.stack([Q_HOME, Q_HOME]), settle_s=0.3).state.q, X, PathKind.CARTESIAN).path
+
+
+def test_a_guarded_move_stops_at_the_first_contact_and_holds_there(stack):
+    X, path = _down_to_the_table(stack)
+    reply = stack.execute("w", path, speed=0.1, abort_force=5.0)
+    assert reply.status is ExecStatus.CONTACT and "wrist force changed" in reply.message
+    z = reply.state.X_WG[2, 3]  # the fingertips (3 cm beyond the tcp at most) met the table
+    assert X[2, 3] + 0.01 < z < 0.06
+    assert np.abs(reply.state.q_cmd - reply.state.q).max() < 1e-3  # held where it stopped: no pressing on
+    later = stack.execute("w", np.stack([reply.state.q_cmd, reply.state.q_cmd]), settle_s=0.5).state
+    assert abs(later.X_WG[2, 3] - z) < 2e-3
+
+
+def test_a_force_axis_must_be_a_unit_vector():
+    with pytest.raises(KpamError) as err:
+        ExecuteRequest("sim0", "w", np.zeros((2, 7)), abort_force=1.0, force_axis_S=np.array([0.0, 0.0, 2.0]))
+    assert err.value.code is ErrorCode.INVALID_FIELD and "force_axis_S" in err.value.message

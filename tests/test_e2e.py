@@ -53,7 +53,11 @@ def test_every_service_answers_health(bus):
     for service, inst in INSTANCES.items():
         reply = bus.call(keys.health(service, inst), HealthRequest(), HealthReply)
         assert (reply.service, reply.instance) == (service, inst)
-    assert set(bus.alive()) >= {keys.alive(s, i) for s, i in INSTANCES.items()}
+    wanted = {keys.alive(s, i) for s, i in INSTANCES.items()}
+    deadline = time.monotonic() + 5.0  # liveliness tokens reach a new subscriber asynchronously
+    while not set(bus.alive()) >= wanted and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert set(bus.alive()) >= wanted
 
 
 @pytest.mark.parametrize("case", list(BAD_PAYLOADS), ids=list(BAD_PAYLOADS))

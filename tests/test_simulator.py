@@ -18,6 +18,7 @@ from common.messages import (
 from common.robot.model import DQ_MAX, Q_HOME, Q_MAX, TAU_MAX
 from common.scenes import single_object_scene
 from services.simulator.core import SimulatorCore
+from services.simulator.world import WRENCH_FILTER_S, World
 
 
 @pytest.fixture(scope="module")
@@ -156,6 +157,36 @@ def test_a_blocked_motion_stops_at_the_first_target_beyond_the_tracking_bound(co
     reply = core.step("w", StepRequest(ControlMode.POSITION, np.tile(far, (50, 1)), n_steps=2, record=True, abort_tracking_err=0.2))
     assert reply.status is StepStatus.TRACKING and reply.tracking_err > 0.2
     assert len(reply.q_trace) < 50 and reply.state.time == pytest.approx(len(reply.q_trace) * 0.004)
+
+
+def test_a_guarded_step_stops_on_the_force_change_along_its_axis(core):
+    reset(core)
+    hold = np.tile(Q_HOME, (20, 1))
+    core.step("w", StepRequest(ControlMode.POSITION, hold, n_steps=10))  # settled: the filtered reading is steady
+    ref_S = core.state("w").wrench_S[:3] + [10.0, 0.0, 0.0]  # a reference 10 N off along x_S
+    guard = dict(n_steps=2, abort_force=1.0, force_ref_S=ref_S)
+    across = core.step("w", StepRequest(ControlMode.POSITION, hold, force_axis_S=np.array([0.0, 0.0, 1.0]), **guard))
+    along = core.step("w", StepRequest(ControlMode.POSITION, hold, force_axis_S=np.array([1.0, 0.0, 0.0]), **guard))
+    any_axis = core.step("w", StepRequest(ControlMode.POSITION, hold, **guard))
+    own_start = core.step("w", StepRequest(ControlMode.POSITION, hold, n_steps=2, abort_force=1.0))
+    assert across.status is StepStatus.OK and own_start.status is StepStatus.OK
+    for stopped in (along, any_axis):
+        assert stopped.status is StepStatus.CONTACT and "at target 0 of 20" in stopped.message
+
+
+def test_the_wrist_force_reading_is_the_raw_sensor_low_passed():
+    """It starts on the raw sensor's value; one physics step after a jump of the reference, the raw
+    value has jumped and the reading has moved about dt / WRENCH_FILTER_S of the way."""
+    world = World("w", single_object_scene("mug", 4), 4)
+    before = world.wrench_S.copy()
+    assert np.allclose(before, world._raw_wrench())
+    far = Q_HOME.copy()
+    far[5] += 0.5
+    world.step(StepRequest(ControlMode.POSITION, far[None], n_steps=1))
+    raw_jump = np.linalg.norm(world._raw_wrench() - before)
+    reading_jump = np.linalg.norm(world.state().wrench_S - before)
+    gain = world.model.opt.timestep / WRENCH_FILTER_S
+    assert raw_jump > 10.0 and 0.5 * gain * raw_jump < reading_jump < 2.0 * gain * raw_jump
 
 
 def test_a_scene_that_reuses_a_robot_name_is_refused(core):

@@ -113,15 +113,17 @@ class ControllerCore:
             i, j = bad[0]
             raise KpamError(ErrorCode.OUT_OF_LIMITS, f"ExecuteRequest.path waypoint {i}, joint {j}: {req.path[i, j]:.4g} rad "
                             f"outside [{Q_MIN[j]:.4g}, {Q_MAX[j]:.4g}]; nothing was executed")
+        # a guarded move's reference: the wrist force before it starts (one physics step holding the servo reference)
+        force_ref_S = None if req.abort_force is None else self._hold(req.sim, req.world_id, None, 1).state.wrench_S[:3]
         try:
-            return self._stream(req, req.path)
+            return self._stream(req, req.path, force_ref_S)
         except KpamError as exc:
             if exc.code is not ErrorCode.CONFLICT:
                 raise
         q_cmd = self._hold(req.sim, req.world_id, None, 1).state.q_cmd
-        return self._stream(req, np.vstack([q_cmd, req.path]))
+        return self._stream(req, np.vstack([q_cmd, req.path]), force_ref_S)
 
-    def _stream(self, req: ExecuteRequest, path: np.ndarray) -> ExecuteReply:
+    def _stream(self, req: ExecuteRequest, path: np.ndarray, force_ref_S: np.ndarray | None) -> ExecuteReply:
         if len(path) == 1:  # already there: the settle hold is all there is to do
             path = np.vstack([path, path])
         samples = plan_path(path, CONTROL_DT, req.speed)  # the reference starts at rest
@@ -134,15 +136,20 @@ class ControllerCore:
             q, dq = q_all[k0:k0 + CHUNK], dq_all[k0:k0 + CHUNK]
             reply = self._step(req.sim, req.world_id, StepRequest(ControlMode.POSITION, q, dq_ff=dq, n_steps=CONTROL_STEPS,
                                                                   expect_q_cmd=path[0] if k0 == 0 else None,
-                                                                  abort_tracking_err=TRACKING_LIMIT))
+                                                                  abort_tracking_err=TRACKING_LIMIT,
+                                                                  abort_force=req.abort_force, force_ref_S=force_ref_S,
+                                                                  force_axis_S=req.force_axis_S))
             duration = (k0 + len(q)) * CONTROL_DT
             if reply.status is StepStatus.UNSTABLE:
                 return ExecuteReply(ExecStatus.UNSTABLE, reply.state, duration, max_err, reply.message)
             max_err = max(max_err, reply.tracking_err)
             self._set_status(progress=min(1.0, (k0 + len(q)) / len(q_all)))
-            if reply.status is StepStatus.TRACKING:  # the simulator stopped at the first setpoint beyond the limit
-                self._hold(req.sim, req.world_id, reply.state.q, 1)
-                return ExecuteReply(ExecStatus.TRACKING, reply.state, duration, max_err,
+            if reply.status in (StepStatus.TRACKING, StepStatus.CONTACT):  # stopped at the first setpoint beyond a limit:
+                held = self._hold(req.sim, req.world_id, np.clip(reply.state.q, Q_MIN, Q_MAX), 1).state  # where the arm is: no pressing on
+                if reply.status is StepStatus.CONTACT:
+                    return ExecuteReply(ExecStatus.CONTACT, held, duration, max_err,
+                                        f"{reply.message} (limit {req.abort_force} N, t = {reply.state.time:.2f} s)")
+                return ExecuteReply(ExecStatus.TRACKING, held, duration, max_err,
                                     f"tracking error {reply.tracking_err:.3f} rad > {TRACKING_LIMIT} rad at t = {reply.state.time:.2f} s: stopped (contact?)")
         return ExecuteReply(ExecStatus.DONE, reply.state, duration, max_err, "")
 

@@ -40,6 +40,8 @@ GRIPPER_FORCE_DEFAULT = 40.0  # [N] per finger until a request sets another
 FINGER_BLOCKED = 0.001  # [m] a finger this far outside its reached goal is held open by something
 LIMIT_ROUNDING = 1e-3  # [rad], [rad/s] or [N m] beyond a limit that is rounding, not a request
 NOISE_STREAM = 1  # spawn key of the sensor-noise generator, (seed, NOISE_STREAM)
+WRENCH_FILTER_S = 0.03  # [s] the wrist F/T reads through a first-order low-pass of this time constant, as a
+# sensor's driver filters (raw, contacts in the pads chatter: ~2 N spikes of a few ms on a held load)
 
 
 class World:
@@ -71,6 +73,7 @@ class World:
         self.set_gripper_force(GRIPPER_FORCE_DEFAULT)
         self.data.ctrl[self.arm.finger_actuator] = half
         mujoco.mj_forward(self.model, self.data)
+        self.wrench_S = self._raw_wrench()  # [N, N m] the filtered wrist F/T reading
         self.unstable = False
 
     # ---- commands
@@ -98,6 +101,8 @@ class World:
         m, d, dt = self.model, self.data, self.model.opt.timestep
         warnings_before = self._instability_warnings()
         status, message, tracking_err = StepStatus.OK, "", 0.0
+        force_ref_S = self.wrench_S[:3].copy() if req.force_ref_S is None else req.force_ref_S
+        gain = dt / WRENCH_FILTER_S
         for k, target in enumerate(targets):
             if widths is not None:
                 self.finger_goal = float(widths[k, 0]) / 2.0
@@ -108,6 +113,7 @@ class World:
                 mujoco.mj_step1(m, d)
                 self._servo(req.mode, target, dq_ff, dt)
                 mujoco.mj_step2(m, d)
+                self.wrench_S += gain * (self._raw_wrench() - self.wrench_S)
             if after_target is not None:
                 after_target()
             if req.record:
@@ -121,6 +127,12 @@ class World:
                 tracking_err = max(tracking_err, err)
                 if req.abort_tracking_err is not None and err > req.abort_tracking_err:
                     status, message = StepStatus.TRACKING, f"|q - target| = {err:.3f} rad at target {k} of {n}: stopped there"
+                    break
+            if req.abort_force is not None:
+                delta_S = self.wrench_S[:3] - force_ref_S
+                change = float(np.linalg.norm(delta_S) if req.force_axis_S is None else abs(delta_S @ req.force_axis_S))
+                if change > req.abort_force:
+                    status, message = StepStatus.CONTACT, f"wrist force changed by {change:.2f} N at target {k} of {n}: stopped there"
                     break
         if req.record and k < n - 1:
             q_trace, t_trace, w_trace = q_trace[:k + 1], t_trace[:k + 1], w_trace[:k + 1]
@@ -166,17 +178,20 @@ class World:
     def state(self) -> RobotState:
         d = self.data
         X_WG = make_X(d.site_xmat[self._tcp].reshape(3, 3), d.site_xpos[self._tcp])
-        wrench = np.concatenate([d.sensordata[self._f_adr:self._f_adr + 3], d.sensordata[self._t_adr:self._t_adr + 3]])
         return RobotState(
             time=float(d.time),
             q=d.qpos[self.arm.qpos].copy(),
             dq=d.qvel[self.arm.dof].copy(),
             q_cmd=np.array(self.q_ref, dtype=float),
             tau_ext=self._external_torques(),
-            wrench_S=wrench,
+            wrench_S=self.wrench_S.copy(),
             gripper_width=float(d.qpos[self._finger_qpos].sum()),
             X_WG=X_WG,
         )
+
+    def _raw_wrench(self) -> np.ndarray:
+        d = self.data
+        return np.concatenate([d.sensordata[self._f_adr:self._f_adr + 3], d.sensordata[self._t_adr:self._t_adr + 3]])
 
     def _external_torques(self) -> np.ndarray:
         """Generalised constraint forces on the arm joints without the joint-limit ones [N m]:

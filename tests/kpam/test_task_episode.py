@@ -52,6 +52,27 @@ def test_approach_shift_is_expressed_in_the_frame():
     np.testing.assert_allclose(spec.approach_shift_W({"rack_peg_tip": X_WP}), [0.0, 0.10, 0.0], atol=1e-12)
 
 
+@pytest.mark.parametrize("task", sorted(p.stem for p in TASKS_DIR.glob("*.toml")))
+def test_only_the_rack_is_a_guarded_insertion(task):
+    assert (load_episode(task).insertion is not None) == (task == "mug_on_rack")
+
+
+def test_insertion_offsets_fill_the_ellipse_nearest_first():
+    insertion = task_episode.InsertionSpec(1.0, np.array([0.0, 0.02, 0.008]), 0.004, np.array([0.0, 0.0, -0.01]))
+    offsets = np.array(insertion.offsets_F())
+    # grid points with (y / 20 mm)^2 + (z / 8 mm)^2 <= 1: 11 at z = 0, 9 at each z = +-4 mm, 1 at each z = +-8 mm
+    assert len(offsets) == 31 and len({tuple(o) for o in offsets.round(9)}) == 31
+    np.testing.assert_array_equal(offsets[0], 0.0)
+    assert np.all(offsets[:, 0] == 0.0)  # no search along the approach axis
+    norm = (offsets[:, 1] / 0.02) ** 2 + (offsets[:, 2] / 0.008) ** 2
+    assert np.all(norm <= 1.0 + 1e-9) and np.all(np.diff(norm) >= -1e-12)
+    np.testing.assert_allclose(offsets.sum(axis=0), 0.0, atol=1e-12)  # symmetric
+    spec = load_episode("mug_on_rack")
+    X_WP = make_X(rot_axis_angle([0, 0, 1], np.pi / 2), [0.5, 0.48, 0.22])
+    np.testing.assert_allclose(spec.insertion_probe_W({"rack_peg_tip": X_WP}), [0.0, 0.0, -0.015], atol=1e-12)
+    np.testing.assert_allclose(spec.insertion_offsets_W({"rack_peg_tip": X_WP})[1], [0.004, 0.0, 0.0], atol=1e-12)
+
+
 EPISODE = """
 name = "t"
 keypoints = ["bottom_center", "top_center"]
@@ -66,6 +87,8 @@ approach_frame = "world"
 approach_offset = [0.0, 0.0, 0.1]
 """
 
+OK = '\n[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 0, 0]\nhi = [1, 1, 1]'
+
 
 @pytest.mark.parametrize("extra, says", [
     ("", "success"),
@@ -75,6 +98,10 @@ approach_offset = [0.0, 0.0, 0.1]
     ('[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 0, 0]\nhi = [1, 1, 1]\ncolour = 1', "unknown keys"),
     ('precise_keypoint = "handle_center"\n[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 0, 0]\n'
      'hi = [1, 1, 1]', "is not one of the task's keypoints"),
+    ('[episode.insertion]\nforce = 0.0\nsearch = [0, 0.01, 0.01]\nstep = 0.002\nprobe = [0, 0, -0.01]' + OK, "must be > 0"),
+    ('[episode.insertion]\nforce = 1.0\nsearch = [0, -0.01, 0.01]\nstep = 0.002\nprobe = [0, 0, -0.01]' + OK, "semi-axes >= 0"),
+    ('[episode.insertion]\nforce = 1.0\nsearch = [0, 0.05, 0.05]\nstep = 0.002\nprobe = [0, 0, -0.01]' + OK, "more than 100"),
+    ('[episode.insertion]\nforce = 1.0\nsearch = [0, 0.01, 0.01]\nstep = 0.002\nprobe = [0, 0, 0]' + OK, "zero-length"),
 ])
 def test_bad_episode_tables_are_typed_errors(tmp_path, monkeypatch, extra, says):
     (tmp_path / "t.toml").write_text(EPISODE + extra)
