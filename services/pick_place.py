@@ -347,7 +347,7 @@ def _place(ep: _Episode, T_action: np.ndarray, X_WF: dict[str, np.ndarray], widt
     carry_z = max(ep.X_WG_lifted[2, 3], X_WG_approach[2, 3]) + CARRY_RAISE
     up, over = ep.X_WG_lifted.copy(), X_WG_approach.copy()
     up[2, 3] = over[2, 3] = carry_z
-    ep.move(up, PathKind.CARTESIAN, "carry up", "execution", speed=CARRY_SPEED)
+    ep.carry(up, "carry up")
     ep.carry(over, "transport")
     arrived = ep.carry(X_WG_approach, "approach")
     # The servos hold the load a few mm low (no payload in the gravity model): a correction move, and

@@ -6,7 +6,10 @@ implies (app. A.1.1: crop what is above the table):
 2. fit the support plane with RANSAC among planes whose normal is within ``max_tilt_deg`` of world
    up (gravity is known from X_WC; the plane's height is not assumed), refined by least squares on
    its inliers, its normal turned towards the camera;
-3. keep the points more than ``min_height`` above it (and below ``max_height``);
+3. keep the points more than ``min_height`` above it (and below ``max_height``), less those on
+   raised support surfaces (a shelf's top: a level patch at least ``min_support_height`` above the
+   plane, covering ``min_support_area`` with a filled outline, that runs out of the image: the
+   camera is aimed at the object, not at a fixture beside it);
 4. cluster them with DBSCAN in 3D;
 5. the target is the cluster whose pixel centroid is nearest the image centre (the caller aims the
    camera at the object it wants), among clusters of at least ``min_cluster_pixels``, with the
@@ -22,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 from sklearn.cluster import DBSCAN
 
 from services.perception.camera import depth_points_W
@@ -43,6 +46,11 @@ class SegmentationParams:
     min_cluster_pixels: int = 15
     merge_distance: float = 0.03  # [m] clusters this near the target's are parts of it (a rim broken by missing depth)
     fill_radius_px: int = 2  # missing-depth pixels this close to the cluster may join its mask
+    min_support_height: float = 0.04  # [m] a raised support surface is at least this high (a shoe's insole is lower)
+    min_support_area: float = 0.01  # [m^2] of surface its points cover (a mug's rim or a ridge along a lying body cover less)
+    min_support_fill: float = 0.6  # of the area within its outline (a ring of rim points fills little)
+    support_peaks: int = 3  # heights tried, the most populated first
+    support_border: float = 0.03  # a support surface reaches this fraction of the image's size from its edge (edges lose depth)
 
 
 @dataclass(frozen=True)
@@ -97,6 +105,7 @@ def segment_target(depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray, params: S
     plane = fit_support_plane(p_W, X_WC[:3, 3], params, seed)
     height = plane.height(p_W)
     above = (height > params.min_height) & (height < params.max_height)
+    above[above] = ~raised_supports(p_W[above], pixels[above], depth, K, X_WC[:3, 3], plane, params)
     mask = np.zeros(depth.shape, dtype=np.uint8)
     if above.sum() < params.min_cluster_pixels:
         return Segmentation(mask, plane, 0)
@@ -112,6 +121,48 @@ def segment_target(depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray, params: S
         mask[pixels[c, 0], pixels[c, 1]] = 1
     mask = complete_mask(mask, depth == 0.0, params.fill_radius_px)
     return Segmentation(mask, plane, len(clusters))
+
+
+def raised_supports(p_W: np.ndarray, pixels: np.ndarray, depth: np.ndarray, K: np.ndarray, camera_W: np.ndarray,
+                    plane: Plane, params: SegmentationParams) -> np.ndarray:
+    """(N,) bool: which of the points p_W (at ``pixels`` of ``depth``) lie on raised level surfaces.
+    At each of the most populated heights above ``min_support_height`` (bins of plane_tol), the
+    points within plane_tol of it are split into DBSCAN components; a component is a support surface
+    where it reaches the image's border, the surface its points cover (each pixel's footprint,
+    z² / (fx fy) / cos of the incidence) reaches min_support_area, and that fills min_support_fill
+    of its outline (convex hull in the plane)."""
+    out = np.zeros(len(p_W), dtype=bool)
+    height = plane.height(p_W)
+    z_C = depth[pixels[:, 0], pixels[:, 1]]
+    edge = params.support_border * np.array(depth.shape)  # [px] rows, cols
+    at_border = np.any((pixels < edge) | (pixels >= np.array(depth.shape) - edge), axis=1)
+    raised = np.flatnonzero(height >= params.min_support_height)
+    if len(raised) < params.min_cluster_pixels:
+        return out
+    bins = np.floor(height[raised] / params.plane_tol).astype(int)
+    values, counts = np.unique(bins, return_counts=True)
+    rays = (p_W - camera_W) / np.linalg.norm(p_W - camera_W, axis=1, keepdims=True)
+    footprint = z_C**2 / (K[0, 0] * K[1, 1]) / np.maximum(np.abs(rays @ plane.n), 0.1)  # [m^2] per pixel
+    e1 = np.linalg.svd(plane.n[None])[2][1]  # a basis of the plane
+    e2 = np.cross(plane.n, e1)
+    for b in values[np.argsort(counts)[::-1][:params.support_peaks]]:
+        level = raised[np.abs(height[raised] - (b + 0.5) * params.plane_tol) <= params.plane_tol]
+        if len(level) < params.min_cluster_pixels:
+            continue
+        labels = DBSCAN(eps=params.cluster_eps, min_samples=params.cluster_min_samples).fit_predict(p_W[level])
+        for c in np.unique(labels[labels >= 0]):
+            part = level[labels == c]
+            covered = float(footprint[part].sum())
+            if covered < params.min_support_area or not at_border[part].any():
+                continue
+            uv = np.column_stack([p_W[part] @ e1, p_W[part] @ e2])
+            try:
+                outline = ConvexHull(uv).volume  # [m^2] a 2-D hull's volume is its area
+            except QhullError:  # collinear
+                continue
+            if covered >= params.min_support_fill * outline:
+                out[part] = True
+    return out
 
 
 def _distance(a: np.ndarray, b: np.ndarray) -> float:

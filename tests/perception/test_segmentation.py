@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from services.perception import datagen
-from services.perception.segmentation import iou, segment_target
+from services.perception.segmentation import Plane, SegmentationParams, iou, raised_supports, segment_target
 
 MEDIAN_IOU_BAR = 0.7  # bench/results/segmentation_iou.md measures 0.83 median on 200 test images
 
@@ -24,3 +25,42 @@ def test_iou():
     b = a.copy()
     a[:2], b[1:3] = 1, 1
     assert iou(a, b) == 1 / 3 and iou(a * 0, b * 0) == 1.0
+
+
+SPACING = 0.002  # [m] between the synthetic points
+CAMERA_W = np.array([0.0, 0.0, 0.7])  # straight above: each point covers SPACING² when f = z / SPACING
+TABLE = Plane(np.array([0.0, 0.0, 1.0]), 0.0)
+
+
+def _patch(centre, half_x, half_y, z):
+    xs = np.arange(-half_x, half_x + 1e-9, SPACING) + centre[0]
+    ys = np.arange(-half_y, half_y + 1e-9, SPACING) + centre[1]
+    g = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+    return np.column_stack([g, np.full(len(g), z)])
+
+
+def _ring(centre, radius, z):
+    a = np.arange(0.0, 2.0 * np.pi, SPACING / radius)
+    return np.column_stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a), np.full(len(a), z)])
+
+
+@pytest.mark.parametrize("shelf_at_border", [True, False])
+def test_raised_level_surfaces_running_out_of_view_are_support_not_object(shelf_at_border):
+    """A 15 x 15 cm level face 10 cm up that reaches the image's edge is a shelf; the same face
+    inside the image, a rim ring, a 6 x 6 cm face and a face 2 cm up (an insole) at the same
+    density are not."""
+    parts = {"shelf": _patch((0.3, 0.0), 0.075, 0.075, 0.10), "rim": _ring((0.0, 0.0), 0.04, 0.10),
+             "small face": _patch((-0.3, 0.0), 0.03, 0.03, 0.10), "low face": _patch((0.0, 0.3), 0.075, 0.075, 0.02)}
+    p_W = np.vstack(list(parts.values()))
+    # the camera straight above, x_W to the right: each point is one pixel of a 640 x 640 image
+    cols = np.round(p_W[:, 0] / SPACING).astype(int) + (451 if shelf_at_border else 320)  # the shelf to col 639, or 507
+    pixels = np.column_stack([np.round(p_W[:, 1] / SPACING).astype(int) + 320, cols])
+    depth = np.zeros((640, 640))
+    depth[pixels[:, 0], pixels[:, 1]] = CAMERA_W[2] - p_W[:, 2]
+    K = np.diag([0.6 / SPACING, 0.6 / SPACING, 1.0])  # at the 0.6 m of the raised faces, a pixel is SPACING wide
+    flagged = raised_supports(p_W, pixels, depth, K, CAMERA_W, TABLE, SegmentationParams())
+    start = 0
+    for name, points in parts.items():
+        share = flagged[start:start + len(points)].mean()
+        start += len(points)
+        assert share == (1.0 if name == "shelf" and shelf_at_border else 0.0), name
