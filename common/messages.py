@@ -19,6 +19,7 @@ N_ARM = 7  # arm joints
 MAX_CHUNK = 10_000  # [targets] per step request
 MAX_STEPS_PER_REQUEST = 100_000  # physics steps per step request (about 4 s of wall time)
 MAX_IMAGE_SIDE = 1024  # [px]
+MIN_ABORT_FORCE = 0.05  # [N] a guarded move's least force change (below the filtered F/T's noise it would stop at once)
 MAX_REQUEST_POINTS = 100_000  # cloud points per grasp or template-fit request
 
 
@@ -186,9 +187,12 @@ class StepRequest(Message):
     record: bool = False  # return the state after every target
     expect_q_cmd: np.ndarray | None = array((N_ARM,), default=None)  # [rad] refuse (CONFLICT) unless the servo reference is here
     abort_tracking_err: float | None = number(0.0, default=None)  # [rad] position mode: stop after the first target beyond it
-    abort_force: float | None = number(0.0, default=None)  # [N] stop after the first target where the wrist force's change exceeds it:
-    force_ref_S: np.ndarray | None = array((3,), default=None)  # [N] from this (None: the wrist force at the start),
-    force_axis_S: np.ndarray | None = array((3,), default=None)  # along this unit axis of the sensor frame (None: in any direction)
+    # A guarded step: stop after the first target where the wrist force has changed from force_ref_S
+    # (None: its value at the start) by more than abort_force, along the unit force_axis_S of the
+    # sensor frame (None: in any direction).
+    abort_force: float | None = number(MIN_ABORT_FORCE, default=None)  # [N]
+    force_ref_S: np.ndarray | None = array((3,), default=None)  # [N]
+    force_axis_S: np.ndarray | None = array((3,), default=None)
 
     def __post_init__(self):
         super().__post_init__()
@@ -202,12 +206,15 @@ class StepRequest(Message):
             v = getattr(self, name)
             if v is not None and len(v) != k:
                 raise _field_error(f"StepRequest.{name}: {len(v)} rows, targets has {k}")
-        _check_unit("StepRequest.force_axis_S", self.force_axis_S)
+        _check_guard("StepRequest", self.abort_force, self.force_axis_S, self.force_ref_S)
 
 
-def _check_unit(name: str, axis: np.ndarray | None) -> None:
+def _check_guard(name: str, abort_force: float | None, axis: np.ndarray | None, *others: np.ndarray | None) -> None:
+    """A guard's axis is a unit vector, and its axis and reference come with an abort_force."""
+    if abort_force is None and (axis is not None or any(o is not None for o in others)):
+        raise _field_error(f"{name}: a force axis or reference without abort_force")
     if axis is not None and abs(np.linalg.norm(axis) - 1.0) > 1e-6:
-        raise _field_error(f"{name}: a unit vector, got norm {np.linalg.norm(axis):.6g}")
+        raise _field_error(f"{name}.force_axis_S: a unit vector, got norm {np.linalg.norm(axis):.6g}")
 
 
 @dataclass(eq=False)
@@ -394,14 +401,16 @@ class ExecuteRequest(Message):
     path: np.ndarray = array((None, N_ARM))  # [rad], at least one waypoint
     speed: float = number(0.01, 1.0, default=0.5)  # fraction of the velocity/acceleration/jerk limits
     settle_s: float = number(0.0, 10.0, default=0.2)  # [s] hold at the end
-    abort_force: float | None = number(0.0, default=None)  # [N] a guarded move: stop where the wrist force has changed by more than this since the start (a contact),
-    force_axis_S: np.ndarray | None = array((3,), default=None)  # along this unit axis of the sensor frame (None: in any direction)
+    # A guarded move: stop where the wrist force has changed since the start by more than abort_force
+    # (a contact; the settle hold is guarded too), along the unit force_axis_S (None: in any direction).
+    abort_force: float | None = number(MIN_ABORT_FORCE, default=None)  # [N]
+    force_axis_S: np.ndarray | None = array((3,), default=None)
 
     def __post_init__(self):
         super().__post_init__()
         if len(self.path) < 1:
             raise _field_error("ExecuteRequest.path: at least one waypoint")
-        _check_unit("ExecuteRequest.force_axis_S", self.force_axis_S)
+        _check_guard("ExecuteRequest", self.abort_force, self.force_axis_S)
 
 
 class ExecStatus(str, enum.Enum):

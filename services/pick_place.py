@@ -137,7 +137,8 @@ class _Episode:
         except _Failed as exc:
             raise _Failed(exc.category, f"{phase}: {exc.reason}") from None
         axis_S = X_WG[:3, :3].T @ axis_W  # a line keeps the orientation, and the sensor frame S is aligned with G
-        reply = self.stack.execute(self.world_id, plan.path, speed=GUARDED_SPEED, abort_force=force, force_axis_S=axis_S)
+        reply = _phase("execution", self.stack.execute, self.world_id, plan.path, speed=GUARDED_SPEED, abort_force=force,
+                       force_axis_S=axis_S)
         if reply.status is not ExecStatus.CONTACT:
             _phase("execution", executed, reply, phase)
         self.q = reply.state.q_cmd  # on a contact, the controller holds the arm where it stopped

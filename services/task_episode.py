@@ -97,9 +97,13 @@ class InsertionSpec:
     step: float  # [m]
     probe_F: np.ndarray  # [m] the engagement probe, in the approach frame
 
+    def grid_half_counts(self) -> np.ndarray:
+        """Grid steps either side of zero along each axis."""
+        return np.floor(self.search_F / self.step + 1e-9).astype(int)
+
     def offsets_F(self) -> list[np.ndarray]:
         """[m] the grid points within the search ellipsoid, zero first, by ellipsoidal distance."""
-        n = np.floor(self.search_F / self.step + 1e-9).astype(int)
+        n = self.grid_half_counts()
         grid = np.stack(np.meshgrid(*[np.arange(-k, k + 1) * self.step for k in n], indexing="ij"), axis=-1).reshape(-1, 3)
         scaled = np.divide(grid, self.search_F, out=np.zeros_like(grid), where=self.search_F > 0)
         norm = np.sum(scaled**2, axis=1)
@@ -182,6 +186,9 @@ def _insertion(t: TomlTable, approach_offset_F: np.ndarray) -> InsertionSpec:
     spec = InsertionSpec(t.number("force"), search, t.number("step"), t.vectors("probe", (3,), nonzero=True))
     if spec.force <= 0.0 or spec.step <= 0.0:
         raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: force and step must be > 0")
+    if np.prod(2 * spec.grid_half_counts() + 1) > 100 * MAX_SEARCH_OFFSETS:  # before building the grid
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: a search grid of {np.prod(2 * spec.grid_half_counts() + 1):,} "
+                                                 "points; a coarser step or a smaller search")
     n = len(spec.offsets_F())
     if n > MAX_SEARCH_OFFSETS:
         raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: the search grid has {n} offsets, more than {MAX_SEARCH_OFFSETS}; "

@@ -156,7 +156,13 @@ def test_a_guarded_move_stops_at_the_first_contact_and_holds_there(stack):
     assert abs(later.X_WG[2, 3] - z) < 2e-3
 
 
-def test_a_force_axis_must_be_a_unit_vector():
+@pytest.mark.parametrize("guard, says", [
+    (dict(abort_force=1.0, force_axis_S=np.array([0.0, 0.0, 2.0])), "a unit vector"),
+    (dict(force_axis_S=np.array([0.0, 0.0, 1.0])), "without abort_force"),
+    (dict(abort_force=0.0), "abort_force"),
+    (dict(abort_force=float("nan")), "abort_force"),
+])
+def test_a_bad_guard_is_a_typed_error(guard, says):
     with pytest.raises(KpamError) as err:
-        ExecuteRequest("sim0", "w", np.zeros((2, 7)), abort_force=1.0, force_axis_S=np.array([0.0, 0.0, 2.0]))
-    assert err.value.code is ErrorCode.INVALID_FIELD and "force_axis_S" in err.value.message
+        ExecuteRequest("sim0", "w", np.zeros((2, 7)), **guard)
+    assert err.value.code in (ErrorCode.INVALID_FIELD, ErrorCode.OUT_OF_LIMITS, ErrorCode.NOT_FINITE) and says in err.value.message

@@ -175,11 +175,14 @@ def test_a_guarded_step_stops_on_the_force_change_along_its_axis(core):
 
 
 def test_the_wrist_force_reading_is_the_raw_sensor_low_passed():
-    """It starts on the raw sensor's value; one physics step after a jump of the reference, the raw
-    value has jumped and the reading has moved about dt / WRENCH_FILTER_S of the way."""
+    """It starts on the raw value of the held arm (the hand's weight); one physics step after a jump
+    of the reference, the raw value has jumped and the reading has moved about dt / WRENCH_FILTER_S
+    of the way."""
     world = World("w", single_object_scene("mug", 4), 4)
+    start = world.wrench_S.copy()
+    world.step(StepRequest(ControlMode.POSITION, np.tile(Q_HOME, (50, 1)), n_steps=10))  # 1 s held
     before = world.wrench_S.copy()
-    assert np.allclose(before, world._raw_wrench())
+    assert np.linalg.norm(before - start) < 0.05 and np.allclose(before, world._raw_wrench(), atol=0.05)
     far = Q_HOME.copy()
     far[5] += 0.5
     world.step(StepRequest(ControlMode.POSITION, far[None], n_steps=1))

@@ -145,7 +145,8 @@ class ControllerCore:
             max_err = max(max_err, reply.tracking_err)
             self._set_status(progress=min(1.0, (k0 + len(q)) / len(q_all)))
             if reply.status in (StepStatus.TRACKING, StepStatus.CONTACT):  # stopped at the first setpoint beyond a limit:
-                held = self._hold(req.sim, req.world_id, np.clip(reply.state.q, Q_MIN, Q_MAX), 1).state  # where the arm is: no pressing on
+                # held where the arm is: it no longer presses on (a held load then sags by the servo's deflection, 2-3 mm)
+                held = self._hold(req.sim, req.world_id, np.clip(reply.state.q, Q_MIN, Q_MAX), 1).state
                 if reply.status is StepStatus.CONTACT:
                     return ExecuteReply(ExecStatus.CONTACT, held, duration, max_err,
                                         f"{reply.message} (limit {req.abort_force} N, t = {reply.state.time:.2f} s)")

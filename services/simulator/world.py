@@ -73,7 +73,9 @@ class World:
         self.set_gripper_force(GRIPPER_FORCE_DEFAULT)
         self.data.ctrl[self.arm.finger_actuator] = half
         mujoco.mj_forward(self.model, self.data)
-        self.wrench_S = self._raw_wrench()  # [N, N m] the filtered wrist F/T reading
+        self._servo(ControlMode.POSITION, self.q_ref, ZERO7, self.model.opt.timestep)  # the arm held, as it will be
+        mujoco.mj_forward(self.model, self.data)
+        self.wrench_S = self._raw_wrench()  # [N, N m] the filtered wrist F/T reading, from the held arm's
         self.unstable = False
 
     # ---- commands

@@ -44,23 +44,28 @@ def _ring(centre, radius, z):
     return np.column_stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a), np.full(len(a), z)])
 
 
-@pytest.mark.parametrize("shelf_at_border", [True, False])
-def test_raised_level_surfaces_running_out_of_view_are_support_not_object(shelf_at_border):
-    """A 15 x 15 cm level face 10 cm up that reaches the image's edge is a shelf; the same face
-    inside the image, a rim ring, a 6 x 6 cm face and a face 2 cm up (an insole) at the same
-    density are not."""
-    parts = {"shelf": _patch((0.3, 0.0), 0.075, 0.075, 0.10), "rim": _ring((0.0, 0.0), 0.04, 0.10),
-             "small face": _patch((-0.3, 0.0), 0.03, 0.03, 0.10), "low face": _patch((0.0, 0.3), 0.075, 0.075, 0.02)}
-    p_W = np.vstack(list(parts.values()))
+CASES = {  # name: (points, reaches the image's edge, is support)
+    "shelf": (_patch((0.0, 0.0), 0.075, 0.075, 0.10), True, True),
+    "shelf inside the image": (_patch((0.0, 0.0), 0.075, 0.075, 0.10), False, False),
+    "rim ring": (_ring((0.0, 0.0), 0.04, 0.10), True, False),
+    "thick ring": (np.vstack([_ring((0.0, 0.0), r, 0.10) for r in np.arange(0.08, 0.1, SPACING)]), True, False),
+    "small face": (_patch((0.0, 0.0), 0.03, 0.03, 0.10), True, False),
+    "low face (an insole)": (_patch((0.0, 0.0), 0.075, 0.075, 0.02), True, False),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_raised_level_surfaces_running_out_of_view_are_support_not_object(case):
+    """A 15 x 15 cm level face 10 cm up that reaches the image's edge is a shelf. Not support: the
+    same face inside the image, a rim ring and a 2 cm thick one (113 cm², but 36 % of its
+    outline), a 6 x 6 cm face, and a face 2 cm up, each at the edge and at the shelf's density."""
+    p_W, at_border, support = CASES[case]
     # the camera straight above, x_W to the right: each point is one pixel of a 640 x 640 image
-    cols = np.round(p_W[:, 0] / SPACING).astype(int) + (451 if shelf_at_border else 320)  # the shelf to col 639, or 507
+    cols = np.round(p_W[:, 0] / SPACING).astype(int)
+    cols += 639 - cols.max() if at_border else 320
     pixels = np.column_stack([np.round(p_W[:, 1] / SPACING).astype(int) + 320, cols])
     depth = np.zeros((640, 640))
     depth[pixels[:, 0], pixels[:, 1]] = CAMERA_W[2] - p_W[:, 2]
     K = np.diag([0.6 / SPACING, 0.6 / SPACING, 1.0])  # at the 0.6 m of the raised faces, a pixel is SPACING wide
     flagged = raised_supports(p_W, pixels, depth, K, CAMERA_W, TABLE, SegmentationParams())
-    start = 0
-    for name, points in parts.items():
-        share = flagged[start:start + len(points)].mean()
-        start += len(points)
-        assert share == (1.0 if name == "shelf" and shelf_at_border else 0.0), name
+    assert flagged.mean() == (1.0 if support else 0.0)
