@@ -379,13 +379,23 @@ def _insert(ep: _Episode, X_WG_place: np.ndarray, back_W: np.ndarray, offsets_W:
     probe (the object engaged, resting on the fixture) ends the insertion there. A line blocked by a
     contact backs off SEARCH_BACKOFF along ``back_W`` (place to approach); a free probe (a miss: the
     line passed beside) goes back the whole way; either then tries the line shifted by the next of
-    ``offsets_W``. Returns the pose reached; an execution failure once every offset was tried."""
+    ``offsets_W``. An offset whose moves have no straight path is skipped. Returns the pose reached;
+    an execution failure once every offset was tried."""
     d_W = back_W / np.linalg.norm(back_W)
     force = ep.spec.insertion.force
-    misses = 0
-    for i, offset_W in enumerate(offsets_W):
+    counts = {"blocked": 0, "passed beside": 0, "unreachable": 0}
+    back = None  # [m] the arm is this far back along the approach from the last line's goal (None: at the approach)
+    for offset_W in offsets_W:
         goal = _shifted(X_WG_place, offset_W)
-        line = ep.guarded(goal, -d_W, force, "place")
+        try:
+            if back is not None:  # back along the approach, onto this offset's line
+                ep.move(_shifted(goal, back * d_W), PathKind.CARTESIAN, "insertion search", "execution", speed=PLACE_SPEED)
+            line = ep.guarded(goal, -d_W, force, "place")
+        except _Failed as exc:
+            if exc.category != "planning":
+                raise
+            counts["unreachable"] += 1
+            continue
         if line.status is ExecStatus.DONE:
             try:
                 probe = ep.guarded(_shifted(goal, probe_W), probe_W / np.linalg.norm(probe_W), force, "engagement probe")
@@ -395,12 +405,11 @@ def _insert(ep: _Episode, X_WG_place: np.ndarray, back_W: np.ndarray, offsets_W:
                 return goal  # the probe has no straight path here: released where the line arrived, unverified
             if probe.status is ExecStatus.CONTACT:
                 return probe.state.X_WG
-            misses += 1
+            counts["passed beside"] += 1
             back = float(np.linalg.norm(back_W))  # [m] the whole line
         else:
+            counts["blocked"] += 1
             back = float(d_W @ (line.state.X_WG[:3, 3] - goal[:3, 3])) + SEARCH_BACKOFF  # [m] from the contact
-        if i + 1 < len(offsets_W):  # back along the approach, onto the next offset's line
-            ep.move(_shifted(X_WG_place, offsets_W[i + 1] + back * d_W), PathKind.CARTESIAN, "insertion search", "execution",
-                    speed=PLACE_SPEED)
-    raise _Failed("execution", f"place: no insertion at any of {len(offsets_W)} offsets of the search "
-                               f"({len(offsets_W) - misses} blocked, {misses} passed beside)")
+    category = "planning" if counts["unreachable"] == len(offsets_W) else "execution"
+    raise _Failed(category, f"place: no insertion at any of {len(offsets_W)} offsets of the search ("
+                            + ", ".join(f"{n} {what}" for what, n in counts.items()) + ")")

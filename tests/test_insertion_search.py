@@ -19,7 +19,7 @@ PROBE_W = np.array([0.0, 0.0, -0.015])
 
 
 class ScriptedEpisode:
-    """Guarded moves end as scripted: ("contact", short_of_goal [m]) or ("done",) for a line,
+    """Guarded moves end as scripted: ("contact", short_of_goal [m]), ("done",) or ("unreachable",) for a line,
     "contact" / "free" / "unreachable" for a probe."""
 
     def __init__(self, lines, probes):
@@ -31,6 +31,8 @@ class ScriptedEpisode:
         self.guarded_goals.append((phase, X_WG[:3, 3].copy(), axis_W))
         if phase == "place":
             kind, *short = self.lines.pop(0)
+            if kind == "unreachable":
+                raise _Failed("planning", "place: unreachable")
             stop = X_WG.copy()
             stop[:3, 3] += (short[0] if short else 0.0) * BACK_W / np.linalg.norm(BACK_W)
             return SimpleNamespace(status=ExecStatus.CONTACT if kind == "contact" else ExecStatus.DONE, state=SimpleNamespace(X_WG=stop))
@@ -73,3 +75,17 @@ def test_a_probe_without_a_straight_path_releases_where_the_line_arrived():
     X = _insert(ep, X_PLACE, BACK_W, OFFSETS_W, PROBE_W)
     np.testing.assert_allclose(X, X_PLACE)
 
+
+
+def test_an_offset_without_a_straight_path_is_skipped():
+    ep = ScriptedEpisode(lines=[("unreachable",), ("done",)], probes=["contact"])
+    X = _insert(ep, X_PLACE, BACK_W, OFFSETS_W, PROBE_W)
+    np.testing.assert_allclose(X[:3, 3], X_PLACE[:3, 3] + OFFSETS_W[1] + PROBE_W)
+    assert ep.moves == []  # still at the approach: the next line starts there
+
+
+def test_every_offset_unreachable_is_a_planning_failure():
+    ep = ScriptedEpisode(lines=[("unreachable",)] * 3, probes=[])
+    with pytest.raises(_Failed) as exc:
+        _insert(ep, X_PLACE, BACK_W, OFFSETS_W, PROBE_W)
+    assert exc.value.category == "planning" and "3 unreachable" in exc.value.reason
