@@ -209,9 +209,9 @@ class StepRequest(Message):
         _check_guard("StepRequest", self.abort_force, self.force_axis_S, self.force_ref_S)
 
 
-def _check_guard(name: str, abort_force: float | None, axis: np.ndarray | None, *others: np.ndarray | None) -> None:
+def _check_guard(name: str, abort_force: float | None, axis: np.ndarray | None, ref: np.ndarray | None = None) -> None:
     """A guard's axis is a unit vector, and its axis and reference come with an abort_force."""
-    if abort_force is None and (axis is not None or any(o is not None for o in others)):
+    if abort_force is None and (axis is not None or ref is not None):
         raise _field_error(f"{name}: a force axis or reference without abort_force")
     if axis is not None and abs(np.linalg.norm(axis) - 1.0) > 1e-6:
         raise _field_error(f"{name}.force_axis_S: a unit vector, got norm {np.linalg.norm(axis):.6g}")

@@ -116,12 +116,15 @@ class _Episode:
             raise _Failed("execution", reply.message)
         return reply
 
-    def move(self, X_WG: np.ndarray, kind: PathKind, phase: str, category: str, speed: float = 0.5):
+    def plan(self, X_WG: np.ndarray, kind: PathKind, phase: str) -> np.ndarray:
+        """A path from the commanded configuration to X_WG; a planning failure names ``phase``."""
         try:
-            plan = _phase("planning", self.stack.plan, self.q, X_WG, kind, seed=self.seed)
+            return _phase("planning", self.stack.plan, self.q, X_WG, kind, seed=self.seed).path
         except _Failed as exc:
             raise _Failed(exc.category, f"{phase}: {exc.reason}") from None
-        return self.follow(plan.path, phase, category, speed)
+
+    def move(self, X_WG: np.ndarray, kind: PathKind, phase: str, category: str, speed: float = 0.5):
+        return self.follow(self.plan(X_WG, kind, phase), phase, category, speed)
 
     def follow(self, path: np.ndarray, phase: str, category: str, speed: float = 0.5):
         done = _phase(category, lambda: executed(self.stack.execute(self.world_id, path, speed=speed), phase))
@@ -132,12 +135,9 @@ class _Episode:
         """A straight line to X_WG that stops where the wrist force along the unit ``axis_W`` changes by
         more than ``force`` [N] (a load coming to rest across the axis does not stop it): the reply,
         DONE or CONTACT."""
-        try:
-            plan = _phase("planning", self.stack.plan, self.q, X_WG, PathKind.CARTESIAN, seed=self.seed)
-        except _Failed as exc:
-            raise _Failed(exc.category, f"{phase}: {exc.reason}") from None
+        path = self.plan(X_WG, PathKind.CARTESIAN, phase)
         axis_S = X_WG[:3, :3].T @ axis_W  # a line keeps the orientation, and the sensor frame S is aligned with G
-        reply = _phase("execution", self.stack.execute, self.world_id, plan.path, speed=GUARDED_SPEED, abort_force=force,
+        reply = _phase("execution", self.stack.execute, self.world_id, path, speed=GUARDED_SPEED, abort_force=force,
                        force_axis_S=axis_S)
         if reply.status is not ExecStatus.CONTACT:
             _phase("execution", executed, reply, phase)

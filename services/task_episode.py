@@ -186,9 +186,9 @@ def _insertion(t: TomlTable, approach_offset_F: np.ndarray) -> InsertionSpec:
     spec = InsertionSpec(t.number("force"), search, t.number("step"), t.vectors("probe", (3,), nonzero=True))
     if spec.force <= 0.0 or spec.step <= 0.0:
         raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: force and step must be > 0")
-    if np.prod(2 * spec.grid_half_counts() + 1) > 100 * MAX_SEARCH_OFFSETS:  # before building the grid
-        raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: a search grid of {np.prod(2 * spec.grid_half_counts() + 1):,} "
-                                                 "points; a coarser step or a smaller search")
+    box = int(np.prod(2 * spec.grid_half_counts() + 1))  # grid points in the ellipsoid's box, checked before building it
+    if box > 100 * MAX_SEARCH_OFFSETS:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: a search grid of {box:,} points; a coarser step or a smaller search")
     n = len(spec.offsets_F())
     if n > MAX_SEARCH_OFFSETS:
         raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: the search grid has {n} offsets, more than {MAX_SEARCH_OFFSETS}; "

@@ -182,11 +182,11 @@ def test_the_wrist_force_reading_is_the_raw_sensor_low_passed():
     start = world.wrench_S.copy()
     world.step(StepRequest(ControlMode.POSITION, np.tile(Q_HOME, (50, 1)), n_steps=10))  # 1 s held
     before = world.wrench_S.copy()
-    assert np.linalg.norm(before - start) < 0.05 and np.allclose(before, world._raw_wrench(), atol=0.05)
+    assert np.linalg.norm(before - start) < 0.05 and np.allclose(before, world._wrench_raw, atol=0.05)
     far = Q_HOME.copy()
     far[5] += 0.5
     world.step(StepRequest(ControlMode.POSITION, far[None], n_steps=1))
-    raw_jump = np.linalg.norm(world._raw_wrench() - before)
+    raw_jump = np.linalg.norm(world._wrench_raw - before)
     reading_jump = np.linalg.norm(world.state().wrench_S - before)
     gain = world.model.opt.timestep / WRENCH_FILTER_S
     assert raw_jump > 10.0 and 0.5 * gain * raw_jump < reading_jump < 2.0 * gain * raw_jump

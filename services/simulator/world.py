@@ -57,8 +57,10 @@ class World:
         self.arm = ArmIndices.of(self.model)
         self._finger_qpos = np.array([self.model.joint(f"wsg_{s}").qposadr[0] for s in ("left", "right")])
         self._tcp = self.model.site(TCP_SITE).id
-        self._f_adr = self.model.sensor("wrist_force").adr[0]
-        self._t_adr = self.model.sensor("wrist_torque").adr[0]
+        f_adr, t_adr = self.model.sensor("wrist_force").adr[0], self.model.sensor("wrist_torque").adr[0]
+        if t_adr != f_adr + 3:
+            raise ValueError("the robot model must declare wrist_torque right after wrist_force")
+        self._wrench_raw = self.data.sensordata[f_adr:f_adr + 6]  # a view: current after every mj_step2
         self._bodies = {o.name: self.model.body(o.name).id for o in self.objects}
         fixture_bodies = {self.model.body(f.name).id for f in scene.fixtures}
         self._fixture_sites = [i for i in range(self.model.nsite) if self.model.site_bodyid[i] in fixture_bodies]
@@ -75,7 +77,7 @@ class World:
         mujoco.mj_forward(self.model, self.data)
         self._servo(ControlMode.POSITION, self.q_ref, ZERO7, self.model.opt.timestep)  # the arm held, as it will be
         mujoco.mj_forward(self.model, self.data)
-        self.wrench_S = self._raw_wrench()  # [N, N m] the filtered wrist F/T reading, from the held arm's
+        self.wrench_S = self._wrench_raw.copy()  # [N, N m] the filtered wrist F/T reading, from the held arm's
         self.unstable = False
 
     # ---- commands
@@ -103,7 +105,8 @@ class World:
         m, d, dt = self.model, self.data, self.model.opt.timestep
         warnings_before = self._instability_warnings()
         status, message, tracking_err = StepStatus.OK, "", 0.0
-        force_ref_S = self.wrench_S[:3].copy() if req.force_ref_S is None else req.force_ref_S
+        if req.abort_force is not None:
+            force_ref_S = self.wrench_S[:3].copy() if req.force_ref_S is None else req.force_ref_S
         gain = dt / WRENCH_FILTER_S
         for k, target in enumerate(targets):
             if widths is not None:
@@ -115,7 +118,7 @@ class World:
                 mujoco.mj_step1(m, d)
                 self._servo(req.mode, target, dq_ff, dt)
                 mujoco.mj_step2(m, d)
-                self.wrench_S += gain * (self._raw_wrench() - self.wrench_S)
+                self.wrench_S += gain * (self._wrench_raw - self.wrench_S)
             if after_target is not None:
                 after_target()
             if req.record:
@@ -190,10 +193,6 @@ class World:
             gripper_width=float(d.qpos[self._finger_qpos].sum()),
             X_WG=X_WG,
         )
-
-    def _raw_wrench(self) -> np.ndarray:
-        d = self.data
-        return np.concatenate([d.sensordata[self._f_adr:self._f_adr + 3], d.sensordata[self._t_adr:self._t_adr + 3]])
 
     def _external_torques(self) -> np.ndarray:
         """Generalised constraint forces on the arm joints without the joint-limit ones [N m]:
