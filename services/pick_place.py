@@ -51,7 +51,9 @@ SETTLE_S = 1.0  # [s] simulated, before looking (a lying object rolls to rest) a
 PLACE_SPEED = 0.15  # fraction of the limits on the approach-to-place and retreat lines
 GUARDED_SPEED = 0.05  # fraction of the limits on a guarded line (the wrist feels the load's inertia, m a, as a force)
 CARRY_SPEED = 0.15  # fraction of the limits while the object hangs in the gripper
-CARRY_RAISE = 0.20  # [m] the carry height: this much above the higher of the lift and the approach poses
+CARRY_RAISES = (0.20, 0.12, 0.06)  # [m] the carry height: this much above the higher of the lift and the approach
+# poses, the first with straight carry lines (a high approach pose leaves little reach above it; a joint move may
+# swing the load or the arm into the fixtures)
 RETREATS = (0.10, 0.05)  # [m] back along the gripper's approach axis after release, the first with a straight path
 # (5 cm already takes the pads, at most 3 cm deep, off what they held)
 SEARCH_BACKOFF = 0.015  # [m] a blocked insertion backs off this much along the approach before its next try
@@ -345,9 +347,7 @@ def _place(ep: _Episode, T_action: np.ndarray, X_WF: dict[str, np.ndarray], widt
     height and straight lines keep the load clear of them."""
     X_WG_place = T_action @ ep.X_WG_grasp
     X_WG_approach = _approach_pose(ep.spec, X_WG_place, X_WF)
-    carry_z = max(ep.X_WG_lifted[2, 3], X_WG_approach[2, 3]) + CARRY_RAISE
-    up, over = ep.X_WG_lifted.copy(), X_WG_approach.copy()
-    up[2, 3] = over[2, 3] = carry_z
+    up, over = _carry_poses(ep, X_WG_approach)
     ep.carry(up, "carry up")
     ep.carry(over, "transport")
     arrived = ep.carry(X_WG_approach, "approach")
@@ -371,6 +371,37 @@ def _place(ep: _Episode, T_action: np.ndarray, X_WF: dict[str, np.ndarray], widt
             if exc.category != "planning" or distance == RETREATS[-1]:
                 raise
     ep.hold(SETTLE_S)
+
+
+def _carry_poses(ep: _Episode, X_WG_approach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The carry's two poses, straight up from the lift and over to above the approach pose, at the
+    first of CARRY_RAISES where both lines have straight paths; else at the first where both poses
+    have IK (the carry then takes joint moves); else at the lowest (its moves fail, saying why)."""
+    base_z = max(ep.X_WG_lifted[2, 3], X_WG_approach[2, 3])
+    reachable = None
+    for raise_ in CARRY_RAISES:
+        up, over = ep.X_WG_lifted.copy(), X_WG_approach.copy()
+        up[2, 3] = over[2, 3] = base_z + raise_
+        if _reaches(ep, [up, over], straight=True):
+            return up, over
+        if reachable is None and _reaches(ep, [up, over], straight=False):
+            reachable = up, over
+    return reachable or (up, over)
+
+
+def _reaches(ep: _Episode, poses: list[np.ndarray], straight: bool) -> bool:
+    """Whether the arm reaches every pose in turn from the commanded configuration: along straight
+    lines, or (not ``straight``) with IK at each."""
+    q = ep.q
+    for X_WG in poses:
+        try:
+            q = (ep.stack.plan(q, X_WG, PathKind.CARTESIAN, seed=ep.seed).path[-1] if straight
+                 else ep.stack.ik(X_WG, q_seed=q, seed=ep.seed).q)
+        except KpamError as exc:
+            if exc.code is not ErrorCode.UNREACHABLE:
+                raise
+            return False
+    return True
 
 
 def _insert(ep: _Episode, X_WG_place: np.ndarray, back_W: np.ndarray, offsets_W: list[np.ndarray],

@@ -77,6 +77,23 @@ def test_best_grasp_straddles_the_heel_counter_from_above(views):
     assert planned >= N_SHOES - 1
 
 
+def test_a_heel_top_detected_2_cm_low_still_puts_the_pads_below_the_counters_top(views):
+    """The network's heel_top is its weakest keypoint (up to 2.2 cm low in the rack episodes): the counter's
+    top is found in the cloud above it."""
+    planned = 0
+    for points_W, keypoints_W, _ in views:
+        low = dict(keypoints_W, heel_top=keypoints_W["heel_top"] - [0.0, 0.0, 0.02])
+        try:
+            best = plan_shoe_heel_grasp(points_W, low, seed=0)[0]
+        except KpamError as exc:
+            assert exc.code is ErrorCode.UNREACHABLE
+            continue
+        planned += 1
+        p_HG = apply(inv(heel_frame(keypoints_W)), best.X_WG[:3, 3][None])[0]  # [m] from the true heel_top
+        assert abs(-p_HG[2] - HEEL_DEPTH) < 0.008, f"pads {-p_HG[2] * 1e3:.1f} mm below the true counter top"
+    assert planned >= N_SHOES - 1
+
+
 def test_candidates_are_sorted_and_deterministic(views):
     points_W, keypoints_W, _ = views[0]
     check_sorted_and_deterministic(plan_shoe_heel_grasp, points_W, keypoints_W)

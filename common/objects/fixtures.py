@@ -10,7 +10,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-CONTACT_SOLREF = (0.02, 1.0)  # stiff, as for the mugs
+from common.objects.contact import FIXTURE_SOLREF
+
 PEG_RADIUS = 0.006  # [m] below half the smallest mug handle opening (mug.OPENING[0] = 1.5 cm)
 _SITE_SIZE = [0.006, 0.0, 0.0]
 _WOOD = [0.55, 0.42, 0.3, 1.0]
@@ -19,7 +20,7 @@ _GREY = [0.6, 0.6, 0.62, 1.0]
 
 def _box(body: mujoco.MjsBody, name: str, half: list[float], pos: list[float], rgba: list[float]):
     body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=half, pos=pos, rgba=rgba,
-                  solref=list(CONTACT_SOLREF))
+                  solref=list(FIXTURE_SOLREF))
 
 
 def _yaw_quat(yaw: float) -> list[float]:
@@ -85,13 +86,13 @@ def add_mug_rack(
     post_top = peg_height + 0.04
     body.add_geom(name=f"{name}_post", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
                   size=[post_radius, (post_top - plate) / 2.0, 0.0],
-                  pos=[0.0, 0.0, (post_top + plate) / 2.0], rgba=_GREY, solref=list(CONTACT_SOLREF))
+                  pos=[0.0, 0.0, (post_top + plate) / 2.0], rgba=_GREY, solref=list(FIXTURE_SOLREF))
     axis = np.array([np.cos(peg_tilt), 0.0, np.sin(peg_tilt)])
     root = np.array([post_radius, 0.0, peg_height])
     tip = root + peg_length * axis
     body.add_geom(name=f"{name}_peg", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[peg_radius, 0, 0],
                   fromto=[*(root - post_radius * axis), *tip], rgba=_GREY,
-                  solref=list(CONTACT_SOLREF))
+                  solref=list(FIXTURE_SOLREF))
     quat_peg = [np.cos(-peg_tilt / 2.0), 0.0, np.sin(-peg_tilt / 2.0), 0.0]  # x along the peg
     body.add_site(name=f"{name}_peg_root", pos=list(root), quat=quat_peg, size=_SITE_SIZE, group=5)
     body.add_site(name=f"{name}_peg_tip", pos=list(tip), quat=quat_peg, size=_SITE_SIZE, group=5)

@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 import trimesh
 
+from common.objects.contact import OBJECT_SOLREF
 from common.objects.textures import TextureSpec, add_material
 
 COLLISION_GROUP = 3
@@ -25,7 +26,6 @@ N_WALL_BOXES = 20
 N_HANDLE_CAPSULES = 12
 WALL_LIFT = 0.001  # [m] gap between the bottom of the wall boxes and the bottom of the mug
 SMALL_OPENING = 0.02  # [m] a handle opening narrower or lower than this makes a "small" mug
-CONTACT_SOLREF = (0.02, 1.0)  # stiff contacts (a softer 0.05 let handles sink through pegs)
 
 # Sampling ranges (low, high). The opening is at least 1.5 cm, above the 1.2 cm diameter of the
 # default rack peg (fixtures.PEG_RADIUS = 6 mm).
@@ -229,7 +229,7 @@ def _inertia(params: MugParams) -> tuple[np.ndarray, np.ndarray]:
 
 def _add_collision_geom(body: mujoco.MjsBody, params: MugParams, **kwargs) -> mujoco.MjsGeom:
     return body.add_geom(group=COLLISION_GROUP, friction=[params.friction, 0.005, 0.0001],
-                         solref=list(CONTACT_SOLREF), **kwargs)
+                         solref=list(OBJECT_SOLREF), **kwargs)
 
 
 def add_mug(

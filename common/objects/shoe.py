@@ -32,11 +32,11 @@ import mujoco
 import numpy as np
 import trimesh
 
+from common.objects.contact import OBJECT_SOLREF
 from common.objects.textures import TextureKind, TextureSpec, add_material
 
 COLLISION_GROUP = 3
 VISUAL_GROUP = 2
-CONTACT_SOLREF = (0.02, 1.0)  # stiff contacts, as for the mugs
 HEEL_FLAT_HALF = 0.015  # [m] half width of the flat back of the heel (> half a 22 mm gripper pad)
 WALL_LIFT = 0.002  # [m] upper's walls above the ground: only the sole touches a support
 ARCH_LIFT = 0.001  # [m] arch box above the ground
@@ -354,7 +354,7 @@ def add_shoe(
     for box, (half, pos_box, quat_box) in collision_boxes(params).items():
         body.add_geom(name=f"{name}_{box}", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(pos_box + shift),
                       quat=list(quat_box), group=COLLISION_GROUP, friction=[params.friction, 0.005, 0.0001],
-                      solref=list(CONTACT_SOLREF))
+                      solref=list(OBJECT_SOLREF))
 
     materials = {"sole": TextureSpec(TextureKind.SOLID, SOLE_RGB), "upper": texture}
     for part, (vertices, faces) in shoe_visual_meshes(params).items():

@@ -43,7 +43,7 @@ PITCHES = np.radians((0.0, 20.0))  # [rad] of the hand about G's x, leaning it o
 # the counter at 20 deg, but a heel that faces the robot's base (x < 0.4 m) has no IK for an upright hand
 COUNTER_HALF_WIDTH = 0.02  # [m] |y_H| of the points that may be the heel counter's back (its flat back is 15 mm each side)
 COUNTER_BAND_X = (-0.03, 0.03)  # [m] along H's x from heel_top: where the counter may be
-COUNTER_BAND_Z = (-0.03, 0.01)  # [m] along z from heel_top: the counter's top part
+COUNTER_BAND_Z = (-0.03, 0.035)  # [m] along z from heel_top: the counter's top part (the detected heel_top lies up to 2.2 cm low)
 MIN_COUNTER_POINTS = 5
 HEEL_RADIUS = 0.05  # [m] in xy around the counter's middle: the heel's points (support, the wall's normal)
 

@@ -56,19 +56,20 @@ class _Problem:
 
     def __init__(self, terms: list[Term], p_W: np.ndarray, pose: Parametrisation):
         self.terms, self.p_W, self.pose = terms, p_W, pose
-        self._x, self._values = None, None
+        self._key, self._values = None, None  # the last x (its bytes) and its values
         self.reduce = None  # (k, m) projection onto independent equality rows
         A = self.at(np.zeros(6)).eq_jac
         if len(A):
             U, S, _ = np.linalg.svd(A, full_matrices=False)
             self.reduce = U[:, : int(np.sum(S > RANK_TOL * S[0]))].T if S[0] > 0 else np.zeros((0, len(A)))
-            self._x = None  # the cached values hold the unreduced rows
+            self._key = None  # the cached values hold the unreduced rows
 
     def eval(self, x: np.ndarray) -> PoseEval:
         return self.pose.evaluate(x, self.p_W)
 
     def at(self, x: np.ndarray) -> _Values:
-        if self._x is not None and np.array_equal(x, self._x):
+        key = np.asarray(x, float).tobytes()
+        if key == self._key:
             return self._values
         ev = self.eval(x)
         cost, grad = 0.0, np.zeros(6)
@@ -81,7 +82,7 @@ class _Problem:
         eq, eq_jac = np.concatenate([e[0] for e in eqs]), np.vstack([e[1] for e in eqs])
         if self.reduce is not None:
             eq, eq_jac = self.reduce @ eq, self.reduce @ eq_jac
-        self._x = x.copy()
+        self._key = key
         self._values = _Values(cost, grad, eq, eq_jac, np.concatenate([i[0] for i in ineqs]), np.vstack([i[1] for i in ineqs]))
         return self._values
 
