@@ -52,8 +52,8 @@ PLACE_SPEED = 0.15  # fraction of the limits on the approach-to-place and retrea
 GUARDED_SPEED = 0.05  # fraction of the limits on a guarded line (the wrist feels the load's inertia, m a, as a force)
 CARRY_SPEED = 0.15  # fraction of the limits while the object hangs in the gripper
 CARRY_RAISES = (0.20, 0.12, 0.06)  # [m] the carry height: this much above the higher of the lift and the approach
-# poses, the first with straight carry lines (a high approach pose leaves little reach above it; a joint move may
-# swing the load or the arm into the fixtures)
+# poses, the first whose two carry poses have IK (a high approach pose leaves little reach above it). Not the first
+# with straight lines: a low carry with a straight line can knock the load on the fixture it is carried to.
 RETREATS = (0.10, 0.05)  # [m] back along the gripper's approach axis after release, the first with a straight path
 # (5 cm already takes the pads, at most 3 cm deep, off what they held)
 SEARCH_BACKOFF = 0.015  # [m] a blocked insertion backs off this much along the approach before its next try
@@ -374,34 +374,22 @@ def _place(ep: _Episode, T_action: np.ndarray, X_WF: dict[str, np.ndarray], widt
 
 
 def _carry_poses(ep: _Episode, X_WG_approach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The carry's two poses, straight up from the lift and over to above the approach pose, at the
-    first of CARRY_RAISES where both lines have straight paths; else at the first where both poses
-    have IK (the carry then takes joint moves); else at the lowest (its moves fail, saying why)."""
+    """The carry's two poses, straight up from the lift and above the approach pose, at the first of
+    CARRY_RAISES where both have IK (each seeded by the last). With none reachable, the lowest (its
+    moves then fail, saying why)."""
     base_z = max(ep.X_WG_lifted[2, 3], X_WG_approach[2, 3])
-    reachable = None
     for raise_ in CARRY_RAISES:
         up, over = ep.X_WG_lifted.copy(), X_WG_approach.copy()
         up[2, 3] = over[2, 3] = base_z + raise_
-        if _reaches(ep, [up, over], straight=True):
-            return up, over
-        if reachable is None and _reaches(ep, [up, over], straight=False):
-            reachable = up, over
-    return reachable or (up, over)
-
-
-def _reaches(ep: _Episode, poses: list[np.ndarray], straight: bool) -> bool:
-    """Whether the arm reaches every pose in turn from the commanded configuration: along straight
-    lines, or (not ``straight``) with IK at each."""
-    q = ep.q
-    for X_WG in poses:
         try:
-            q = (ep.stack.plan(q, X_WG, PathKind.CARTESIAN, seed=ep.seed).path[-1] if straight
-                 else ep.stack.ik(X_WG, q_seed=q, seed=ep.seed).q)
+            q_up = ep.stack.ik(up, q_seed=ep.q, seed=ep.seed).q
+            ep.stack.ik(over, q_seed=q_up, seed=ep.seed)
         except KpamError as exc:
             if exc.code is not ErrorCode.UNREACHABLE:
                 raise
-            return False
-    return True
+            continue
+        return up, over
+    return up, over
 
 
 def _insert(ep: _Episode, X_WG_place: np.ndarray, back_W: np.ndarray, offsets_W: list[np.ndarray],
