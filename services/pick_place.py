@@ -375,9 +375,9 @@ def _place(ep: _Episode, T_action: np.ndarray, X_WF: dict[str, np.ndarray], widt
 
 def _carry_poses(ep: _Episode, X_WG_approach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The carry's two poses, straight up from the lift and above the approach pose, at the first of
-    CARRY_RAISES where both have IK (each seeded by the last). With none reachable, the lowest (its
-    moves then fail, saying why)."""
+    CARRY_RAISES where both have IK (the second seeded by the first); a planning failure where none has."""
     base_z = max(ep.X_WG_lifted[2, 3], X_WG_approach[2, 3])
+    reason = ""
     for raise_ in CARRY_RAISES:
         up, over = ep.X_WG_lifted.copy(), X_WG_approach.copy()
         up[2, 3] = over[2, 3] = base_z + raise_
@@ -386,10 +386,12 @@ def _carry_poses(ep: _Episode, X_WG_approach: np.ndarray) -> tuple[np.ndarray, n
             ep.stack.ik(over, q_seed=q_up, seed=ep.seed)
         except KpamError as exc:
             if exc.code is not ErrorCode.UNREACHABLE:
-                raise
+                raise _Failed("planning", f"carry height: {exc.code.value}: {exc.message}") from None
+            reason = exc.message
             continue
         return up, over
-    return up, over
+    raise _Failed("planning", f"carry: no height of {[f'{r:.2f}' for r in CARRY_RAISES]} m above the approach has IK "
+                              f"for both carry poses (last: {reason})")
 
 
 def _insert(ep: _Episode, X_WG_place: np.ndarray, back_W: np.ndarray, offsets_W: list[np.ndarray],

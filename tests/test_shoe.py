@@ -195,7 +195,7 @@ def test_shoes_grasped_by_the_heel_counter_rise_and_stay_in_hand():
     ik = IkSolver()
     results = {seed: _heel_grasp(seed, ik) for seed in GRASP_SEEDS}
     # Measured: 10 of 10; the heel top rises 9.7-9.8 cm, the toe sags 1-11 deg at lift-off, then slips <= 2.3 mm in 2 s
-    # (object contacts at solref 0.02: the same sag +0.6 deg, slip <= 5.2 mm).
+    # (object contacts at solref 0.02: sag 0.6 deg more, slip <= 5.2 mm).
     held = [s for s, (rise, tilt, slip) in results.items() if rise >= 0.09 and tilt < np.radians(20.0) and slip < 0.01]
     report = {s: f"rise {r * 100:.1f} cm, sag {np.degrees(t):.1f} deg, toe slip {d * 1000:.1f} mm"
               for s, (r, t, d) in results.items()}
