@@ -11,8 +11,8 @@ success, checked on the ground truth after release:
     precise_keypoint = "handle_center"  # optional: the keypoint placed most precisely (grasps keep it near the pads)
 
     [episode.insertion]            # optional: the place line is a guarded insertion
-    force = 2.0                    # [N] a change of the wrist force along the line beyond this stops it (a contact)
-    search = [0.0, 0.02, 0.008]    # [m] then it is tried again at offsets on a grid within this ellipsoid
+    force = 1.0                    # [N] a change of the wrist force along the line beyond this stops it (a contact)
+    search = [0.0, 0.02, 0.016]    # [m] then it is tried again at offsets on a grid within this ellipsoid
     step = 0.004                   # [m] (semi-axes in the approach frame's axes), nearest first
     probe = [0.0, 0.0, -0.015]     # [m] in the approach frame: a line that arrives is probed by a guarded move
                                    # by this; only a contact on the way (the object engaged) ends the search
