@@ -20,6 +20,7 @@ from typing import TypeVar
 
 import zenoh
 
+from common import keys
 from common.errors import ErrorCode, KpamError
 from common.message import Message
 from common.messages import ErrorReply
@@ -77,8 +78,12 @@ class Bus:
         self._declared: list = []
         self._servers: list[threading.Thread] = []
         self._opened = time.monotonic()
-        if config.mode != "router" and config.connect:
-            self._wait_connected(connect_timeout)
+        self._alive_seen: set[str] = set()  # tokens up, as this session's liveliness subscriber saw them
+        self._alive_lock = threading.Lock()
+        if config.mode != "router":
+            if config.connect:
+                self._wait_connected(connect_timeout)
+            self.watch_alive(keys.ALIVE_ALL, self._note_alive)
 
     def _wait_connected(self, timeout: float) -> None:
         """Until this session has a router or peer: earlier queries would find nobody."""
@@ -216,9 +221,26 @@ class Bus:
             pattern, lambda s: callback(str(s.key_expr), s.kind == zenoh.SampleKind.PUT), history=True)
         return self._keep(sub)
 
-    def alive(self, pattern: str = "kpam/alive/**", timeout: float = 1.0) -> list[str]:
-        """Keys of the liveliness tokens currently up."""
-        return sorted(str(r.ok.key_expr) for r in self.session.liveliness().get(pattern, timeout=timeout) if r.ok)
+    def _note_alive(self, key: str, up: bool) -> None:
+        with self._alive_lock:
+            if up:
+                self._alive_seen.add(key)
+            else:
+                self._alive_seen.discard(key)
+
+    def alive(self, pattern: str = keys.ALIVE_ALL, timeout: float = 1.0) -> list[str]:
+        """Keys of the liveliness tokens up now: a liveliness query's answer joined with what
+        this session's token subscriber has seen. Under CPU load a query alone sometimes comes
+        back empty at once (zenoh 1.10.2, a session a few ms to s old); the subscriber's history
+        still arrives."""
+        queried = self._query_alive(pattern, timeout)
+        wanted = zenoh.KeyExpr(pattern)
+        with self._alive_lock:
+            watched = {k for k in self._alive_seen if wanted.intersects(zenoh.KeyExpr(k))}
+        return sorted(queried | watched)
+
+    def _query_alive(self, pattern: str, timeout: float) -> set[str]:
+        return {str(r.ok.key_expr) for r in self.session.liveliness().get(pattern, timeout=timeout) if r.ok}
 
     def wait_alive(self, keys: list[str], timeout: float = 30.0) -> None:
         deadline = time.monotonic() + timeout

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from common import codec, keys
+from common.bus import Bus, BusConfig
 from common.errors import ErrorCode, KpamError
 from common.messages import ControlMode, HealthReply, HealthRequest, ResetReply, StepReply, StepRequest
 from common.robot.model import Q_HOME, Q_MAX
@@ -54,10 +55,24 @@ def test_every_service_answers_health(bus):
         reply = bus.call(keys.health(service, inst), HealthRequest(), HealthReply)
         assert (reply.service, reply.instance) == (service, inst)
     wanted = {keys.alive(s, i) for s, i in INSTANCES.items()}
-    deadline = time.monotonic() + 5.0  # liveliness tokens reach a new subscriber asynchronously
-    while not set(bus.alive()) >= wanted and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert set(bus.alive()) >= wanted
+    assert wait_until(lambda: set(bus.alive()) >= wanted), bus.alive()  # tokens reach a new subscriber asynchronously
+
+
+def wait_until(predicate, timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not predicate() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return predicate()
+
+
+def test_alive_reports_tokens_the_subscriber_saw_when_the_query_comes_back_empty(bus, stack_endpoint, monkeypatch):
+    monkeypatch.setattr(bus, "_query_alive", lambda pattern, timeout: set())  # what zenoh 1.10.2 sometimes answers under load
+    key = keys.alive("test", "token0")
+    with Bus(BusConfig(connect=(stack_endpoint,))) as other:
+        other.announce(key)
+        assert wait_until(lambda: key in bus.alive())
+        assert key not in bus.alive("kpam/alive/risk/*")  # the pattern still filters
+    assert wait_until(lambda: key not in bus.alive())  # gone with the session that held it
 
 
 @pytest.mark.parametrize("case", list(BAD_PAYLOADS), ids=list(BAD_PAYLOADS))
