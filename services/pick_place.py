@@ -79,6 +79,7 @@ class PickPlaceResult:
     failed_checks: list[str] = field(default_factory=list)
     perception_latency_s: float = 0.0  # [s]
     kpam_solve_s: float = 0.0  # [s]
+    place_yaw_deg: float = 0.0  # [deg] the yaw search's turn of the place (0: kPAM's T_action)
     sim_time: float = 0.0  # [s]
     wall_time: float = 0.0  # [s]
     timings: dict[str, float] = field(default_factory=dict)  # [s] wall per phase
@@ -247,11 +248,12 @@ def run_pick_place(stack: Stack, task: str, seed: int, split: str = "test", meth
         grasps = _phase("planning", stack.grasp, GraspRequest(spec.category, found.points_W, keypoints_W, q_seed=ep.q,
                                                               seed=seed, max_candidates=MAX_GRASPS,
                                                               precise_keypoint=spec.precise_keypoint))
-        chosen = _placeable(ep, grasps, sol.T_action, X_WF)
+        chosen, T_action, turn = _placeable(ep, grasps, sol.T_action, X_WF, keypoints_W)
+        result.place_yaw_deg = float(np.degrees(turn))
         clock.lap("plan")
         _pick(ep, grasps, chosen, truth.X_WO[2, 3], name)
         clock.lap("pick")
-        _place(ep, sol.T_action, X_WF, grasps.width_open[chosen])
+        _place(ep, T_action, X_WF, grasps.width_open[chosen])
         clock.lap("place")
         final = stack.truth(world_id)
         result.sim_time = final.time
@@ -285,26 +287,35 @@ def _blame(result: PickPlaceResult, category: str) -> str:
     return "perception" if errors and max(errors.values()) > PERCEPTION_TOL else category
 
 
-def _placeable(ep: _Episode, grasps, T_action: np.ndarray, X_WF: dict[str, np.ndarray]) -> int:
+def _placeable(ep: _Episode, grasps, T_action: np.ndarray, X_WF: dict[str, np.ndarray],
+               keypoints_W: dict[str, np.ndarray]) -> tuple[int, np.ndarray, float]:
     """The first grasp candidate whose approach pose (T_action X_WG, shifted) has IK and whose place
-    and retreat lines have Cartesian paths from there. An approximation: the carry may reach the
-    approach in another arm configuration, and the droop shift is not known yet."""
+    and retreat lines have Cartesian paths from there; where none has at kPAM's T_action, the same at
+    the turns of the task's yaw search, in turn. Returns (the candidate, its T_action, the turn [rad]).
+    An approximation: the carry may reach the approach in another arm configuration, and the droop
+    shift is not known yet."""
+    turns = [(T_action, 0.0)]
+    search = ep.spec.yaw_search
+    if search is not None:
+        turns += list(zip(search.turned(T_action, keypoints_W[search.keypoint], X_WF), search.angles))
     reason = ""
-    for i, X_WG in enumerate(grasps.X_WG):
-        X_WG_place = T_action @ X_WG
-        X_WG_approach = _approach_pose(ep.spec, X_WG_place, X_WF)
-        try:
-            q = ep.stack.ik(X_WG_approach, q_seed=grasps.q[i], seed=ep.seed).q
-            q = ep.stack.plan(q, X_WG_place, PathKind.CARTESIAN, seed=ep.seed).path[-1]
-            ep.stack.plan(q, _retreat(X_WG_place, RETREATS[-1]), PathKind.CARTESIAN, seed=ep.seed)
-        except KpamError as exc:
-            if exc.code is not ErrorCode.UNREACHABLE:
-                raise
-            reason = exc.message
-            continue
-        return i
+    for T, angle in turns:
+        for i, X_WG in enumerate(grasps.X_WG):
+            X_WG_place = T @ X_WG
+            X_WG_approach = _approach_pose(ep.spec, X_WG_place, X_WF)
+            try:
+                q = ep.stack.ik(X_WG_approach, q_seed=grasps.q[i], seed=ep.seed).q
+                q = ep.stack.plan(q, X_WG_place, PathKind.CARTESIAN, seed=ep.seed).path[-1]
+                ep.stack.plan(q, _retreat(X_WG_place, RETREATS[-1]), PathKind.CARTESIAN, seed=ep.seed)
+            except KpamError as exc:
+                if exc.code is not ErrorCode.UNREACHABLE:
+                    raise
+                reason = exc.message
+                continue
+            return i, T, angle
+    yaws = f" at {len(turns)} yaws" if search is not None else ""
     raise _Failed("planning", f"none of the {len(grasps.X_WG)} grasp candidates reaches its approach pose with "
-                              f"straight place and retreat lines (last: {reason})")
+                              f"straight place and retreat lines{yaws} (last: {reason})")
 
 
 def _approach_pose(spec: EpisodeSpec, X_WG_place: np.ndarray, X_WF: dict[str, np.ndarray]) -> np.ndarray:

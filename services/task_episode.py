@@ -17,6 +17,11 @@ success, checked on the ground truth after release:
     probe = [0.0, 0.0, -0.015]     # [m] in the approach frame: a line that arrives is probed by a guarded move
                                    # by this; only a contact on the way (the object engaged) ends the search
 
+    [episode.yaw_search]           # optional: where no grasp reaches the place at kPAM's yaw, turn the place
+    keypoint = "bottom_center"     # about the vertical (the frame's z) through where T_action puts this keypoint
+    frame = "shelf_surface"        # (it must be a point target in this frame, and every other constraint
+    angles_deg = [45, -45, 90]     # invariant under the turn: only the costs change)
+
     [[episode.success]]
     kind = "in_box"                # the keypoint lies in the box [lo, hi] of the frame
     keypoint = "handle_center"
@@ -45,9 +50,19 @@ from functools import lru_cache
 import numpy as np
 
 from common.errors import ErrorCode, KpamError
-from common.geometry import apply, inv
+from common.geometry import apply, inv, make_X, rot_axis_angle
 from common.objects.registry import get_category
-from services.planner.kpam.spec import WORLD, KeypointL2Spec, PointTargetSpec, TaskSpec, TomlTable, load_task, task_path
+from services.planner.kpam.spec import (
+    WORLD,
+    AxisAlignmentSpec,
+    KeypointL2Spec,
+    PlaneSpec,
+    PointTargetSpec,
+    TaskSpec,
+    TomlTable,
+    load_task,
+    task_path,
+)
 
 
 def _frame(X_WF: dict[str, np.ndarray], frame: str) -> np.ndarray:
@@ -112,6 +127,21 @@ class InsertionSpec:
 
 
 @dataclass(frozen=True)
+class YawSearchSpec:
+    """Turns of the place about the vertical z of ``frame`` through where T_action puts ``keypoint``."""
+
+    keypoint: str
+    frame: str
+    angles: tuple[float, ...]  # [rad], tried in turn
+
+    def turned(self, T_action: np.ndarray, keypoint_W: np.ndarray, X_WF: dict[str, np.ndarray]) -> list[np.ndarray]:
+        """T_action turned by each of the angles, about the vertical through T_action's image of keypoint_W."""
+        z_W = _frame(X_WF, self.frame)[:3, :3] @ [0.0, 0.0, 1.0]
+        pivot_W = apply(T_action, keypoint_W)
+        return [make_X(p=pivot_W) @ make_X(rot_axis_angle(z_W, a)) @ make_X(p=-pivot_W) @ T_action for a in self.angles]
+
+
+@dataclass(frozen=True)
 class EpisodeSpec:
     task: str
     category: str
@@ -121,6 +151,7 @@ class EpisodeSpec:
     kpam: TaskSpec
     precise_keypoint: str = ""  # the keypoint the task places most precisely ("" for none)
     insertion: InsertionSpec | None = None  # the place line is a guarded insertion (None: a plain line)
+    yaw_search: YawSearchSpec | None = None  # other yaws of the place, where none of the grasps reaches kPAM's
 
     def approach_shift_W(self, X_WF: dict[str, np.ndarray]) -> np.ndarray:
         """[m] in W from the place pose to the approach pose."""
@@ -197,6 +228,41 @@ def _insertion(t: TomlTable, approach_offset_F: np.ndarray) -> InsertionSpec:
     return spec
 
 
+def _yaw_search(t: TomlTable, kpam: TaskSpec) -> YawSearchSpec:
+    """The yaw search, checked against the task's terms: a turn about the frame's z through the keypoint's
+    point target must leave every constraint as it is (point targets only on that keypoint, axis
+    alignments and planes along that z, in that frame); L2 costs are what it trades."""
+    spec = YawSearchSpec(t.text("keypoint"), t.text("frame"), tuple(np.radians(_angles(t))))
+    z = np.array([0.0, 0.0, 1.0])
+    pivots = [term for term in kpam.terms if isinstance(term, PointTargetSpec)]
+    if not any(term.keypoint == spec.keypoint and term.frame == spec.frame for term in pivots):
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: the task has no point_target on {spec.keypoint!r} in "
+                                                 f"{spec.frame!r} to turn about")
+    for term in kpam.terms:
+        if isinstance(term, KeypointL2Spec):
+            continue
+        if isinstance(term, PointTargetSpec):
+            kept = term.keypoint == spec.keypoint and term.frame == spec.frame
+        elif isinstance(term, (AxisAlignmentSpec, PlaneSpec)):
+            axis = term.axis_F if isinstance(term, AxisAlignmentSpec) else term.normal_F
+            kept = term.frame == spec.frame and abs(abs(axis @ z) - 1.0) < 1e-9
+        else:
+            kept = False
+        if not kept:
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: turning about {spec.frame!r}'s z would change the "
+                                                     f"{term.kind.value} term {term.name!r}")
+    t.done()
+    return spec
+
+
+def _angles(t: TomlTable) -> list[float]:
+    value = t.get("angles_deg")
+    if (not isinstance(value, list) or not value
+            or not all(isinstance(a, (int, float)) and not isinstance(a, bool) and np.isfinite(a) for a in value)):
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}.angles_deg: expected a non-empty list of finite numbers, got {value!r}")
+    return [float(a) for a in value]
+
+
 @lru_cache(maxsize=32)
 def load_episode(task: str) -> EpisodeSpec:
     """The episode of ``common/tasks/<task>.toml``; INVALID_FIELD naming what is wrong."""
@@ -217,6 +283,9 @@ def load_episode(task: str) -> EpisodeSpec:
     approach_offset_F = table.vectors("approach_offset", (3,))
     insertion = _insertion(TomlTable(table.get("insertion"), f"{task}.episode.insertion"), approach_offset_F) \
         if "insertion" in table.data else None
-    spec = EpisodeSpec(task, category, table.text("approach_frame"), approach_offset_F, checks, kpam, precise, insertion)
+    yaw_search = _yaw_search(TomlTable(table.get("yaw_search"), f"{task}.episode.yaw_search"), kpam) \
+        if "yaw_search" in table.data else None
+    spec = EpisodeSpec(task, category, table.text("approach_frame"), approach_offset_F, checks, kpam, precise, insertion,
+                       yaw_search)
     table.done()
     return spec

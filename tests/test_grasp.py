@@ -10,7 +10,7 @@ from common.geometry import apply, make_X, pose_error, rot_axis_angle
 from common.objects.registry import get_category
 from services.perception.camera import depth_points_W
 from services.perception.datagen import generate
-from services.planner.grasp import (PRECISE_LEVER_MAX, PRECISE_WEIGHT, RIM_DEPTH, box_corners, gripper_boxes_G,
+from services.planner.grasp import (BODY_RAISES, PRECISE_LEVER_MAX, PRECISE_WEIGHT, RIM_DEPTH, box_corners, gripper_boxes_G,
                                     plan_mug_grasp, precise_term)
 from tests.grasp_checks import check_ik_reaches_the_grasp, check_sorted_and_deterministic
 
@@ -93,8 +93,13 @@ def test_a_lying_mug_is_held_across_its_body_from_above():
         axis = keypoints_W["top_center"] - keypoints_W["bottom_center"]
         assert abs(best.X_WG[:3, 1] @ axis) / np.linalg.norm(axis) < np.sin(np.radians(20.0))  # opening across the axis
         assert best.width_open <= 0.11 and best.width_open > 2.0 * params.radius
-        assert abs(best.X_WG[2, 3] - keypoints_W["bottom_center"][2]) < 0.02  # pads at the axis' height
-    assert held >= 1
+        pads = best.X_WG[:3, 3] - keypoints_W["bottom_center"]
+        off_axis = pads - (pads @ axis) / (axis @ axis) * axis
+        assert np.linalg.norm(off_axis[:2]) < 0.002  # over the axis
+        assert -0.002 < off_axis[2] < BODY_RAISES[-1] + 0.002  # at or a little above it: the pads still cover the widest line
+    # 8 of these 12 views before the pads could rise above the axis (the palm met wide bodies and raised
+    # handles) and before the hand could turn 180 degrees
+    assert held >= len(views) - 1
 
 
 def test_candidates_are_sorted_and_deterministic(upright_views):

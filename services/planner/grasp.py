@@ -39,9 +39,14 @@ COLLISION_MARGIN = 0.003  # [m] around the gripper boxes
 TABLE_MARGIN = 0.005  # [m] of every gripper box corner above the table plane
 IK_RESTARTS = 4
 LYING_TILT = np.radians(30.0)  # [rad] a mug axis within this of horizontal is lying: body grasps join the rim grasps
-BODY_FRACTIONS = (0.35, 0.5, 0.65)  # body grasp centres, as fractions of the way from bottom_center to top_center
-BODY_YAWS = np.radians([0.0, -15.0, 15.0])  # [rad] of the hand about the vertical, from across the axis
-BODY_PREFERENCE = 2.0  # [-] added to a body grasp's score (a rim grasp scores at most 3)
+BODY_FRACTIONS = (0.5, 0.35, 0.65, 0.2, 0.8)  # body grasp centres, as fractions of the way from bottom_center to top_center
+BODY_YAWS = np.radians([0.0, -15.0, 15.0, 180.0, 165.0, -165.0])  # [rad] of the hand about the vertical, from along
+# the axis (the hand's x): the WSG is symmetric, but the wrist's configuration for a yaw and for it + 180 deg are not
+BODY_RAISES = (0.0, 0.006, 0.012)  # [m] pads' centre above the axis: the palm, 5 cm above the pads, then clears a
+# wide body or a handle that points up; a flat pad still touches the body's widest line while it lies within the pad
+# (half 16 mm)
+BODY_OFF_CENTRE_COST = 0.5  # [-] off a body grasp's score per unit |fraction - 0.5|, and per BODY_RAISES[-1] of raise
+BODY_PREFERENCE = 3.0  # [-] added to a body grasp's score: ahead of every rim grasp (at most 3, before a precise term)
 BODY_SIDE_BAND = 0.01  # [m] the body's sides: points this far in from the widest ones, for the wall alignment
 # A pinched object turns in the pads mostly about the pads' tangential axis (G's x through the tcp):
 # gravity's torque about it is resisted by the pads' pressure alone. A keypoint the task must place
@@ -200,21 +205,22 @@ def _rim_candidates(points_W: np.ndarray, X_WA: np.ndarray, rng: np.random.Gener
 def _body_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], table_z: float,
                      rejected: dict[str, int]) -> tuple[list[tuple[float, np.ndarray, float]], str]:
     """Feasible (score, X_WG, width_open) grasps of a lying mug's body from above (thesis 3.5: lying mugs
-    are held across the body, within the stroke): the pads at the axis' height on either side of it,
-    at BODY_FRACTIONS of the way from the bottom, the hand yawed by BODY_YAWS; BODY_PREFERENCE ahead of
-    the rim grasps (a lying mug's rim grasp needs the hand horizontal near the table)."""
+    are held across the body, within the stroke): the pads on either side of it, at or BODY_RAISES above
+    the axis' height, at BODY_FRACTIONS of the way from the bottom, the hand yawed by BODY_YAWS;
+    BODY_PREFERENCE ahead of the rim grasps (a lying mug's rim grasp needs the hand horizontal near the
+    table, and its fingers push the mug, which rolls), centred grasps first."""
     bottom, top = np.asarray(keypoints_W["bottom_center"], float), np.asarray(keypoints_W["top_center"], float)
     axis_h = (top - bottom) * [1.0, 1.0, 0.0]
     axis_h /= np.linalg.norm(axis_h)
     z = np.array([0.0, 0.0, -1.0])
     feasible = []
-    for fraction, yaw in itertools.product(BODY_FRACTIONS, BODY_YAWS):
+    for fraction, yaw, raise_ in itertools.product(BODY_FRACTIONS, BODY_YAWS, BODY_RAISES):
         x = rot_axis_angle([0.0, 0.0, 1.0], yaw) @ axis_h
         y = np.cross(z, x)
         centre_W = bottom + fraction * (top - bottom)
-        X_WG = make_X(np.column_stack([x, y, z]), centre_W)
+        X_WG = make_X(np.column_stack([x, y, z]), centre_W + [0.0, 0.0, raise_])
         p_G = apply(inv(X_WG), points_W)
-        radius = np.hypot(p_G[:, 1], p_G[:, 2])  # [m] from the axis
+        radius = np.hypot(p_G[:, 1], p_G[:, 2] - raise_)  # [m] from the axis (at z_G = raise_: G's z points down)
         ring = (np.abs(p_G[:, 0]) < PAD_HALF[0]) & (radius < MAX_RIM_RADIUS)  # a slice across the body: often one side seen
         if ring.sum() < MIN_SUPPORT:
             rejected["no wall between the pads"] += 1
@@ -226,9 +232,11 @@ def _body_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], t
             continue
         width_open, between, _ = fit
         sides = slab & (np.abs(p_G[:, 1]) > diameter / 2.0 - BODY_SIDE_BAND)
-        score = BODY_PREFERENCE + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[sides], X_WG[:3, 1])
+        off_centre = BODY_OFF_CENTRE_COST * (abs(fraction - 0.5) + raise_ / BODY_RAISES[-1])
+        score = (BODY_PREFERENCE + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[sides], X_WG[:3, 1])
+                 - off_centre)
         feasible.append((score, X_WG, width_open))
-    return feasible, f"lying body grasp among {len(BODY_FRACTIONS) * len(BODY_YAWS)} candidates"
+    return feasible, f"lying body grasp among {len(BODY_FRACTIONS) * len(BODY_YAWS) * len(BODY_RAISES)} candidates"
 
 
 def precise_point(keypoints_W: dict[str, np.ndarray], precise: str) -> np.ndarray | None:

@@ -6,10 +6,13 @@ import numpy as np
 import pytest
 
 from common.errors import ErrorCode, KpamError
-from common.geometry import make_X, rot_axis_angle
+from common.geometry import apply, make_X, rot_axis_angle
+from common.messages import KpamRequest
 from services import task_episode
 from services.planner.kpam.spec import TASKS_DIR, parse_spec
+from services.planner.core import PlannerCore
 from services.task_episode import load_episode
+from tests.kpam.cases import mug_keypoints_W
 
 X_WS = make_X(p=[0.45, -0.42, 0.10])  # shelf_surface as in the standard scene
 FRAMES = {"shelf_surface": X_WS}
@@ -103,6 +106,11 @@ OK = '\n[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 
     ('[episode.insertion]\nforce = 1.0\nsearch = [0, 0.05, 0.05]\nstep = 0.002\nprobe = [0, 0, -0.01]' + OK, "more than 100"),
     ('[episode.insertion]\nforce = 1.0\nsearch = [1, 1, 1]\nstep = 1e-6\nprobe = [0, 0, -0.01]' + OK, "a search grid of"),
     ('[episode.insertion]\nforce = 1.0\nsearch = [0, 0.01, 0.01]\nstep = 0.002\nprobe = [0, 0, 0]' + OK, "zero-length"),
+    ('[episode.yaw_search]\nkeypoint = "top_center"\nframe = "world"\nangles_deg = [90]' + OK, "no point_target on 'top_center'"),
+    ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "shelf"\nangles_deg = [90]' + OK, "no point_target"),
+    ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = []' + OK, "non-empty list"),
+    ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [90, nan]' + OK, "finite numbers"),
+    ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [90]\nspeed = 1' + OK, "unknown keys"),
 ])
 def test_bad_episode_tables_are_typed_errors(tmp_path, monkeypatch, extra, says):
     (tmp_path / "t.toml").write_text(EPISODE + extra)
@@ -115,3 +123,48 @@ def test_bad_episode_tables_are_typed_errors(tmp_path, monkeypatch, extra, says)
     finally:
         load_episode.cache_clear()
     assert exc.value.code is ErrorCode.INVALID_FIELD and says in exc.value.message
+
+
+@pytest.mark.parametrize("term, kept", [
+    ('kind = "axis_alignment"\nfrom = "bottom_center"\nto = "top_center"\ntarget_axis = [0.0, 0.0, -1.0]\ntolerance = 0.01', True),
+    ('kind = "keypoint_l2"\nkeypoints = ["top_center"]\ntargets = [[0.1, 0.0, 0.1]]', True),
+    ('kind = "half_space"\nkeypoints = ["top_center"]\nnormal = [0.0, 0.0, 1.0]\noffset = 0.2\ntolerance = 0.001', True),
+    ('kind = "axis_alignment"\nfrom = "bottom_center"\nto = "top_center"\ntarget_axis = [1.0, 0.0, 0.0]\ntolerance = 0.01', False),
+    ('kind = "half_space"\nkeypoints = ["top_center"]\nnormal = [1.0, 0.0, 0.0]\noffset = 0.2\ntolerance = 0.001', False),
+    ('kind = "point_target"\nkeypoint = "top_center"\ntarget = [0.0, 0.0, 0.1]', False),
+])
+def test_a_yaw_search_is_refused_where_the_turn_would_change_a_constraint(tmp_path, monkeypatch, term, kept):
+    text = EPISODE.replace("[episode]", f'[[terms]]\nname = "q"\n{term}\n[episode]') + (
+        '[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [90]' + OK)
+    (tmp_path / "t.toml").write_text(text)
+    monkeypatch.setattr(task_episode, "task_path", lambda name: tmp_path / f"{name}.toml")
+    monkeypatch.setattr(task_episode, "load_task", lambda name: parse_spec(text, name))
+    load_episode.cache_clear()
+    try:
+        if kept:
+            assert load_episode("t").yaw_search.angles == (pytest.approx(np.pi / 2),)
+        else:
+            with pytest.raises(KpamError) as exc:
+                load_episode("t")
+            assert exc.value.code is ErrorCode.INVALID_FIELD and "would change the" in exc.value.message
+    finally:
+        load_episode.cache_clear()
+
+
+def test_a_turned_shelf_place_keeps_its_constraints_and_turns_the_handle():
+    spec = load_episode("mug_on_shelf")
+    keypoints_W = mug_keypoints_W(4)
+    T_action = PlannerCore().solve_kpam(KpamRequest("mug_on_shelf", keypoints_W, FRAMES)).T_action
+    placed = {k: apply(T_action, p) for k, p in keypoints_W.items()}
+    turns = spec.yaw_search.turned(T_action, keypoints_W["bottom_center"], FRAMES)
+    assert len(turns) == len(spec.yaw_search.angles) == 7
+    for T, angle in zip(turns, spec.yaw_search.angles):
+        np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-12)
+        moved = {k: apply(T, p) for k, p in keypoints_W.items()}
+        np.testing.assert_allclose(moved["bottom_center"], placed["bottom_center"], atol=1e-12)  # the pivot stays
+        np.testing.assert_allclose(moved["top_center"] - moved["bottom_center"],
+                                   placed["top_center"] - placed["bottom_center"], atol=1e-12)  # still upright
+        assert spec.failed_checks(moved, FRAMES) == spec.failed_checks(placed, FRAMES) == []
+        before, after = (d["handle_center"] - d["bottom_center"] for d in (placed, moved))
+        turned = np.arctan2(after[1], after[0]) - np.arctan2(before[1], before[0])
+        assert np.angle(np.exp(1j * (turned - angle))) == pytest.approx(0.0, abs=1e-9)

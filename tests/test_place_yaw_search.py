@@ -1,0 +1,77 @@
+"""The place's yaw search (services.pick_place._placeable with a task's [episode.yaw_search]) against a
+scripted planner: kPAM's T_action for every grasp first, then the turns in the task file's order."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from common.errors import ErrorCode, KpamError
+from common.geometry import make_X, rot_axis_angle
+from services.pick_place import _Failed, _placeable
+from services.task_episode import load_episode
+from tests.kpam.cases import FRAMES
+
+SHELF = load_episode("mug_on_shelf")
+KEYPOINTS_W = {"bottom_center": np.array([0.5, 0.0, 0.04]), "top_center": np.array([0.6, 0.0, 0.04]),
+               "handle_center": np.array([0.55, 0.0, 0.10])}
+# two body grasps from above, the hand's x along the mug's axis (W's x) or turned 180 degrees about the vertical
+GRASPS = SimpleNamespace(X_WG=np.array([make_X(rot_axis_angle([0, 0, 1], yaw) @ np.diag([1.0, -1.0, -1.0]), [0.55, 0.0, 0.05])
+                                        for yaw in (0.0, np.pi)]), q=np.zeros((2, 7)))
+
+
+class ScriptedPlanner:
+    """Reaches an approach pose only where the hand's x points within 10 degrees of ``reach_yaw`` [rad]
+    about W's z (None: nowhere); every place and retreat line has a path. Records the approach yaws asked."""
+
+    def __init__(self, reach_yaw: float | None):
+        self.reach_yaw, self.asked = reach_yaw, []
+
+    def ik(self, X_WG, q_seed=None, seed=0):
+        yaw = float(np.arctan2(X_WG[1, 0], X_WG[0, 0]))
+        self.asked.append(yaw)
+        if self.reach_yaw is None or abs(np.angle(np.exp(1j * (yaw - self.reach_yaw)))) > np.radians(10.0):
+            raise KpamError(ErrorCode.UNREACHABLE, "scripted")
+        return SimpleNamespace(q=np.zeros(7))
+
+    def plan(self, q, X_WG, kind, seed=0):
+        return SimpleNamespace(path=np.zeros((2, 7)))
+
+
+def _place(planner: ScriptedPlanner, spec=SHELF, T_action=np.eye(4)):
+    return _placeable(SimpleNamespace(stack=planner, spec=spec, seed=0), GRASPS, T_action, FRAMES, KEYPOINTS_W)
+
+
+def test_a_grasp_that_reaches_at_kpams_yaw_is_taken_without_turning():
+    planner = ScriptedPlanner(reach_yaw=np.pi)
+    i, T, turn = _place(planner)
+    assert (i, turn) == (1, 0.0) and np.array_equal(T, np.eye(4))
+    assert len(planner.asked) == 2  # both grasps at kPAM's yaw, no turn tried
+
+
+def test_where_no_grasp_reaches_at_kpams_yaw_the_first_turn_that_reaches_is_taken():
+    planner = ScriptedPlanner(reach_yaw=np.radians(90.0))
+    i, T, turn = _place(planner)
+    angles = list(SHELF.yaw_search.angles)
+    assert turn == pytest.approx(np.radians(90.0)) and i == 0
+    assert len(planner.asked) == 2 * (1 + angles.index(turn)) + 1  # kPAM's and the earlier turns for both grasps first
+    pivot = KEYPOINTS_W["bottom_center"]
+    np.testing.assert_allclose(T[:3, :3], rot_axis_angle([0, 0, 1], turn), atol=1e-12)  # about the shelf's z
+    np.testing.assert_allclose(T[:3, :3] @ pivot + T[:3, 3], pivot, atol=1e-12)  # through where kPAM puts the bottom
+
+
+def test_no_reach_at_any_yaw_is_a_planning_failure_naming_the_yaws():
+    with pytest.raises(_Failed) as exc:
+        _place(ScriptedPlanner(reach_yaw=None))
+    assert exc.value.category == "planning" and f"at {1 + len(SHELF.yaw_search.angles)} yaws" in exc.value.reason
+
+
+def test_a_task_without_a_yaw_search_tries_kpams_yaw_only():
+    rack = load_episode("mug_on_rack")
+    assert rack.yaw_search is None
+    planner = ScriptedPlanner(reach_yaw=np.radians(90.0))
+    with pytest.raises(_Failed):
+        _place(planner, spec=rack)
+    assert len(planner.asked) == 2
