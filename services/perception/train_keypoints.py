@@ -4,6 +4,10 @@ The folder holds ``meta.json`` and ``shard_*.npz`` (rgb, depth [m], mask, K, X_W
 keypoints_uvz, in_view, instance_seed…; format 1). Each image is cut once around its mask into a
 context crop with room for jitter; every epoch draws a jittered crop and colour from it. Held-out
 images are whole instances (by instance seed) the network never trains on, or a second folder.
+With ``--own-masks F`` a seeded fraction F of the training images takes its crop and mask channel
+from the perception's own geometric segmentation (``segmentation.segment_target``, where it overlaps
+the truth by MIN_OWN_IOU) instead of the truth mask: at run time the network sees those masks, which
+are closed over the missing-depth ring around the object and have the handle's hole filled.
 The weights are written after every epoch, the metrics (3D error per keypoint [cm]) beside them.
 """
 
@@ -22,6 +26,7 @@ import torch
 from tqdm import tqdm
 
 from services.perception.camera import back_project
+from services.perception.segmentation import segment_target
 from services.perception.keypoint_net import (
     DEPTH_SCALE, CropBox, KeypointDetector, KeypointNet, NetConfig, crop, image_uvz, input_tensor, mask_box, prepare,
     reference_depth,
@@ -35,6 +40,7 @@ JITTER_SHIFT = 0.05  # crop centre shift, fraction of the side (uniform ±)
 JITTER_SCALE = 0.1  # crop side scale, fraction (uniform ±)
 COLOUR_GAIN = 0.2  # per-channel gain (uniform 1 ±)
 COLOUR_OFFSET = 20.0  # brightness offset [levels] (uniform ±)
+MIN_OWN_IOU = 0.5  # an own segmentation mask overlapping the truth less picked something else: the truth is kept
 
 
 @dataclass
@@ -91,12 +97,26 @@ def held_out_instances(data_dir: Path, fraction: float, seed: int) -> set[int]:
     return set(np.random.default_rng(seed).choice(seeds, n, replace=False).tolist())
 
 
-def load(data_dir: Path, size: int, held_out: set[int] | None) -> tuple[TrainSet | None, HeldOutSet | None, int]:
+def own_mask(depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray, truth: np.ndarray) -> np.ndarray | None:
+    """The perception's own segmentation mask of the image where it overlaps ``truth`` by MIN_OWN_IOU, else None."""
+    try:
+        mask = segment_target(depth, K, X_WC).mask > 0
+    except ValueError:  # no support plane in view
+        return None
+    truth = truth > 0
+    iou = (mask & truth).sum() / max(int((mask | truth).sum()), 1)
+    return mask.astype(np.uint8) if iou >= MIN_OWN_IOU else None
+
+
+def load(data_dir: Path, size: int, held_out: set[int] | None, own_masks: float = 0.0,
+         seed: int = 0) -> tuple[TrainSet | None, HeldOutSet | None, int, int]:
     """Training context crops of the instances not in ``held_out`` and held-out inputs of those in it
-    (``held_out`` None: every image is held out), None where there are none, and the number of images
-    skipped for want of a mask, depth in it or a keypoint in view."""
-    train, val, skipped = [], [], 0
-    for path in tqdm(shards(data_dir), desc=f"loading {data_dir.name}", unit="shard"):
+    (``held_out`` None: every image is held out), None where there are none, the number of images
+    skipped for want of a mask, depth in it or a keypoint in view, and the number of training images
+    cut around their own segmentation mask (drawn with probability ``own_masks``, seeded by ``seed``,
+    the shard and the image; held-out images keep the truth mask)."""
+    train, val, skipped, own = [], [], 0, 0
+    for s, path in enumerate(tqdm(shards(data_dir), desc=f"loading {data_dir.name}", unit="shard")):
         shard = dict(np.load(path))
         for i in range(len(shard["rgb"])):
             rgb, depth, mask = shard["rgb"][i], shard["depth"][i], shard["mask"][i]
@@ -106,10 +126,14 @@ def load(data_dir: Path, size: int, held_out: set[int] | None) -> tuple[TrainSet
                 inst = prepare(rgb, depth, mask, size)
                 val.append((inst.x, inst.box, inst.z_ref, shard["K"][i], shard["X_WC"][i], shard["keypoints_W"][i], shard["in_view"][i]))
             else:
+                if own_masks > 0.0 and np.random.default_rng([seed, s, i]).random() < own_masks:
+                    seen = own_mask(depth, shard["K"][i], shard["X_WC"][i], mask)
+                    if seen is not None and reference_depth(depth, seen) is not None:
+                        mask, own = seen, own + 1
                 ctx = mask_box(mask).grown(CONTEXT_SCALE)
                 train.append((crop(rgb, ctx, CONTEXT_SIZE), crop(depth, ctx, CONTEXT_SIZE), crop(mask, ctx, CONTEXT_SIZE), ctx,
                               reference_depth(depth, mask), shard["keypoints_uvz"][i], shard["in_view"][i]))
-    return _train_set(train), _held_out_set(val), skipped
+    return _train_set(train), _held_out_set(val), skipped, own
 
 
 def _train_set(rows: list) -> TrainSet | None:
@@ -212,6 +236,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--batch", type=int, default=32)
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--seed", type=int, default=0, help="seeds the split, the initial weights, the order and the jitter")
+    parser.add_argument("--own-masks", type=float, default=0.0, metavar="F",
+                        help="fraction of the training images cut around the perception's own segmentation mask "
+                             "instead of the truth (default 0; the shipped mug weights use 0.5)")
     parser.add_argument("--out", type=Path, help="weights file (default services/perception/weights/<category>.pt)")
     return parser.parse_args(argv)
 
@@ -228,20 +255,23 @@ def main(argv: list[str] | None = None) -> int:
     size = net.config.crop_size
     if args.val_data:
         read_meta(args.val_data, args.category)
-        train, _, skipped = load(data_dir, size, set())
-        _, val, val_skipped = load(args.val_data, size, None)
+        train, _, skipped, own = load(data_dir, size, set(), args.own_masks, args.seed)
+        _, val, val_skipped, _ = load(args.val_data, size, None)
         skipped += val_skipped
     else:
-        train, val, skipped = load(data_dir, size, held_out_instances(data_dir, args.val_fraction, args.seed))
+        train, val, skipped, own = load(data_dir, size, held_out_instances(data_dir, args.val_fraction, args.seed),
+                                        args.own_masks, args.seed)
     if train is None or val is None:
         raise SystemExit(f"no usable {'training' if train is None else 'held-out'} images: every one lacked a mask, depth in it or a keypoint in view")
     steps_per_epoch = max(1, len(train.z_ref) // args.batch)
-    print(f"{len(train.z_ref)} training and {len(val.x)} held-out images ({skipped} skipped), "
+    print(f"{len(train.z_ref)} training ({own} cut around their own segmentation mask) and {len(val.x)} held-out images "
+          f"({skipped} skipped), "
           f"{sum(p.numel() for p in net.parameters())} parameters, {steps_per_epoch} steps per epoch", flush=True)
     detector = KeypointDetector(args.category, names, net)
     metrics_path = out.with_suffix(".metrics.json")
     report = {"command": command, "data": str(data_dir), "val_data": str(args.val_data or data_dir), "seed": args.seed,
-              "n_train": len(train.z_ref), "n_val": len(val.x), "n_skipped": skipped, "history": []}
+              "n_train": len(train.z_ref), "n_train_own_mask": own, "n_val": len(val.x), "n_skipped": skipped,
+              "history": []}
     started = time.perf_counter()
 
     def on_epoch(epoch: int, loss: float) -> None:

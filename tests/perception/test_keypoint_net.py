@@ -125,11 +125,33 @@ def test_back_projection_recovers_a_known_world_point():
 
 def test_the_network_overfits_a_tiny_set(dataset):
     torch.manual_seed(0)
-    data, _, _ = train_keypoints.load(dataset, SMALL.crop_size, set())
+    data, _, _, _ = train_keypoints.load(dataset, SMALL.crop_size, set())
     net = KeypointNet(SMALL)
     history = train_keypoints.fit(net, data, steps_per_epoch=1, epochs=150, batch=16, lr=3e-3, seed=0, augment=False, progress=False)
     start, end = np.mean(history[:5]), np.mean(history[-5:])
     assert end < start / 10, f"loss {start:.4f} -> {end:.4f}"
+
+
+def test_own_segmentation_masks_replace_the_truth_where_they_overlap_it():
+    f = synthetic_frame(np.random.default_rng(5))
+    own = train_keypoints.own_mask(f["depth"], f["K"], f["X_WC"], f["mask"])
+    truth = f["mask"] > 0
+    assert own is not None and ((own > 0) & truth).sum() / ((own > 0) | truth).sum() >= train_keypoints.MIN_OWN_IOU
+    elsewhere = np.zeros_like(f["mask"])
+    elsewhere[:5, :5] = 1  # a "truth" the segmentation does not see
+    assert train_keypoints.own_mask(f["depth"], f["K"], f["X_WC"], elsewhere) is None
+
+
+def test_a_fraction_of_the_training_crops_is_cut_around_own_masks(dataset):
+    size = SMALL.crop_size
+    truth, _, _, none = train_keypoints.load(dataset, size, set())
+    every, _, _, n_every = train_keypoints.load(dataset, size, set(), own_masks=1.0)
+    half, _, _, n_half = train_keypoints.load(dataset, size, set(), own_masks=0.5, seed=1)
+    again, _, _, n_again = train_keypoints.load(dataset, size, set(), own_masks=0.5, seed=1)
+    assert none == 0 and n_every >= len(truth.z_ref) // 2 and 0 < n_half < n_every  # most synthetic discs segment
+    assert n_again == n_half and np.array_equal(again.mask, half.mask)  # seeded
+    assert not np.array_equal(every.mask, truth.mask)  # the crops and mask channel follow the own masks
+    np.testing.assert_array_equal(every.uvz, truth.uvz)  # the labels stay the truth
 
 
 def test_training_writes_weights_and_metrics(weights_dir):
