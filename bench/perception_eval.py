@@ -15,17 +15,18 @@ from tqdm import tqdm
 from bench.report import write
 from common.errors import KpamError
 from common.messages import DetectRequest
-from services.perception.core import PerceptionCore
+from services.perception.core import WEIGHTS_DIR, PerceptionCore
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--data", type=Path, default=Path("runs/data/mug-test-seed1"), help="a held-out dataset folder")
     parser.add_argument("--n", type=int, default=300, help="images to evaluate")
+    parser.add_argument("--weights", type=Path, default=WEIGHTS_DIR, help=f"weights folder (default {WEIGHTS_DIR})")
     args = parser.parse_args()
     meta = json.loads((args.data / "meta.json").read_text())
     names, category = meta["keypoint_names"], meta["category"]
-    core = PerceptionCore()
+    core = PerceptionCore(args.weights)
     errors = {"truth mask": [], "own segmentation": []}
     lying = {"truth mask": [], "own segmentation": []}
     latency = {"truth mask": [], "own segmentation": []}
@@ -58,7 +59,7 @@ def main() -> None:
             rows.append(f"| {mode}{label} | {len(es)} | {failed[mode] if not label else ''} | {es.mean():.2f} | "
                         f"{np.median(es):.2f} | " + " | ".join(f"{v:.2f}" for v in es.mean(axis=0))
                         + f" | {np.median(lat[rows_of]) * 1e3:.1f} |")
-    body = ("\n".join(rows) + f"\n\nWeights: `services/perception/weights/{category}.pt`; data: `{args.data}` "
+    body = ("\n".join(rows) + f"\n\nWeights: `{args.weights / (category + '.pt')}`; data: `{args.data}` "
             f"({meta['width']}x{meta['height']}, noise on). Latency is the perception core's (crop, network, integral, "
             "back-projection; plus segmentation when it has no mask), in this process on the 2-core CPU.\n")
     write("perception_eval", f"Keypoint perception on held-out {category}s", body)
