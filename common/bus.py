@@ -78,7 +78,8 @@ class Bus:
         self._declared: list = []
         self._servers: list[threading.Thread] = []
         self._opened = time.monotonic()
-        self._alive_seen: set[str] = set()  # tokens up, as this session's liveliness subscriber saw them
+        self._alive_seen: set[str] = set()  # tokens up, as this session's liveliness subscriber saw them (zenoh
+        # merges tokens of one key: a PUT for the first, a DELETE after the last, so a set and not a count)
         self._alive_lock = threading.Lock()
         if config.mode != "router":
             if config.connect:
@@ -242,10 +243,10 @@ class Bus:
     def _query_alive(self, pattern: str, timeout: float) -> set[str]:
         return {str(r.ok.key_expr) for r in self.session.liveliness().get(pattern, timeout=timeout) if r.ok}
 
-    def wait_alive(self, keys: list[str], timeout: float = 30.0) -> None:
+    def wait_alive(self, wanted: list[str], timeout: float = 30.0) -> None:
         deadline = time.monotonic() + timeout
         while True:
-            missing = set(keys) - set(self.alive())
+            missing = set(wanted) - set(self.alive())
             if not missing:
                 return
             if time.monotonic() > deadline:

@@ -228,11 +228,13 @@ def _insertion(t: TomlTable, approach_offset_F: np.ndarray) -> InsertionSpec:
     return spec
 
 
-def _yaw_search(t: TomlTable, kpam: TaskSpec) -> YawSearchSpec:
-    """The yaw search, checked against the task's terms: a turn about the frame's z through the keypoint's
-    point target must leave every constraint as it is (point targets only on that keypoint, axis
-    alignments and planes along that z, in that frame); L2 costs are what it trades."""
+def _yaw_search(t: TomlTable, kpam: TaskSpec, checks: tuple[InBox | AxisWithin, ...]) -> YawSearchSpec:
+    """The yaw search, checked against the task's terms and success checks: a turn about the frame's z
+    through the keypoint's point target must leave every constraint and check as it is (point targets
+    and boxes only on that keypoint; axis alignments, planes and axis checks along that z, in that
+    frame); L2 costs are what it trades."""
     spec = YawSearchSpec(t.text("keypoint"), t.text("frame"), tuple(np.radians(_angles(t))))
+    t.done()
     z = np.array([0.0, 0.0, 1.0])
     pivots = [term for term in kpam.terms if isinstance(term, PointTargetSpec)]
     if not any(term.keypoint == spec.keypoint and term.frame == spec.frame for term in pivots):
@@ -251,7 +253,14 @@ def _yaw_search(t: TomlTable, kpam: TaskSpec) -> YawSearchSpec:
         if not kept:
             raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: turning about {spec.frame!r}'s z would change the "
                                                      f"{term.kind.value} term {term.name!r}")
-    t.done()
+    for check in checks:
+        if isinstance(check, InBox):
+            kept = check.keypoint == spec.keypoint
+        else:
+            kept = check.frame == spec.frame and abs(abs(check.axis_F @ z) - 1.0) < 1e-9
+        if not kept:
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: turning about {spec.frame!r}'s z would change the "
+                                                     f"success check {check.name!r}")
     return spec
 
 
@@ -260,6 +269,10 @@ def _angles(t: TomlTable) -> list[float]:
     if (not isinstance(value, list) or not value
             or not all(isinstance(a, (int, float)) and not isinstance(a, bool) and np.isfinite(a) for a in value)):
         raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}.angles_deg: expected a non-empty list of finite numbers, got {value!r}")
+    turns = [round(float(a) % 360.0, 9) for a in value]
+    if 0.0 in turns or 360.0 in turns or len(set(turns)) < len(turns):
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}.angles_deg: {value!r} repeats a turn or has none (0 deg "
+                                                 "is kPAM's own, tried first)")
     return [float(a) for a in value]
 
 
@@ -283,7 +296,7 @@ def load_episode(task: str) -> EpisodeSpec:
     approach_offset_F = table.vectors("approach_offset", (3,))
     insertion = _insertion(TomlTable(table.get("insertion"), f"{task}.episode.insertion"), approach_offset_F) \
         if "insertion" in table.data else None
-    yaw_search = _yaw_search(TomlTable(table.get("yaw_search"), f"{task}.episode.yaw_search"), kpam) \
+    yaw_search = _yaw_search(TomlTable(table.get("yaw_search"), f"{task}.episode.yaw_search"), kpam, checks) \
         if "yaw_search" in table.data else None
     spec = EpisodeSpec(task, category, table.text("approach_frame"), approach_offset_F, checks, kpam, precise, insertion,
                        yaw_search)

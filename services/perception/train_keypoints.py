@@ -245,6 +245,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if not 0.0 <= args.own_masks <= 1.0:  # also refuses NaN
+        raise SystemExit(f"--own-masks {args.own_masks}: a fraction in [0, 1]")
     command = "kpam train keypoints " + shlex.join(sys.argv[1:] if argv is None else argv)
     data_dir = args.data or Path("runs/data") / f"{args.category}-train-seed0"
     out = args.out or WEIGHTS_DIR / f"{args.category}.pt"

@@ -8,8 +8,9 @@ points between the pads, the points the open fingers would hit and the wall's no
 Gripper frame G (site ``tcp``): +z the approach, +y the opening axis, the pads' centre at the origin.
 A rim candidate approaches along the mug's −axis (from above an upright mug, from the side of a
 lying one) with the opening axis radial, the pads RIM_DEPTH below the rim, straddling the wall. A
-lying mug also gets body candidates: from above, the pads either side of the body at the axis'
-height, the opening across the axis (the thesis's robot held lying mugs so, within its stroke).
+lying mug also gets body candidates: from above, the pads either side of the body at or a little
+above the axis' height, the opening across the axis (the thesis's robot held lying mugs so, within
+its stroke).
 """
 
 from __future__ import annotations
@@ -46,7 +47,8 @@ BODY_RAISES = (0.0, 0.006, 0.012)  # [m] pads' centre above the axis: the palm, 
 # wide body or a handle that points up; a flat pad still touches the body's widest line while it lies within the pad
 # (half 16 mm)
 BODY_OFF_CENTRE_COST = 0.5  # [-] off a body grasp's score per unit |fraction - 0.5|, and per BODY_RAISES[-1] of raise
-BODY_PREFERENCE = 3.0  # [-] added to a body grasp's score: ahead of every rim grasp (at most 3, before a precise term)
+BODY_PREFERENCE = 3.0  # [-] added to a body grasp's score: a centred one ranks ahead of every rim grasp (at most 3,
+# before a precise term); a raised or end one (up to 0.65 off) can fall behind the best rim grasps
 BODY_SIDE_BAND = 0.01  # [m] the body's sides: points this far in from the widest ones, for the wall alignment
 # A pinched object turns in the pads mostly about the pads' tangential axis (G's x through the tcp):
 # gravity's torque about it is resisted by the pads' pressure alone. A keypoint the task must place
@@ -207,8 +209,8 @@ def _body_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], t
     """Feasible (score, X_WG, width_open) grasps of a lying mug's body from above (thesis 3.5: lying mugs
     are held across the body, within the stroke): the pads on either side of it, at or BODY_RAISES above
     the axis' height, at BODY_FRACTIONS of the way from the bottom, the hand yawed by BODY_YAWS;
-    BODY_PREFERENCE ahead of the rim grasps (a lying mug's rim grasp needs the hand horizontal near the
-    table, and its fingers push the mug, which rolls), centred grasps first."""
+    scored BODY_PREFERENCE up, less an off-centre cost: a centred one ahead of every rim grasp (a lying
+    mug's rim grasp needs the hand horizontal near the table, and its fingers push the mug, which rolls)."""
     bottom, top = np.asarray(keypoints_W["bottom_center"], float), np.asarray(keypoints_W["top_center"], float)
     axis_h = (top - bottom) * [1.0, 1.0, 0.0]
     axis_h /= np.linalg.norm(axis_h)

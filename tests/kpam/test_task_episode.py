@@ -111,6 +111,13 @@ OK = '\n[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 
     ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = []' + OK, "non-empty list"),
     ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [90, nan]' + OK, "finite numbers"),
     ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [90]\nspeed = 1' + OK, "unknown keys"),
+    ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [90, -270]' + OK, "repeats a turn"),
+    ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [360]' + OK, "repeats a turn or has none"),
+    ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [90]' + OK,
+     "would change the success check 'in_box[0]'"),  # OK's box holds top_center, which the turn moves
+    ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [90]\n[[episode.success]]\n'
+     'kind = "axis_within"\nfrom = "bottom_center"\nto = "top_center"\naxis = [1.0, 0.0, 0.0]\nmax_angle_deg = 10.0',
+     "would change the success check"),
 ])
 def test_bad_episode_tables_are_typed_errors(tmp_path, monkeypatch, extra, says):
     (tmp_path / "t.toml").write_text(EPISODE + extra)
@@ -135,7 +142,7 @@ def test_bad_episode_tables_are_typed_errors(tmp_path, monkeypatch, extra, says)
 ])
 def test_a_yaw_search_is_refused_where_the_turn_would_change_a_constraint(tmp_path, monkeypatch, term, kept):
     text = EPISODE.replace("[episode]", f'[[terms]]\nname = "q"\n{term}\n[episode]') + (
-        '[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [90]' + OK)
+        '[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [90]' + OK.replace("top_center", "bottom_center"))
     (tmp_path / "t.toml").write_text(text)
     monkeypatch.setattr(task_episode, "task_path", lambda name: tmp_path / f"{name}.toml")
     monkeypatch.setattr(task_episode, "load_task", lambda name: parse_spec(text, name))
@@ -162,8 +169,8 @@ def test_a_turned_shelf_place_keeps_its_constraints_and_turns_the_handle():
         np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-12)
         moved = {k: apply(T, p) for k, p in keypoints_W.items()}
         np.testing.assert_allclose(moved["bottom_center"], placed["bottom_center"], atol=1e-12)  # the pivot stays
-        np.testing.assert_allclose(moved["top_center"] - moved["bottom_center"],
-                                   placed["top_center"] - placed["bottom_center"], atol=1e-12)  # still upright
+        axis_before, axis_after = (d["top_center"] - d["bottom_center"] for d in (placed, moved))
+        assert axis_after[2] / np.linalg.norm(axis_after) == pytest.approx(axis_before[2] / np.linalg.norm(axis_before), abs=1e-12)  # as upright
         assert spec.failed_checks(moved, FRAMES) == spec.failed_checks(placed, FRAMES) == []
         before, after = (d["handle_center"] - d["bottom_center"] for d in (placed, moved))
         turned = np.arctan2(after[1], after[0]) - np.arctan2(before[1], before[0])

@@ -154,6 +154,12 @@ def test_a_fraction_of_the_training_crops_is_cut_around_own_masks(dataset):
     np.testing.assert_array_equal(every.uvz, truth.uvz)  # the labels stay the truth
 
 
+@pytest.mark.parametrize("fraction", ["1.5", "-0.1", "nan"])
+def test_an_own_mask_fraction_outside_0_1_is_refused(fraction):
+    with pytest.raises(SystemExit, match="own-masks"):
+        train_keypoints.main(["--category", "mug", "--own-masks", fraction])
+
+
 def test_training_writes_weights_and_metrics(weights_dir):
     metrics = json.loads((weights_dir / "mug.metrics.json").read_text())
     assert metrics["command"].startswith("kpam train keypoints --category mug")
