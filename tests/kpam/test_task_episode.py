@@ -93,6 +93,11 @@ approach_offset = [0.0, 0.0, 0.1]
 OK = '\n[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 0, 0]\nhi = [1, 1, 1]'
 
 
+def yaw_search(keypoint: str = "bottom_center", frame: str = "world", angles: str = "[90]", extra: str = "") -> str:
+    """An [episode.yaw_search] table (then ``extra`` lines in it)."""
+    return f'[episode.yaw_search]\nkeypoint = "{keypoint}"\nframe = "{frame}"\nangles_deg = {angles}' + (f"\n{extra}" if extra else "")
+
+
 @pytest.mark.parametrize("extra, says", [
     ("", "success"),
     ('[[episode.success]]\nkind = "near"\nkeypoint = "top_center"', "unknown 'near'"),
@@ -106,18 +111,16 @@ OK = '\n[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 
     ('[episode.insertion]\nforce = 1.0\nsearch = [0, 0.05, 0.05]\nstep = 0.002\nprobe = [0, 0, -0.01]' + OK, "more than 100"),
     ('[episode.insertion]\nforce = 1.0\nsearch = [1, 1, 1]\nstep = 1e-6\nprobe = [0, 0, -0.01]' + OK, "a search grid of"),
     ('[episode.insertion]\nforce = 1.0\nsearch = [0, 0.01, 0.01]\nstep = 0.002\nprobe = [0, 0, 0]' + OK, "zero-length"),
-    ('[episode.yaw_search]\nkeypoint = "top_center"\nframe = "world"\nangles_deg = [90]' + OK, "no point_target on 'top_center'"),
-    ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "shelf"\nangles_deg = [90]' + OK, "no point_target"),
-    ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = []' + OK, "non-empty list"),
-    ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [90, nan]' + OK, "finite numbers"),
-    ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [90]\nspeed = 1' + OK, "unknown keys"),
-    ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [90, -270]' + OK, "repeats a turn"),
-    ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [360]' + OK, "repeats a turn or has none"),
-    ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [90]' + OK,
-     "would change the success check 'in_box[0]'"),  # OK's box holds top_center, which the turn moves
-    ('[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [90]\n[[episode.success]]\n'
-     'kind = "axis_within"\nfrom = "bottom_center"\nto = "top_center"\naxis = [1.0, 0.0, 0.0]\nmax_angle_deg = 10.0',
-     "would change the success check"),
+    (yaw_search(keypoint="top_center") + OK, "no point_target on 'top_center'"),
+    (yaw_search(frame="shelf") + OK, "no point_target"),
+    (yaw_search(angles="[]") + OK, "non-empty list"),
+    (yaw_search(angles="[90, nan]") + OK, "finite numbers"),
+    (yaw_search(extra="speed = 1") + OK, "unknown keys"),
+    (yaw_search(angles="[90, -270]") + OK, "repeats a turn"),
+    (yaw_search(angles="[360]") + OK, "repeats a turn or has none"),
+    (yaw_search() + OK, "would change the success check 'in_box[0]'"),  # OK's box holds top_center, which the turn moves
+    (yaw_search() + '\n[[episode.success]]\nkind = "axis_within"\nfrom = "bottom_center"\nto = "top_center"\n'
+     'axis = [1.0, 0.0, 0.0]\nmax_angle_deg = 10.0', "would change the success check"),
 ])
 def test_bad_episode_tables_are_typed_errors(tmp_path, monkeypatch, extra, says):
     (tmp_path / "t.toml").write_text(EPISODE + extra)
@@ -142,7 +145,7 @@ def test_bad_episode_tables_are_typed_errors(tmp_path, monkeypatch, extra, says)
 ])
 def test_a_yaw_search_is_refused_where_the_turn_would_change_a_constraint(tmp_path, monkeypatch, term, kept):
     text = EPISODE.replace("[episode]", f'[[terms]]\nname = "q"\n{term}\n[episode]') + (
-        '[episode.yaw_search]\nkeypoint = "bottom_center"\nframe = "world"\nangles_deg = [90]' + OK.replace("top_center", "bottom_center"))
+        yaw_search() + OK.replace("top_center", "bottom_center"))
     (tmp_path / "t.toml").write_text(text)
     monkeypatch.setattr(task_episode, "task_path", lambda name: tmp_path / f"{name}.toml")
     monkeypatch.setattr(task_episode, "load_task", lambda name: parse_spec(text, name))
