@@ -235,7 +235,6 @@ def _yaw_search(t: TomlTable, kpam: TaskSpec, checks: tuple[InBox | AxisWithin, 
     frame); L2 costs are what it trades."""
     spec = YawSearchSpec(t.text("keypoint"), t.text("frame"), tuple(np.radians(_angles(t))))
     t.done()
-    z = np.array([0.0, 0.0, 1.0])
     pivots = [term for term in kpam.terms if isinstance(term, PointTargetSpec)]
     if not any(term.keypoint == spec.keypoint and term.frame == spec.frame for term in pivots):
         raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: the task has no point_target on {spec.keypoint!r} in "
@@ -246,8 +245,7 @@ def _yaw_search(t: TomlTable, kpam: TaskSpec, checks: tuple[InBox | AxisWithin, 
         if isinstance(term, PointTargetSpec):
             kept = term.keypoint == spec.keypoint and term.frame == spec.frame
         elif isinstance(term, (AxisAlignmentSpec, PlaneSpec)):
-            axis = term.axis_F if isinstance(term, AxisAlignmentSpec) else term.normal_F
-            kept = term.frame == spec.frame and abs(abs(axis @ z) - 1.0) < 1e-9
+            kept = term.frame == spec.frame and _vertical(term.axis_F if isinstance(term, AxisAlignmentSpec) else term.normal_F)
         else:
             kept = False
         if not kept:
@@ -257,11 +255,16 @@ def _yaw_search(t: TomlTable, kpam: TaskSpec, checks: tuple[InBox | AxisWithin, 
         if isinstance(check, InBox):
             kept = check.keypoint == spec.keypoint
         else:
-            kept = check.frame == spec.frame and abs(abs(check.axis_F @ z) - 1.0) < 1e-9
+            kept = check.frame == spec.frame and _vertical(check.axis_F)
         if not kept:
             raise KpamError(ErrorCode.INVALID_FIELD, f"{t.path}: turning about {spec.frame!r}'s z would change the "
                                                      f"success check {check.name!r}")
     return spec
+
+
+def _vertical(axis_F: np.ndarray) -> bool:
+    """Whether a unit axis is along ±z of its frame."""
+    return abs(abs(axis_F[2]) - 1.0) < 1e-9
 
 
 def _angles(t: TomlTable) -> list[float]:

@@ -26,7 +26,7 @@ import torch
 from tqdm import tqdm
 
 from services.perception.camera import back_project
-from services.perception.segmentation import segment_target
+from services.perception.segmentation import iou, segment_target
 from services.perception.keypoint_net import (
     DEPTH_SCALE, CropBox, KeypointDetector, KeypointNet, NetConfig, crop, image_uvz, input_tensor, mask_box, prepare,
     reference_depth,
@@ -103,9 +103,7 @@ def own_mask(depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray, truth: np.ndarr
         mask = segment_target(depth, K, X_WC).mask > 0
     except ValueError:  # no support plane in view
         return None
-    truth = truth > 0
-    iou = (mask & truth).sum() / max(int((mask | truth).sum()), 1)
-    return mask.astype(np.uint8) if iou >= MIN_OWN_IOU else None
+    return mask.astype(np.uint8) if iou(mask, truth) >= MIN_OWN_IOU else None
 
 
 def load(data_dir: Path, size: int, held_out: set[int] | None, own_masks: float = 0.0,
