@@ -3,8 +3,8 @@
 The thesis labels keypoints once per reconstructed scene and projects them into ~400 wrist-camera
 frames; here the simulator's ground truth plays the annotation. Each scene (from a scene seed):
 - the target object: an instance of the split (``common.objects.splits``), a texture, a position
-  and yaw on the table, for mugs lying on its side with LYING_PROBABILITY (dropped, then settled
-  physically for SETTLE_STEPS);
+  and yaw on the table, for mugs lying on its side with LYING_PROBABILITY or ``--lying-fraction``
+  (dropped, then settled physically for SETTLE_STEPS);
 - a distractor mug (another instance of the split) with DISTRACTOR_PROBABILITY;
 - the lighting (headlight ambient/diffuse, key light);
 - VIEWS_PER_SCENE wrist-camera views: a look-at camera pose around the object, the gripper pose
@@ -112,15 +112,31 @@ class Sample:
     q_arm: np.ndarray  # (7,) [rad] the arm's configuration in this view
 
 
-def draw_scene(category: str, split: str, scene_seed: int) -> SceneDraw:
-    """The scene of ``scene_seed``: target (and maybe distractor) instances of ``split``, pose, lighting."""
+def lying_probability(category: str, fraction: float | None = None) -> float:
+    """The probability a scene's target lies on its side: ``fraction`` (None: the category's
+    LYING_PROBABILITY); INVALID_FIELD outside [0, 1] or above 0 for a category that never lies."""
+    default = LYING_PROBABILITY.get(category, 0.0)
+    if fraction is None:
+        return default
+    if not 0.0 <= fraction <= 1.0:  # also refuses NaN
+        raise KpamError(ErrorCode.INVALID_FIELD, f"lying fraction {fraction}: a fraction in [0, 1]")
+    if fraction > 0.0 and category not in LYING_PROBABILITY:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"lying fraction {fraction}: {category!r} objects are always upright "
+                                                 f"(lying starts: {sorted(LYING_PROBABILITY)})")
+    return fraction
+
+
+def draw_scene(category: str, split: str, scene_seed: int, lying_fraction: float | None = None) -> SceneDraw:
+    """The scene of ``scene_seed``: target (and maybe distractor) instances of ``split``, pose, lighting;
+    the target lying with ``lying_probability(category, lying_fraction)``."""
     get_category(category)
+    p_lying = lying_probability(category, lying_fraction)
     rng = np.random.default_rng([scene_seed, 0])
     region_x, region_y = object_region(category)
     instance_seed = draw_instance_seed(split, rng)
     p_WO = np.array([rng.uniform(*region_x), rng.uniform(*region_y), 0.0])
     X_WO = make_X(rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi)), p_WO)
-    lying = bool(rng.random() < LYING_PROBABILITY.get(category, 0.0))
+    lying = bool(rng.random() < p_lying)
     if lying:  # it falls and rolls to rest while settling
         X_WO = on_its_side(X_WO, rng)
     objects = [ObjectSpec(TARGET, category, instance_seed, int(rng.integers(0, 2**62)), X_WO)]
@@ -245,15 +261,16 @@ class SceneRenderer:
 
 
 def generate(category: str, n: int, split: str = "train", seed: int = 0, width: int = DEFAULT_SIZE[0],
-             height: int = DEFAULT_SIZE[1]) -> Iterator[Sample]:
-    """``n`` labelled samples, VIEWS_PER_SCENE per scene; scene seeds come from ``seed``. A scene
-    without enough valid views is replaced by the next scene seed."""
+             height: int = DEFAULT_SIZE[1], lying_fraction: float | None = None) -> Iterator[Sample]:
+    """``n`` labelled samples, VIEWS_PER_SCENE per scene; scene seeds come from ``seed``, the lying
+    ones drawn as ``draw_scene``'s. A scene without enough valid views is replaced by the next scene seed."""
+    lying_probability(category, lying_fraction)  # refused before the renderer starts
     rng = np.random.default_rng(seed)
     renderer = SceneRenderer(width, height)
     try:
         produced = 0
         while produced < n:
-            draw = draw_scene(category, split, int(rng.integers(0, 2**62)))
+            draw = draw_scene(category, split, int(rng.integers(0, 2**62)), lying_fraction)
             try:
                 views = renderer.samples(draw, min(VIEWS_PER_SCENE, n - produced))
             except KpamError:
@@ -293,7 +310,7 @@ def write_dataset(out: Path, samples: Iterator[Sample], meta: dict, n: int, prog
 
 
 def make_dataset(out: Path, category: str, n: int, split: str, seed: int, width: int, height: int,
-                 command: str, progress: bool = True) -> Path:
+                 command: str, progress: bool = True, lying_fraction: float | None = None) -> Path:
     """Generate and write a dataset (the library form of ``kpam data``)."""
     meta = {
         "format_version": FORMAT_VERSION,
@@ -306,8 +323,9 @@ def make_dataset(out: Path, category: str, n: int, split: str, seed: int, width:
         "seed": seed,
         "command": command,
         "noise": True,
+        "lying_fraction": lying_probability(category, lying_fraction),
     }
-    return write_dataset(out, generate(category, n, split, seed, width, height), meta, n, progress)
+    return write_dataset(out, generate(category, n, split, seed, width, height, lying_fraction), meta, n, progress)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -330,6 +348,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="dataset seed: the same seed gives the same data (default 0)")
     parser.add_argument("--out", type=Path, help="output folder, new or empty (default runs/data/CATEGORY-SPLIT-seedSEED)")
     parser.add_argument("--size", type=_size, default=DEFAULT_SIZE, metavar="WxH", help="image size (default 160x120)")
+    parser.add_argument("--lying-fraction", type=float, metavar="F",
+                        help=f"probability a scene's target lies on its side (default: mug {LYING_PROBABILITY['mug']}, "
+                             "other categories 0, the only value they take)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -342,7 +363,8 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or Path("runs") / "data" / f"{args.category}-{args.split}-seed{args.seed}"
     command = shlex.join(["kpam", "data", *argv])
     try:
-        make_dataset(out, args.category, args.n, args.split, args.seed, *args.size, command, progress=not args.no_progress)
+        make_dataset(out, args.category, args.n, args.split, args.seed, *args.size, command, progress=not args.no_progress,
+                     lying_fraction=args.lying_fraction)
     except KpamError as exc:
         print(f"kpam data: {exc.message}")
         return 2

@@ -1,9 +1,10 @@
-"""`kpam train keypoints`: train the integral keypoint network of one category on a `kpam data` folder.
+"""`kpam train keypoints`: train the integral keypoint network of one category on `kpam data` folders.
 
-The folder holds ``meta.json`` and ``shard_*.npz`` (rgb, depth [m], mask, K, X_WC, keypoints_W,
+Each folder holds ``meta.json`` and ``shard_*.npz`` (rgb, depth [m], mask, K, X_WC, keypoints_W,
 keypoints_uvz, in_view, instance_seed…; format 1). Each image is cut once around its mask into a
-context crop with room for jitter; every epoch draws a jittered crop and colour from it. Held-out
-images are whole instances (by instance seed) the network never trains on, or a second folder.
+context crop with room for jitter; every epoch draws a jittered crop and colour from it. Several
+training folders are read as one set (e.g. the default data and a lying-heavy one). Held-out
+images are whole instances (by instance seed) the network never trains on, or another folder.
 With ``--own-masks F`` a seeded fraction F of the training images takes its crop and mask channel
 from the perception's own geometric segmentation (``segmentation.segment_target``, where it overlaps
 the truth by MIN_OWN_IOU) instead of the truth mask: at run time the network sees those masks, which
@@ -81,18 +82,22 @@ def read_meta(data_dir: Path, category: str) -> dict:
     return meta
 
 
-def shards(data_dir: Path) -> list[Path]:
-    found = sorted(data_dir.glob("shard_*.npz"))
-    if not found:
-        raise SystemExit(f"{data_dir}: no shard_*.npz")
+def shards(data_dirs: list[Path]) -> list[Path]:
+    """Every folder's shards, folder by folder in the order given, each folder's in name order."""
+    found = []
+    for data_dir in data_dirs:
+        folder = sorted(data_dir.glob("shard_*.npz"))
+        if not folder:
+            raise SystemExit(f"{data_dir}: no shard_*.npz")
+        found += folder
     return found
 
 
-def held_out_instances(data_dir: Path, fraction: float, seed: int) -> set[int]:
-    """A seeded ``fraction`` of the folder's instance seeds (at least one, never all)."""
-    seeds = np.unique(np.concatenate([np.load(p)["instance_seed"] for p in shards(data_dir)]))
+def held_out_instances(data_dirs: list[Path], fraction: float, seed: int) -> set[int]:
+    """A seeded ``fraction`` of the folders' instance seeds (at least one, never all)."""
+    seeds = np.unique(np.concatenate([np.load(p)["instance_seed"] for p in shards(data_dirs)]))
     if len(seeds) < 2:
-        raise SystemExit(f"{data_dir}: one instance only, nothing to hold out; pass --val-data DIR")
+        raise SystemExit(f"{', '.join(map(str, data_dirs))}: one instance only, nothing to hold out; pass --val-data DIR")
     n = min(len(seeds) - 1, max(1, round(fraction * len(seeds))))
     return set(np.random.default_rng(seed).choice(seeds, n, replace=False).tolist())
 
@@ -106,15 +111,16 @@ def own_mask(depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray, truth: np.ndarr
     return mask.astype(np.uint8) if iou(mask, truth) >= MIN_OWN_IOU else None
 
 
-def load(data_dir: Path, size: int, held_out: set[int] | None, own_masks: float = 0.0,
+def load(data_dirs: list[Path], size: int, held_out: set[int] | None, own_masks: float = 0.0,
          seed: int = 0) -> tuple[TrainSet | None, HeldOutSet | None, int, int]:
-    """Training context crops of the instances not in ``held_out`` and held-out inputs of those in it
-    (``held_out`` None: every image is held out), None where there are none, the number of images
-    skipped for want of a mask, depth in it or a keypoint in view, and the number of training images
-    cut around their own segmentation mask (drawn with probability ``own_masks``, seeded by ``seed``,
-    the shard and the image; held-out images keep the truth mask)."""
+    """Training context crops of the folders' instances not in ``held_out`` and held-out inputs of
+    those in it (``held_out`` None: every image is held out), None where there are none, the number of
+    images skipped for want of a mask, depth in it or a keypoint in view, and the number of training
+    images cut around their own segmentation mask (drawn with probability ``own_masks``, seeded by
+    ``seed``, the shard's place in ``shards`` and the image; held-out images keep the truth mask)."""
     train, val, skipped, own = [], [], 0, 0
-    for s, path in enumerate(tqdm(shards(data_dir), desc=f"loading {data_dir.name}", unit="shard")):
+    names = "+".join(d.name for d in data_dirs)
+    for s, path in enumerate(tqdm(shards(data_dirs), desc=f"loading {names}", unit="shard")):
         shard = dict(np.load(path))
         for i in range(len(shard["rgb"])):
             rgb, depth, mask = shard["rgb"][i], shard["depth"][i], shard["mask"][i]
@@ -227,7 +233,8 @@ def fit(net: KeypointNet, data: TrainSet, steps_per_epoch: int, epochs: int, bat
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="kpam train keypoints", description=__doc__.splitlines()[0])
     parser.add_argument("--category", required=True, help="object category (mug, shoe, ...)")
-    parser.add_argument("--data", type=Path, help="training folder from `kpam data` (default runs/data/<category>-train-seed0, its default)")
+    parser.add_argument("--data", type=Path, nargs="+", metavar="DIR",
+                        help="training folders from `kpam data`, read as one set (default runs/data/<category>-train-seed0, its default)")
     parser.add_argument("--val-data", type=Path, help="held-out folder (default: hold out --val-fraction of the instances of --data)")
     parser.add_argument("--val-fraction", type=float, default=0.1, help="instances held out when there is no --val-data (default 0.1)")
     parser.add_argument("--epochs", type=int, default=30)
@@ -246,20 +253,23 @@ def main(argv: list[str] | None = None) -> int:
     if not 0.0 <= args.own_masks <= 1.0:  # also refuses NaN
         raise SystemExit(f"--own-masks {args.own_masks}: a fraction in [0, 1]")
     command = "kpam train keypoints " + shlex.join(sys.argv[1:] if argv is None else argv)
-    data_dir = args.data or Path("runs/data") / f"{args.category}-train-seed0"
+    data_dirs = args.data or [Path("runs/data") / f"{args.category}-train-seed0"]
     out = args.out or WEIGHTS_DIR / f"{args.category}.pt"
-    meta = read_meta(data_dir, args.category)
-    names = list(meta["keypoint_names"])
+    names = list(read_meta(data_dirs[0], args.category)["keypoint_names"])
+    for data_dir in data_dirs[1:]:
+        if read_meta(data_dir, args.category)["keypoint_names"] != names:
+            raise SystemExit(f"{data_dir}: keypoints {read_meta(data_dir, args.category)['keypoint_names']}, "
+                             f"{data_dirs[0]} has {names}")
     configure_determinism(args.seed)
     net = KeypointNet(NetConfig(len(names)))
     size = net.config.crop_size
     if args.val_data:
         read_meta(args.val_data, args.category)
-        train, _, skipped, own = load(data_dir, size, set(), args.own_masks, args.seed)
-        _, val, val_skipped, _ = load(args.val_data, size, None)
+        train, _, skipped, own = load(data_dirs, size, set(), args.own_masks, args.seed)
+        _, val, val_skipped, _ = load([args.val_data], size, None)
         skipped += val_skipped
     else:
-        train, val, skipped, own = load(data_dir, size, held_out_instances(data_dir, args.val_fraction, args.seed),
+        train, val, skipped, own = load(data_dirs, size, held_out_instances(data_dirs, args.val_fraction, args.seed),
                                         args.own_masks, args.seed)
     if train is None or val is None:
         raise SystemExit(f"no usable {'training' if train is None else 'held-out'} images: every one lacked a mask, depth in it or a keypoint in view")
@@ -269,7 +279,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{sum(p.numel() for p in net.parameters())} parameters, {steps_per_epoch} steps per epoch", flush=True)
     detector = KeypointDetector(args.category, names, net)
     metrics_path = out.with_suffix(".metrics.json")
-    report = {"command": command, "data": str(data_dir), "val_data": str(args.val_data or data_dir), "seed": args.seed,
+    report = {"command": command, "data": [str(d) for d in data_dirs], "val_data": str(args.val_data or data_dirs[0]),
+              "seed": args.seed,
               "n_train": len(train.z_ref), "n_train_own_mask": own, "n_val": len(val.x), "n_skipped": skipped,
               "history": []}
     started = time.perf_counter()

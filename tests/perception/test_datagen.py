@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from common.errors import ErrorCode, KpamError
 from common.messages import ControlMode, ResetRequest, SegmentationRequest, StepRequest
 from common.objects.splits import SPLITS
 from common.robot.model import Q_HOME, WRIST_CAMERA
@@ -74,8 +75,9 @@ def test_format_matches_meta_and_is_deterministic(tmp_path, monkeypatch):
         datagen.make_dataset(tmp_path / name, "mug", 5, "train", 11, *SIZE, "test", progress=False)
     meta, shards = _read(tmp_path / "a")
     _, again = _read(tmp_path / "b")
-    assert set(meta) == {"format_version", "category", "keypoint_names", "n", "width", "height", "split", "seed", "command", "noise"}
-    assert meta["format_version"] == 1 and meta["noise"] is True and meta["n"] == 5 and len(shards) == 2
+    assert set(meta) == {"format_version", "category", "keypoint_names", "n", "width", "height", "split", "seed", "command", "noise",
+                         "lying_fraction"}
+    assert meta["format_version"] == 1 and meta["noise"] is True and meta["lying_fraction"] == datagen.LYING_PROBABILITY["mug"] and meta["n"] == 5 and len(shards) == 2
     w, h, k = meta["width"], meta["height"], len(meta["keypoint_names"])
     expected = {"rgb": ((h, w, 3), np.uint8), "depth": ((h, w), np.float32), "mask": ((h, w), np.uint8),
                 "K": ((3, 3), np.float64), "X_WC": ((4, 4), np.float64), "keypoints_W": ((k, 3), np.float64),
@@ -94,3 +96,22 @@ def test_refuses_a_non_empty_folder(tmp_path):
     (tmp_path / "x").write_text("")
     with pytest.raises(Exception, match="choose another --out"):
         datagen.make_dataset(tmp_path, "mug", 1, "train", 0, *SIZE, "test", progress=False)
+
+
+def test_the_lying_fraction_decides_how_scenes_start():
+    seeds = range(40)
+    default = [datagen.draw_scene("mug", "train", k).lying for k in seeds]
+    assert default == [datagen.draw_scene("mug", "train", k, datagen.LYING_PROBABILITY["mug"]).lying for k in seeds]
+    assert 0 < sum(default) < len(default)
+    assert all(datagen.draw_scene("mug", "train", k, 1.0).lying for k in seeds)
+    assert not any(datagen.draw_scene("mug", "train", k, 0.0).lying for k in seeds)
+    same = datagen.draw_scene("mug", "train", 7, 1.0), datagen.draw_scene("mug", "train", 7, 0.0)
+    assert same[0].instance_seed == same[1].instance_seed  # drawn before the start pose
+
+
+@pytest.mark.parametrize("category, fraction", [("mug", 1.5), ("mug", -0.1), ("mug", float("nan")), ("shoe", 0.3)])
+def test_a_lying_fraction_out_of_range_or_for_an_upright_category_is_refused(category, fraction):
+    with pytest.raises(KpamError) as err:
+        next(datagen.generate(category, 1, "train", 0, *SIZE, lying_fraction=fraction))
+    assert err.value.code is ErrorCode.INVALID_FIELD and "lying fraction" in err.value.message
+    assert datagen.lying_probability("shoe", 0.0) == 0.0

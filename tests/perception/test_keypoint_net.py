@@ -125,7 +125,7 @@ def test_back_projection_recovers_a_known_world_point():
 
 def test_the_network_overfits_a_tiny_set(dataset):
     torch.manual_seed(0)
-    data, _, _, _ = train_keypoints.load(dataset, SMALL.crop_size, set())
+    data, _, _, _ = train_keypoints.load([dataset], SMALL.crop_size, set())
     net = KeypointNet(SMALL)
     history = train_keypoints.fit(net, data, steps_per_epoch=1, epochs=150, batch=16, lr=3e-3, seed=0, augment=False, progress=False)
     start, end = np.mean(history[:5]), np.mean(history[-5:])
@@ -144,14 +144,36 @@ def test_own_segmentation_masks_replace_the_truth_where_they_overlap_it():
 
 def test_a_fraction_of_the_training_crops_is_cut_around_own_masks(dataset):
     size = SMALL.crop_size
-    truth, _, _, none = train_keypoints.load(dataset, size, set())
-    every, _, _, n_every = train_keypoints.load(dataset, size, set(), own_masks=1.0)
-    half, _, _, n_half = train_keypoints.load(dataset, size, set(), own_masks=0.5, seed=1)
-    again, _, _, n_again = train_keypoints.load(dataset, size, set(), own_masks=0.5, seed=1)
+    truth, _, _, none = train_keypoints.load([dataset], size, set())
+    every, _, _, n_every = train_keypoints.load([dataset], size, set(), own_masks=1.0)
+    half, _, _, n_half = train_keypoints.load([dataset], size, set(), own_masks=0.5, seed=1)
+    again, _, _, n_again = train_keypoints.load([dataset], size, set(), own_masks=0.5, seed=1)
     assert none == 0 and n_every >= len(truth.z_ref) // 2 and 0 < n_half < n_every  # most synthetic discs segment
     assert n_again == n_half and np.array_equal(again.mask, half.mask)  # seeded
     assert not np.array_equal(every.mask, truth.mask)  # the crops and mask channel follow the own masks
     np.testing.assert_array_equal(every.uvz, truth.uvz)  # the labels stay the truth
+
+
+def test_several_folders_train_as_one_set(dataset, tmp_path):
+    second = tmp_path / "mug-more"
+    write_dataset(second, 8, seed=4)
+    size = SMALL.crop_size
+    one, _, _, n_one = train_keypoints.load([dataset], size, set(), own_masks=0.5, seed=1)
+    both, _, _, n_both = train_keypoints.load([dataset, second], size, set(), own_masks=0.5, seed=1)
+    assert len(both.z_ref) == len(one.z_ref) + 8
+    n = len(one.z_ref)
+    assert np.array_equal(both.mask[:n], one.mask[:n]) and n_both >= n_one  # the first folder's draws are unchanged
+    np.testing.assert_array_equal(both.uvz[n:], train_keypoints.load([second], size, set())[0].uvz)
+
+
+def test_folders_with_other_keypoints_are_refused(dataset, tmp_path):
+    other = tmp_path / "other"
+    write_dataset(other, 4, seed=4)
+    meta = json.loads((other / "meta.json").read_text())
+    (other / "meta.json").write_text(json.dumps({**meta, "keypoint_names": NAMES[::-1]}))
+    with pytest.raises(SystemExit, match="keypoints"):
+        train_keypoints.main(["--category", "mug", "--data", str(dataset), str(other), "--epochs", "1",
+                              "--out", str(tmp_path / "w.pt")])
 
 
 @pytest.mark.parametrize("fraction", ["1.5", "-0.1", "nan"])
