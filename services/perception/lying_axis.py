@@ -1,0 +1,82 @@
+"""The end keypoints of an object lying on its side, refit to its cloud as a horizontal cylinder.
+
+The integral network averages what it sees: where a lying mug's two ends look alike, each end's
+heatmap spreads over both and its expectation lands between them (on 20 lying shelf trials the
+fused bottom-to-top distance was 1.3–13 cm against 7–12 cm true). The body's cloud pins the axis
+down instead: for each horizontal direction in N_DIRECTIONS, the points' profile across it (lateral
+offset, height) is fit with a circle (algebraic fit, the worst 1 - KEEP trimmed twice: the handle);
+the direction whose profile is the tightest circle is the axis. The ends are the END_PERCENTILES of
+the points along it; which end is which, the network's detection decides. The detection stands
+where the object is not lying, the cloud is too small, or no profile is circular within MAX_FIT_COST.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+LYING_AXES = {"mug": ("bottom_center", "top_center")}  # per category: the keypoints at its cylinder's ends
+LYING_TILT = np.radians(45.0)  # [rad] a detected axis within this of horizontal is refit
+N_DIRECTIONS = 36  # horizontal directions tried, over 180 deg
+KEEP = 0.8  # fraction of the points the circle fits keep (the rest: the handle, stray points)
+END_PERCENTILES = (1.0, 99.0)  # of the points along the axis: its ends
+MAX_FIT_COST = 0.003  # [m] mean distance of the kept points to the best circle
+MIN_POINTS = 200
+
+
+@dataclass(frozen=True)
+class CylinderFit:
+    axis_W: np.ndarray  # (3,) unit, horizontal (its sign is arbitrary)
+    p_W: np.ndarray  # (3,) a point on the axis
+    radius: float  # [m]
+    cost: float  # [m] mean distance of the kept points to the circle
+
+
+def _circle(u: np.ndarray, z: np.ndarray) -> tuple[float, float, float]:
+    """Algebraic (Kasa) least-squares circle through points (u, z): centre and radius."""
+    A = np.column_stack([u, z, np.ones_like(u)])
+    c = np.linalg.lstsq(A, u * u + z * z, rcond=None)[0]
+    u0, z0 = c[0] / 2.0, c[1] / 2.0
+    return u0, z0, float(np.sqrt(max(c[2] + u0 * u0 + z0 * z0, 0.0)))
+
+
+def fit_horizontal_cylinder(points_W: np.ndarray) -> CylinderFit:
+    """The horizontal axis whose cross-section profile of ``points_W`` (N, 3) [m] is the tightest circle."""
+    centroid = points_W.mean(axis=0)
+    n_keep = max(3, int(KEEP * len(points_W)))
+    best = None
+    for theta in np.linspace(0.0, np.pi, N_DIRECTIONS, endpoint=False):
+        axis = np.array([np.cos(theta), np.sin(theta), 0.0])
+        across = np.array([-np.sin(theta), np.cos(theta), 0.0])
+        u, z = (points_W - centroid) @ across, points_W[:, 2]
+        kept = np.ones(len(u), bool)
+        for _ in range(3):  # fit, trim the worst, fit again, trim, fit
+            u0, z0, r = _circle(u[kept], z[kept])
+            residual = np.abs(np.hypot(u - u0, z - z0) - r)
+            kept = residual <= np.partition(residual, n_keep - 1)[n_keep - 1]
+        cost = float(residual[kept].mean())
+        if best is None or cost < best.cost:
+            best = CylinderFit(axis, centroid + u0 * across + (z0 - centroid[2]) * np.array([0.0, 0.0, 1.0]), r, cost)
+    return best
+
+
+def refit_lying_ends(category: str, keypoints_W: dict[str, np.ndarray], points_W: np.ndarray
+                     ) -> tuple[dict[str, np.ndarray], bool]:
+    """``keypoints_W`` with the category's LYING_AXES ends moved onto the cylinder fit of its cloud
+    ``points_W`` (N, 3) [m] in W, and whether they were; unchanged (False) where the detected axis is
+    steeper than LYING_TILT, the cloud has under MIN_POINTS points or the fit costs over MAX_FIT_COST."""
+    if category not in LYING_AXES:
+        return keypoints_W, False
+    first, second = LYING_AXES[category]
+    detected = np.asarray(keypoints_W[second], float) - np.asarray(keypoints_W[first], float)
+    points_W = np.asarray(points_W, float).reshape(-1, 3)
+    norm = np.linalg.norm(detected)
+    if norm == 0.0 or abs(detected[2]) / norm > np.sin(LYING_TILT) or len(points_W) < MIN_POINTS:
+        return keypoints_W, False
+    fit = fit_horizontal_cylinder(points_W)
+    if fit.cost > MAX_FIT_COST:
+        return keypoints_W, False
+    axis = fit.axis_W if fit.axis_W @ detected >= 0.0 else -fit.axis_W
+    lo, hi = np.percentile((points_W - fit.p_W) @ axis, END_PERCENTILES)
+    return {**keypoints_W, first: fit.p_W + lo * axis, second: fit.p_W + hi * axis}, True
