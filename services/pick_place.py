@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from common.errors import ErrorCode, KpamError
-from common.geometry import inv, make_X, rot_axis_angle
+from common.geometry import apply, inv, make_X, rot_axis_angle
 from common.messages import ControlMode, DetectReply, DetectRequest, ExecStatus, FitTemplateRequest, GraspRequest, KpamRequest, PathKind, StepRequest, StepStatus
 from common.objects.mug import is_small
 from common.objects.registry import get_category
@@ -34,6 +34,7 @@ from common.scenes import look_at, split_object_scene
 from services.controller.core import PHYSICS_DT
 from services.episode import GRIP_FORCE, LIFT_HEIGHT, Clock, PhaseFailed, Recorder, executed
 from services.perception.lying_axis import refit_lying_ends
+from services.planner.grasp import box_corners, gripper_boxes_G
 from services.stack import Stack
 from services.task_episode import EpisodeSpec, load_episode
 
@@ -61,6 +62,7 @@ RETREATS = (0.10, 0.05)  # [m] back along the gripper's approach axis after rele
 SEARCH_BACKOFF = 0.015  # [m] a blocked insertion backs off this much along the approach before its next try
 RELEASE_MARGIN = 0.02  # [m] opening beyond the grasp width on release
 LIFTED_MIN = 0.05  # [m] the object must rise this much with the gripper, else the grasp failed
+SUPPORT_CLEARANCE = 0.01  # [m] the gripper's boxes at the place pose stay this far above the task's support surface
 PERCEPTION_TOL = 0.02  # [m] a failed episode whose worst keypoint error exceeds this is a perception failure
 CATEGORIES = ("perception", "planning", "grasp", "execution")
 
@@ -297,11 +299,12 @@ def _blame(result: PickPlaceResult, category: str) -> str:
 
 def _placeable(ep: _Episode, grasps, T_action: np.ndarray, X_WF: dict[str, np.ndarray],
                keypoints_W: dict[str, np.ndarray]) -> tuple[int, np.ndarray, float]:
-    """The first grasp candidate whose approach pose (T_action X_WG, shifted) has IK and whose place
-    and retreat lines have Cartesian paths from there; where none has at kPAM's T_action, the same at
-    the turns of the task's yaw search, in turn. Returns (the candidate, its T_action, the turn [rad]).
-    An approximation: the carry may reach the approach in another arm configuration, and the droop
-    shift is not known yet."""
+    """The first grasp candidate whose gripper, at the place pose T_action X_WG, stays SUPPORT_CLEARANCE
+    above the task's support surface (a mug held low on its body would set the hand on the shelf), whose
+    approach pose (the place pose shifted) has IK and whose place and retreat lines have Cartesian paths
+    from there; where none has at kPAM's T_action, the same at the turns of the task's yaw search, in
+    turn. Returns (the candidate, its T_action, the turn [rad]). An approximation: the carry may reach
+    the approach in another arm configuration, and the droop shift is not known yet."""
     turns = [(T_action, 0.0)]
     search = ep.spec.yaw_search
     if search is not None:
@@ -310,6 +313,11 @@ def _placeable(ep: _Episode, grasps, T_action: np.ndarray, X_WF: dict[str, np.nd
     for T, angle in turns:
         for i, X_WG in enumerate(grasps.X_WG):
             X_WG_place = T @ X_WG
+            corners_G = np.vstack([box_corners(c, h) for c, h in gripper_boxes_G(float(grasps.width_open[i]))])
+            clearance = ep.spec.height_over_support(X_WF, apply(X_WG_place, corners_G))
+            if clearance < SUPPORT_CLEARANCE:
+                reason = f"the gripper would reach {clearance * 100:.1f} cm above the {ep.spec.support_frame} at the place"
+                continue
             X_WG_approach = _approach_pose(ep.spec, X_WG_place, X_WF)
             try:
                 q = ep.stack.ik(X_WG_approach, q_seed=grasps.q[i], seed=ep.seed).q

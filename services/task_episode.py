@@ -9,6 +9,8 @@ success, checked on the ground truth after release:
     approach_frame = "rack_peg_tip"
     approach_offset = [0.10, 0.0, 0.0]  # [m] approach pose = place pose shifted by this, in the frame's axes
     precise_keypoint = "handle_center"  # optional: the keypoint placed most precisely (grasps keep it near the pads)
+    support_frame = "shelf_surface"     # optional: the surface the object is set on (its +z up); at the place
+                                        # pose the gripper must stay clear above it
 
     [episode.insertion]            # optional: the place line is a guarded insertion
     force = 1.0                    # [N] a change of the wrist force along the line beyond this stops it (a contact)
@@ -152,6 +154,13 @@ class EpisodeSpec:
     precise_keypoint: str = ""  # the keypoint the task places most precisely ("" for none)
     insertion: InsertionSpec | None = None  # the place line is a guarded insertion (None: a plain line)
     yaw_search: YawSearchSpec | None = None  # other yaws of the place, where none of the grasps reaches kPAM's
+    support_frame: str = ""  # the frame whose z = 0 plane (+z up) the object is set on ("" for none)
+
+    def height_over_support(self, X_WF: dict[str, np.ndarray], p_W: np.ndarray) -> float:
+        """[m] the lowest of points ``p_W`` (N, 3) above the support plane (inf without one)."""
+        if not self.support_frame:
+            return float("inf")
+        return float(apply(inv(_frame(X_WF, self.support_frame)), p_W)[:, 2].min())
 
     def approach_shift_W(self, X_WF: dict[str, np.ndarray]) -> np.ndarray:
         """[m] in W from the place pose to the approach pose."""
@@ -301,7 +310,8 @@ def load_episode(task: str) -> EpisodeSpec:
         if "insertion" in table.data else None
     yaw_search = _yaw_search(TomlTable(table.get("yaw_search"), f"{task}.episode.yaw_search"), kpam, checks) \
         if "yaw_search" in table.data else None
+    support = table.text("support_frame") if "support_frame" in table.data else ""
     spec = EpisodeSpec(task, category, table.text("approach_frame"), approach_offset_F, checks, kpam, precise, insertion,
-                       yaw_search)
+                       yaw_search, support)
     table.done()
     return spec

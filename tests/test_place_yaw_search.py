@@ -1,5 +1,6 @@
-"""The place's yaw search (services.pick_place._placeable with a task's [episode.yaw_search]) against a
-scripted planner: kPAM's T_action for every grasp first, then the turns in the task file's order."""
+"""The place's choice of grasp (services.pick_place._placeable) against a scripted planner: with a task's
+[episode.yaw_search], kPAM's T_action for every grasp first, then the turns in the task file's order;
+grasps whose gripper would reach below the task's support_frame skipped."""
 
 from __future__ import annotations
 
@@ -12,14 +13,15 @@ from common.errors import ErrorCode, KpamError
 from common.geometry import make_X, rot_axis_angle
 from services.pick_place import _Failed, _placeable
 from services.task_episode import load_episode
-from tests.kpam.cases import FRAMES
+from tests.kpam.cases import FRAMES as KPAM_FRAMES
 
 SHELF = load_episode("mug_on_shelf")
+FRAMES = {**KPAM_FRAMES, "shelf_surface": make_X(p=[0.45, -0.42, 0.0])}  # the board at the table's height here
 KEYPOINTS_W = {"bottom_center": np.array([0.5, 0.0, 0.04]), "top_center": np.array([0.6, 0.0, 0.04]),
                "handle_center": np.array([0.55, 0.0, 0.10])}
 # two body grasps from above, the hand's x along the mug's axis (W's x) or turned 180 degrees about the vertical
 GRASPS = SimpleNamespace(X_WG=np.array([make_X(rot_axis_angle([0, 0, 1], yaw) @ np.diag([1.0, -1.0, -1.0]), [0.55, 0.0, 0.05])
-                                        for yaw in (0.0, np.pi)]), q=np.zeros((2, 7)))
+                                        for yaw in (0.0, np.pi)]), q=np.zeros((2, 7)), width_open=np.full(2, 0.09))
 
 
 class ScriptedPlanner:
@@ -75,3 +77,20 @@ def test_a_task_without_a_yaw_search_tries_kpams_yaw_only():
     with pytest.raises(_Failed):
         _place(planner, spec=rack)
     assert len(planner.asked) == 2
+
+
+def test_a_grasp_whose_gripper_would_reach_below_the_support_is_skipped():
+    assert SHELF.support_frame == "shelf_surface"
+    low = SimpleNamespace(X_WG=GRASPS.X_WG.copy(), q=GRASPS.q, width_open=GRASPS.width_open)
+    low.X_WG[0, 2, 3] = 0.015  # [m] the pads' centre 1.5 cm above the board: the fingertips 0.3 cm below it
+    planner = ScriptedPlanner(reach_yaw=0.0)  # only the low grasp's yaw reaches, untouched by the turns
+    i, _, turn = _placeable(SimpleNamespace(stack=planner, spec=SHELF, seed=0), low, np.eye(4), FRAMES, KEYPOINTS_W)
+    assert i == 1 and turn == pytest.approx(np.pi)  # the other grasp, turned to the reachable yaw
+    assert len(planner.asked) == 2 + list(SHELF.yaw_search.angles).index(turn)  # the low one never reached IK
+    both = SimpleNamespace(X_WG=low.X_WG.copy(), q=GRASPS.q, width_open=GRASPS.width_open)
+    both.X_WG[1, 2, 3] = 0.015
+    with pytest.raises(_Failed) as exc:
+        _placeable(SimpleNamespace(stack=planner, spec=SHELF, seed=0), both, np.eye(4), FRAMES, KEYPOINTS_W)
+    assert exc.value.category == "planning" and "-0.3 cm above the shelf_surface" in exc.value.reason
+    rack = load_episode("mug_on_rack")
+    assert rack.support_frame == "" and rack.height_over_support(FRAMES, np.zeros((1, 3))) == float("inf")
