@@ -46,7 +46,8 @@ VIEW_ELEVATIONS = np.radians([60.0, 75.0])  # [rad]
 VIEW_AZIMUTHS = np.radians(np.arange(0.0, 360.0, 45.0))  # [rad] in W
 VIEW_ROLLS = np.radians([0.0, 45.0, -45.0, 90.0, -90.0])  # [rad]
 N_VIEWS = 3  # aimed views fused
-MAX_GRASPS = 8  # grasp candidates asked for (each with IK); the first that `_placeable` accepts is used
+MAX_GRASPS = 24  # grasp candidates asked for (each with IK); the first that `_placeable` accepts is used (a lying
+# mug's first 8 can all be body grasps low enough to set the hand on the shelf at the place)
 DROOP_MAX = 0.01  # [m] a larger static tcp error at the approach is not droop (a contact?): not compensated
 FACING = {"mug": "handle_center", "shoe": "heel_top"}  # the keypoint whose side the views favour
 IMAGE_SIZE = (320, 240)  # [px] perception frames
