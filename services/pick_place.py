@@ -304,8 +304,9 @@ def _placeable(ep: _Episode, grasps, T_action: np.ndarray, X_WF: dict[str, np.nd
     above the task's support surface (a mug held low on its body would set the hand on the shelf), whose
     approach pose (the place pose shifted) has IK and whose place and retreat lines have Cartesian paths
     from there; where none has at kPAM's T_action, the same at the turns of the task's yaw search, in
-    turn. Returns (the candidate, its T_action, the turn [rad]). An approximation: the carry may reach
-    the approach in another arm configuration, and the droop shift is not known yet."""
+    turn. Returns (the candidate, its T_action, the turn [rad]). Approximations: the fingers are taken
+    at the candidate's opening width (conservative: they close on the object), the carry may reach the
+    approach in another arm configuration, and the droop shift is not known yet."""
     turns = [(T_action, 0.0)]
     search = ep.spec.yaw_search
     if search is not None:

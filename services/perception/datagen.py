@@ -114,7 +114,9 @@ class Sample:
 
 def lying_probability(category: str, fraction: float | None = None) -> float:
     """The probability a scene's target lies on its side: ``fraction`` (None: the category's
-    LYING_PROBABILITY); INVALID_FIELD outside [0, 1] or above 0 for a category that never lies."""
+    LYING_PROBABILITY); INVALID_FIELD for an unknown category, outside [0, 1] or above 0 for a category
+    that never lies."""
+    get_category(category)
     default = LYING_PROBABILITY.get(category, 0.0)
     if fraction is None:
         return default

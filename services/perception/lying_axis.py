@@ -4,10 +4,12 @@ The integral network averages what it sees: where a lying mug's two ends look al
 heatmap spreads over both and its expectation lands between them (on 20 lying shelf trials the
 fused bottom-to-top distance was 1.3–13 cm against 7–12 cm true). The body's cloud pins the axis
 down instead: for each horizontal direction in N_DIRECTIONS, the points' profile across it (lateral
-offset, height) is fit with a circle (algebraic fit, the worst 1 - KEEP trimmed twice: the handle);
-the direction whose profile is the tightest circle is the axis. The ends are the END_PERCENTILES of
-the points along it; which end is which, the network's detection decides. The detection stands
-where the object is not lying, the cloud is too small, or no profile is circular within MAX_FIT_COST.
+offset, height) is fit with a circle (algebraic fit, refit twice on the best KEEP of the points: the
+handle and stray points drop out); the direction whose profile is the tightest circle is the axis.
+The ends are the END_PERCENTILES of the kept points along it; which end is which, the network's
+detection decides. The detection stands where the object is not lying, the cloud is too small, no
+profile is a circle within MAX_FIT_COST of RADIUS_RANGE whose points span MIN_ARC of it, or the
+detected axis is more than MAX_TURN off the fitted one (then its order of the ends means nothing).
 """
 
 from __future__ import annotations
@@ -22,6 +24,9 @@ N_DIRECTIONS = 36  # horizontal directions tried, over 180 deg
 KEEP = 0.8  # fraction of the points the circle fits keep (the rest: the handle, stray points)
 END_PERCENTILES = (1.0, 99.0)  # of the points along the axis: its ends
 MAX_FIT_COST = 0.003  # [m] mean distance of the kept points to the best circle
+RADIUS_RANGE = (0.015, 0.08)  # [m] a plausible body radius (mugs: 3-6 cm)
+MIN_ARC = np.radians(60.0)  # [rad] the kept points' angular extent about the circle's centre (5th-95th percentile)
+MAX_TURN = np.radians(60.0)  # [rad] between the detected and the fitted axis
 MIN_POINTS = 200
 
 
@@ -31,6 +36,8 @@ class CylinderFit:
     p_W: np.ndarray  # (3,) a point on the axis
     radius: float  # [m]
     cost: float  # [m] mean distance of the kept points to the circle
+    arc: float  # [rad] the kept points' angular extent about the axis (5th to 95th percentile)
+    kept: np.ndarray  # (N,) bool: the points on the circle (not the handle, not strays)
 
 
 def _circle(u: np.ndarray, z: np.ndarray) -> tuple[float, float, float]:
@@ -51,32 +58,39 @@ def fit_horizontal_cylinder(points_W: np.ndarray) -> CylinderFit:
         across = np.array([-np.sin(theta), np.cos(theta), 0.0])
         u, z = (points_W - centroid) @ across, points_W[:, 2]
         kept = np.ones(len(u), bool)
-        for _ in range(3):  # fit, trim the worst, fit again, trim, fit
+        for _ in range(3):  # fit all; keep the best KEEP, refit; keep, refit; keep: the cost's points
             u0, z0, r = _circle(u[kept], z[kept])
             residual = np.abs(np.hypot(u - u0, z - z0) - r)
             kept = residual <= np.partition(residual, n_keep - 1)[n_keep - 1]
         cost = float(residual[kept].mean())
         if best is None or cost < best.cost:
-            best = CylinderFit(axis, centroid + u0 * across + (z0 - centroid[2]) * np.array([0.0, 0.0, 1.0]), r, cost)
+            angle = np.arctan2(u[kept] - u0, z[kept] - z0)  # from straight up: a view from above sees the top
+            arc = float(np.subtract(*np.percentile(angle, [95.0, 5.0])))
+            best = CylinderFit(axis, centroid + u0 * across + (z0 - centroid[2]) * np.array([0.0, 0.0, 1.0]), r, cost,
+                               arc, kept)
     return best
 
 
 def refit_lying_ends(category: str, keypoints_W: dict[str, np.ndarray], points_W: np.ndarray
                      ) -> tuple[dict[str, np.ndarray], bool]:
     """``keypoints_W`` with the category's LYING_AXES ends moved onto the cylinder fit of its cloud
-    ``points_W`` (N, 3) [m] in W, and whether they were; unchanged (False) where the detected axis is
-    steeper than LYING_TILT, the cloud has under MIN_POINTS points or the fit costs over MAX_FIT_COST."""
+    ``points_W`` (N, 3) [m] in W (non-finite points dropped), and whether they were; unchanged (False)
+    where the detected axis is steeper than LYING_TILT, under MIN_POINTS points are left, or the fit
+    fails the module's checks."""
     if category not in LYING_AXES:
         return keypoints_W, False
     first, second = LYING_AXES[category]
     detected = np.asarray(keypoints_W[second], float) - np.asarray(keypoints_W[first], float)
     points_W = np.asarray(points_W, float).reshape(-1, 3)
+    points_W = points_W[np.isfinite(points_W).all(axis=1)]
     norm = np.linalg.norm(detected)
-    if norm == 0.0 or abs(detected[2]) / norm > np.sin(LYING_TILT) or len(points_W) < MIN_POINTS:
+    if not norm > 0.0 or abs(detected[2]) / norm > np.sin(LYING_TILT) or len(points_W) < MIN_POINTS:
         return keypoints_W, False
     fit = fit_horizontal_cylinder(points_W)
-    if fit.cost > MAX_FIT_COST:
+    plausible = (fit.cost <= MAX_FIT_COST and RADIUS_RANGE[0] <= fit.radius <= RADIUS_RANGE[1] and fit.arc >= MIN_ARC
+                 and abs(fit.axis_W @ detected) / norm >= np.cos(MAX_TURN))
+    if not plausible:
         return keypoints_W, False
     axis = fit.axis_W if fit.axis_W @ detected >= 0.0 else -fit.axis_W
-    lo, hi = np.percentile((points_W - fit.p_W) @ axis, END_PERCENTILES)
+    lo, hi = np.percentile((points_W[fit.kept] - fit.p_W) @ axis, END_PERCENTILES)
     return {**keypoints_W, first: fit.p_W + lo * axis, second: fit.p_W + hi * axis}, True

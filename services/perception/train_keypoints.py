@@ -279,7 +279,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{sum(p.numel() for p in net.parameters())} parameters, {steps_per_epoch} steps per epoch", flush=True)
     detector = KeypointDetector(args.category, names, net)
     metrics_path = out.with_suffix(".metrics.json")
-    report = {"command": command, "data": [str(d) for d in data_dirs], "val_data": str(args.val_data or data_dirs[0]),
+    report = {"command": command, "data": [str(d) for d in data_dirs],
+              "val_data": str(args.val_data) if args.val_data else [str(d) for d in data_dirs],
               "seed": args.seed,
               "n_train": len(train.z_ref), "n_train_own_mask": own, "n_val": len(val.x), "n_skipped": skipped,
               "history": []}

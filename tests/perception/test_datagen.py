@@ -102,7 +102,7 @@ def test_the_lying_fraction_decides_how_scenes_start():
     seeds = range(40)
     default = [datagen.draw_scene("mug", "train", k).lying for k in seeds]
     assert default == [datagen.draw_scene("mug", "train", k, datagen.LYING_PROBABILITY["mug"]).lying for k in seeds]
-    assert 0 < sum(default) < len(default)
+    assert default[:12] == [False, True, False, True, False, True, False, True, False, False, False, True]  # as before the option
     assert all(datagen.draw_scene("mug", "train", k, 1.0).lying for k in seeds)
     assert not any(datagen.draw_scene("mug", "train", k, 0.0).lying for k in seeds)
     same = datagen.draw_scene("mug", "train", 7, 1.0), datagen.draw_scene("mug", "train", 7, 0.0)

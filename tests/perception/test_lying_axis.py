@@ -67,7 +67,14 @@ def test_the_detection_stands_where_the_refit_does_not_apply():
     lying = collapsed_detection(top_W, 0.0)
     upright = {**lying, "top_center": lying["bottom_center"] + [0.0, 0.0, LENGTH]}
     blob = rng.uniform([0.45, -0.1, 0.0], [0.6, 0.1, 0.12], (3000, 3))  # no circular profile in any direction
-    cases = {"upright": ("mug", upright, cloud), "no cylinder": ("mug", lying, blob),
+    line = np.column_stack([np.linspace(0.5, 0.6, 300), np.zeros(300), np.full(300, 0.04)])  # one spot in profile
+    with_nan = cloud.copy()
+    with_nan[::2] = np.nan  # half the points unusable: the rest still fit
+    assert refit_lying_ends("mug", lying, with_nan)[1]
+    turned = collapsed_detection(top_W, np.radians(80.0))  # the detection's order of the ends says nothing
+    cases = {"upright": ("mug", upright, cloud), "no cylinder": ("mug", lying, blob), "a line": ("mug", lying, line),
+             "one point": ("mug", lying, np.tile(BOTTOM_W, (300, 1))), "all NaN": ("mug", lying, np.full((300, 3), np.nan)),
+             "axis far from the detection": ("mug", turned, cloud),
              "few points": ("mug", lying, cloud[:150]), "a category that never lies": ("shoe", lying, cloud)}
     for what, (category, keypoints_W, points_W) in cases.items():
         same, used = refit_lying_ends(category, keypoints_W, points_W)
