@@ -3,8 +3,8 @@
 1. reset a held-out instance (``split_object_scene``), let it settle;
 2. look: the wrist camera over the table finds the object, then three views aimed at it, as the
    training views were taken (``services.perception.datagen``), give keypoints and the local cloud,
-   fused (perception sees only RGB-D and calibration); a lying object's end keypoints refit to the
-   fused cloud (``services.perception.lying_axis``);
+   fused (perception sees only RGB-D and calibration); a lying object's end keypoints then refit to
+   the fused cloud (``services.perception.lying_axis``);
 3. plan: T_action from the kPAM optimisation on the keypoints (planner), keypoint-guided grasps (planner);
 4. pick: pre-grasp, grasp, close, lift; place: the gripper goes to T_action X_WG (the object is held
    rigidly), over a carry height to the task's approach pose, then straight to the place pose;
@@ -34,7 +34,7 @@ from common.scenes import look_at, split_object_scene
 from services.controller.core import PHYSICS_DT
 from services.episode import GRIP_FORCE, LIFT_HEIGHT, Clock, PhaseFailed, Recorder, executed
 from services.perception.lying_axis import refit_lying_ends
-from services.planner.grasp import box_corners, gripper_boxes_G
+from services.planner.grasp import gripper_corners_G
 from services.stack import Stack
 from services.task_episode import EpisodeSpec, load_episode
 
@@ -118,7 +118,6 @@ class _Episode:
         self.q = Q_HOME.copy()  # [rad] commanded arm configuration
         self.X_WG_grasp = np.eye(4)  # the gripper once closed on the object (measured)
         self.X_WG_lifted = np.eye(4)  # the lift's goal
-        self.ends_refit = False  # look_around refit the end keypoints to the cloud
 
     def hold(self, duration: float):
         reply = self.stack.step(self.world_id, StepRequest(ControlMode.POSITION, self.q[None], n_steps=round(duration / PHYSICS_DT)))
@@ -183,8 +182,7 @@ class _Episode:
     def look_around(self, X_GC: np.ndarray, coarse_W: dict[str, np.ndarray]) -> DetectReply:
         """N_VIEWS aimed views at the coarse keypoints' centroid (the first reachable roll of each
         direction, the category's FACING keypoint's side first), fused: the per-axis median of each
-        keypoint across the views, the clouds together; for a lying object its ends then refit to
-        that cloud (``refit_lying_ends``)."""
+        keypoint across the views, the clouds together."""
         aim_W = np.mean(list(coarse_W.values()), axis=0)
         facing_W = coarse_W[FACING[self.spec.category]] - aim_W if self.spec.category in FACING else -aim_W
         replies = []
@@ -197,12 +195,10 @@ class _Episode:
         if not replies:
             raise _Failed("planning", "no aimed wrist-camera view of the object is reachable")
         names = replies[0].keypoints_W
-        points_W = np.vstack([r.points_W for r in replies])
-        fused_W = {k: np.median([r.keypoints_W[k] for r in replies], axis=0) for k in names}
-        fused_W, self.ends_refit = refit_lying_ends(self.spec.category, fused_W, points_W)
-        return DetectReply(fused_W,
+        return DetectReply({k: np.median([r.keypoints_W[k] for r in replies], axis=0) for k in names},
                            {k: replies[-1].keypoints_uvz[k] for k in names},
-                           float(np.mean([r.latency_s for r in replies])), replies[-1].mask_area, points_W)
+                           float(np.mean([r.latency_s for r in replies])), replies[-1].mask_area,
+                           np.vstack([r.points_W for r in replies]))
 
 
 def aimed_views(aim_W: np.ndarray, facing_W: np.ndarray) -> list[list[np.ndarray]]:
@@ -244,12 +240,11 @@ def run_pick_place(stack: Stack, task: str, seed: int, split: str = "test", meth
         first = ep.look(_phase("planning", stack.plan, ep.q, X_WC_overview @ inv(X_GC), PathKind.JOINT, seed=seed).path,
                         "overview")
         found = ep.look_around(X_GC, first.keypoints_W)
-        result.ends_refit = ep.ends_refit
+        keypoints_W, result.ends_refit = refit_lying_ends(spec.category, found.keypoints_W, found.points_W)
         truth = stack.truth(world_id).objects[name]
         result.perception_latency_s = found.latency_s
-        keypoints_W = found.keypoints_W
         if method == "pose":
-            fit = _phase("perception", stack.fit_template, FitTemplateRequest(spec.category, found.points_W, found.keypoints_W, seed))
+            fit = _phase("perception", stack.fit_template, FitTemplateRequest(spec.category, found.points_W, keypoints_W, seed))
             keypoints_W = fit.keypoints_W
         result.keypoint_errors = {k: float(np.linalg.norm(p - truth.keypoints_W[k])) for k, p in keypoints_W.items()}
         clock.lap("perception")
@@ -311,12 +306,12 @@ def _placeable(ep: _Episode, grasps, T_action: np.ndarray, X_WF: dict[str, np.nd
     search = ep.spec.yaw_search
     if search is not None:
         turns += list(zip(search.turned(T_action, keypoints_W[search.keypoint], X_WF), search.angles))
+    corners_G = [gripper_corners_G(float(w)) for w in grasps.width_open]
     reason = ""
     for T, angle in turns:
         for i, X_WG in enumerate(grasps.X_WG):
             X_WG_place = T @ X_WG
-            corners_G = np.vstack([box_corners(c, h) for c, h in gripper_boxes_G(float(grasps.width_open[i]))])
-            clearance = ep.spec.height_over_support(X_WF, apply(X_WG_place, corners_G))
+            clearance = ep.spec.height_over_support(X_WF, apply(X_WG_place, corners_G[i]))
             if clearance < SUPPORT_CLEARANCE:
                 reason = f"the gripper would reach {clearance * 100:.1f} cm above the {ep.spec.support_frame} at the place"
                 continue

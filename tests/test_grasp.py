@@ -10,7 +10,7 @@ from common.geometry import apply, make_X, pose_error, rot_axis_angle
 from common.objects.registry import get_category
 from services.perception.camera import depth_points_W
 from services.perception.datagen import generate
-from services.planner.grasp import (BODY_RAISES, PRECISE_LEVER_MAX, PRECISE_WEIGHT, RIM_DEPTH, box_corners, gripper_boxes_G,
+from services.planner.grasp import (BODY_RAISES, PRECISE_LEVER_MAX, PRECISE_WEIGHT, RIM_DEPTH, gripper_corners_G,
                                     plan_mug_grasp, precise_term)
 from tests.grasp_checks import check_ik_reaches_the_grasp, check_sorted_and_deterministic
 
@@ -48,7 +48,7 @@ def test_best_grasp_straddles_the_rim_away_from_the_handle(upright_views):
         handle = keypoints_W["handle_center"] - keypoints_W["bottom_center"]
         handle -= (handle @ axis) * axis
         assert np.degrees(np.arccos(handle @ radial / (np.linalg.norm(handle) * r))) > 45.0
-        corners_W = np.vstack([apply(best.X_WG, box_corners(c, h)) for c, h in gripper_boxes_G(best.width_open)])
+        corners_W = apply(best.X_WG, gripper_corners_G(best.width_open))
         assert corners_W[:, 2].min() > 0.0
         assert 0.0 < best.width_open <= 0.11
         assert np.allclose(best.X_WG_pre[:3, 3], best.X_WG[:3, 3] - 0.10 * best.X_WG[:3, 2])

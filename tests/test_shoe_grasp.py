@@ -14,7 +14,7 @@ from common.objects.registry import get_category
 from common.robot.model import TCP_SITE
 from services.perception.camera import depth_points_W
 from services.perception.datagen import TARGET, WORLD_ID, Sample, SceneRenderer, draw_scene
-from services.planner.grasp import box_corners, gripper_boxes_G
+from services.planner.grasp import gripper_corners_G
 from services.planner.ik import IkSolver
 from tests.grasp_checks import check_ik_reaches_the_grasp, check_sorted_and_deterministic
 from services.planner.shoe_grasp import HEEL_DEPTH, heel_frame, plan_shoe_heel_grasp
@@ -70,7 +70,7 @@ def test_best_grasp_straddles_the_heel_counter_from_above(views):
         length_W = keypoints_W["toe"] - keypoints_W["heel_bottom"]
         assert np.degrees(np.arccos(abs(best.X_WG[:3, 1] @ length_W) / np.linalg.norm(length_W))) < 12.0
         assert np.degrees(np.arccos(-best.X_WG[2, 2])) < 16.0, "approach from above"
-        corners_W = np.vstack([apply(best.X_WG, box_corners(c, h)) for c, h in gripper_boxes_G(best.width_open)])
+        corners_W = apply(best.X_WG, gripper_corners_G(best.width_open))
         assert corners_W[:, 2].min() > 0.0
         assert 0.0 < best.width_open <= 0.11
         assert np.allclose(best.X_WG_pre[:3, 3], best.X_WG[:3, 3] - 0.10 * best.X_WG[:3, 2])

@@ -131,7 +131,6 @@ def lying_probability(category: str, fraction: float | None = None) -> float:
 def draw_scene(category: str, split: str, scene_seed: int, lying_fraction: float | None = None) -> SceneDraw:
     """The scene of ``scene_seed``: target (and maybe distractor) instances of ``split``, pose, lighting;
     the target lying with ``lying_probability(category, lying_fraction)``."""
-    get_category(category)
     p_lying = lying_probability(category, lying_fraction)
     rng = np.random.default_rng([scene_seed, 0])
     region_x, region_y = object_region(category)

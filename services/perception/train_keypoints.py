@@ -257,9 +257,9 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or WEIGHTS_DIR / f"{args.category}.pt"
     names = list(read_meta(data_dirs[0], args.category)["keypoint_names"])
     for data_dir in data_dirs[1:]:
-        if read_meta(data_dir, args.category)["keypoint_names"] != names:
-            raise SystemExit(f"{data_dir}: keypoints {read_meta(data_dir, args.category)['keypoint_names']}, "
-                             f"{data_dirs[0]} has {names}")
+        other = read_meta(data_dir, args.category)["keypoint_names"]
+        if other != names:
+            raise SystemExit(f"{data_dir}: keypoints {other}, {data_dirs[0]} has {names}")
     configure_determinism(args.seed)
     net = KeypointNet(NetConfig(len(names)))
     size = net.config.crop_size

@@ -92,6 +92,11 @@ def gripper_boxes_G(width_open: float) -> list[tuple[np.ndarray, np.ndarray]]:
     return [(np.array([0.0, y_mid, z_mid]), half), (np.array([0.0, -y_mid, z_mid]), half), (HAND_CENTRE_G, HAND_HALF)]
 
 
+def gripper_corners_G(width_open: float) -> np.ndarray:
+    """(24, 3) [m] in G: the corners of ``gripper_boxes_G(width_open)``."""
+    return np.vstack([box_corners(c, h) for c, h in gripper_boxes_G(width_open)])
+
+
 def box_corners(centre: np.ndarray, half: np.ndarray) -> np.ndarray:
     """(8, 3) corners of an axis-aligned box."""
     signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
@@ -288,7 +293,7 @@ def fit_fingers(X_WG: np.ndarray, points_W: np.ndarray, wall: float, mask: np.nd
     if width_open is None:
         rejected["no wall between the pads" if between < MIN_SUPPORT else "fingers hit the cloud"] += 1
         return None
-    corners_W = apply(X_WG, np.vstack([box_corners(c, hh) for c, hh in gripper_boxes_G(width_open)]))
+    corners_W = apply(X_WG, gripper_corners_G(width_open))
     if corners_W[:, 2].min() < table_z + TABLE_MARGIN:
         rejected["fingers below the table"] += 1
         return None
