@@ -17,7 +17,7 @@ from common.messages import ControlMode, HealthReply, HealthRequest, ResetReques
 from common.robot.model import Q_HOME
 from common.scenes import single_object_scene
 from services.simulator.core import SimulatorCore
-from services.stack import Stack
+from services.episodes.client import Stack
 from services.supervisor import Supervisor
 from tqdm import tqdm
 

@@ -13,8 +13,9 @@ from tqdm import tqdm
 
 from bench.report import write
 from common.bus import Bus, BusConfig
-from services.episode import run_lift_episode
-from services.stack import Stack, local_stack
+from services.episodes.lift import run_lift_episode
+from services.episodes.client import Stack
+from services.stacks import local_stack
 from services.supervisor import Supervisor
 
 

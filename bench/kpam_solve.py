@@ -15,7 +15,8 @@ from bench.report import percentiles_us, write
 from common.messages import KpamRequest
 from services.planner.core import PlannerCore
 from services.planner.kpam.solver import solve
-from services.planner.kpam.spec import load_task
+from common.tasks import load_task
+from services.planner.kpam.build import build_terms
 from tests.kpam.cases import FRAMES, mug_keypoints_W, shoe_keypoints_W
 
 TASKS = {"mug_on_shelf": mug_keypoints_W, "mug_on_rack": mug_keypoints_W, "shoe_on_rack": shoe_keypoints_W}
@@ -29,13 +30,13 @@ def main() -> None:
     rows = ["| task | solver p50 [ms] | solver p99 [ms] | core p50 [ms] | core p99 [ms] | SLSQP iterations (mean) | all constraints met |",
             "|---|---|---|---|---|---|---|"]
     for task, keypoints in TASKS.items():
-        spec = load_task(task)
+        spec = load_task(task).kpam
         cases = [keypoints(seed) for seed in range(args.solves)]
         for kp in cases[:20]:  # warm up
-            solve(*spec.build(kp, {}, FRAMES))
+            solve(*build_terms(spec, kp, {}, FRAMES))
         solver_s, core_s, iterations, met = [], [], [], 0
         for kp in cases:
-            sol = solve(*spec.build(kp, {}, FRAMES), allow_infeasible=True)
+            sol = solve(*build_terms(spec, kp, {}, FRAMES), allow_infeasible=True)
             solver_s.append(sol.solve_time_s)
             iterations.append(sol.iterations)
             met += all(sol.satisfied.values())

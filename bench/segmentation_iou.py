@@ -9,7 +9,7 @@ import time
 import numpy as np
 
 from bench import report
-from services.perception import datagen
+from services.datagen import views as datagen
 from services.perception.segmentation import iou, segment_target
 
 

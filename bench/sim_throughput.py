@@ -81,8 +81,8 @@ def main() -> None:
     for k in sizes:
         rrows.append(f"| {k} | " + " | ".join(f"{v[k]:.0f}" if v else "failed" for v in renders.values()) + " |")
 
-    from services.episode import run_lift_episode
-    from services.stack import local_stack
+    from services.episodes.lift import run_lift_episode
+    from services.stacks import local_stack
 
     stack, _ = local_stack()
     sims, walls = [], []

@@ -127,6 +127,11 @@ def perception_detect(inst: str) -> str:
     return f"{ROOT}/perception/{inst}/detect"
 
 
+def perception_fuse(inst: str) -> str:
+    """FuseRequest -> FuseReply (query): several views' keypoints of one instance fused (a lying mug's ends refit)."""
+    return f"{ROOT}/perception/{inst}/fuse"
+
+
 def perception_fit_template(inst: str) -> str:
     """FitTemplateRequest -> FitTemplateReply (query): the pose baseline's template fit."""
     return f"{ROOT}/perception/{inst}/fit_template"

@@ -567,7 +567,8 @@ class KpamReply(Message):
 @dataclass(eq=False)
 class DetectRequest(Message):
     """Keypoints of one instance of ``category`` in an RGB-D frame with its calibration (as in ``RenderReply``).
-    ``mask`` (1 = the instance) selects it; None asks perception's own segmentation."""
+    ``mask`` (1 = the instance) selects it; None asks perception's own segmentation. ``keypoints=False``
+    asks only for the instance's cloud (no keypoint network: the reply's keypoints are empty)."""
 
     category: str
     rgb: np.ndarray = array((None, None, 3), kind="u")
@@ -575,6 +576,7 @@ class DetectRequest(Message):
     K: np.ndarray = array((3, 3))
     X_WC: np.ndarray = array((4, 4))  # camera in W, CV convention (+z forward, +y down)
     mask: np.ndarray | None = array((None, None), kind="u", default=None)
+    keypoints: bool = True
 
     def __post_init__(self):
         super().__post_init__()
@@ -597,6 +599,32 @@ class DetectReply(Message):
     latency_s: float = number(0.0, default=0.0)  # [s] wall time of the detection
     mask_area: int = number(0, default=0)  # [px] of the instance mask used
     points_W: np.ndarray = array((None, 3), default=np.zeros((0, 3)))  # [m] the instance's depth points (subsampled)
+
+
+@dataclass(eq=False)
+class FuseRequest(Message):
+    """Several views' detections of one instance, fused into one set of keypoints: per keypoint an (n_views, 3)
+    array of the views' positions in W, and the views' clouds together."""
+
+    category: str
+    keypoints_W: dict[str, np.ndarray] = array_map((None, 3))  # [m] per keypoint, one row per view
+    points_W: np.ndarray = array((None, 3), default=np.zeros((0, 3)))  # [m] the instance's depth points of every view
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check_cloud(self.points_W, "FuseRequest.points_W")
+        views = {len(v) for v in self.keypoints_W.values()}
+        if not self.keypoints_W or len(views) != 1 or 0 in views:
+            raise _field_error(f"FuseRequest.keypoints_W: every keypoint needs the same number (>= 1) of views, got "
+                               f"{ {k: len(v) for k, v in self.keypoints_W.items()} }")
+
+
+@dataclass(eq=False)
+class FuseReply(Message):
+    """The fused keypoints in W: the per-axis median over the views, a lying object's ends refit to the cloud."""
+
+    keypoints_W: dict[str, np.ndarray] = array_map((3,))  # [m]
+    ends_refit: bool = False  # the end keypoints were refit to the cloud (services/perception/lying_axis.py)
 
 
 @dataclass(eq=False)

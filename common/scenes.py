@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass
+
 import numpy as np
 
 from common.geometry import make_X, rot_axis_angle
@@ -58,23 +60,47 @@ def single_object_scene(category: str, seed: int) -> SceneSpec:
     return SceneSpec(tabletop_fixtures(), [obj], [external_camera()], q_init=Q_HOME.copy(), gripper_width_init=0.1)
 
 
-def on_its_side(X_WO: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """An upright object's pose X_WO laid on its side, turned about its own axis by a random angle,
+@dataclass(frozen=True)
+class SceneSample:
+    """One sampled scene as plain numbers, the input a runner or a risk scenario draws: the object
+    (category, instance seed, texture seed) and its pose on the table. ``scene_spec`` turns it into the
+    SceneSpec the simulator builds."""
+
+    category: str
+    instance_seed: int
+    texture_seed: int
+    x: float  # [m] of the object's frame on the table, in W
+    y: float  # [m]
+    yaw: float  # [rad] about W's z
+    lying: bool = False  # dropped on its side from DROP_HEIGHT (it falls and rolls to rest: step before looking)
+    roll: float = 0.0  # [rad] a lying object's turn about its own axis
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def on_its_side(X_WO: np.ndarray, roll: float) -> np.ndarray:
+    """An upright object's pose X_WO laid on its side, turned about its own axis by ``roll`` [rad],
     DROP_HEIGHT above the table: step the world and it falls and rolls to rest."""
-    R = X_WO[:3, :3] @ rot_axis_angle([1, 0, 0], np.pi / 2) @ rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi))
+    R = X_WO[:3, :3] @ rot_axis_angle([1, 0, 0], np.pi / 2) @ rot_axis_angle([0, 0, 1], roll)
     return make_X(R, [X_WO[0, 3], X_WO[1, 3], DROP_HEIGHT])
 
 
-def split_object_scene(category: str, split: str, seed: int, lying: bool = False) -> SceneSpec:
-    """The tabletop with one instance of ``split`` (``common.objects.splits``): texture, position and
-    yaw from ``seed``; ``lying`` drops it on its side from DROP_HEIGHT, turned about its own axis
-    (step the world before looking: it falls and rolls to rest)."""
+def scene_spec(sample: SceneSample) -> SceneSpec:
+    """The standard tabletop with the sample's object (named after its category) where the sample puts it."""
+    X_WO = make_X(rot_axis_angle([0, 0, 1], sample.yaw), [sample.x, sample.y, 0.0])
+    if sample.lying:
+        X_WO = on_its_side(X_WO, sample.roll)
+    obj = ObjectSpec(sample.category, sample.category, sample.instance_seed, sample.texture_seed, X_WO)
+    return SceneSpec(tabletop_fixtures(), [obj], [external_camera()], q_init=Q_HOME.copy(), gripper_width_init=0.1)
+
+
+def draw_scene_sample(category: str, split: str, seed: int, lying: bool = False) -> SceneSample:
+    """A scene of one instance of ``split`` (``common.objects.splits``): instance, texture, position in
+    ``object_region`` and yaw from ``seed``; ``lying`` lays it on its side, turned about its own axis."""
     rng = np.random.default_rng([seed, 0])
     instance_seed, texture_seed = draw_instance_seed(split, rng), int(rng.integers(0, 2**62))
     region_x, region_y = object_region(category)
-    p = np.array([rng.uniform(*region_x), rng.uniform(*region_y), 0.0])
-    X_WO = make_X(rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi)), p)
-    if lying:
-        X_WO = on_its_side(X_WO, rng)
-    obj = ObjectSpec(category, category, instance_seed, texture_seed, X_WO)
-    return SceneSpec(tabletop_fixtures(), [obj], [external_camera()], q_init=Q_HOME.copy(), gripper_width_init=0.1)
+    x, y, yaw = rng.uniform(*region_x), rng.uniform(*region_y), rng.uniform(-np.pi, np.pi)
+    roll = rng.uniform(-np.pi, np.pi) if lying else 0.0
+    return SceneSample(category, instance_seed, texture_seed, float(x), float(y), float(yaw), lying, float(roll))

@@ -18,7 +18,7 @@ SERVICE_MAINS = {
     "risk": "services.risk.service",
 }
 TOOL_MAINS = {  # commands that are not services but parse their own flags too
-    "data": ("services.perception.datagen", "render self-labelled RGB-D keypoint and mask data (docs/data_format.md)"),
+    "data": ("services.datagen.views", "render self-labelled RGB-D keypoint and mask data (docs/data_format.md)"),
     "eval": ("services.evaluate", "pick-and-place episodes over the services on held-out instances: success rate, errors, videos"),
 }
 TRAIN_MAINS = {"keypoints": "services.perception.train_keypoints"}  # `kpam train <model> ...` parses its own flags

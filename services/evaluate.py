@@ -20,13 +20,14 @@ import numpy as np
 from scipy.stats import binomtest
 from tqdm import tqdm
 
-from common.bus import Bus, BusConfig
-from services.pick_place import CATEGORIES, PickPlaceResult, run_pick_place
-from services.planner.kpam.spec import TASKS_DIR
-from services.stack import Stack, local_stack
-from services.supervisor import Supervisor
+from common.scenes import draw_scene_sample
+from common.tasks import task_names
+from services.episodes.client import Stack
+from services.episodes.pick_place import METHODS, EpisodeOptions, PickPlaceResult, run_pick_place
+from services.episodes.task import episode_task
+from services.episodes.toolkit import FAILURES
+from services.stacks import stack_session
 
-METHODS = ("kpam", "pose")
 STARTS = ("upright", "lying", "mixed")
 
 
@@ -58,11 +59,18 @@ def summarise(results: list[PickPlaceResult]) -> dict:
         "keypoint_error_m": {name: mean([r.keypoint_errors[name] for r in results if name in r.keypoint_errors]) for name in keypoints},
         "placement_error_m": {name: mean([r.placement_errors[name] for r in results if r.success and name in r.placement_errors])
                               for name in placed},
-        "failures": {c: sum(r.failure == c for r in results) for c in CATEGORIES},
+        "failures": {c: sum(r.failure == c for r in results) for c in FAILURES},
+        "belief": belief_confusion(results),
         "by_subset": _by_subset(results),
         "perception_latency_p50_s": float(np.median([r.perception_latency_s for r in results if r.perception_latency_s])) if n else None,
         "kpam_solve_p50_s": float(np.median([r.kpam_solve_s for r in results if r.kpam_solve_s])) if n else None,
     }
+
+
+def belief_confusion(results: list[PickPlaceResult]) -> dict[str, int]:
+    """The episode's own success detector (``believed_success``) against the ground-truth check."""
+    return {f"believed {'success' if b else 'failure'}, {'succeeded' if t else 'failed'}":
+            sum(r.believed_success == b and r.success == t for r in results) for b in (True, False) for t in (True, False)}
 
 
 def _by_subset(results: list[PickPlaceResult]) -> dict[str, dict[str, int]]:
@@ -85,10 +93,15 @@ def markdown(task: str, summaries: dict[str, dict], command: str) -> str:
         kp = ", ".join(f"{k} {v * 100:.2f}" for k, v in s["keypoint_error_m"].items())
         pl = ", ".join(f"{k} {v * 100:.2f}" for k, v in s["placement_error_m"].items() if np.isfinite(v)) or "–"
         ci = f"{s['ci95'][0]:.0%}–{s['ci95'][1]:.0%}" if s["ci95"] else "–"
-        fails = " / ".join(str(s["failures"][c]) for c in CATEGORIES)
+        fails = " / ".join(str(s["failures"][c]) for c in FAILURES)
         lines.append(f"| {method} | {s['successes']}/{s['trials']} ({s['success_rate']:.0%}) | {ci} | {kp} | {pl} | {fails} |")
         for sub, c in s["by_subset"].items():
             lines.append(f"| {method}, {sub} mugs | {c['successes']}/{c['trials']} | | | | |")
+    lines += ["", "The episode's own success detector (a wrist-camera look at the place, no ground truth) against the "
+              "ground-truth check:", "", "| method | believed success, succeeded | believed success, failed | "
+              "believed failure, succeeded | believed failure, failed |", "|---|---|---|---|---|"]
+    for method, s in summaries.items():
+        lines.append(f"| {method} | " + " | ".join(str(n) for n in s["belief"].values()) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -96,12 +109,15 @@ def run_eval(stack: Stack, args: argparse.Namespace, out: Path) -> dict[str, lis
     methods = METHODS if args.method == "both" else (args.method,)
     results: dict[str, list[PickPlaceResult]] = {m: [] for m in methods}
     out.mkdir(parents=True, exist_ok=True)
+    category = episode_task(args.task).episode.category
     with open(out / "trials.jsonl", "a") as log, tqdm(total=args.trials * len(methods), desc=f"eval {args.task}", unit="episode") as bar:
         for i in range(args.trials):
             seed = trial_seed(args.seed, i)
+            scene = draw_scene_sample(category, args.split, seed, trial_lying(args.start, i))
             for method in methods:
                 video = out / f"trial{i:03d}-{method}.mp4" if i < args.videos else None
-                r = run_pick_place(stack, args.task, seed, args.split, method, trial_lying(args.start, i), video=video)
+                options = EpisodeOptions(method=method, video=video, retries=args.retries)
+                r = run_pick_place(stack, args.task, scene, seed, options)
                 results[method].append(r)
                 log.write(json.dumps({"index": i, **r.to_dict()}) + "\n")
                 log.flush()
@@ -111,7 +127,7 @@ def run_eval(stack: Stack, args: argparse.Namespace, out: Path) -> dict[str, lis
 
 
 def build_parser() -> argparse.ArgumentParser:
-    tasks = sorted(p.stem for p in TASKS_DIR.glob("*.toml"))
+    tasks = task_names()
     p = argparse.ArgumentParser(prog="kpam eval", description="Full pick-and-place episodes over the services on held-out instances: "
                                 "success rate, keypoint and placement errors, failure categories (thesis fig. 3-8).")
     p.add_argument("task", choices=tasks, help="a task file in common/tasks")
@@ -120,6 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="run seed: trial i uses scene seed trial_seed(seed, i) (default 0)")
     p.add_argument("--method", choices=(*METHODS, "both"), default="kpam", help="kpam, the pose baseline, or both on the same trials")
     p.add_argument("--start", choices=STARTS, default="upright", help="object start pose: upright, lying on its side, or alternating")
+    p.add_argument("--retries", type=int, default=0, help="attempts after one the episode itself believes failed (default 0)")
     p.add_argument("--videos", type=int, default=2, help="record the first N trials per method (default 2)")
     p.add_argument("--out", type=Path, help="output folder (default runs/eval-<task>-<time>)")
     p.add_argument("--in-process", action="store_true", help="run the service cores in this process (same cores, no bus): for debugging")
@@ -131,17 +148,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     out = args.out or Path("runs") / f"eval-{args.task}-{time.strftime('%Y%m%d-%H%M%S')}"
     command = "kpam eval " + shlex.join(sys.argv[1:] if argv is None else argv)
-    if args.in_process:
-        results = run_eval(local_stack()[0], args, out)
-    else:
-        sup = Supervisor(args.endpoint, out / "logs")
-        try:
-            sup.start_stack()
-            sup.wait_ready()
-            with Bus(BusConfig(connect=(args.endpoint,))) as bus:
-                results = run_eval(Stack(bus), args, out)
-        finally:
-            sup.stop()
+    with stack_session(None if args.in_process else args.endpoint, out / "logs") as stack:
+        results = run_eval(stack, args, out)
     summaries = {m: summarise(rs) for m, rs in results.items()}
     (out / "summary.json").write_text(json.dumps({"command": command, "task": args.task, "split": args.split, "seed": args.seed,
                                                   "start": args.start, "methods": summaries}, indent=2))

@@ -1,4 +1,4 @@
-"""The carry height of a pick-and-place (services.pick_place._carry_poses) against a scripted IK: the
+"""The carry height of a pick-and-place (services.episodes.pick_place._carry_poses) against a scripted IK: the
 first of CARRY_RAISES whose two carry poses both have IK."""
 
 from __future__ import annotations
@@ -10,7 +10,8 @@ import pytest
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import make_X
-from services.pick_place import CARRY_RAISES, _carry_poses, _Failed
+from services.episodes.pick_place import CARRY_RAISES, _carry_poses
+from services.episodes.toolkit import EpisodeFailed
 
 X_LIFTED = make_X(p=[0.5, 0.2, 0.25])
 X_APPROACH = make_X(p=[0.4, -0.3, 0.30])  # the higher of the two: the carry is measured from it
@@ -61,13 +62,13 @@ def test_a_carry_pose_out_of_reach_brings_the_carry_down_to_the_next_raise(limit
 
 def test_no_raise_with_ik_is_a_planning_failure_that_names_the_heights():
     ik = ScriptedIk(ceiling_z=0.0)
-    with pytest.raises(_Failed) as exc:
+    with pytest.raises(EpisodeFailed) as exc:
         _carry(ik)
     assert exc.value.category == "planning" and "0.20" in exc.value.reason and "scripted" in exc.value.reason
     assert sorted({round(z, 6) for _, z, _ in ik.calls}) == sorted(round(z, 6) for z in Z)  # every raise tried
 
 
 def test_another_ik_error_is_a_planning_failure_that_says_so():
-    with pytest.raises(_Failed) as exc:
+    with pytest.raises(EpisodeFailed) as exc:
         _carry(ScriptedIk(ceiling_z=0.0, code=ErrorCode.INVALID_FIELD))
     assert exc.value.category == "planning" and "invalid_field" in exc.value.reason

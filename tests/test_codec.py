@@ -48,6 +48,8 @@ EXAMPLES: dict[type, Message] = {
     m.PlanReply: m.PlanReply(np.zeros((5, 7)), 1e-4, 1e-3),
     m.FitTemplateRequest: m.FitTemplateRequest("mug", np.zeros((50, 3)), {"top_center": np.ones(3)}, seed=2),
     m.FitTemplateReply: m.FitTemplateReply(np.eye(4), {"top_center": np.ones(3)}, 0.002, 0.97),
+    m.FuseRequest: m.FuseRequest("mug", {"top_center": np.ones((3, 3))}, np.zeros((50, 3))),
+    m.FuseReply: m.FuseReply({"top_center": np.ones(3)}, True),
     m.GraspRequest: m.GraspRequest("mug", np.zeros((50, 3)), {"top_center": np.ones(3)}, np.zeros(7), seed=3),
     m.GraspReply: m.GraspReply(np.tile(np.eye(4), (2, 1, 1)), np.tile(np.eye(4), (2, 1, 1)), np.full(2, 0.04),
                                np.array([2.1, 1.7]), np.zeros((2, 7))),

@@ -24,7 +24,7 @@ from common.messages import (
 )
 from common.robot.model import Q_HOME
 from common.scenes import single_object_scene
-from services.stack import local_stack
+from services.stacks import local_stack
 
 
 @pytest.fixture

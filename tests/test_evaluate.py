@@ -5,11 +5,11 @@ from __future__ import annotations
 import pytest
 
 from services.evaluate import build_parser, markdown, summarise, trial_lying, trial_seed
-from services.pick_place import PickPlaceResult
+from services.episodes.pick_place import PickPlaceResult
 
 
 def result(success: bool, failure: str = "", handle: float = 0.01) -> PickPlaceResult:
-    return PickPlaceResult("mug_on_rack", 1, "kpam", False, success=success, failure=failure,
+    return PickPlaceResult(seed=1, task="mug_on_rack", success=success, failure=failure, believed_success=success,
                            keypoint_errors={"handle_center": handle}, placement_errors={"handle_center": 2 * handle},
                            perception_latency_s=0.03, kpam_solve_s=0.002)
 
@@ -32,6 +32,8 @@ def test_summary_by_hand():
     assert s["placement_error_m"]["handle_center"] == pytest.approx(0.04)  # successes only
     assert s["failures"] == {"perception": 1, "planning": 0, "grasp": 1, "execution": 0}
     assert s["by_subset"] == {}  # no documented subset: not a mug task
+    assert s["belief"] == {"believed success, succeeded": 2, "believed success, failed": 0,
+                           "believed failure, succeeded": 0, "believed failure, failed": 2}
     rs[0].subset, rs[1].subset, rs[2].subset, rs[3].subset = "small", "regular", "regular", "small"
     assert summarise(rs)["by_subset"] == {"regular": {"trials": 2, "successes": 1}, "small": {"trials": 2, "successes": 1}}
     table = markdown("mug_on_rack", {"kpam": s}, "kpam eval mug_on_rack")

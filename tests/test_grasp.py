@@ -8,8 +8,8 @@ import pytest
 from common.errors import ErrorCode, KpamError
 from common.geometry import apply, make_X, pose_error, rot_axis_angle
 from common.objects.registry import get_category
-from services.perception.camera import depth_points_W
-from services.perception.datagen import generate
+from common.camera import depth_points_W
+from services.datagen.views import generate
 from services.planner.grasp import (BODY_RAISES, PRECISE_LEVER_MAX, PRECISE_WEIGHT, RIM_DEPTH, gripper_corners_G,
                                     plan_mug_grasp, precise_term)
 from tests.grasp_checks import check_ik_reaches_the_grasp, check_sorted_and_deterministic

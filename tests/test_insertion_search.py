@@ -1,4 +1,4 @@
-"""The guarded insertion's search (services.pick_place._insert) against a scripted episode: what it
+"""The guarded insertion's search (services.episodes.pick_place._insert) against a scripted episode: what it
 tries, where it backs off to, and when it stops."""
 
 from __future__ import annotations
@@ -10,7 +10,8 @@ import pytest
 
 from common.geometry import make_X
 from common.messages import ExecStatus
-from services.pick_place import SEARCH_BACKOFF, _Failed, _insert
+from services.episodes.pick_place import SEARCH_BACKOFF, _insert
+from services.episodes.toolkit import EpisodeFailed
 
 X_PLACE = make_X(p=[0.5, 0.3, 0.2])
 BACK_W = np.array([0.0, 0.1, 0.0])  # the approach is 10 cm along +y
@@ -24,7 +25,7 @@ class ScriptedEpisode:
 
     def __init__(self, lines, probes):
         self.lines, self.probes = list(lines), list(probes)
-        self.spec = SimpleNamespace(insertion=SimpleNamespace(force=1.0))
+        self.task = SimpleNamespace(episode=SimpleNamespace(insertion=SimpleNamespace(force=1.0)))
         self.guarded_goals, self.moves = [], []
 
     def guarded(self, X_WG, axis_W, force, phase):
@@ -32,13 +33,13 @@ class ScriptedEpisode:
         if phase == "place":
             kind, *short = self.lines.pop(0)
             if kind == "unreachable":
-                raise _Failed("planning", "place: unreachable")
+                raise EpisodeFailed("planning", "place: unreachable")
             stop = X_WG.copy()
             stop[:3, 3] += (short[0] if short else 0.0) * BACK_W / np.linalg.norm(BACK_W)
             return SimpleNamespace(status=ExecStatus.CONTACT if kind == "contact" else ExecStatus.DONE, state=SimpleNamespace(X_WG=stop))
         outcome = self.probes.pop(0)
         if outcome == "unreachable":
-            raise _Failed("planning", "engagement probe: unreachable")
+            raise EpisodeFailed("planning", "engagement probe: unreachable")
         return SimpleNamespace(status=ExecStatus.CONTACT if outcome == "contact" else ExecStatus.DONE,
                                state=SimpleNamespace(X_WG=X_WG.copy()))
 
@@ -64,7 +65,7 @@ def test_a_line_that_passes_beside_is_a_miss_and_goes_back_the_whole_way():
 
 def test_every_offset_blocked_or_missed_is_an_execution_failure_that_counts_them():
     ep = ScriptedEpisode(lines=[("contact", 0.03), ("done",), ("contact", 0.03)], probes=["free"])
-    with pytest.raises(_Failed) as exc:
+    with pytest.raises(EpisodeFailed) as exc:
         _insert(ep, X_PLACE, BACK_W, OFFSETS_W, PROBE_W)
     assert exc.value.category == "execution" and "2 blocked, 1 passed beside" in exc.value.reason
     assert len(ep.moves) == 2  # no back-off after the last try
@@ -86,6 +87,6 @@ def test_an_offset_without_a_straight_path_is_skipped():
 
 def test_every_offset_unreachable_is_a_planning_failure():
     ep = ScriptedEpisode(lines=[("unreachable",)] * 3, probes=[])
-    with pytest.raises(_Failed) as exc:
+    with pytest.raises(EpisodeFailed) as exc:
         _insert(ep, X_PLACE, BACK_W, OFFSETS_W, PROBE_W)
     assert exc.value.category == "planning" and "3 unreachable" in exc.value.reason

@@ -1,4 +1,4 @@
-"""The place's choice of grasp (services.pick_place._placeable) against a scripted planner: with a task's
+"""The place's choice of grasp (services.episodes.pick_place._placeable) against a scripted planner: with a task's
 [episode.yaw_search], kPAM's T_action for every grasp first, then the turns in the task file's order;
 grasps whose gripper would reach below the task's support_frame skipped."""
 
@@ -11,12 +11,14 @@ import pytest
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import make_X, rot_axis_angle
-from services.pick_place import _Failed, _placeable
-from services.task_episode import load_episode
+from services.episodes.pick_place import _placeable
+from services.episodes.toolkit import EpisodeFailed
+from common.tasks import load_task
+from services.episodes.task import BoundTask
 from tests.kpam.cases import FRAMES as KPAM_FRAMES
 
-SHELF = load_episode("mug_on_shelf")
 FRAMES = {**KPAM_FRAMES, "shelf_surface": make_X(p=[0.45, -0.42, 0.0])}  # the board at the table's height here
+SHELF = BoundTask(load_task("mug_on_shelf"), FRAMES)
 KEYPOINTS_W = {"bottom_center": np.array([0.5, 0.0, 0.04]), "top_center": np.array([0.6, 0.0, 0.04]),
                "handle_center": np.array([0.55, 0.0, 0.10])}
 # two body grasps from above, the hand's x along the mug's axis (W's x) or turned 180 degrees about the vertical
@@ -43,7 +45,7 @@ class ScriptedPlanner:
 
 
 def _place(planner: ScriptedPlanner, spec=SHELF, T_action=np.eye(4)):
-    return _placeable(SimpleNamespace(stack=planner, spec=spec, seed=0), GRASPS, T_action, FRAMES, KEYPOINTS_W)
+    return _placeable(SimpleNamespace(stack=planner, task=spec, seed=0), GRASPS, T_action, KEYPOINTS_W)
 
 
 def test_a_grasp_that_reaches_at_kpams_yaw_is_taken_without_turning():
@@ -56,7 +58,7 @@ def test_a_grasp_that_reaches_at_kpams_yaw_is_taken_without_turning():
 def test_where_no_grasp_reaches_at_kpams_yaw_the_first_turn_that_reaches_is_taken():
     planner = ScriptedPlanner(reach_yaw=np.radians(90.0))
     i, T, turn = _place(planner)
-    angles = list(SHELF.yaw_search.angles)
+    angles = list(SHELF.episode.yaw_search.angles)
     assert turn == pytest.approx(np.radians(90.0)) and i == 0
     assert len(planner.asked) == 2 * (1 + angles.index(turn)) + 1  # kPAM's and the earlier turns for both grasps first
     pivot = KEYPOINTS_W["bottom_center"]
@@ -65,32 +67,32 @@ def test_where_no_grasp_reaches_at_kpams_yaw_the_first_turn_that_reaches_is_take
 
 
 def test_no_reach_at_any_yaw_is_a_planning_failure_naming_the_yaws():
-    with pytest.raises(_Failed) as exc:
+    with pytest.raises(EpisodeFailed) as exc:
         _place(ScriptedPlanner(reach_yaw=None))
-    assert exc.value.category == "planning" and f"at {1 + len(SHELF.yaw_search.angles)} yaws" in exc.value.reason
+    assert exc.value.category == "planning" and f"at {1 + len(SHELF.episode.yaw_search.angles)} yaws" in exc.value.reason
 
 
 def test_a_task_without_a_yaw_search_tries_kpams_yaw_only():
-    rack = load_episode("mug_on_rack")
-    assert rack.yaw_search is None
+    rack = BoundTask(load_task("mug_on_rack"), FRAMES)
+    assert rack.episode.yaw_search is None
     planner = ScriptedPlanner(reach_yaw=np.radians(90.0))
-    with pytest.raises(_Failed):
+    with pytest.raises(EpisodeFailed):
         _place(planner, spec=rack)
     assert len(planner.asked) == 2
 
 
 def test_a_grasp_whose_gripper_would_reach_below_the_support_is_skipped():
-    assert SHELF.support_frame == "shelf_surface"
+    assert SHELF.episode.support_frame == "shelf_surface"
     low = SimpleNamespace(X_WG=GRASPS.X_WG.copy(), q=GRASPS.q, width_open=GRASPS.width_open)
     low.X_WG[0, 2, 3] = 0.015  # [m] the pads' centre 1.5 cm above the board: the fingertips 0.3 cm below it
     planner = ScriptedPlanner(reach_yaw=0.0)  # only the low grasp's yaw reaches, untouched by the turns
-    i, _, turn = _placeable(SimpleNamespace(stack=planner, spec=SHELF, seed=0), low, np.eye(4), FRAMES, KEYPOINTS_W)
+    i, _, turn = _placeable(SimpleNamespace(stack=planner, task=SHELF, seed=0), low, np.eye(4), KEYPOINTS_W)
     assert i == 1 and turn == pytest.approx(np.pi)  # the other grasp, turned to the reachable yaw
-    assert len(planner.asked) == 2 + list(SHELF.yaw_search.angles).index(turn)  # the low one never reached IK
+    assert len(planner.asked) == 2 + list(SHELF.episode.yaw_search.angles).index(turn)  # the low one never reached IK
     both = SimpleNamespace(X_WG=low.X_WG.copy(), q=GRASPS.q, width_open=GRASPS.width_open)
     both.X_WG[1, 2, 3] = 0.015
-    with pytest.raises(_Failed) as exc:
-        _placeable(SimpleNamespace(stack=planner, spec=SHELF, seed=0), both, np.eye(4), FRAMES, KEYPOINTS_W)
+    with pytest.raises(EpisodeFailed) as exc:
+        _placeable(SimpleNamespace(stack=planner, task=SHELF, seed=0), both, np.eye(4), KEYPOINTS_W)
     assert exc.value.category == "planning" and "-0.3 cm above the shelf_surface" in exc.value.reason
-    rack = load_episode("mug_on_rack")
-    assert rack.support_frame == "" and rack.height_over_support(FRAMES, np.zeros((1, 3))) == float("inf")
+    rack = BoundTask(load_task("mug_on_rack"), FRAMES)
+    assert rack.episode.support_frame == "" and rack.height_over_support(np.zeros((1, 3))) == float("inf")

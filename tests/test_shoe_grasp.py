@@ -12,8 +12,8 @@ from common.errors import ErrorCode, KpamError
 from common.geometry import apply, inv
 from common.objects.registry import get_category
 from common.robot.model import TCP_SITE
-from services.perception.camera import depth_points_W
-from services.perception.datagen import TARGET, WORLD_ID, Sample, SceneRenderer, draw_scene
+from common.camera import depth_points_W
+from services.datagen.views import TARGET, WORLD_ID, Sample, SceneRenderer, draw_scene
 from services.planner.grasp import gripper_corners_G
 from services.planner.ik import IkSolver
 from tests.grasp_checks import check_ik_reaches_the_grasp, check_sorted_and_deterministic

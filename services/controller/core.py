@@ -29,11 +29,11 @@ from common.messages import (
     StepStatus,
 )
 from common.robot.model import GRIPPER_SPEED, Q_MAX, Q_MIN
+from common.robot.physics import PHYSICS_DT
 from services.controller.trajectory import plan_path
 
 StepFn = Callable[[str, str, StepRequest], StepReply]  # (sim instance, world id, request) -> reply
 
-PHYSICS_DT = 0.002  # [s] the robot model's timestep
 CONTROL_STEPS = 2  # physics steps per setpoint: a 250 Hz setpoint stream
 CONTROL_DT = PHYSICS_DT * CONTROL_STEPS  # [s]
 CHUNK = 1000  # setpoints per lockstep request (4 s of motion)

@@ -15,10 +15,11 @@ from pathlib import Path
 import numpy as np
 
 from common.errors import ErrorCode, KpamError
-from common.messages import DetectReply, DetectRequest, FitTemplateReply, FitTemplateRequest
+from common.messages import DetectReply, DetectRequest, FitTemplateReply, FitTemplateRequest, FuseReply, FuseRequest
+from common.camera import depth_points_W
 from common.objects.registry import get_category
-from services.perception.camera import depth_points_W
 from services.perception.keypoint_net import KeypointDetector
+from services.perception.lying_axis import refit_lying_ends
 from services.perception.pose_baseline import fit_template
 from services.perception.segmentation import segment_target
 
@@ -43,6 +44,8 @@ class PerceptionCore:
         detector = self._detector(req.category)
         mask = self._mask(req)
         area = int((mask > 0).sum())  # [px]
+        if not req.keypoints:
+            return DetectReply({}, {}, time.perf_counter() - started, area, self._cloud(req, mask))
         found = detector.detect(req.rgb, req.depth, mask, req.K, req.X_WC)
         if found is None:
             raise KpamError(ErrorCode.INVALID_FIELD, f"DetectRequest.depth: none of the mask's {area} px has depth: "
@@ -51,6 +54,13 @@ class PerceptionCore:
         names = detector.keypoint_names
         return DetectReply({n: p_W[k] for k, n in enumerate(names)}, {n: uvz[k] for k, n in enumerate(names)},
                            time.perf_counter() - started, area, self._cloud(req, mask))
+
+    @staticmethod
+    def fuse(req: FuseRequest) -> FuseReply:
+        """The per-axis median of each keypoint over the views; a lying object's end keypoints refit to the cloud."""
+        median_W = {k: np.median(v, axis=0) for k, v in req.keypoints_W.items()}
+        keypoints_W, refit = refit_lying_ends(req.category, median_W, req.points_W)
+        return FuseReply(keypoints_W, refit)
 
     @staticmethod
     def fit_template(req: FitTemplateRequest) -> FitTemplateReply:

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from services.perception.camera import back_project
+from common.camera import back_project
 
 CROP_SIZE = 96  # [px] side of the network input
 CROP_MARGIN = 0.15  # extra side on each side of the mask's bounding box, as a fraction of its larger side

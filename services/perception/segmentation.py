@@ -28,7 +28,7 @@ from scipy import ndimage
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 from sklearn.cluster import DBSCAN
 
-from services.perception.camera import depth_points_W
+from common.camera import depth_points_W
 
 UP_W = np.array([0.0, 0.0, 1.0])
 

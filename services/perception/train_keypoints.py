@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from services.perception.camera import back_project
+from common.camera import back_project
 from services.perception.segmentation import iou, segment_target
 from services.perception.keypoint_net import (
     DEPTH_SCALE, CropBox, KeypointDetector, KeypointNet, NetConfig, crop, image_uvz, input_tensor, mask_box, prepare,

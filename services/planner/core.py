@@ -9,13 +9,14 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import make_X, pose_error
-from common.objects.registry import get_category
 from common.messages import GraspReply, GraspRequest, IkReply, IkRequest, KpamReply, KpamRequest, PathKind, PlanReply, PlanRequest
+from common.objects.registry import get_category
+from common.tasks import load_task, parse_task
 from services.planner.grasp import plan_mug_grasp
 from services.planner.ik import IkSolver
 from services.planner.shoe_grasp import plan_shoe_heel_grasp
+from services.planner.kpam.build import build_terms
 from services.planner.kpam.solver import solve
-from services.planner.kpam.spec import load_task, parse_spec
 
 MAX_JOINT_JUMP = 0.35  # [rad] between consecutive Cartesian waypoints: more means a branch switch
 ROT_STEP = np.radians(5.0)  # [rad] max rotation between Cartesian waypoints
@@ -57,8 +58,8 @@ class PlannerCore:
                           np.stack([c.q for c in found]))
 
     def solve_kpam(self, req: KpamRequest) -> KpamReply:
-        spec = load_task(req.task) if req.task else parse_spec(req.spec_toml, "spec_toml")
-        terms, p_W = spec.build(req.keypoints_W, req.oriented_keypoints_W, req.fixture_frames)
+        task = load_task(req.task) if req.task else parse_task(req.spec_toml, "spec_toml")
+        terms, p_W = build_terms(task.kpam, req.keypoints_W, req.oriented_keypoints_W, req.fixture_frames)
         sol = solve(terms, p_W, req.allow_infeasible)
         return KpamReply(sol.T_action, sol.residuals, sol.satisfied, sol.cost, sol.iterations, sol.solve_time_s)
 

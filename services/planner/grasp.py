@@ -22,11 +22,10 @@ import numpy as np
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import apply, inv, make_X, rot_axis_angle
+from common.robot.gripper import PAD_HALF, PRE_GRASP_DISTANCE, RIM_DEPTH, gripper_boxes_G, gripper_corners_G
 from common.robot.model import GRIPPER_WIDTH_MAX
 from services.planner.ik import IkSolver
 
-RIM_DEPTH = 0.014  # [m] pad centre below the rim
-PRE_GRASP_DISTANCE = 0.10  # [m] back along the approach
 N_ANGLES = 36  # candidate angles about the axis
 HANDLE_EXCLUSION = np.radians(60.0)  # [rad] either side of the handle: no candidates, no rim estimate
 RIM_BAND = (-0.03, 0.01)  # [m] along the axis from top_center: the points that may be the rim
@@ -56,16 +55,6 @@ BODY_SIDE_BAND = 0.01  # [m] the body's sides: points this far in from the wides
 PRECISE_WEIGHT = 2.0  # [-] score of a precise keypoint on the axis, falling linearly to 0 at PRECISE_LEVER_MAX
 PRECISE_LEVER_MAX = 0.12  # [m]
 
-# Gripper boxes in G at opening width w, (centre, half extents) [m], from common/robot/iiwa14_wsg50.xml:
-# each finger (pad + finger box) spans |y| in [w/2, w/2 + FINGER_THICKNESS], z in FINGER_Z; the hand base.
-PAD_HALF = np.array([0.011, 0.003, 0.016])  # [m] half extents of a pad
-FINGER_THICKNESS = 0.016  # [m] pad + finger along y
-FINGER_HALF_X = 0.011  # [m]
-FINGER_Z = (-0.050, 0.018)  # [m] along the approach, relative to the pads' centre
-HAND_CENTRE_G = np.array([0.0, 0.0, -0.086])  # [m] the WSG base box
-HAND_HALF = np.array([0.025, 0.073, 0.036])  # [m]
-
-
 @dataclass(frozen=True)
 class GraspCandidate:
     X_WG: np.ndarray  # (4, 4) grasp pose
@@ -82,25 +71,6 @@ class RimEstimate:
     radius: float  # [m] of the wall's middle
     wall: float  # [m] thickness
     height: float  # [m] of the rim along the axis, from top_center (≈ 0 for exact keypoints)
-
-
-def gripper_boxes_G(width_open: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(centre, half extents) [m] in G of the two fingers and the hand base at ``width_open`` [m]."""
-    z_mid, z_half = np.mean(FINGER_Z), (FINGER_Z[1] - FINGER_Z[0]) / 2.0
-    y_mid = width_open / 2.0 + FINGER_THICKNESS / 2.0
-    half = np.array([FINGER_HALF_X, FINGER_THICKNESS / 2.0, z_half])
-    return [(np.array([0.0, y_mid, z_mid]), half), (np.array([0.0, -y_mid, z_mid]), half), (HAND_CENTRE_G, HAND_HALF)]
-
-
-def gripper_corners_G(width_open: float) -> np.ndarray:
-    """(24, 3) [m] in G: the corners of ``gripper_boxes_G(width_open)``."""
-    return np.vstack([box_corners(c, h) for c, h in gripper_boxes_G(width_open)])
-
-
-def box_corners(centre: np.ndarray, half: np.ndarray) -> np.ndarray:
-    """(8, 3) corners of an axis-aligned box."""
-    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
-    return centre + signs * half
 
 
 def _axis_frame(keypoints_W: dict[str, np.ndarray]) -> np.ndarray:

@@ -20,9 +20,9 @@ import numpy as np
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import apply, inv, make_X, rot_axis_angle
+from common.robot.gripper import PAD_HALF
 from services.planner.grasp import (
     MIN_SUPPORT,
-    PAD_HALF,
     WALL_RANGE,
     GraspCandidate,
     best_first,

@@ -10,7 +10,7 @@ from common.errors import ErrorCode, KpamError
 from common.local_bus import LocalBus
 from common.messages import KpamReply, KpamRequest
 from services.planner.core import PlannerCore
-from services.planner.kpam.spec import TASKS_DIR
+from common.tasks import TASKS_DIR
 from services.planner.service import declare
 from tests.kpam.cases import FRAMES, mug_keypoints_W
 

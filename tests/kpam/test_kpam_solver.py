@@ -9,14 +9,15 @@ import pytest
 from common.errors import ErrorCode, KpamError
 from common.geometry import apply, inv, make_X, rot_axis_angle
 from services.planner.kpam.solver import solve
-from services.planner.kpam.spec import load_task, parse_spec
+from common.tasks import load_task, parse_task
+from services.planner.kpam.build import build_terms
 from tests.kpam.cases import FRAMES, mug_keypoints_W, random_pose, shoe_keypoints_W
 
 SEEDS = range(8)
 
 
 def _solve(task, keypoints_W, **kw):
-    terms, p_W = load_task(task).build(keypoints_W, {}, FRAMES)
+    terms, p_W = build_terms(load_task(task).kpam, keypoints_W, {}, FRAMES)
     return solve(terms, p_W, **kw)
 
 
@@ -89,14 +90,14 @@ target = [0.5, 0.0, HEIGHT]
 def test_consistent_redundant_equalities_solve():
     kp = mug_keypoints_W(1)
     height = np.linalg.norm(kp["top_center"] - kp["bottom_center"])
-    terms, p_W = parse_spec(TWO_TARGETS.replace("HEIGHT", repr(float(height)))).build(kp, {}, {})
+    terms, p_W = build_terms(parse_task(TWO_TARGETS.replace("HEIGHT", repr(float(height)))).kpam, kp, {}, {})
     sol = solve(terms, p_W)  # 6 equality rows of rank 5: the turn about the mug axis is free
     assert sol.residuals["bottom"] < 1e-6 and sol.residuals["top"] < 1e-6
 
 
 def test_incompatible_point_targets_are_unreachable():
     kp = mug_keypoints_W(1)
-    terms, p_W = parse_spec(TWO_TARGETS.replace("HEIGHT", "0.5")).build(kp, {}, {})  # mugs are not 50 cm tall
+    terms, p_W = build_terms(parse_task(TWO_TARGETS.replace("HEIGHT", "0.5")).kpam, kp, {}, {})  # mugs are not 50 cm tall
     with pytest.raises(KpamError) as err:
         solve(terms, p_W)
     assert err.value.code is ErrorCode.UNREACHABLE and "bottom" in err.value.message
@@ -107,7 +108,7 @@ def test_incompatible_point_targets_are_unreachable():
 def test_half_space_excluding_the_target_is_unreachable():
     text = TWO_TARGETS.split('[[terms]]\nname = "top"')[0] + (
         '[[terms]]\nname = "below"\nkind = "half_space"\nkeypoints = ["bottom_center"]\nnormal = [0, 0, 1]\noffset = -0.05\n')
-    terms, p_W = parse_spec(text).build(mug_keypoints_W(2), {}, {})  # bottom at z = 0 but z <= -5 cm
+    terms, p_W = build_terms(parse_task(text).kpam, mug_keypoints_W(2), {}, {})  # bottom at z = 0 but z <= -5 cm
     with pytest.raises(KpamError) as err:
         solve(terms, p_W)
     assert err.value.code is ErrorCode.UNREACHABLE and "below" in err.value.message
@@ -132,7 +133,7 @@ def test_oriented_target_is_the_relative_transform(seed):
     """Sec. 5.4: T_action is the transform from the oriented keypoint to its target frame."""
     rng = np.random.default_rng(seed)
     X_WK = random_pose(rng)
-    terms, p_W = parse_spec(ORIENTED).build({"top_center": apply(X_WK, [0, 0, 0.1])}, {"bottom_center": X_WK}, FRAMES)
+    terms, p_W = build_terms(parse_task(ORIENTED).kpam, {"top_center": apply(X_WK, [0, 0, 0.1])}, {"bottom_center": X_WK}, FRAMES)
     sol = solve(terms, p_W)
     X_WT = FRAMES["shelf_surface"] @ make_X(rot_axis_angle([0, 0, 1], 0.7))
     assert np.allclose(sol.T_action, X_WT @ inv(X_WK), atol=1e-9)

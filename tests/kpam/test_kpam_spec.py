@@ -7,7 +7,9 @@ import pytest
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import make_X, rot_axis_angle
-from services.planner.kpam.spec import TermKind, load_task, parse_spec
+from common.tasks import load_task, parse_task
+from common.tasks.kpam_spec import TermKind
+from services.planner.kpam.build import build_terms
 from services.planner.kpam.terms import HalfSpace, PointTarget
 from tests.kpam.cases import FRAMES, mug_keypoints_W
 
@@ -34,17 +36,17 @@ KEYPOINTS = {"a": np.zeros(3), "b": np.ones(3)}
 
 
 def test_the_task_files_load():
-    assert [k for k in load_task("mug_on_shelf").keypoints] == ["bottom_center", "top_center", "handle_center"]
-    assert [t.kind for t in load_task("mug_on_rack").terms] == [TermKind.POINT_TARGET, TermKind.KEYPOINT_L2]
-    shoe = load_task("shoe_on_rack")
+    assert [k for k in load_task("mug_on_shelf").kpam.keypoints] == ["bottom_center", "top_center", "handle_center"]
+    assert [t.kind for t in load_task("mug_on_rack").kpam.terms] == [TermKind.POINT_TARGET, TermKind.KEYPOINT_L2]
+    shoe = load_task("shoe_on_rack").kpam
     assert [t.kind for t in shoe.terms] == [TermKind.KEYPOINT_L2, TermKind.POINT_TO_PLANE, TermKind.HALF_SPACE]
     assert shoe.keypoints[0] == "toe" and shoe.keypoints[2] == "heel_bottom"
-    load_task("mug_on_shelf").build(mug_keypoints_W(0), {}, FRAMES)
+    build_terms(load_task("mug_on_shelf").kpam, mug_keypoints_W(0), {}, FRAMES)
 
 
 def test_targets_are_expressed_in_their_frame():
     X_WF = make_X(rot_axis_angle([1, 0, 0], np.pi), [1.0, 2.0, 3.0])  # upside down at (1, 2, 3)
-    terms, p_W = parse_spec(SPEC).build(KEYPOINTS, {}, {"site": X_WF})
+    terms, p_W = build_terms(parse_task(SPEC).kpam, KEYPOINTS, {}, {"site": X_WF})
     point, half = terms
     assert isinstance(point, PointTarget) and np.allclose(point.target_W, [1.0, 2.0, 2.9])
     # -z_F <= 0 is z_W <= 3 in W: normal +z_W, offset 3, the normal normalised
@@ -57,8 +59,8 @@ def _error(text=None, build=None, task=None):
         if task is not None:
             load_task(task)
         else:
-            spec = parse_spec(text)
-            spec.build(*(build or (KEYPOINTS, {}, {"site": np.eye(4)})))
+            spec = parse_task(text).kpam
+            build_terms(spec, *(build or (KEYPOINTS, {}, {"site": np.eye(4)})))
     assert err.value.code is ErrorCode.INVALID_FIELD
     return err.value.message
 

@@ -8,10 +8,10 @@ import pytest
 from common.errors import ErrorCode, KpamError
 from common.geometry import apply, make_X, rot_axis_angle
 from common.messages import KpamRequest
-from services import task_episode
-from services.planner.kpam.spec import TASKS_DIR, parse_spec
+from common.tasks import load_task, parse_task, task_names
+from common.tasks.episode_spec import InsertionSpec
+from services.episodes.task import BoundTask
 from services.planner.core import PlannerCore
-from services.task_episode import load_episode
 from tests.kpam.cases import mug_keypoints_W
 
 X_WS = make_X(p=[0.45, -0.42, 0.10])  # shelf_surface as in the standard scene
@@ -25,43 +25,43 @@ def on_shelf(tilt: float = 0.0, shift=(0.0, 0.0, 0.0)) -> dict[str, np.ndarray]:
     return {"bottom_center": base, "top_center": base + R @ [0, 0, 0.1], "handle_center": base + R @ [0, 0.07, 0.05]}
 
 
-@pytest.mark.parametrize("task", sorted(p.stem for p in TASKS_DIR.glob("*.toml")))
+@pytest.mark.parametrize("task", task_names())
 def test_every_task_file_has_an_episode(task):
-    spec = load_episode(task)
+    spec = load_task(task).episode
     assert spec.success and spec.category in ("mug", "shoe")
     assert np.linalg.norm(spec.approach_offset_F) > 0.0
 
 
 def test_shelf_checks_and_placement_errors_by_hand():
-    spec = load_episode("mug_on_shelf")
-    assert spec.failed_checks(on_shelf(), FRAMES) == []
-    assert spec.failed_checks(on_shelf(tilt=np.radians(20.0)), FRAMES) == ["upright"]  # 20 deg > 15 deg
-    assert spec.failed_checks(on_shelf(tilt=np.radians(10.0)), FRAMES) == []
-    assert spec.failed_checks(on_shelf(shift=(0.0, 0.25, 0.0)), FRAMES) == ["on_shelf"]  # off the 20 cm half-length
-    errors = spec.placement_errors(on_shelf(shift=(0.03, 0.0, 0.0)), FRAMES)
+    spec = BoundTask(load_task("mug_on_shelf"), FRAMES)
+    assert spec.failed_checks(on_shelf()) == []
+    assert spec.failed_checks(on_shelf(tilt=np.radians(20.0))) == ["upright"]  # 20 deg > 15 deg
+    assert spec.failed_checks(on_shelf(tilt=np.radians(10.0))) == []
+    assert spec.failed_checks(on_shelf(shift=(0.0, 0.25, 0.0))) == ["on_shelf"]  # off the 20 cm half-length
+    errors = spec.placement_errors(on_shelf(shift=(0.03, 0.0, 0.0)))
     # bottom_center's target is the surface's centre; handle_center's L2 target is (0, 0.07, 0.05) in S
     assert errors["bottom_center"] == pytest.approx(0.03)
     assert errors["handle_center"] == pytest.approx(0.03)
 
 
-@pytest.mark.parametrize("task", sorted(p.stem for p in TASKS_DIR.glob("*.toml")))
+@pytest.mark.parametrize("task", task_names())
 def test_only_the_rack_names_a_precise_keypoint(task):
-    assert load_episode(task).precise_keypoint == ("handle_center" if task == "mug_on_rack" else "")
+    assert load_task(task).episode.precise_keypoint == ("handle_center" if task == "mug_on_rack" else "")
 
 
 def test_approach_shift_is_expressed_in_the_frame():
-    spec = load_episode("mug_on_rack")
     X_WP = make_X(rot_axis_angle([0, 0, 1], np.pi / 2), [0.5, 0.48, 0.22])
-    np.testing.assert_allclose(spec.approach_shift_W({"rack_peg_tip": X_WP}), [0.0, 0.10, 0.0], atol=1e-12)
+    spec = BoundTask(load_task("mug_on_rack"), {"rack_peg_tip": X_WP})
+    np.testing.assert_allclose(spec.approach_shift_W(), [0.0, 0.10, 0.0], atol=1e-12)
 
 
-@pytest.mark.parametrize("task", sorted(p.stem for p in TASKS_DIR.glob("*.toml")))
+@pytest.mark.parametrize("task", task_names())
 def test_only_the_rack_is_a_guarded_insertion(task):
-    assert (load_episode(task).insertion is not None) == (task == "mug_on_rack")
+    assert (load_task(task).episode.insertion is not None) == (task == "mug_on_rack")
 
 
 def test_insertion_offsets_fill_the_ellipse_nearest_first():
-    insertion = task_episode.InsertionSpec(1.0, np.array([0.0, 0.02, 0.008]), 0.004, np.array([0.0, 0.0, -0.01]))
+    insertion = InsertionSpec(1.0, np.array([0.0, 0.02, 0.008]), 0.004, np.array([0.0, 0.0, -0.01]))
     offsets = np.array(insertion.offsets_F())
     # grid points with (y / 20 mm)^2 + (z / 8 mm)^2 <= 1: 11 at z = 0, 9 at each z = +-4 mm, 1 at each z = +-8 mm
     assert len(offsets) == 31 and len({tuple(o) for o in offsets.round(9)}) == 31
@@ -70,10 +70,10 @@ def test_insertion_offsets_fill_the_ellipse_nearest_first():
     norm = (offsets[:, 1] / 0.02) ** 2 + (offsets[:, 2] / 0.008) ** 2
     assert np.all(norm <= 1.0 + 1e-9) and np.all(np.diff(norm) >= -1e-12)
     np.testing.assert_allclose(offsets.sum(axis=0), 0.0, atol=1e-12)  # symmetric
-    spec = load_episode("mug_on_rack")
     X_WP = make_X(rot_axis_angle([0, 0, 1], np.pi / 2), [0.5, 0.48, 0.22])
-    np.testing.assert_allclose(spec.insertion_probe_W({"rack_peg_tip": X_WP}), [0.0, 0.0, -0.015], atol=1e-12)
-    np.testing.assert_allclose(spec.insertion_offsets_W({"rack_peg_tip": X_WP})[1], [0.004, 0.0, 0.0], atol=1e-12)
+    spec = BoundTask(load_task("mug_on_rack"), {"rack_peg_tip": X_WP})
+    np.testing.assert_allclose(spec.insertion_probe_W(), [0.0, 0.0, -0.015], atol=1e-12)
+    np.testing.assert_allclose(spec.insertion_offsets_W()[1], [0.004, 0.0, 0.0], atol=1e-12)
 
 
 EPISODE = """
@@ -122,16 +122,9 @@ def yaw_search(keypoint: str = "bottom_center", frame: str = "world", angles: st
     (yaw_search() + '\n[[episode.success]]\nkind = "axis_within"\nfrom = "bottom_center"\nto = "top_center"\n'
      'axis = [1.0, 0.0, 0.0]\nmax_angle_deg = 10.0', "would change the success check"),
 ])
-def test_bad_episode_tables_are_typed_errors(tmp_path, monkeypatch, extra, says):
-    (tmp_path / "t.toml").write_text(EPISODE + extra)
-    monkeypatch.setattr(task_episode, "task_path", lambda name: tmp_path / f"{name}.toml")
-    monkeypatch.setattr(task_episode, "load_task", lambda name: parse_spec(EPISODE, name))
-    load_episode.cache_clear()
-    try:
-        with pytest.raises(KpamError) as exc:
-            load_episode("t")
-    finally:
-        load_episode.cache_clear()
+def test_bad_episode_tables_are_typed_errors(extra, says):
+    with pytest.raises(KpamError) as exc:
+        parse_task(EPISODE + extra, "t")
     assert exc.value.code is ErrorCode.INVALID_FIELD and says in exc.value.message
 
 
@@ -143,38 +136,31 @@ def test_bad_episode_tables_are_typed_errors(tmp_path, monkeypatch, extra, says)
     ('kind = "half_space"\nkeypoints = ["top_center"]\nnormal = [1.0, 0.0, 0.0]\noffset = 0.2\ntolerance = 0.001', False),
     ('kind = "point_target"\nkeypoint = "top_center"\ntarget = [0.0, 0.0, 0.1]', False),
 ])
-def test_a_yaw_search_is_refused_where_the_turn_would_change_a_constraint(tmp_path, monkeypatch, term, kept):
+def test_a_yaw_search_is_refused_where_the_turn_would_change_a_constraint(term, kept):
     text = EPISODE.replace("[episode]", f'[[terms]]\nname = "q"\n{term}\n[episode]') + (
         yaw_search() + OK.replace("top_center", "bottom_center"))
-    (tmp_path / "t.toml").write_text(text)
-    monkeypatch.setattr(task_episode, "task_path", lambda name: tmp_path / f"{name}.toml")
-    monkeypatch.setattr(task_episode, "load_task", lambda name: parse_spec(text, name))
-    load_episode.cache_clear()
-    try:
-        if kept:
-            assert load_episode("t").yaw_search.angles == (pytest.approx(np.pi / 2),)
-        else:
-            with pytest.raises(KpamError) as exc:
-                load_episode("t")
-            assert exc.value.code is ErrorCode.INVALID_FIELD and "would change the" in exc.value.message
-    finally:
-        load_episode.cache_clear()
+    if kept:
+        assert parse_task(text, "t").episode.yaw_search.angles == (pytest.approx(np.pi / 2),)
+    else:
+        with pytest.raises(KpamError) as exc:
+            parse_task(text, "t")
+        assert exc.value.code is ErrorCode.INVALID_FIELD and "would change the" in exc.value.message
 
 
 def test_a_turned_shelf_place_keeps_its_constraints_and_turns_the_handle():
-    spec = load_episode("mug_on_shelf")
+    spec = BoundTask(load_task("mug_on_shelf"), FRAMES)
     keypoints_W = mug_keypoints_W(4)
     T_action = PlannerCore().solve_kpam(KpamRequest("mug_on_shelf", keypoints_W, FRAMES)).T_action
     placed = {k: apply(T_action, p) for k, p in keypoints_W.items()}
-    turns = spec.yaw_search.turned(T_action, keypoints_W["bottom_center"], FRAMES)
-    assert len(turns) == len(spec.yaw_search.angles) == 7
-    for T, angle in zip(turns, spec.yaw_search.angles):
+    turns = spec.yaw_turns(T_action, keypoints_W)
+    assert len(turns) == len(spec.episode.yaw_search.angles) == 7
+    for T, angle in turns:
         np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-12)
         moved = {k: apply(T, p) for k, p in keypoints_W.items()}
         np.testing.assert_allclose(moved["bottom_center"], placed["bottom_center"], atol=1e-12)  # the pivot stays
         axis_before, axis_after = (d["top_center"] - d["bottom_center"] for d in (placed, moved))
         assert axis_after[2] / np.linalg.norm(axis_after) == pytest.approx(axis_before[2] / np.linalg.norm(axis_before), abs=1e-12)  # as upright
-        assert spec.failed_checks(moved, FRAMES) == spec.failed_checks(placed, FRAMES) == []
+        assert spec.failed_checks(moved) == spec.failed_checks(placed) == []
         before, after = (d["handle_center"] - d["bottom_center"] for d in (placed, moved))
         turned = np.arctan2(after[1], after[0]) - np.arctan2(before[1], before[0])
         assert np.angle(np.exp(1j * (turned - angle))) == pytest.approx(0.0, abs=1e-9)

@@ -11,9 +11,9 @@ from common.errors import ErrorCode, KpamError
 from common.messages import ControlMode, ResetRequest, SegmentationRequest, StepRequest
 from common.objects.splits import SPLITS
 from common.robot.model import Q_HOME, WRIST_CAMERA
-from services.perception import datagen
+from services.datagen import views as datagen
 from common.scenes import look_at
-from services.perception.camera import back_project, in_image, project
+from common.camera import back_project, in_image, project
 from services.simulator.core import SimulatorCore
 
 SIZE = (160, 120)

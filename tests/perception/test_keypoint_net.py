@@ -18,7 +18,7 @@ from common.geometry import make_X, rot_axis_angle
 from common.local_bus import LocalBus
 from common.messages import DetectReply, DetectRequest
 from services.perception import service, train_keypoints
-from services.perception.camera import back_project, project
+from common.camera import back_project, project
 from services.perception.core import PerceptionCore
 from services.perception.keypoint_net import CropBox, KeypointDetector, KeypointNet, NetConfig, crop, integral, mask_box
 

@@ -11,8 +11,8 @@ from scipy.spatial.transform import Rotation
 from common.errors import ErrorCode, KpamError
 from common.geometry import apply, make_X, pose_error
 from common.objects.registry import get_category
-from services.perception.camera import depth_points_W
-from services.perception.datagen import generate
+from common.camera import depth_points_W
+from services.datagen.views import generate
 from services.perception.pose_baseline import SURFACES, fit_template, keypoint_pose, template
 
 

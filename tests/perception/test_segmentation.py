@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.perception import datagen
+from services.datagen import views as datagen
 from services.perception.segmentation import Plane, SegmentationParams, iou, raised_supports, segment_target
 
 MEDIAN_IOU_BAR = 0.7  # bench/results/segmentation_iou.md measures 0.83 median on 200 test images

@@ -10,7 +10,7 @@ import pytest
 
 from common.messages import DetectRequest
 from services.perception.core import WEIGHTS_DIR, PerceptionCore
-from services.perception.datagen import generate
+from services.datagen.views import generate
 
 N_VIEWS = 24
 

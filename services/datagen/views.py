@@ -44,7 +44,7 @@ from common.objects.registry import get_category
 from common.objects.splits import SPLITS, draw_instance_seed
 from common.robot.model import Q_HOME, TCP_SITE, WRIST_CAMERA
 from common.scenes import look_at, object_region, on_its_side, tabletop_fixtures
-from services.perception.camera import in_image, project
+from common.camera import in_image, project
 from services.planner.ik import IkSolver
 from services.simulator.core import SimulatorCore
 from services.simulator.scene_builder import R_CV_TO_MJ
@@ -139,7 +139,7 @@ def draw_scene(category: str, split: str, scene_seed: int, lying_fraction: float
     X_WO = make_X(rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi)), p_WO)
     lying = bool(rng.random() < p_lying)
     if lying:  # it falls and rolls to rest while settling
-        X_WO = on_its_side(X_WO, rng)
+        X_WO = on_its_side(X_WO, rng.uniform(-np.pi, np.pi))
     objects = [ObjectSpec(TARGET, category, instance_seed, int(rng.integers(0, 2**62)), X_WO)]
     distractor = bool(rng.random() < DISTRACTOR_PROBABILITY)
     if distractor:
@@ -240,7 +240,7 @@ class SceneRenderer:
                 continue
             return q, self._label(draw, keypoints_W, mask, q)
         raise KpamError(ErrorCode.UNREACHABLE, f"scene {draw.scene_seed}: no valid wrist-camera view in {MAX_VIEW_TRIES} "
-                        "tries; widen VIEW_* in services/perception/datagen.py")
+                        "tries; widen VIEW_* in services/datagen/views.py")
 
     def _label(self, draw: SceneDraw, keypoints_W: np.ndarray, mask: np.ndarray, q: np.ndarray) -> Sample:
         frame = self.core.render(WORLD_ID, RenderRequest(WRIST_CAMERA, self.width, self.height))

@@ -1,54 +1,41 @@
-"""Episode runner: a client of the services, shared by `kpam demo`, tests and benchmarks.
+"""The lift episode of the foundation: a physics check of the robot, not an agent.
 
-The lift episode of the foundation: reset a tabletop with a random procedural mug, move to a
-pre-grasp, descend, close, lift 10 cm and hold, all physical. Its grasp comes from ground
-truth (``scripted_rim_grasp``) until the kPAM perception pipeline replaces it.
+Reset a tabletop with a random procedural mug, move to a pre-grasp, descend, close, lift 10 cm and
+hold, all physical. Its grasp is scripted from the ground truth (``scripted_rim_grasp``); the
+pick-and-place episode (``services.episodes.pick_place``) is the one that decides from sensing alone.
 """
 
 from __future__ import annotations
 
-import threading
-import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from common.errors import KpamError
 from common.geometry import apply, make_X, pose_error
-from common.messages import ControlMode, ExecStatus, ExecuteReply, PathKind, StepRequest, StepStatus
+from common.messages import ControlMode, PathKind, StepRequest, StepStatus
+from common.robot.gripper import GRIP_FORCE, PRE_GRASP_DISTANCE, RIM_DEPTH
 from common.robot.model import Q_HOME
+from common.robot.physics import PHYSICS_DT
 from common.scenes import single_object_scene
-from services.controller.core import PHYSICS_DT
-from services.planner.grasp import PRE_GRASP_DISTANCE, RIM_DEPTH
-from services.stack import Stack
+from services.episodes.client import Stack
+from services.episodes.toolkit import Clock, EpisodeFailed, EpisodeResult, Recorder, executed
 
 LIFT_HEIGHT = 0.10  # [m]
 HOLD_S = 2.0  # [s] simulated hold after the lift
 HOLD_TARGET_S = 0.02  # [s] per hold target
 PRE_GRASP_WIDTH = 0.045  # [m] fingers straddle the rim without touching the far wall
-GRIP_FORCE = 40.0  # [N] per finger
 LIFT_TOL = 0.09  # [m] the mug must rise at least this much
 SLIP_TOL = 0.01  # [m] mug motion relative to the gripper during the hold
-VIDEO_FPS = 15.0  # [frames/s] of simulated time
-VIDEO_SIZE = (320, 240)  # [px] per camera
 
 
 @dataclass
-class LiftResult:
-    seed: int
-    success: bool
-    reason: str
+class LiftResult(EpisodeResult):
     rise: float = 0.0  # [m] of the mug, from truth
     slip: float = 0.0  # [m] mug motion in the gripper frame during the hold
     pre_grasp_pos_err: float = 0.0  # [m] measured gripper vs commanded pre-grasp
     pre_grasp_rot_err: float = 0.0  # [rad]
-    sim_time: float = 0.0  # [s]
-    wall_time: float = 0.0  # [s]
-    timings: dict[str, float] = field(default_factory=dict)  # [s] wall per phase
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def scripted_rim_grasp(X_WO: np.ndarray, params: dict[str, float]) -> np.ndarray:
@@ -63,30 +50,8 @@ def scripted_rim_grasp(X_WO: np.ndarray, params: dict[str, float]) -> np.ndarray
     return make_X(np.column_stack([np.cross(y, z), y, z]), p_W)
 
 
-class PhaseFailed(Exception):
-    """A motion that ended other than DONE: the episode fails with its reason."""
-
-
-def executed(reply: ExecuteReply, phase: str) -> ExecuteReply:
-    if reply.status is not ExecStatus.DONE:
-        raise PhaseFailed(f"{phase}: {reply.status.value}: {reply.message}")
-    return reply
-
-
-class Clock:
-    def __init__(self):
-        self.timings: dict[str, float] = {}
-        self._t = time.perf_counter()
-
-    def lap(self, name: str) -> None:
-        now = time.perf_counter()
-        self.timings[name] = now - self._t
-        self._t = now
-
-
 def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Path | None = None) -> LiftResult:
     """One physical lift of a random mug; never raises for a failed episode, only for a broken stack."""
-    t0 = time.perf_counter()
     clock = Clock()
     stack.reset(world_id, single_object_scene("mug", seed), seed)
     recorder = Recorder(stack, world_id) if video else None
@@ -95,7 +60,7 @@ def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Pat
     X_WG_pre = X_WG_grasp.copy()
     X_WG_pre[2, 3] += PRE_GRASP_DISTANCE
     clock.lap("reset")
-    result = LiftResult(seed, False, "")
+    result = LiftResult(seed=seed)
     try:
         stack.gripper(world_id, PRE_GRASP_WIDTH)
         plan = stack.plan(Q_HOME, X_WG_pre, PathKind.JOINT, seed=seed)
@@ -134,45 +99,12 @@ def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Pat
     except KpamError as exc:
         result.reason = f"{exc.code.value}: {exc.message}"
         return result
-    except PhaseFailed as exc:
-        result.reason = str(exc)
+    except EpisodeFailed as exc:
+        result.failure, result.reason = exc.category, exc.reason
         return result
     finally:
         result.timings = clock.timings
-        result.wall_time = time.perf_counter() - t0
+        result.wall_time = clock.elapsed()
         if recorder:
             recorder.save(video)
 
-
-class Recorder:
-    """Drains wrist and external frames from the simulator on a thread while the episode runs."""
-
-    CAMERAS = ["external", "wrist_camera"]
-    DRAIN_PERIOD = 0.5  # [s] wall, keeps each reply well under the message size limit
-
-    def __init__(self, stack: Stack, world_id: str):
-        self.stack, self.world_id = stack, world_id
-        self.chunks: list[np.ndarray] = []
-        self._stop = threading.Event()
-        stack.record(world_id, self.CAMERAS, fps=VIDEO_FPS, width=VIDEO_SIZE[0], height=VIDEO_SIZE[1])
-        self._thread = threading.Thread(target=self._drain_loop, daemon=True)
-        self._thread.start()
-
-    def _drain(self, fps: float) -> None:
-        rec = self.stack.record(self.world_id, self.CAMERAS if fps else [], fps=fps, width=VIDEO_SIZE[0], height=VIDEO_SIZE[1])
-        if len(rec.times):
-            self.chunks.append(np.concatenate([rec.frames[c] for c in self.CAMERAS], axis=2))  # side by side
-
-    def _drain_loop(self) -> None:
-        while not self._stop.wait(self.DRAIN_PERIOD):
-            self._drain(VIDEO_FPS)
-
-    def save(self, path: Path) -> None:
-        import imageio.v2 as imageio
-
-        self._stop.set()
-        self._thread.join()
-        self._drain(0.0)
-        if self.chunks:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            imageio.mimwrite(path, list(np.concatenate(self.chunks)), fps=VIDEO_FPS, macro_block_size=8)

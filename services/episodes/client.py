@@ -14,6 +14,8 @@ from common.messages import (
     ExecuteRequest,
     FitTemplateReply,
     FitTemplateRequest,
+    FuseReply,
+    FuseRequest,
     GraspReply,
     GraspRequest,
     GripperReply,
@@ -91,6 +93,9 @@ class Stack:
     def detect(self, req: DetectRequest) -> DetectReply:
         return self.bus.call(keys.perception_detect(self.perception), req, DetectReply, CALL_TIMEOUT)
 
+    def fuse(self, req: FuseRequest) -> FuseReply:
+        return self.bus.call(keys.perception_fuse(self.perception), req, FuseReply, CALL_TIMEOUT)
+
     def fit_template(self, req: FitTemplateRequest) -> FitTemplateReply:
         return self.bus.call(keys.perception_fit_template(self.perception), req, FitTemplateReply, CALL_TIMEOUT)
 
@@ -105,21 +110,3 @@ class Stack:
 
     def health(self, service: str, inst: str) -> HealthReply:
         return self.bus.call(keys.health(service, inst), HealthRequest(), HealthReply, 5.0)
-
-
-def local_stack() -> tuple[Stack, LocalBus]:
-    """Every core in this process, declared on a ``LocalBus`` exactly as the services declare them."""
-    from services.controller import service as controller
-    from services.perception import service as perception
-    from services.perception.core import PerceptionCore
-    from services.planner import service as planner
-    from services.planner.core import PlannerCore
-    from services.simulator import service as simulator
-    from services.simulator.core import SimulatorCore
-
-    bus = LocalBus()
-    simulator.declare(bus, SimulatorCore(), "sim0")
-    planner.declare(bus, PlannerCore(), "planner0")
-    controller.declare(bus, "ctrl0", watchdog_s=0.25)
-    perception.declare(bus, PerceptionCore(), "perception0")
-    return Stack(bus), bus

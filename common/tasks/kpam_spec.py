@@ -1,0 +1,176 @@
+"""The kPAM terms of a task file, as data: ``[[terms]]`` tables -> a typed ``TaskSpec``.
+
+A spec names the keypoints it needs and lists terms; each term's targets are expressed in a
+``frame``: ``world`` or a scene fixture site (``shelf_surface``, ``rack_peg_tip``…) whose X_WF the
+request supplies. Every mistake is a ``KpamError(INVALID_FIELD)`` naming the field and the fix. The
+planner turns a spec into solver terms (``services.planner.kpam.build``).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from common.geometry import make_X
+from common.tasks.toml_table import TomlTable, invalid
+
+WORLD = "world"
+
+
+class TermKind(str, enum.Enum):
+    POINT_TARGET = "point_target"  # (3.1)
+    AXIS_ALIGNMENT = "axis_alignment"  # (3.2, 3.3; 5.5 with a tolerance)
+    KEYPOINT_L2 = "keypoint_l2"  # (3.5)
+    HALF_SPACE = "half_space"  # (3.6)
+    POINT_TO_PLANE = "point_to_plane"  # (3.7)
+    ORIENTED_TARGET = "oriented_target"  # (5.4-5.6)
+
+
+@dataclass(frozen=True)
+class TermSpec:
+    """Common to every term: its name, kind, the frame its targets are in, and where it was read."""
+
+    name: str
+    kind: TermKind
+    frame: str
+    path: str
+
+    def keypoints(self) -> tuple[str, ...]:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class PointTargetSpec(TermSpec):
+    keypoint: str
+    target_F: np.ndarray  # [m]
+    tolerance: float  # [m]
+
+    def keypoints(self):
+        return (self.keypoint,)
+
+
+@dataclass(frozen=True)
+class AxisAlignmentSpec(TermSpec):
+    keypoint_from: str
+    keypoint_to: str
+    axis_F: np.ndarray  # unit
+    weight: float
+    tolerance: float | None  # [rad]; None: a cost only
+
+    def keypoints(self):
+        return (self.keypoint_from, self.keypoint_to)
+
+
+@dataclass(frozen=True)
+class KeypointL2Spec(TermSpec):
+    keypoint_names: tuple[str, ...]
+    targets_F: np.ndarray  # (k, 3) [m]
+    weight: float
+
+    def keypoints(self):
+        return self.keypoint_names
+
+
+@dataclass(frozen=True)
+class PlaneSpec(TermSpec):
+    """A half-space <n, p_F> <= offset (``tolerance`` [m]) or a plane <n, p_F> = offset as a cost (``weight``)."""
+
+    keypoint_names: tuple[str, ...]
+    normal_F: np.ndarray  # unit
+    offset: float  # [m]
+    tolerance_or_weight: float
+
+    def keypoints(self):
+        return self.keypoint_names
+
+
+@dataclass(frozen=True)
+class OrientedTargetSpec(TermSpec):
+    keypoint: str  # an oriented keypoint
+    X_FT: np.ndarray  # target frame in F
+    tolerance: float  # [m]
+    rot_tolerance: float  # [rad]
+
+    def keypoints(self):
+        return (self.keypoint,)
+
+
+def _term(t: TomlTable, name: str, kind: TermKind, frame: str) -> TermSpec:
+    common = dict(name=name, kind=kind, frame=frame, path=t.path)
+    if kind is TermKind.POINT_TARGET:
+        return PointTargetSpec(**common, keypoint=t.text("keypoint"), target_F=t.vectors("target", (3,)),
+                               tolerance=t.number("tolerance", 1e-4))
+    if kind is TermKind.AXIS_ALIGNMENT:
+        axis = t.vectors("target_axis", (3,), nonzero=True)
+        tolerance = t.get("tolerance", None)
+        spec = AxisAlignmentSpec(**common, keypoint_from=t.text("from"), keypoint_to=t.text("to"),
+                                 axis_F=axis / np.linalg.norm(axis), weight=t.number("weight", 1.0),
+                                 tolerance=None if tolerance is None else t.number("tolerance"))
+        if spec.keypoint_from == spec.keypoint_to:
+            raise invalid(f"{t.path}.to", f"the axis needs two different keypoints, got {spec.keypoint_to!r} twice")
+        return spec
+    if kind in (TermKind.HALF_SPACE, TermKind.POINT_TO_PLANE):
+        normal = t.vectors("normal", (3,), nonzero=True)
+        size = np.linalg.norm(normal)
+        last = t.number("tolerance", 1e-6) if kind is TermKind.HALF_SPACE else t.number("weight", 1.0)
+        return PlaneSpec(**common, keypoint_names=t.names("keypoints"), normal_F=normal / size,
+                         offset=t.number("offset", 0.0, lo=-np.inf) / size, tolerance_or_weight=last)
+    if kind is TermKind.KEYPOINT_L2:
+        names = t.names("keypoints")
+        return KeypointL2Spec(**common, keypoint_names=names, targets_F=t.vectors("targets", (len(names), 3)),
+                              weight=t.number("weight", 1.0))
+    rotation = Rotation.from_rotvec(t.vectors("rotvec", (3,), [0.0, 0.0, 0.0])).as_matrix()
+    X_FT = make_X(rotation, t.vectors("position", (3,)))
+    return OrientedTargetSpec(**common, keypoint=t.text("keypoint"), X_FT=X_FT, tolerance=t.number("tolerance", 1e-4),
+                              rot_tolerance=t.number("rot_tolerance", 1e-3))
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """A task's kPAM part: the keypoints (and oriented keypoints) it reads and its terms."""
+
+    name: str
+    description: str
+    keypoints: tuple[str, ...]
+    oriented_keypoints: tuple[str, ...]
+    terms: tuple[TermSpec, ...]
+
+
+def parse_kpam(top: TomlTable) -> TaskSpec:
+    """The kPAM part of a task file's top table (``name``, ``keypoints``, ``[[terms]]``…); the caller
+    reads the rest of ``top`` and calls ``top.done()``."""
+    source = top.path
+    name = top.text("name")
+    keypoints = top.names("keypoints")
+    oriented = top.names("oriented_keypoints", [])
+    both = set(keypoints) & set(oriented)
+    if both:
+        raise invalid(f"{source}.oriented_keypoints", f"{sorted(both)} also listed in keypoints; list each once")
+    raw_terms = top.get("terms")
+    if not isinstance(raw_terms, list) or not raw_terms:
+        raise invalid(f"{source}.terms", "expected at least one [[terms]] table")
+    terms, names = [], set()
+    for i, raw in enumerate(raw_terms):
+        t = TomlTable(raw, f"{source}.terms[{i}]")
+        term_name = t.text("name")
+        if term_name in names:
+            raise invalid(f"{t.path}.name", f"{term_name!r} repeats; term names must be unique")
+        kind_text = t.text("kind")
+        try:
+            kind = TermKind(kind_text)
+        except ValueError:
+            raise invalid(f"{t.path}.kind", f"unknown kind {kind_text!r}; one of {[k.value for k in TermKind]}") from None
+        term = _term(t, term_name, kind, t.text("frame", WORLD))
+        t.done()
+        allowed = oriented if kind is TermKind.ORIENTED_TARGET else keypoints
+        unknown = [k for k in term.keypoints() if k not in allowed]
+        if unknown:
+            listed = "oriented_keypoints" if kind is TermKind.ORIENTED_TARGET else "keypoints"
+            raise invalid(t.path, f"unknown keypoints {unknown}; the task's {listed} are {list(allowed)}")
+        names.add(term_name)
+        terms.append(term)
+    description = top.get("description", "")
+    return TaskSpec(name, str(description), keypoints, oriented, tuple(terms))

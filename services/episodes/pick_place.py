@@ -1,0 +1,543 @@
+"""The kPAM pick-and-place episode (thesis ch. 3), a client of the services.
+
+``run_pick_place(stack, task, scene, seed, options)`` runs one episode of a task file on a scene given
+as data (``common.scenes.SceneSample``):
+1. reset the scene, hold until the wrist camera's depth stops changing (a lying object rolls to rest);
+2. look: the wrist camera over the table finds the object, then three views aimed at it give
+   keypoints and the local cloud, fused by perception (a lying object's end keypoints refit to the
+   cloud); perception sees only RGB-D and calibration. With ``options.keypoints = "given"`` the
+   keypoints come from the caller instead (``scoring.given_keypoints``) and one view gives the cloud;
+3. plan: T_action from the kPAM optimisation on the keypoints (planner), keypoint-guided grasps (planner);
+4. pick: pre-grasp, grasp, close, lift; the wrist F/T and the gripper width say whether it holds the
+   object; place: the gripper goes to T_action X_WG (the object is held rigidly), over a carry height
+   to the task's approach pose, then straight to the place pose; release, retreat;
+5. believe: a wrist-camera look at the place checks that the depth shows the object where the
+   episode put it (``belief.py``); a believed failure is retried from step 2 up to ``options.retries``
+   times;
+6. score on the ground truth (``scoring.py``, the only reader of truth): the task's success checks,
+   keypoint and placement errors.
+
+``method="pose"`` is the 6-DoF pose baseline (thesis 3.4): the detected keypoints are replaced by
+those of the category template fitted to the cloud, and the same task is solved on them.
+Failures are categorised: perception, planning, grasp, execution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from common.errors import ErrorCode, KpamError
+from common.geometry import apply, inv, make_X, rot_axis_angle
+from common.messages import (ControlMode, DetectReply, DetectRequest, ExecStatus, FitTemplateRequest, FuseRequest, GraspRequest,
+                             KpamRequest, PathKind, StepRequest, StepStatus)
+from common.objects.mug import is_small
+from common.objects.registry import get_category
+from common.robot.gripper import GRIP_FORCE, gripper_corners_G
+from common.robot.model import GRIPPER_WIDTH_MAX, Q_HOME, WRIST_CAMERA
+from common.robot.physics import PHYSICS_DT
+from common.scenes import SceneSample, look_at, scene_spec
+from services.episodes.belief import Belief, believe_placed
+from services.episodes.client import Stack
+from services.episodes.scoring import Scorer
+from services.episodes.task import BoundTask, episode_task
+from services.episodes.toolkit import Clock, EpisodeFailed, EpisodeResult, Recorder, executed, phase
+
+LOOK_RAISE = 0.2  # [m] the overview: the wrist camera's home pose raised this much (the whole region in view)
+VIEW_DISTANCE = 0.5  # [m] aimed view: camera to the object's keypoint centroid (inside the training views' range)
+# Aimed views (inside the training views' ranges, services/datagen/views.py), tried in turn until IK reaches one:
+# elevation above the horizontal, azimuth (the side facing the object's most telling keypoint first), roll about
+# the optical axis.
+VIEW_ELEVATIONS = np.radians([60.0, 75.0])  # [rad]
+VIEW_AZIMUTHS = np.radians(np.arange(0.0, 360.0, 45.0))  # [rad] in W
+VIEW_ROLLS = np.radians([0.0, 45.0, -45.0, 90.0, -90.0])  # [rad]
+N_VIEWS = 3  # aimed views fused
+MAX_GRASPS = 24  # grasp candidates asked for (each with IK); the first that `_placeable` accepts is used (a lying
+# mug's first 8 can all be body grasps low enough to set the hand on the shelf at the place)
+DROOP_MAX = 0.01  # [m] a larger static tcp error at the approach is not droop (a contact?): not compensated
+FACING = {"mug": "handle_center", "shoe": "heel_top"}  # the keypoint whose side the views favour
+IMAGE_SIZE = (320, 240)  # [px] perception frames
+SETTLE_MAX_S = 1.0  # [s] simulated: the longest hold before looking (a lying object rolls to rest)
+SETTLE_CHECK_S = 0.1  # [s] simulated between the settle checks' depth frames
+SETTLE_SIZE = (64, 48)  # [px] the settle check's depth frames
+SETTLE_DEPTH_TOL = 0.002  # [m] median change of the settle check's depth between two frames: at rest
+PLACE_SPEED = 0.15  # fraction of the limits on the approach-to-place and retreat lines
+GUARDED_SPEED = 0.05  # fraction of the limits on a guarded line (the wrist feels the load's inertia, m a, as a force)
+CARRY_SPEED = 0.15  # fraction of the limits while the object hangs in the gripper
+CARRY_RAISES = (0.20, 0.12, 0.06)  # [m] the carry height: this much above the higher of the lift and the approach
+# poses, the first whose two carry poses have IK (a high approach pose leaves little reach above it). Not the first
+# with straight lines: a low carry with a straight line can knock the load on the fixture it is carried to.
+RETREATS = (0.10, 0.05)  # [m] back along the gripper's approach axis after release, the first with a straight path
+# (5 cm already takes the pads, at most 3 cm deep, off what they held)
+SEARCH_BACKOFF = 0.015  # [m] a blocked insertion backs off this much along the approach before its next try
+RELEASE_MARGIN = 0.02  # [m] opening beyond the grasp width on release
+LIFT_HEIGHT = 0.10  # [m] straight up after closing
+HELD_LOAD_MIN = 0.5  # [N] the wrist must feel at least this much more weight after the lift (a third of the lightest
+# mug's, 0.15 kg), else the grasp failed
+HELD_WIDTH_MIN = 0.002  # [m] pads closer than this hold nothing
+SUPPORT_CLEARANCE = 0.01  # [m] the gripper's boxes at the place pose stay this far above the task's support surface
+PERCEPTION_TOL = 0.02  # [m] a failed episode whose worst keypoint error exceeds this is a perception failure
+METHODS = ("kpam", "pose")
+KEYPOINT_SOURCES = ("perception", "given")
+
+
+@dataclass(frozen=True)
+class EpisodeOptions:
+    method: str = "kpam"  # "kpam", or "pose": the 6-DoF pose baseline
+    keypoints: str = "perception"  # where the keypoints come from: "perception", or "given" (``keypoint_offsets_W``)
+    keypoint_offsets_W: dict[str, np.ndarray] | None = None  # [m] "given": added to the settled true keypoints
+    video: Path | None = None  # write the episode's video here (None: no recording)
+    retries: int = 0  # attempts after one that the episode itself believes failed
+    world_id: str = "eval"
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"method {self.method!r}: one of {METHODS}")
+        if self.keypoints not in KEYPOINT_SOURCES:
+            raise ValueError(f"keypoints {self.keypoints!r}: one of {KEYPOINT_SOURCES}")
+        if (self.keypoints == "given") != (self.keypoint_offsets_W is not None):
+            raise ValueError("keypoint_offsets_W is given exactly when keypoints = 'given'")
+        if self.retries < 0:
+            raise ValueError(f"retries {self.retries}: >= 0")
+
+
+@dataclass
+class PickPlaceResult(EpisodeResult):
+    task: str = ""
+    method: str = "kpam"
+    keypoint_source: str = "perception"
+    scene: dict = field(default_factory=dict)  # the SceneSample
+    lying: bool = False
+    instance_seed: int = 0
+    subset: str = ""  # mugs: "small" (handle opening under 2 cm, common.objects.mug.is_small) or "regular"
+    keypoint_errors: dict[str, float] = field(default_factory=dict)  # [m] planned-on (detected, or the fitted template's) vs true
+    placement_errors: dict[str, float] = field(default_factory=dict)  # [m] final true keypoints vs task targets
+    failed_checks: list[str] = field(default_factory=list)
+    believed_success: bool = False  # what the episode's own sensing says of its last attempt (belief.py)
+    belief: str = ""  # why
+    attempts: int = 0
+    perception_latency_s: float = 0.0  # [s]
+    kpam_solve_s: float = 0.0  # [s]
+    place_yaw_deg: float = 0.0  # [deg] the yaw search's turn of the place (0: kPAM's T_action)
+    ends_refit: bool = False  # the detected end keypoints were refit to the cloud (a lying object)
+
+
+class _Episode:
+    """The state an episode's phases share: the commanded configuration, the measured grasp."""
+
+    def __init__(self, stack: Stack, task: BoundTask, world_id: str, seed: int):
+        self.stack, self.task, self.world_id, self.seed = stack, task, world_id, seed
+        self.category = task.episode.category
+        self.q = Q_HOME.copy()  # [rad] commanded arm configuration
+        self.X_WG_grasp = np.eye(4)  # the gripper once closed on the object (measured)
+        self.X_WG_lifted = np.eye(4)  # the lift's goal
+        self.X_WC_home = np.eye(4)  # the wrist camera at the home configuration
+        self.X_WG = np.eye(4)  # the gripper where the last motion ended (measured)
+
+    def hold(self, duration: float):
+        reply = self.stack.step(self.world_id, StepRequest(ControlMode.POSITION, self.q[None], n_steps=round(duration / PHYSICS_DT)))
+        if reply.status is StepStatus.UNSTABLE:
+            raise EpisodeFailed("execution", reply.message)
+        return reply
+
+    def settle(self, camera_size: tuple[int, int] = SETTLE_SIZE) -> None:
+        """Hold until two wrist-camera depth frames SETTLE_CHECK_S apart agree within SETTLE_DEPTH_TOL (median
+        over the pixels with depth in both), at most SETTLE_MAX_S."""
+        previous = self.stack.render(self.world_id, WRIST_CAMERA, *camera_size).depth
+        for _ in range(round(SETTLE_MAX_S / SETTLE_CHECK_S)):
+            self.hold(SETTLE_CHECK_S)
+            depth = self.stack.render(self.world_id, WRIST_CAMERA, *camera_size).depth
+            both = (depth > 0) & (previous > 0)
+            if both.any() and np.median(np.abs(depth[both] - previous[both])) < SETTLE_DEPTH_TOL:
+                return
+            previous = depth
+
+    def plan(self, X_WG: np.ndarray, kind: PathKind, what: str) -> np.ndarray:
+        """A path from the commanded configuration to X_WG; a planning failure names ``what``."""
+        try:
+            return phase("planning", self.stack.plan, self.q, X_WG, kind, seed=self.seed).path
+        except EpisodeFailed as exc:
+            raise EpisodeFailed(exc.category, f"{what}: {exc.reason}") from None
+
+    def move(self, X_WG: np.ndarray, kind: PathKind, what: str, category: str, speed: float = 0.5):
+        return self.follow(self.plan(X_WG, kind, what), what, category, speed)
+
+    def follow(self, path: np.ndarray, what: str, category: str, speed: float = 0.5):
+        done = executed(phase(category, self.stack.execute, self.world_id, path, speed=speed), what, category)
+        self.q, self.X_WG = done.state.q_cmd, done.state.X_WG
+        return done
+
+    def guarded(self, X_WG: np.ndarray, axis_W: np.ndarray, force: float, what: str):
+        """A straight line to X_WG that stops where the wrist force along the unit ``axis_W`` changes by
+        more than ``force`` [N] (a load coming to rest across the axis does not stop it): the reply,
+        DONE or CONTACT."""
+        path = self.plan(X_WG, PathKind.CARTESIAN, what)
+        axis_S = X_WG[:3, :3].T @ axis_W  # a line keeps the orientation, and the sensor frame S is aligned with G
+        reply = phase("execution", self.stack.execute, self.world_id, path, speed=GUARDED_SPEED, abort_force=force,
+                      force_axis_S=axis_S)
+        if reply.status is not ExecStatus.CONTACT:
+            executed(reply, what)
+        self.q, self.X_WG = reply.state.q_cmd, reply.state.X_WG  # on a contact, the controller holds the arm where it stopped
+        return reply
+
+    def carry(self, X_WG: np.ndarray, what: str):
+        """A straight line to X_WG at CARRY_SPEED, or a joint move where the line has no IK: a joint
+        move may swing the load low, into the fixtures."""
+        try:
+            return self.move(X_WG, PathKind.CARTESIAN, what, "execution", speed=CARRY_SPEED)
+        except EpisodeFailed as exc:
+            if exc.category != "planning":
+                raise
+        return self.move(X_WG, PathKind.JOINT, what, "execution", speed=CARRY_SPEED)
+
+    def reachable(self, X_GC: np.ndarray, views_WC: list[np.ndarray]) -> np.ndarray | None:
+        """A joint path to the first of ``views_WC`` the planner reaches, or None."""
+        for X_WC in views_WC:
+            try:
+                return self.stack.plan(self.q, X_WC @ inv(X_GC), PathKind.JOINT, seed=self.seed).path
+            except KpamError:
+                continue
+        return None
+
+    def view(self, path: np.ndarray, what: str, size: tuple[int, int] = IMAGE_SIZE):
+        """Move the wrist camera along a joint path and render there."""
+        self.follow(path, what, "planning")
+        return self.stack.render(self.world_id, WRIST_CAMERA, *size)
+
+    def look(self, path: np.ndarray, what: str) -> DetectReply:
+        """Move the wrist camera along a joint path, render and detect."""
+        frame = self.view(path, what)
+        return phase("perception", self.stack.detect, DetectRequest(self.category, frame.rgb, frame.depth, frame.K, frame.X_WC))
+
+    def aimed_paths(self, X_GC: np.ndarray, coarse_W: dict[str, np.ndarray], n: int):
+        """Joint paths to up to ``n`` aimed views at the coarse keypoints' centroid (the first reachable
+        roll of each direction, the category's FACING keypoint's side first), as they are reached: each
+        path starts where the last one ends."""
+        aim_W = np.mean(list(coarse_W.values()), axis=0)
+        facing_W = coarse_W[FACING[self.category]] - aim_W if self.category in FACING else -aim_W
+        found = 0
+        for group in aimed_views(aim_W, facing_W):
+            path = self.reachable(X_GC, group)
+            if path is not None:
+                found += 1
+                yield path
+            if found == n:
+                return
+
+    def look_around(self, X_GC: np.ndarray, coarse_W: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray, float, bool]:
+        """N_VIEWS aimed views, fused by perception: (keypoints, the clouds together, mean latency [s], ends refit)."""
+        replies = [self.look(path, f"view {i + 1}") for i, path in enumerate(self.aimed_paths(X_GC, coarse_W, N_VIEWS))]
+        if not replies:
+            raise EpisodeFailed("planning", "no aimed wrist-camera view of the object is reachable")
+        points_W = np.vstack([r.points_W for r in replies])
+        fused = phase("perception", self.stack.fuse, FuseRequest(
+            self.category, {k: np.stack([r.keypoints_W[k] for r in replies]) for k in replies[0].keypoints_W}, points_W))
+        return fused.keypoints_W, points_W, float(np.mean([r.latency_s for r in replies])), fused.ends_refit
+
+
+def aimed_views(aim_W: np.ndarray, facing_W: np.ndarray) -> list[list[np.ndarray]]:
+    """X_WC looking at ``aim_W`` from VIEW_DISTANCE, one group per direction, the directions whose
+    azimuth is nearest ``facing_W`` (horizontal: where the camera should be) first; per group one
+    pose per roll in VIEW_ROLLS."""
+    facing = np.arctan2(facing_W[1], facing_W[0])
+    azimuths = sorted(VIEW_AZIMUTHS, key=lambda a: abs(np.angle(np.exp(1j * (a - facing)))))
+    groups = []
+    for azimuth in azimuths:
+        for elevation in VIEW_ELEVATIONS:
+            direction = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+            X_WC = look_at(aim_W + VIEW_DISTANCE * direction, aim_W)
+            groups.append([X_WC @ make_X(rot_axis_angle([0, 0, 1], roll)) for roll in VIEW_ROLLS])
+    return groups
+
+
+def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
+                   options: EpisodeOptions = EpisodeOptions()) -> PickPlaceResult:
+    """One physical pick-and-place episode of ``task`` on ``scene``; ``seed`` seeds the world (sensor
+    noise) and the planners. Never raises for a failed episode, only for a broken stack or a wrong call."""
+    clock = Clock()
+    spec = episode_task(task)
+    if scene.category != spec.episode.category:
+        raise ValueError(f"task {task!r} is for a {spec.episode.category}, the scene holds a {scene.category}")
+    world_id = options.world_id
+    result = PickPlaceResult(seed=seed, task=task, method=options.method, keypoint_source=options.keypoints,
+                             scene=scene.to_dict(), lying=scene.lying, instance_seed=scene.instance_seed,
+                             subset=subset_of(scene.category, scene.instance_seed))
+    reset = stack.reset(world_id, scene_spec(scene), seed)
+    bound = BoundTask(spec, reset.fixture_frames)
+    scorer = Scorer(stack, world_id, bound, scene.category)
+    recorder = Recorder(stack, world_id) if options.video else None
+    ep = _Episode(stack, bound, world_id, seed)
+    try:
+        ep.X_WC_home = stack.render(world_id, WRIST_CAMERA, 8, 8, depth=False).X_WC
+        X_GC = inv(reset.state.X_WG) @ ep.X_WC_home  # the wrist camera's calibration
+        ep.settle()
+        clock.lap("reset")
+        for attempt in range(options.retries + 1):
+            result.attempts = attempt + 1
+            try:
+                belief = _attempt(ep, X_GC, options, scorer, result, clock)
+            except EpisodeFailed as exc:
+                if exc.category != "grasp" or attempt == options.retries:
+                    raise
+                result.belief = f"attempt {attempt + 1}: {exc.reason}"
+                _recover(ep)
+                continue
+            result.believed_success, result.belief = belief.success, belief.reason
+            if belief.success or attempt == options.retries:
+                break
+            _recover(ep)
+        scorer.score(result)
+        result.success = not result.failed_checks
+        result.reason = "placed" if result.success else "not placed: " + ", ".join(result.failed_checks)
+        if not result.success:
+            result.failure = _blame(result, "execution")
+    except EpisodeFailed as exc:
+        scorer.score(result)
+        result.failure, result.reason = _blame(result, exc.category), exc.reason
+    finally:
+        result.timings = clock.timings
+        result.wall_time = clock.elapsed()
+        if recorder:
+            recorder.save(options.video)
+    return result
+
+
+def _attempt(ep: _Episode, X_GC: np.ndarray, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult,
+             clock: Clock) -> Belief:
+    """Perceive, plan, pick and place once; what the episode's own sensing then believes of the place."""
+    scorer.snapshot()
+    if options.keypoints == "given":
+        keypoints_W = scorer.given_keypoints(options.keypoint_offsets_W)
+        points_W = _cloud(ep, X_GC, keypoints_W)
+    else:
+        first = ep.look(ep.plan(_overview_pose(ep, X_GC), PathKind.JOINT, "overview"), "overview")
+        keypoints_W, points_W, result.perception_latency_s, result.ends_refit = ep.look_around(X_GC, first.keypoints_W)
+    if options.method == "pose":
+        fit = phase("perception", ep.stack.fit_template, FitTemplateRequest(ep.category, points_W, keypoints_W, ep.seed))
+        keypoints_W = fit.keypoints_W
+    result.keypoint_errors = scorer.keypoint_errors(keypoints_W)
+    clock.lap("perception")
+    kpam = ep.task.task.kpam
+    sol = phase("planning", ep.stack.kpam, KpamRequest(ep.task.name, keypoints_W={k: keypoints_W[k] for k in kpam.keypoints},
+                                                       fixture_frames=ep.task.X_WF))
+    result.kpam_solve_s = sol.solve_time_s
+    grasps = phase("planning", ep.stack.grasp, GraspRequest(ep.category, points_W, keypoints_W, q_seed=ep.q, seed=ep.seed,
+                                                            max_candidates=MAX_GRASPS,
+                                                            precise_keypoint=ep.task.episode.precise_keypoint))
+    chosen, T_action, turn = _placeable(ep, grasps, sol.T_action, keypoints_W)
+    result.place_yaw_deg = float(np.degrees(turn))
+    clock.lap("plan")
+    _pick(ep, grasps, chosen)
+    clock.lap("pick")
+    X_WG_released = _place(ep, T_action, grasps.width_open[chosen])
+    clock.lap("place")
+    belief = believe_placed(ep, X_GC, X_WG_released @ inv(ep.X_WG_grasp), keypoints_W, points_W)
+    clock.lap("belief")
+    return belief
+
+
+def _overview_pose(ep: _Episode, X_GC: np.ndarray) -> np.ndarray:
+    """X_WG that puts the wrist camera LOOK_RAISE above its home pose (the whole object region in view)."""
+    X_WC_overview = ep.X_WC_home @ make_X(p=inv(ep.X_WC_home)[:3, :3] @ [0.0, 0.0, LOOK_RAISE])
+    return X_WC_overview @ inv(X_GC)
+
+
+def _cloud(ep: _Episode, X_GC: np.ndarray, keypoints_W: dict[str, np.ndarray]) -> np.ndarray:
+    """The instance's cloud from one aimed view at ``keypoints_W``, segmented by perception without its
+    keypoint network: what the grasp planner needs when the keypoints are given."""
+    path = next(ep.aimed_paths(X_GC, keypoints_W, 1), None)
+    if path is None:
+        raise EpisodeFailed("planning", "no aimed wrist-camera view of the object is reachable")
+    frame = ep.view(path, "view 1")
+    req = DetectRequest(ep.category, frame.rgb, frame.depth, frame.K, frame.X_WC, keypoints=False)
+    return phase("perception", ep.stack.detect, req).points_W
+
+
+def _weight_felt(state) -> float:
+    """[N] the wrist force along -z_W (what a held load's weight adds), from the sensor frame S (aligned with G)."""
+    return float(-(state.X_WG[:3, :3] @ state.wrench_S[:3])[2])
+
+
+def _recover(ep: _Episode) -> None:
+    """After a believed failure: open fully and back off LIFT_HEIGHT along the approach, before looking again."""
+    state = phase("execution", ep.stack.gripper, ep.world_id, GRIPPER_WIDTH_MAX).state
+    try:
+        ep.move(_retreat(state.X_WG, LIFT_HEIGHT), PathKind.CARTESIAN, "recover", "execution", speed=PLACE_SPEED)
+    except EpisodeFailed as exc:
+        if exc.category != "planning":
+            raise
+
+
+def subset_of(category: str, instance_seed: int) -> str:
+    """The documented subset an instance belongs to: for mugs "small" or "regular", else ""."""
+    if category != "mug":
+        return ""
+    return "small" if is_small(get_category("mug").sample_params(np.random.default_rng(instance_seed))) else "regular"
+
+
+def _blame(result: PickPlaceResult, category: str) -> str:
+    """Bad keypoints explain any later failure; otherwise the phase that failed."""
+    errors = result.keypoint_errors
+    return "perception" if errors and max(errors.values()) > PERCEPTION_TOL else category
+
+
+def _placeable(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray]) -> tuple[int, np.ndarray, float]:
+    """The first grasp candidate whose gripper, at the place pose T_action X_WG, stays SUPPORT_CLEARANCE
+    above the task's support surface (a mug held low on its body would set the hand on the shelf), whose
+    approach pose (the place pose shifted) has IK and whose place and retreat lines have Cartesian paths
+    from there; where none has at kPAM's T_action, the same at the turns of the task's yaw search, in
+    turn. Returns (the candidate, its T_action, the turn [rad]). Approximations: the fingers are taken
+    at the candidate's opening width (conservative: they close on the object), the carry may reach the
+    approach in another arm configuration, and the droop shift is not known yet."""
+    turns = [(T_action, 0.0), *ep.task.yaw_turns(T_action, keypoints_W)]
+    corners_G = [gripper_corners_G(float(w)) for w in grasps.width_open]
+    reason = ""
+    for T, angle in turns:
+        for i, X_WG in enumerate(grasps.X_WG):
+            X_WG_place = T @ X_WG
+            clearance = ep.task.height_over_support(apply(X_WG_place, corners_G[i]))
+            if clearance < SUPPORT_CLEARANCE:
+                reason = f"the gripper would reach {clearance * 100:.1f} cm above the {ep.task.episode.support_frame} at the place"
+                continue
+            X_WG_approach = _shifted(X_WG_place, ep.task.approach_shift_W())
+            try:
+                q = ep.stack.ik(X_WG_approach, q_seed=grasps.q[i], seed=ep.seed).q
+                q = ep.stack.plan(q, X_WG_place, PathKind.CARTESIAN, seed=ep.seed).path[-1]
+                ep.stack.plan(q, _retreat(X_WG_place, RETREATS[-1]), PathKind.CARTESIAN, seed=ep.seed)
+            except KpamError as exc:
+                if exc.code is not ErrorCode.UNREACHABLE:
+                    raise
+                reason = exc.message
+                continue
+            return i, T, angle
+    yaws = f" at {len(turns)} yaws" if len(turns) > 1 else ""
+    raise EpisodeFailed("planning", f"none of the {len(grasps.X_WG)} grasp candidates reaches its approach pose with "
+                                    f"straight place and retreat lines{yaws} (last: {reason})")
+
+
+def _shifted(X: np.ndarray, p_W: np.ndarray) -> np.ndarray:
+    """A copy of pose X translated by p_W [m] in W."""
+    out = X.copy()
+    out[:3, 3] += p_W
+    return out
+
+
+def _retreat(X_WG_place: np.ndarray, distance: float) -> np.ndarray:
+    """``distance`` [m] back along the gripper's approach axis from the place pose."""
+    return X_WG_place @ make_X(p=[0.0, 0.0, -distance])
+
+
+def _pick(ep: _Episode, grasps, i: int) -> None:
+    """Grasp candidate i: open, pre-grasp, straight to the grasp, close, lift LIFT_HEIGHT; the wrist must then
+    feel the object's weight (HELD_LOAD_MIN more than before closing) and the pads be apart."""
+    X_WG, X_WG_pre, width = grasps.X_WG[i], grasps.X_WG_pre[i], float(grasps.width_open[i])
+    phase("grasp", ep.stack.gripper, ep.world_id, width)
+    ep.move(X_WG_pre, PathKind.JOINT, "pre-grasp", "execution")
+    at_grasp = ep.move(X_WG, PathKind.CARTESIAN, "grasp approach", "grasp", speed=0.2).state
+    grip = phase("grasp", ep.stack.gripper, ep.world_id, 0.0, GRIP_FORCE)
+    if not grip.stalled:
+        raise EpisodeFailed("grasp", "the gripper closed on nothing")
+    ep.X_WG_grasp = grip.state.X_WG  # measured: the object is held rigidly from here
+    ep.X_WG_lifted = make_X(X_WG[:3, :3], X_WG[:3, 3] + [0.0, 0.0, LIFT_HEIGHT])
+    lifted = ep.move(ep.X_WG_lifted, PathKind.CARTESIAN, "lift", "grasp", speed=0.2).state
+    load = _weight_felt(at_grasp) - _weight_felt(lifted)  # [N] the wrist reads a load's weight as a force along -z_W
+    if lifted.gripper_width < HELD_WIDTH_MIN or load < HELD_LOAD_MIN:
+        raise EpisodeFailed("grasp", f"after the lift the wrist feels {load:.2f} N more and the pads are "
+                                     f"{lifted.gripper_width * 1000:.0f} mm apart: the object is not held (slipped)")
+
+
+def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float) -> np.ndarray:
+    """Up to the carry height, over to above the approach pose, down to it; a droop correction; place,
+    release, retreat (10 cm, else 5 cm); returns the gripper's measured pose at release. No planner sees the
+    fixtures before kPAM-SC: the carry height and straight lines keep the load clear of them."""
+    X_WG_place = T_action @ ep.X_WG_grasp
+    X_WG_approach = _shifted(X_WG_place, ep.task.approach_shift_W())
+    up, over = _carry_poses(ep, X_WG_approach)
+    ep.carry(up, "carry up")
+    ep.carry(over, "transport")
+    arrived = ep.carry(X_WG_approach, "approach")
+    # The servos hold the load a few mm low (no payload in the gravity model): a correction move, and
+    # the place line, commanded shifted by the tcp's measured static error at the approach pose.
+    droop_W = arrived.state.X_WG[:3, 3] - X_WG_approach[:3, 3]
+    if np.linalg.norm(droop_W) < DROOP_MAX:
+        X_WG_approach, X_WG_place = _shifted(X_WG_approach, -droop_W), _shifted(X_WG_place, -droop_W)
+        ep.move(X_WG_approach, PathKind.CARTESIAN, "approach correction", "execution", speed=PLACE_SPEED)
+    if ep.task.episode.insertion is not None:
+        X_WG_place = _insert(ep, X_WG_place, X_WG_approach[:3, 3] - X_WG_place[:3, 3], ep.task.insertion_offsets_W(),
+                             ep.task.insertion_probe_W())
+    else:
+        ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED)
+    released = phase("execution", ep.stack.gripper, ep.world_id, min(width_grasp + RELEASE_MARGIN, GRIPPER_WIDTH_MAX))
+    for distance in RETREATS:
+        try:
+            ep.move(_retreat(X_WG_place, distance), PathKind.CARTESIAN, "retreat", "execution", speed=PLACE_SPEED)
+            break
+        except EpisodeFailed as exc:
+            if exc.category != "planning" or distance == RETREATS[-1]:
+                raise
+    return released.state.X_WG
+
+
+def _carry_poses(ep: _Episode, X_WG_approach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The carry's two poses, straight up from the lift and above the approach pose, at the first of
+    CARRY_RAISES where both have IK (the second seeded by the first); a planning failure where none has."""
+    base_z = max(ep.X_WG_lifted[2, 3], X_WG_approach[2, 3])
+    reason = ""
+    for raise_ in CARRY_RAISES:
+        up, over = ep.X_WG_lifted.copy(), X_WG_approach.copy()
+        up[2, 3] = over[2, 3] = base_z + raise_
+        try:
+            q_up = ep.stack.ik(up, q_seed=ep.q, seed=ep.seed).q
+            ep.stack.ik(over, q_seed=q_up, seed=ep.seed)
+        except KpamError as exc:
+            if exc.code is not ErrorCode.UNREACHABLE:
+                raise EpisodeFailed("planning", f"carry height: {exc.code.value}: {exc.message}") from None
+            reason = exc.message
+            continue
+        return up, over
+    raise EpisodeFailed("planning", f"carry: no height of {[f'{r:.2f}' for r in CARRY_RAISES]} m above the approach has IK "
+                              f"for both carry poses (last: {reason})")
+
+
+def _insert(ep: _Episode, X_WG_place: np.ndarray, back_W: np.ndarray, offsets_W: list[np.ndarray],
+            probe_W: np.ndarray) -> np.ndarray:
+    """A guarded place line, and where it arrives a guarded probe by ``probe_W``: a contact on the
+    probe (the object engaged, resting on the fixture) ends the insertion there. A line blocked by a
+    contact backs off SEARCH_BACKOFF along ``back_W`` (place to approach); a free probe (a miss: the
+    line passed beside) goes back the whole way; either then tries the line shifted by the next of
+    ``offsets_W``. An offset whose moves have no straight path is skipped. Returns the pose reached;
+    an execution failure once every offset was tried."""
+    d_W = back_W / np.linalg.norm(back_W)
+    force = ep.task.episode.insertion.force
+    counts = {"blocked": 0, "passed beside": 0, "unreachable": 0}
+    back = None  # [m] the arm is this far back along the approach from the last line's goal (None: at the approach)
+    for offset_W in offsets_W:
+        goal = _shifted(X_WG_place, offset_W)
+        try:
+            if back is not None:  # back along the approach, onto this offset's line
+                ep.move(_shifted(goal, back * d_W), PathKind.CARTESIAN, "insertion search", "execution", speed=PLACE_SPEED)
+            line = ep.guarded(goal, -d_W, force, "place")
+        except EpisodeFailed as exc:
+            if exc.category != "planning":
+                raise
+            counts["unreachable"] += 1
+            continue
+        if line.status is ExecStatus.DONE:
+            try:
+                probe = ep.guarded(_shifted(goal, probe_W), probe_W / np.linalg.norm(probe_W), force, "engagement probe")
+            except EpisodeFailed as exc:
+                if exc.category != "planning":
+                    raise
+                return goal  # the probe has no straight path here: released where the line arrived, unverified
+            if probe.status is ExecStatus.CONTACT:
+                return probe.state.X_WG
+            counts["passed beside"] += 1
+            back = float(np.linalg.norm(back_W))  # [m] the whole line
+        else:
+            counts["blocked"] += 1
+            back = float(d_W @ (line.state.X_WG[:3, 3] - goal[:3, 3])) + SEARCH_BACKOFF  # [m] from the contact
+    category = "planning" if counts["unreachable"] == len(offsets_W) else "execution"
+    raise EpisodeFailed(category, f"place: no insertion at any of {len(offsets_W)} offsets of the search ("
+                            + ", ".join(f"{n} {what}" for what, n in counts.items()) + ")")

@@ -1,0 +1,50 @@
+"""The episode's only reader of ground truth (``kpam/truth/**``): it scores, and hands nothing back to a
+decision, except the declared keypoint oracle of ``given_keypoints``.
+
+- ``snapshot()``: the object's true keypoints once it is at rest, before each attempt's perception
+  (the robot does not touch it before the pick), for the keypoint errors;
+- ``given_keypoints(offsets)``: the factorised pipeline's perception (thesis 8.2): the true keypoints
+  plus the caller's errors, in place of the keypoint network;
+- ``score(result)``: after the episode, the task's success checks and placement errors (also of an
+  episode that failed on the way: where it left the object).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.episodes.client import Stack
+from services.episodes.task import BoundTask
+
+
+class Scorer:
+    def __init__(self, stack: Stack, world_id: str, task: BoundTask, object_name: str):
+        self.stack, self.world_id, self.task, self.object_name = stack, world_id, task, object_name
+        self._keypoints_W: dict[str, np.ndarray] = {}  # the snapshot's true keypoints [m]
+        self._time = 0.0  # [s] simulated, at the last read
+
+    def _read(self):
+        truth = self.stack.truth(self.world_id)
+        self._time = truth.time
+        return truth.objects[self.object_name]
+
+    def snapshot(self) -> None:
+        self._keypoints_W = self._read().keypoints_W
+
+    def keypoint_errors(self, keypoints_W: dict[str, np.ndarray]) -> dict[str, float]:
+        """[m] per keypoint planned on: its distance to the snapshot's truth."""
+        return {k: float(np.linalg.norm(p - self._keypoints_W[k])) for k, p in keypoints_W.items()}
+
+    def given_keypoints(self, offsets_W: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The snapshot's true keypoints, each plus its offset [m] in ``offsets_W`` (missing: none)."""
+        unknown = sorted(set(offsets_W) - set(self._keypoints_W))
+        if unknown:
+            raise ValueError(f"keypoint offsets for {unknown}: the object's keypoints are {sorted(self._keypoints_W)}")
+        return {k: p + np.asarray(offsets_W.get(k, np.zeros(3)), float) for k, p in self._keypoints_W.items()}
+
+    def score(self, result) -> None:
+        """The final truth into ``result``: sim_time, placement errors and the failed success checks."""
+        keypoints_W = self._read().keypoints_W
+        result.sim_time = self._time
+        result.placement_errors = self.task.placement_errors(keypoints_W)
+        result.failed_checks = self.task.failed_checks(keypoints_W)

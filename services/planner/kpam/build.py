@@ -1,0 +1,94 @@
+"""A task's kPAM terms (``common.tasks.kpam_spec``) -> solver terms for one request's keypoints and fixture frames."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.geometry import apply
+from common.tasks.kpam_spec import (
+    WORLD,
+    AxisAlignmentSpec,
+    KeypointL2Spec,
+    OrientedTargetSpec,
+    PlaneSpec,
+    PointTargetSpec,
+    TaskSpec,
+    TermKind,
+    TermSpec,
+)
+from common.tasks.toml_table import MIN_NORM, invalid
+from services.planner.kpam.terms import AxisAlignment, HalfSpace, KeypointL2, OrientedTarget, PointTarget, PointToPlane, Term
+
+
+@dataclass(frozen=True)
+class Frames:
+    """What a spec's terms resolve against: fixture frames, keypoint stack indices, oriented rotations."""
+
+    X_WF: dict[str, np.ndarray]
+    index: dict[str, int]
+    R_WK: dict[str, np.ndarray]
+
+    def X(self, frame: str, path: str) -> np.ndarray:
+        if frame == WORLD:
+            return np.eye(4)
+        if frame not in self.X_WF:
+            raise invalid(f"{path}.frame", f"frame {frame!r} missing from the request's fixture frames "
+                          f"{sorted(self.X_WF)}; pass its X_WF (the site's pose) or use {WORLD!r}")
+        return self.X_WF[frame]
+
+
+def _term(spec: TermSpec, frames: Frames) -> Term:
+    X_WF = frames.X(spec.frame, spec.path)
+    if isinstance(spec, PointTargetSpec):
+        return PointTarget(spec.name, frames.index[spec.keypoint], apply(X_WF, spec.target_F), spec.tolerance)
+    if isinstance(spec, AxisAlignmentSpec):
+        return AxisAlignment(spec.name, frames.index[spec.keypoint_from], frames.index[spec.keypoint_to],
+                             X_WF[:3, :3] @ spec.axis_F, spec.weight, spec.tolerance)
+    if isinstance(spec, KeypointL2Spec):
+        return KeypointL2(spec.name, np.array([frames.index[k] for k in spec.keypoint_names]), apply(X_WF, spec.targets_F),
+                          spec.weight)
+    if isinstance(spec, PlaneSpec):
+        n_W = X_WF[:3, :3] @ spec.normal_F
+        indices = np.array([frames.index[k] for k in spec.keypoint_names])
+        term = HalfSpace if spec.kind is TermKind.HALF_SPACE else PointToPlane
+        return term(spec.name, indices, n_W, spec.offset + float(n_W @ X_WF[:3, 3]), spec.tolerance_or_weight)
+    assert isinstance(spec, OrientedTargetSpec)
+    return OrientedTarget(spec.name, frames.index[spec.keypoint], frames.R_WK[spec.keypoint], X_WF @ spec.X_FT,
+                          spec.tolerance, spec.rot_tolerance)
+
+
+def build_terms(task: TaskSpec, keypoints_W: dict[str, np.ndarray], X_WK: dict[str, np.ndarray],
+                X_WF: dict[str, np.ndarray]) -> tuple[list[Term], np.ndarray]:
+    """The terms for one request and the keypoint stack (N, 3) [m] they index (oriented origins last)."""
+    for names, given, field in ((task.keypoints, keypoints_W, "keypoints_W"), (task.oriented_keypoints, X_WK, "oriented_keypoints_W")):
+        missing = [k for k in names if k not in given]
+        if missing:
+            raise invalid(field, f"task {task.name!r} needs keypoints {missing}, got {sorted(given)}")
+    p_W = np.array([keypoints_W[k] for k in task.keypoints] + [X_WK[k][:3, 3] for k in task.oriented_keypoints], dtype=float)
+    frames = Frames(X_WF, {k: i for i, k in enumerate(task.keypoints + task.oriented_keypoints)},
+                    {k: X_WK[k][:3, :3] for k in task.oriented_keypoints})
+    for spec in task.terms:
+        if isinstance(spec, AxisAlignmentSpec):
+            gap = np.linalg.norm(p_W[frames.index[spec.keypoint_to]] - p_W[frames.index[spec.keypoint_from]])
+            if gap < MIN_NORM:
+                raise invalid("keypoints_W", f"{spec.keypoint_from!r} and {spec.keypoint_to!r} coincide, so the axis of "
+                              f"{spec.name!r} is undefined; check the keypoint detections")
+    terms = [_term(spec, frames) for spec in task.terms]
+    _check_point_targets(terms, task.terms)
+    return terms, p_W
+
+
+def _check_point_targets(terms: list[Term], specs: tuple[TermSpec, ...]) -> None:
+    """Two point targets on one keypoint must agree within their tolerances."""
+    seen: dict[int, tuple[PointTarget, TermSpec]] = {}
+    for term, spec in zip(terms, specs):
+        if isinstance(term, PointTarget):
+            if term.index in seen:
+                other, other_spec = seen[term.index]
+                gap = np.linalg.norm(term.target_W - other.target_W)
+                if gap > term.tolerance + other.tolerance:
+                    raise invalid(f"{spec.path}.target", f"contradicts {other_spec.path} ({other.name!r}): both put "
+                                  f"{spec.keypoints()[0]!r} on targets {gap:.4g} m apart; drop one or make it a keypoint_l2 cost")
+            seen[term.index] = (term, spec)
