@@ -8,8 +8,9 @@ The object is taken to have moved rigidly with the gripper from the grasp to the
    a move that fails leaves the place unverified) shows depth where the
    moved cloud says the object is: of the moved cloud's points in view and in the sensor's range,
    those whose measured depth is within DEPTH_TOL of the predicted one confirm it, those seen farther
-   (or with no depth) contradict it, nearer ones are hidden and count for neither. The place is believed
-   when at least MIN_CONFIRMED of the counted points confirm it.
+   contradict it (the camera sees past where the object should be); nearer ones are hidden and pixels
+   with no depth (grazing walls, edges) say nothing. The place is believed when at least MIN_CONFIRMED
+   of the counted points confirm it.
 """
 
 from __future__ import annotations
@@ -19,13 +20,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.camera import in_image, project
-from common.geometry import apply
+from common.geometry import apply, make_X
 from common.messages import PathKind
+from common.robot.model import WRIST_CAMERA
 from services.episodes.toolkit import EpisodeFailed
 
 DEPTH_TOL = 0.04  # [m] measured vs predicted depth of a moved cloud point that confirms it: the thesis's 4 cm of a
 # failed place (a hanging mug swings on the peg after release)
-LOOK_LIFT = 0.15  # [m] straight up from the retreat before the look's joint move (it swings clear of the fixture)
+LOOK_BACK = 0.25  # [m] further back along the approach from the retreat: the camera then sees the place from ~0.45 m
+LOOK_LIFT = 0.15  # [m] straight up from the retreat before an aimed look's joint move (it swings clear of the fixture)
 MIN_CONFIRMED = 0.5  # [-] fraction of the counted points
 MIN_COUNTED = 30  # counted points below which the look says nothing
 MAX_POINTS = 3000  # of the moved cloud checked (a fixed stride)
@@ -48,7 +51,7 @@ def depth_agreement(points_W: np.ndarray, depth: np.ndarray, K: np.ndarray, X_WC
     u, v, z = uvz[keep].T
     measured = depth[np.rint(v).astype(int), np.rint(u).astype(int)]
     confirms = np.abs(measured - z) <= DEPTH_TOL
-    contradicts = (measured == 0.0) | (measured > z + DEPTH_TOL)
+    contradicts = measured > z + DEPTH_TOL
     counted = int(confirms.sum() + contradicts.sum())
     return (float(confirms.sum()) / counted if counted else float("nan")), counted
 
@@ -75,8 +78,15 @@ def believe_placed(ep, X_GC: np.ndarray, X_move: np.ndarray, keypoints_W: dict[s
 
 
 def _look(ep, X_GC: np.ndarray, keypoints_W: dict[str, np.ndarray]):
-    """Straight up LOOK_LIFT (where a straight path has IK), then to an aimed view of ``keypoints_W``: its
-    frame, or None where no view is reachable."""
+    """A frame of the place: straight back along the approach axis LOOK_BACK more (the camera looks along it,
+    so the place is in the middle of the image), or where that line has no path, straight up LOOK_LIFT and
+    an aimed view of ``keypoints_W``; None where no view is reachable."""
+    try:
+        ep.move(ep.X_WG @ make_X(p=[0.0, 0.0, -LOOK_BACK]), PathKind.CARTESIAN, "belief look", "execution", speed=0.5)
+        return ep.stack.render(ep.world_id, WRIST_CAMERA, *LOOK_SIZE)
+    except EpisodeFailed as exc:
+        if exc.category != "planning":
+            raise
     X_WG_up = ep.X_WG.copy()
     X_WG_up[2, 3] += LOOK_LIFT
     try:

@@ -61,8 +61,9 @@ FACING = {"mug": "handle_center", "shoe": "heel_top"}  # the keypoint whose side
 IMAGE_SIZE = (320, 240)  # [px] perception frames
 SETTLE_MAX_S = 1.0  # [s] simulated: the longest hold before looking (a lying object rolls to rest)
 SETTLE_CHECK_S = 0.1  # [s] simulated between the settle checks' depth frames
-SETTLE_SIZE = (64, 48)  # [px] the settle check's depth frames
-SETTLE_DEPTH_TOL = 0.002  # [m] median change of the settle check's depth between two frames: at rest
+SETTLE_SIZE = (160, 120)  # [px] the settle check's depth frames (disparity steps of ~4 mm at 0.6 m)
+SETTLE_DEPTH_TOL = 0.01  # [m] a pixel whose depth changes by more between two frames is moving
+SETTLE_MOVING_MAX = 0.002  # [-] at rest when at most this fraction of the pixels with depth in both frames move
 PLACE_SPEED = 0.15  # fraction of the limits on the approach-to-place and retreat lines
 GUARDED_SPEED = 0.05  # fraction of the limits on a guarded line (the wrist feels the load's inertia, m a, as a force)
 CARRY_SPEED = 0.15  # fraction of the limits while the object hangs in the gripper
@@ -143,14 +144,14 @@ class _Episode:
         return reply
 
     def settle(self, camera_size: tuple[int, int] = SETTLE_SIZE) -> None:
-        """Hold until two wrist-camera depth frames SETTLE_CHECK_S apart agree within SETTLE_DEPTH_TOL (median
-        over the pixels with depth in both), at most SETTLE_MAX_S."""
+        """Hold until two wrist-camera depth frames SETTLE_CHECK_S apart agree (at most SETTLE_MOVING_MAX of the
+        pixels with depth in both change by more than SETTLE_DEPTH_TOL), at most SETTLE_MAX_S."""
         previous = self.stack.render(self.world_id, WRIST_CAMERA, *camera_size).depth
         for _ in range(round(SETTLE_MAX_S / SETTLE_CHECK_S)):
             self.hold(SETTLE_CHECK_S)
             depth = self.stack.render(self.world_id, WRIST_CAMERA, *camera_size).depth
             both = (depth > 0) & (previous > 0)
-            if both.any() and np.median(np.abs(depth[both] - previous[both])) < SETTLE_DEPTH_TOL:
+            if both.any() and np.mean(np.abs(depth[both] - previous[both]) > SETTLE_DEPTH_TOL) <= SETTLE_MOVING_MAX:
                 return
             previous = depth
 
@@ -444,8 +445,9 @@ def _pick(ep: _Episode, grasps, i: int) -> None:
     lifted = ep.move(ep.X_WG_lifted, PathKind.CARTESIAN, "lift", "grasp", speed=0.2).state
     load = _weight_felt(at_grasp) - _weight_felt(lifted)  # [N] the wrist reads a load's weight as a force along -z_W
     if lifted.gripper_width < HELD_WIDTH_MIN or load < HELD_LOAD_MIN:
-        raise EpisodeFailed("grasp", f"after the lift the wrist feels {load:.2f} N more and the pads are "
-                                     f"{lifted.gripper_width * 1000:.0f} mm apart: the object is not held (slipped)")
+        raise EpisodeFailed("grasp", f"the object is not held after the lift (slipped): the pads are "
+                                     f"{lifted.gripper_width * 1000:.0f} mm apart (at least {HELD_WIDTH_MIN * 1000:.0f}), "
+                                     f"the wrist feels {load:.2f} N more than at the grasp (at least {HELD_LOAD_MIN})")
 
 
 def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float) -> np.ndarray:
