@@ -11,7 +11,7 @@ import pytest
 
 from common.camera import depth_points_W
 from common.messages import ControlMode, ResetRequest, SegmentationRequest, StepRequest
-from common.robot.model import Q_HOME, WRIST_CAMERA
+from common.robot.model import Q_HOME
 from common.scenes import draw_scene_sample, scene_spec
 from services.episodes import scoring
 from services.episodes.belief import MIN_CONFIRMED, MIN_COUNTED, depth_agreement
@@ -50,14 +50,15 @@ def test_only_the_scorer_reads_ground_truth(options):
 
 
 def _settled_view(seed: int):
-    """A settled tabletop mug seen by the wrist camera at home: the frame and the mug's cloud (truth mask: a label)."""
+    """A settled tabletop mug seen by the scene's external camera (the whole table in view): the frame and the
+    mug's cloud (from the truth mask: a test label)."""
     core = SimulatorCore()
     core.reset(ResetRequest("w", scene_spec(draw_scene_sample("mug", "test", seed)), seed))
     core.step("w", StepRequest(ControlMode.POSITION, Q_HOME[None], n_steps=250))
     from common.messages import RenderRequest
 
-    frame = core.render("w", RenderRequest(WRIST_CAMERA, 160, 120))
-    ids = core.segmentation("w", SegmentationRequest(WRIST_CAMERA, 160, 120)).ids
+    frame = core.render("w", RenderRequest("external", 320, 240))
+    ids = core.segmentation("w", SegmentationRequest("external", 320, 240)).ids
     core.close()
     points_W, _ = depth_points_W(np.where(ids == 1, frame.depth, 0.0), frame.K, frame.X_WC)
     return frame, points_W
@@ -69,6 +70,6 @@ def test_the_look_confirms_an_object_where_it_is_and_not_where_it_is_not(seed):
     here, counted = depth_agreement(points_W, frame.depth, frame.K, frame.X_WC)
     assert counted > 100 and here > 0.9
     side_W = frame.X_WC[:3, 0]  # the image's x axis in W: beside the mug in the picture
-    for shift in (0.1 * side_W + [0.0, 0.0, 0.05], -0.1 * side_W + [0.0, 0.0, 0.05]):  # in the air beside it: seen past
+    for shift in (0.15 * side_W + [0.0, 0.0, 0.05], -0.15 * side_W + [0.0, 0.0, 0.05]):  # in the air beside it: seen past
         there, counted = depth_agreement(points_W + shift, frame.depth, frame.K, frame.X_WC)
         assert counted >= MIN_COUNTED and there < MIN_CONFIRMED / 2
