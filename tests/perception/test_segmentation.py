@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sklearn.cluster import DBSCAN
 
 from services.datagen import views as datagen
-from services.perception.segmentation import Plane, SegmentationParams, iou, raised_supports, segment_target
+from services.perception.segmentation import Plane, SegmentationParams, dbscan, iou, raised_supports, segment_target
 
 MEDIAN_IOU_BAR = 0.7  # bench/results/segmentation_iou.md measures 0.83 median on 200 test images
 
@@ -69,3 +70,12 @@ def test_raised_level_surfaces_running_out_of_view_are_support_not_object(case):
     K = np.diag([0.6 / SPACING, 0.6 / SPACING, 1.0])  # at the 0.6 m of the raised faces, a pixel is SPACING wide
     flagged = raised_supports(p_W, pixels, depth, K, CAMERA_W, TABLE, SegmentationParams())
     assert flagged.mean() == (1.0 if support else 0.0)
+
+
+def test_dbscan_matches_scikit_learn_label_for_label():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        n = int(rng.integers(5, 1500))
+        centres = rng.uniform(0.0, 0.2, (3, 3))
+        points = np.concatenate([rng.normal(c, 0.01 * rng.uniform(0.3, 3.0), (n, 3)) for c in centres])
+        np.testing.assert_array_equal(dbscan(points, 0.015, 4), DBSCAN(eps=0.015, min_samples=4).fit_predict(points))
