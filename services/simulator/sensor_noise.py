@@ -45,8 +45,10 @@ class SensorNoise:
               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray | None]:
         """Noisy copies of rgb (H, W, 3) uint8 and depth (H, W) [m] (0 = no return) for intrinsics K."""
         gain = 1.0 + self.exposure_sigma * rng.standard_normal()
-        noisy = rgb.astype(np.float32) * gain + self.rgb_sigma * rng.standard_normal(rgb.shape, dtype=np.float32)
-        rgb_out = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        noisy = rgb.astype(np.float32)
+        noisy *= np.float32(gain)
+        noisy += np.float32(self.rgb_sigma) * rng.standard_normal(rgb.shape, dtype=np.float32)
+        rgb_out = np.clip(np.rint(noisy, out=noisy), 0, 255, out=noisy).astype(np.uint8)
         if depth is None:
             return rgb_out, None
         return rgb_out, self.noisy_depth(depth, K, rng)
@@ -86,19 +88,19 @@ def edge_pixels(depth: np.ndarray, jump: float, width_px: int) -> np.ndarray:
 
 def grazing_pixels(depth: np.ndarray, K: np.ndarray, max_incidence_deg: float) -> np.ndarray:
     """(H, W) bool: pixels whose surface normal (from central differences of the back-projected
-    points; 0 where a neighbour is missing) is more than max_incidence_deg from the viewing ray."""
+    points; none on the border or where a neighbour is missing) is more than max_incidence_deg from
+    the viewing ray. Per coordinate plane, no (H, W, 3) temporaries: ~3 ms at 320x240."""
     h, w = depth.shape
-    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    ray = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
-    points = ray * depth[..., None]  # [m] in the camera frame (CV convention)
-    du = np.zeros_like(points)
-    dv = np.zeros_like(points)
-    du[:, 1:-1] = points[:, 2:] - points[:, :-2]
-    dv[1:-1] = points[2:] - points[:-2]
-    normal = np.cross(du, dv)
-    norm = np.linalg.norm(normal, axis=-1)
-    cos = np.abs(np.einsum("hwk,hwk->hw", normal, ray)) / np.maximum(norm * np.linalg.norm(ray, axis=-1), 1e-300)
+    ray_x, ray_y = (np.arange(w) - K[0, 2]) / K[0, 0], (np.arange(h) - K[1, 2]) / K[1, 1]  # the ray (x, y, 1) per column, row
+    x, y = ray_x[None, :] * depth, ray_y[:, None] * depth  # [m] in the camera frame (CV convention); z is the depth
+    dux, duy, duz = (c[1:-1, 2:] - c[1:-1, :-2] for c in (x, y, depth))
+    dvx, dvy, dvz = (c[2:, 1:-1] - c[:-2, 1:-1] for c in (x, y, depth))
+    nx, ny, nz = duy * dvz - duz * dvy, duz * dvx - dux * dvz, dux * dvy - duy * dvx
+    rx, ry = ray_x[None, 1:-1], ray_y[1:-1, None]
+    norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+    cos = np.abs(nx * rx + ny * ry + nz) / np.maximum(norm * np.sqrt(rx * rx + ry * ry + 1.0), 1e-300)
     valid = depth > 0.0
-    neighbours = np.zeros_like(valid)
-    neighbours[1:-1, 1:-1] = valid[1:-1, 2:] & valid[1:-1, :-2] & valid[2:, 1:-1] & valid[:-2, 1:-1]
-    return neighbours & (norm > 0.0) & (cos < np.cos(np.radians(max_incidence_deg)))
+    out = np.zeros_like(valid)
+    out[1:-1, 1:-1] = (valid[1:-1, 2:] & valid[1:-1, :-2] & valid[2:, 1:-1] & valid[:-2, 1:-1] & (norm > 0.0)
+                       & (cos < np.cos(np.radians(max_incidence_deg))))
+    return out
