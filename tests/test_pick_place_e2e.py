@@ -29,3 +29,18 @@ def test_pick_and_place_episode_succeeds(bus, task, seed):
     assert set(load_task(task).kpam.keypoints) <= set(result.keypoint_errors)
     assert max(result.keypoint_errors.values()) < 0.03  # [m] the detections this placement was planned on
     assert all(np.isfinite(v) for v in result.placement_errors.values())
+
+
+def test_the_same_scene_and_seed_give_the_same_rollout_in_process_and_over_the_bus(bus):
+    """The scene seam: a SceneSample and a seed fix the rollout, whichever way the services are reached."""
+    from services.stacks import local_stack
+
+    seed = 3
+    scene = draw_scene_sample("mug", "test", seed)
+    options = EpisodeOptions(keypoints="given", keypoint_offsets_W={"handle_center": np.array([0.0, 0.004, 0.0])})
+    local = run_pick_place(local_stack()[0], "mug_on_rack", scene, seed, options)
+    remote = run_pick_place(Stack(bus), "mug_on_rack", scene, seed, EpisodeOptions(**{**vars(options), "world_id": "seam"}))
+    assert (remote.success, remote.reason, remote.belief) == (local.success, local.reason, local.belief)
+    assert remote.sim_time == local.sim_time  # the same physics steps
+    assert remote.placement_errors == local.placement_errors  # bit for bit: the object ends in the same pose
+    assert remote.keypoint_errors == local.keypoint_errors
