@@ -76,8 +76,9 @@ class ArmIndices:
 
     qpos: np.ndarray | slice  # qpos addresses of ARM_JOINTS
     dof: np.ndarray | slice  # qvel / qfrc addresses of ARM_JOINTS
-    actuator: np.ndarray  # actuator ids of the arm motors (named like the joints)
-    finger_actuator: np.ndarray  # actuator ids of wsg_left, wsg_right
+    actuator: np.ndarray | slice  # actuator ids of the arm motors (named like the joints)
+    finger_actuator: np.ndarray | slice  # actuator ids of wsg_left, wsg_right
+    finger_qpos: np.ndarray | slice  # qpos addresses of FINGER_JOINTS
 
     @staticmethod
     def of(model: mujoco.MjModel) -> ArmIndices:
@@ -85,8 +86,9 @@ class ArmIndices:
         return ArmIndices(
             qpos=_contiguous(np.array([j.qposadr[0] for j in joints])),
             dof=_contiguous(np.array([j.dofadr[0] for j in joints])),
-            actuator=np.array([model.actuator(name).id for name in ARM_JOINTS]),
-            finger_actuator=np.array([model.actuator(name).id for name in FINGER_JOINTS]),
+            actuator=_contiguous(np.array([model.actuator(name).id for name in ARM_JOINTS])),
+            finger_actuator=_contiguous(np.array([model.actuator(name).id for name in FINGER_JOINTS])),
+            finger_qpos=_contiguous(np.array([model.joint(name).qposadr[0] for name in FINGER_JOINTS])),
         )
 
 
@@ -105,7 +107,9 @@ def joint_impedance_torque(
     kp: np.ndarray = KP_ARM,
     kd: np.ndarray = KD_ARM,
 ) -> np.ndarray:
-    """Arm torques [N m]: PD on joint error plus gravity/Coriolis compensation (`qfrc_bias`).
+    """Arm torques [N m]: PD on joint error plus gravity/Coriolis compensation (`qfrc_bias`), for the
+    MJCF's torque motors as loaded (tests/raw_grasp.py); the simulator's worlds run this servo as
+    MuJoCo actuators instead (services/simulator/scene_builder.py).
 
     Needs `data.qfrc_bias` from the current state (any mj_step/mj_forward leaves it there);
     clipped to TAU_MAX.

@@ -12,10 +12,16 @@ from common.geometry import quat_wxyz
 from common.messages import FixtureKind, FixtureSpec, SceneSpec
 from common.objects import fixtures
 from common.objects.registry import get_category
-from common.robot.model import MJCF_PATH
+from common.robot.model import ARM_JOINTS, KD_ARM, KP_ARM, MJCF_PATH, TAU_MAX
 
 # CV camera frame (+z forward, +y down) to MuJoCo's (-z forward, +y up).
 R_CV_TO_MJ = np.diag([1.0, -1.0, -1.0])
+
+# [physics steps] of raw wrist force/torque readings MuJoCo keeps (a history-only buffer: no delay) for the
+# simulator's low-pass filter of them (world.WRENCH_FILTER_S; older readings weigh less than 1e-15 there).
+WRENCH_HISTORY = 512
+WRIST_SENSORS = ("wrist_force", "wrist_torque")
+ARM_BODY = "iiwa_link_1"  # the first moving link: it and everything below it are gravity-compensated
 
 PLACED_FIXTURES = {
     FixtureKind.SHELF: fixtures.add_shelf,
@@ -37,6 +43,7 @@ class SceneObject:
 def build_model(scene: SceneSpec) -> tuple[mujoco.MjModel, list[SceneObject]]:
     """Compile the scene; a spec MuJoCo cannot build is an INVALID_FIELD error naming the part."""
     spec = mujoco.MjSpec.from_file(str(MJCF_PATH))
+    add_joint_impedance_servo(spec)
     world = spec.worldbody
     names = [f.name for f in scene.fixtures] + [o.name for o in scene.objects] + [c.name for c in scene.cameras]
     if len(set(names)) != len(names):
@@ -63,6 +70,35 @@ def build_model(scene: SceneSpec) -> tuple[mujoco.MjModel, list[SceneObject]]:
         raise KpamError(ErrorCode.INVALID_FIELD, f"SceneSpec does not compile: {exc}") from exc
     model.vis.quality.offsamples = 0  # no MSAA: software rendering cost (LIBRARIES.md)
     return model, objects
+
+
+def add_joint_impedance_servo(spec: mujoco.MjSpec) -> None:
+    """The robot's joint controller, run by MuJoCo on the current state inside every physics step (as
+    the iiwa's joint-impedance mode): each arm motor of the MJCF becomes ``force = KP ctrl - KP q - KD
+    dq``, so that ``ctrl = q_ref + KD / KP dq_ff`` gives ``KP (q_ref - q) + KD (dq_ff - dq)``; gravity on
+    everything the arm carries is compensated as actuator force (body gravcomp, joint
+    actuatorgravcomp: gravity only, not Coriolis), and the sum is clamped to TAU_MAX (joint
+    actuatorfrcrange). The MJCF file keeps the published torque motors, which raw-MuJoCo users drive
+    with joint_impedance_torque (tests/raw_grasp.py); placo loads it too.
+
+    The wrist force/torque sensors also keep their last WRENCH_HISTORY raw readings, for the world's filter."""
+    for name, kp, kd, tau_max in zip(ARM_JOINTS, KP_ARM, KD_ARM, TAU_MAX):
+        act = spec.actuator(name)
+        act.gaintype, act.biastype = mujoco.mjtGain.mjGAIN_FIXED, mujoco.mjtBias.mjBIAS_AFFINE
+        act.gainprm = np.r_[kp, np.zeros(len(act.gainprm) - 1)]
+        act.biasprm = np.r_[0.0, -kp, -kd, np.zeros(len(act.biasprm) - 3)]
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE  # ctrl is a joint position now
+        joint = spec.joint(name)
+        joint.actgravcomp = True
+        joint.actfrclimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        joint.actfrcrange = [-tau_max, tau_max]
+    carried = [spec.body(ARM_BODY)]
+    while carried:
+        body = carried.pop()
+        body.gravcomp = 1.0
+        carried.extend(body.bodies)
+    for name in WRIST_SENSORS:
+        spec.sensor(name).nsample = WRENCH_HISTORY
 
 
 def _robot_names(spec: mujoco.MjSpec) -> set[str]:
