@@ -48,6 +48,11 @@ def grasp_lift_hold(model: mujoco.MjModel, data: mujoco.MjData, X_WG: np.ndarray
     model.actuator_forcerange[arm.finger_actuator] = [-GRIP_FORCE, GRIP_FORCE]
     mujoco.mj_forward(model, data)
     dt = model.opt.timestep
+    # a World's model runs the servo as MuJoCo actuators (ctrl = q_ref); the bare MJCF has torque motors
+    servo = model.actuator_biastype[arm.actuator][0] == mujoco.mjtBias.mjBIAS_AFFINE
+
+    def command(q_des: np.ndarray) -> None:
+        data.ctrl[arm.actuator] = q_des if servo else joint_impedance_torque(data, arm, q_des)
 
     def track(waypoints: list, duration: float, fingers=None) -> None:
         """Track waypoints equally spaced in time, settling in the last 20 %; fingers(t) -> target [m]."""
@@ -56,7 +61,7 @@ def grasp_lift_hold(model: mujoco.MjModel, data: mujoco.MjData, X_WG: np.ndarray
         for k in range(steps):
             s = (len(path) - 1) * min(1.0, k / (0.8 * steps))
             i = min(int(s), len(path) - 2)
-            data.ctrl[arm.actuator] = joint_impedance_torque(data, arm, path[i] + (s - i) * (path[i + 1] - path[i]))
+            command(path[i] + (s - i) * (path[i + 1] - path[i]))
             if fingers is not None:
                 data.ctrl[arm.finger_actuator] = fingers(k * dt)
             mujoco.mj_step(model, data)
@@ -67,6 +72,6 @@ def grasp_lift_hold(model: mujoco.MjModel, data: mujoco.MjData, X_WG: np.ndarray
     track(lift, 1.5)
     on_phase("lifted")
     for _ in range(int(HOLD / dt)):
-        data.ctrl[arm.actuator] = joint_impedance_torque(data, arm, lift[-1])
+        command(lift[-1])
         mujoco.mj_step(model, data)
         on_phase("hold")

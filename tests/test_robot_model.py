@@ -22,6 +22,7 @@ from common.robot.model import (
     camera_intrinsics,
     load_placo_robot,
 )
+from common.robot.physics import PHYSICS_DT
 
 SEED = 20261214
 FRAMES = [f"iiwa_link_{i}" for i in range(8)] + ["wsg_base"]
@@ -31,6 +32,10 @@ FRAMES = [f"iiwa_link_{i}" for i in range(8)] + ["wsg_base"]
 def mj():
     model = mujoco.MjModel.from_xml_path(str(MJCF_PATH))
     return model, mujoco.MjData(model)
+
+
+def test_the_shared_physics_step_is_the_models(mj):
+    assert mj[0].opt.timestep == PHYSICS_DT
 
 
 def _mujoco_pose(model, data, name: str, is_site: bool) -> np.ndarray:
