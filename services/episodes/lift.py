@@ -72,7 +72,7 @@ def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Pat
         grip = stack.gripper(world_id, 0.0, GRIP_FORCE)
         clock.lap("grasp")
         if not grip.stalled:
-            result.reason = "gripper closed on nothing"
+            result.failure, result.reason = "grasp", "gripper closed on nothing"
             return result
         X_WG_lift = X_WG_grasp.copy()
         X_WG_lift[2, 3] += LIFT_HEIGHT
@@ -87,7 +87,7 @@ def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Pat
         mug_held = stack.truth(world_id).objects["mug"]
         clock.lap("hold")
         if hold.status is StepStatus.UNSTABLE:
-            result.reason = hold.message
+            result.failure, result.reason = "execution", hold.message
             return result
         X_GO_after = np.linalg.inv(hold.state.X_WG) @ mug_held.X_WO
         result.rise = float(mug_held.X_WO[2, 3] - truth0.X_WO[2, 3])
@@ -95,9 +95,10 @@ def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Pat
         result.sim_time = hold.state.time
         result.success = result.rise >= LIFT_TOL and result.slip <= SLIP_TOL
         result.reason = "lifted and held" if result.success else f"rise {result.rise * 100:.1f} cm, slip {result.slip * 1000:.1f} mm"
+        result.failure = "" if result.success else "grasp"
         return result
     except KpamError as exc:
-        result.reason = f"{exc.code.value}: {exc.message}"
+        result.failure, result.reason = "planning", f"{exc.code.value}: {exc.message}"
         return result
     except EpisodeFailed as exc:
         result.failure, result.reason = exc.category, exc.reason

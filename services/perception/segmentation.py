@@ -52,6 +52,8 @@ class SegmentationParams:
     min_support_fill: float = 0.6  # of the area within its outline (a ring of rim points fills little)
     support_peaks: int = 3  # heights tried, the most populated first
     support_border: float = 0.03  # a support surface reaches this fraction of the image's size from its edge (edges lose depth)
+    object_voxel: float = 0.005  # [m] the points above the plane are clustered on voxels this size (each weighted by its points)
+    support_voxel: float = 0.005  # [m] a level patch is clustered on voxels this size (a shelf's top: 10k points at 320x240)
 
 
 @dataclass(frozen=True)
@@ -110,7 +112,7 @@ def segment_target(depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray, params: S
     mask = np.zeros(depth.shape, dtype=np.uint8)
     if above.sum() < params.min_cluster_pixels:
         return Segmentation(mask, plane, 0)
-    labels = dbscan(p_W[above], params.cluster_eps, params.cluster_min_samples)
+    labels = _voxel_dbscan(p_W[above], params.object_voxel, params.cluster_eps, params.cluster_min_samples)
     pixels, points = pixels[above], p_W[above]
     centre = (np.array(depth.shape) - 1) / 2.0
     clusters = [labels == c for c in np.unique(labels[labels >= 0]) if (labels == c).sum() >= params.min_cluster_pixels]
@@ -148,9 +150,10 @@ def raised_supports(p_W: np.ndarray, pixels: np.ndarray, depth: np.ndarray, K: n
     e2 = np.cross(plane.n, e1)
     for b in values[np.argsort(counts)[::-1][:params.support_peaks]]:
         level = raised[np.abs(height[raised] - (b + 0.5) * params.plane_tol) <= params.plane_tol]
-        if len(level) < params.min_cluster_pixels:
-            continue
-        labels = dbscan(p_W[level], params.cluster_eps, params.cluster_min_samples)
+        if (len(level) < params.min_cluster_pixels or not at_border[level].any()
+                or footprint[level].sum() < params.min_support_area):
+            continue  # no component of it can reach the border or cover the area: no need to cluster
+        labels = _voxel_dbscan(p_W[level], params.support_voxel, params.cluster_eps, params.cluster_min_samples)
         for c in np.unique(labels[labels >= 0]):
             part = level[labels == c]
             covered = float(footprint[part].sum())
@@ -166,13 +169,25 @@ def raised_supports(p_W: np.ndarray, pixels: np.ndarray, depth: np.ndarray, K: n
     return out
 
 
-def dbscan(points: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
+def _voxel_dbscan(points: np.ndarray, voxel: float, eps: float, min_samples: int) -> np.ndarray:
+    """DBSCAN labels (N,) of points (N, 3) clustered by their voxels' centroids, each weighted by its points:
+    a dense patch's pairs within eps drop by about (voxel / spacing)^4 (~10x at 5 mm on a 2-3 mm grid)."""
+    _, voxel_of, weight = np.unique(np.floor(points / voxel).astype(np.int64), axis=0, return_inverse=True, return_counts=True)
+    voxel_of = voxel_of.ravel()
+    centroids = np.column_stack([np.bincount(voxel_of, points[:, k]) for k in range(3)]) / weight[:, None]
+    return dbscan(centroids, eps, min_samples, weight)[voxel_of]
+
+
+def dbscan(points: np.ndarray, eps: float, min_samples: int, weight: np.ndarray | None = None) -> np.ndarray:
     """DBSCAN labels (N,) of points (N, 3) (-1: noise), the same as scikit-learn's ``DBSCAN(eps,
     min_samples).fit_predict`` (clusters numbered by their first core point; a border point joins the
-    first-numbered cluster it neighbours), from one k-d tree pair query: ~10x faster on a view's cloud."""
+    first-numbered cluster it neighbours), from one k-d tree pair query. ``weight`` (N,): each point counts
+    as this many samples (scikit-learn's ``sample_weight``; default 1)."""
     n = len(points)
+    weight = np.ones(n) if weight is None else np.asarray(weight, float)
     pairs = cKDTree(points).query_pairs(eps, output_type="ndarray")  # distance <= eps, as scikit-learn's
-    core = 1 + np.bincount(pairs.ravel(), minlength=n) >= min_samples  # a point counts itself
+    mass = weight + np.bincount(pairs[:, 0], weight[pairs[:, 1]], n) + np.bincount(pairs[:, 1], weight[pairs[:, 0]], n)
+    core = mass >= min_samples  # a point counts itself
     linked = pairs[core[pairs[:, 0]] & core[pairs[:, 1]]]
     graph = coo_matrix((np.ones(len(linked), dtype=np.int8), (linked[:, 0], linked[:, 1])), shape=(n, n))
     component = connected_components(graph, directed=False)[1]
