@@ -71,7 +71,8 @@ CARRY_RAISES = (0.20, 0.12, 0.06)  # [m] the carry height: this much above the h
 # poses, the first whose two carry poses have IK (a high approach pose leaves little reach above it). Not the first
 # with straight lines: a low carry with a straight line can knock the load on the fixture it is carried to.
 RETREATS = (0.10, 0.05)  # [m] back along the gripper's approach axis after release, the first with a straight path
-# (5 cm already takes the pads, at most 3 cm deep, off what they held)
+# (5 cm already takes the pads, at most 3 cm deep, off what they held); where neither has, a joint move to the last
+# (the insertion search can end where the planned retreat's straight line has no IK)
 SEARCH_BACKOFF = 0.015  # [m] a blocked insertion backs off this much along the approach before its next try
 RELEASE_MARGIN = 0.02  # [m] opening beyond the grasp width on release
 LIFT_HEIGHT = 0.10  # [m] straight up after closing
@@ -452,7 +453,7 @@ def _pick(ep: _Episode, grasps, i: int) -> None:
 
 def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float) -> np.ndarray:
     """Up to the carry height, over to above the approach pose, down to it; a droop correction; place,
-    release, retreat (10 cm, else 5 cm); returns the gripper's measured pose at release. No planner sees the
+    release, retreat (10 cm, else 5 cm, else 5 cm by a joint move); returns the gripper's measured pose at release. No planner sees the
     fixtures before kPAM-SC: the carry height and straight lines keep the load clear of them."""
     X_WG_place = T_action @ ep.X_WG_grasp
     X_WG_approach = _shifted(X_WG_place, ep.task.approach_shift_W())
@@ -472,12 +473,12 @@ def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float) -> np.ndarray
     else:
         ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED)
     released = phase("execution", ep.stack.gripper, ep.world_id, min(width_grasp + RELEASE_MARGIN, GRIPPER_WIDTH_MAX))
-    for distance in RETREATS:
+    for distance, kind in [(d, PathKind.CARTESIAN) for d in RETREATS] + [(RETREATS[-1], PathKind.JOINT)]:
         try:
-            ep.move(_retreat(X_WG_place, distance), PathKind.CARTESIAN, "retreat", "execution", speed=PLACE_SPEED)
+            ep.move(_retreat(X_WG_place, distance), kind, "retreat", "execution", speed=PLACE_SPEED)
             break
         except EpisodeFailed as exc:
-            if exc.category != "planning" or distance == RETREATS[-1]:
+            if exc.category != "planning" or kind is PathKind.JOINT:
                 raise
     return released.state.X_WG
 
