@@ -134,6 +134,7 @@ class StepStatus(str, enum.Enum):
     UNSTABLE = "unstable"  # MuJoCo diverged (warning or non-finite state): reset the world
     TRACKING = "tracking"  # stopped early: |q - target| exceeded abort_tracking_err
     CONTACT = "contact"  # stopped early: the wrist force changed by more than abort_force
+    STILL = "still"  # stopped early: the arm was at rest on its target (still_from, still_dq)
 
 
 @dataclass(eq=False)
@@ -193,6 +194,11 @@ class StepRequest(Message):
     abort_force: float | None = number(MIN_ABORT_FORCE, default=None)  # [N]
     force_ref_S: np.ndarray | None = array((3,), default=None)  # [N]
     force_axis_S: np.ndarray | None = array((3,), default=None)
+    # Position mode: stop after the first target, from index still_from on, where every joint is within
+    # still_err of it and slower than still_dq (a settle hold that ends once the arm is at rest).
+    still_from: int | None = number(0, default=None)
+    still_dq: float = number(0.0, default=0.01)  # [rad/s]
+    still_err: float = number(0.0, default=0.005)  # [rad]
 
     def __post_init__(self):
         super().__post_init__()
@@ -227,6 +233,7 @@ class StepReply(Message):
     time_trace: np.ndarray | None = array((None,), default=None)  # [s]
     width_trace: np.ndarray | None = array((None,), default=None)  # [m] gripper width after each target
     message: str = ""
+    n_done: int = number(0, default=0)  # targets held (fewer than sent when it stopped early)
 
 
 @dataclass(eq=False)
@@ -400,7 +407,7 @@ class ExecuteRequest(Message):
     world_id: str
     path: np.ndarray = array((None, N_ARM))  # [rad], at least one waypoint
     speed: float = number(0.01, 1.0, default=0.5)  # fraction of the velocity/acceleration/jerk limits
-    settle_s: float = number(0.0, 10.0, default=0.2)  # [s] hold at the end
+    settle_s: float = number(0.0, 10.0, default=0.2)  # [s] hold at the end, at most: unguarded, it ends once the arm rests on the goal
     # A guarded move: stop where the wrist force has changed since the start by more than abort_force
     # (a contact; the settle hold is guarded too), along the unit force_axis_S (None: in any direction).
     abort_force: float | None = number(MIN_ABORT_FORCE, default=None)  # [N]

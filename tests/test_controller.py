@@ -132,6 +132,17 @@ def test_out_of_limit_servo_setpoints_are_refused(stack):
     assert err.value.code is ErrorCode.OUT_OF_LIMITS and core.status().mode is ControllerMode.IDLE
 
 
+def test_an_unguarded_settle_ends_once_the_arm_rests_and_a_guarded_one_holds_its_length(stack):
+    goal = Q_HOME + np.array([0.3, 0.2, -0.2, 0.3, 0.1, -0.2, 0.5])
+    path = np.stack([Q_HOME, goal])
+    free = stack.execute("w", path, speed=0.5, settle_s=2.0)
+    assert free.status is ExecStatus.DONE and np.abs(free.state.dq).max() < 0.01 and np.abs(free.state.q - goal).max() < 5e-3
+    back = stack.execute("w", path[::-1], speed=0.5, settle_s=2.0, abort_force=50.0)  # guarded, nothing to touch
+    assert back.status is ExecStatus.DONE
+    # the same motion (reversed), the guarded one with its whole 2 s hold, the free one's ending within 0.2 s
+    assert 1.8 < back.duration - free.duration <= 2.0 + 1e-9
+
+
 def test_a_single_waypoint_path_holds(stack):
     reply = stack.execute("w", Q_HOME[None], settle_s=0.1)
     assert reply.status is ExecStatus.DONE and np.abs(reply.state.q - Q_HOME).max() < 1e-3

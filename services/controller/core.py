@@ -131,19 +131,26 @@ class ControllerCore:
         # waypoints are within the limits; the spline between them may pass one by a few mrad (seen: 2 mrad)
         q_all = np.clip(np.vstack([samples.q, np.tile(path[-1], (n_settle, 1))]), Q_MIN, Q_MAX)
         dq_all = np.vstack([samples.dq, np.zeros((n_settle, 7))])
+        # the settle hold ends early once the arm is at rest on the goal, but not a guarded one: the wrist's
+        # filtered force lags a contact at the end of the line by tens of ms
+        settle_from = len(samples.q) if req.abort_force is None else len(q_all)
         max_err = 0.0
         for k0 in range(0, len(q_all), CHUNK):
             q, dq = q_all[k0:k0 + CHUNK], dq_all[k0:k0 + CHUNK]
+            still_from = settle_from - k0 if settle_from < k0 + len(q) else None
             reply = self._step(req.sim, req.world_id, StepRequest(ControlMode.POSITION, q, dq_ff=dq, n_steps=CONTROL_STEPS,
                                                                   expect_q_cmd=path[0] if k0 == 0 else None,
                                                                   abort_tracking_err=TRACKING_LIMIT,
                                                                   abort_force=req.abort_force, force_ref_S=force_ref_S,
-                                                                  force_axis_S=req.force_axis_S))
-            duration = (k0 + len(q)) * CONTROL_DT
+                                                                  force_axis_S=req.force_axis_S,
+                                                                  still_from=None if still_from is None else max(still_from, 0)))
+            duration = (k0 + reply.n_done) * CONTROL_DT
             if reply.status is StepStatus.UNSTABLE:
                 return ExecuteReply(ExecStatus.UNSTABLE, reply.state, duration, max_err, reply.message)
             max_err = max(max_err, reply.tracking_err)
             self._set_status(progress=min(1.0, (k0 + len(q)) / len(q_all)))
+            if reply.status is StepStatus.STILL:
+                break
             if reply.status in (StepStatus.TRACKING, StepStatus.CONTACT):  # stopped at the first setpoint beyond a limit:
                 # held where the arm is: it no longer presses on (a held load then sags by the servo's deflection, 2-3 mm)
                 held = self._hold(req.sim, req.world_id, np.clip(reply.state.q, Q_MIN, Q_MAX), 1).state

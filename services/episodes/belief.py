@@ -82,7 +82,7 @@ def _look(ep, X_GC: np.ndarray, keypoints_W: dict[str, np.ndarray]):
     so the place is in the middle of the image), or where that line has no path, straight up LOOK_LIFT and
     an aimed view of ``keypoints_W``; None where no view is reachable."""
     try:
-        ep.move(ep.X_WG @ make_X(p=[0.0, 0.0, -LOOK_BACK]), PathKind.CARTESIAN, "belief look", "execution", speed=0.5)
+        ep.move(ep.X_WG @ make_X(p=[0.0, 0.0, -LOOK_BACK]), PathKind.CARTESIAN, "belief look", "execution")
         return ep.stack.render(ep.world_id, WRIST_CAMERA, *LOOK_SIZE)
     except EpisodeFailed as exc:
         if exc.category != "planning":
@@ -90,7 +90,7 @@ def _look(ep, X_GC: np.ndarray, keypoints_W: dict[str, np.ndarray]):
     X_WG_up = ep.X_WG.copy()
     X_WG_up[2, 3] += LOOK_LIFT
     try:
-        ep.move(X_WG_up, PathKind.CARTESIAN, "belief lift", "execution", speed=0.5)
+        ep.move(X_WG_up, PathKind.CARTESIAN, "belief lift", "execution")
     except EpisodeFailed as exc:
         if exc.category != "planning":
             raise

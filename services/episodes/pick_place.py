@@ -64,6 +64,7 @@ SETTLE_CHECK_S = 0.1  # [s] simulated between the settle checks' depth frames
 SETTLE_SIZE = (160, 120)  # [px] the settle check's depth frames (disparity steps of ~4 mm at 0.6 m)
 SETTLE_DEPTH_TOL = 0.01  # [m] a pixel whose depth changes by more between two frames is moving
 SETTLE_MOVING_MAX = 0.002  # [-] at rest when at most this fraction of the pixels with depth in both frames move
+FREE_SPEED = 1.0  # fraction of the arm's limits on moves with nothing in the hand (to the views, the pre-grasp)
 PLACE_SPEED = 0.15  # fraction of the limits on the approach-to-place and retreat lines
 GUARDED_SPEED = 0.05  # fraction of the limits on a guarded line (the wrist feels the load's inertia, m a, as a force)
 CARRY_SPEED = 0.15  # fraction of the limits while the object hangs in the gripper
@@ -163,10 +164,10 @@ class _Episode:
         except EpisodeFailed as exc:
             raise EpisodeFailed(exc.category, f"{what}: {exc.reason}") from None
 
-    def move(self, X_WG: np.ndarray, kind: PathKind, what: str, category: str, speed: float = 0.5):
+    def move(self, X_WG: np.ndarray, kind: PathKind, what: str, category: str, speed: float = FREE_SPEED):
         return self.follow(self.plan(X_WG, kind, what), what, category, speed)
 
-    def follow(self, path: np.ndarray, what: str, category: str, speed: float = 0.5):
+    def follow(self, path: np.ndarray, what: str, category: str, speed: float = FREE_SPEED):
         done = executed(phase(category, self.stack.execute, self.world_id, path, speed=speed), what, category)
         self.q, self.X_WG = done.state.q_cmd, done.state.X_WG
         return done

@@ -59,6 +59,7 @@ class World:
             raise ValueError("the robot model must declare the arm's joints and actuators, and the fingers', in blocks")
         # views, read and written between physics steps
         self._qpos, self._q_arm, self._q_fingers = d.qpos, d.qpos[arm.qpos], d.qpos[arm.finger_qpos]
+        self._dq_arm = d.qvel[arm.dof]  # a view
         self._ctrl_arm, self._ctrl_fingers = d.ctrl[arm.actuator], d.ctrl[arm.finger_actuator]
         self._unstable_counts = d.warning.number[UNSTABLE_WARNINGS]
         # the servo's gains as compiled (scene_builder): ctrl = q_ref + KD / KP dq_ff
@@ -173,10 +174,14 @@ class World:
                 if change > req.abort_force:
                     status, message = StepStatus.CONTACT, f"wrist force changed by {change:.2f} N at target {k} of {n}: stopped there"
                     break
+            if (position and req.still_from is not None and k >= req.still_from and err <= req.still_err
+                    and float(np.abs(self._dq_arm).max()) < req.still_dq):
+                status = StepStatus.STILL
+                break
         if req.record and k < n - 1:
             q_trace, t_trace, w_trace = q_trace[:k + 1], t_trace[:k + 1], w_trace[:k + 1]
         mujoco.mj_forward(m, d)  # poses, sensors and contact forces of the final state
-        return StepReply(status, self.state(), clamped or clamped_w, tracking_err, q_trace, t_trace, w_trace, message)
+        return StepReply(status, self.state(), clamped or clamped_w, tracking_err, q_trace, t_trace, w_trace, message, k + 1)
 
     def _use_torque_gains(self, torque: bool) -> None:
         """Torque mode: the arm actuators pass ctrl through (gain 1, no bias) on top of the gravity
