@@ -23,7 +23,7 @@ from common.camera import in_image, project
 from common.geometry import apply, make_X
 from common.messages import PathKind
 from common.robot.model import WRIST_CAMERA
-from services.episodes.toolkit import EpisodeFailed
+from services.episodes.toolkit import IMAGE_SIZE, EpisodeFailed
 
 DEPTH_TOL = 0.04  # [m] measured vs predicted depth of a moved cloud point that confirms it: the thesis's 4 cm of a
 # failed place (a hanging mug swings on the peg after release)
@@ -32,7 +32,6 @@ LOOK_LIFT = 0.15  # [m] straight up from the retreat before an aimed look's join
 MIN_CONFIRMED = 0.5  # [-] fraction of the counted points
 MIN_COUNTED = 30  # counted points below which the look says nothing
 MAX_POINTS = 3000  # of the moved cloud checked (a fixed stride)
-LOOK_SIZE = (160, 120)  # [px]
 SENSOR_RANGE = (0.35, 1.4)  # [m] where the wrist camera measures depth at all
 
 
@@ -83,7 +82,7 @@ def _look(ep, X_GC: np.ndarray, keypoints_W: dict[str, np.ndarray]):
     an aimed view of ``keypoints_W``; None where no view is reachable."""
     try:
         ep.move(ep.X_WG @ make_X(p=[0.0, 0.0, -LOOK_BACK]), PathKind.CARTESIAN, "belief look", "execution")
-        return ep.stack.render(ep.world_id, WRIST_CAMERA, *LOOK_SIZE)
+        return ep.stack.render(ep.world_id, WRIST_CAMERA, *IMAGE_SIZE)
     except EpisodeFailed as exc:
         if exc.category != "planning":
             raise
@@ -95,4 +94,4 @@ def _look(ep, X_GC: np.ndarray, keypoints_W: dict[str, np.ndarray]):
         if exc.category != "planning":
             raise
     path = next(ep.aimed_paths(X_GC, keypoints_W, 1), None)
-    return None if path is None else ep.view(path, "belief look", LOOK_SIZE)
+    return None if path is None else ep.view(path, "belief look")

@@ -43,7 +43,7 @@ from services.episodes.belief import Belief, believe_placed
 from services.episodes.client import Stack
 from services.episodes.scoring import Scorer
 from services.episodes.task import BoundTask, episode_task
-from services.episodes.toolkit import Clock, EpisodeFailed, EpisodeResult, Recorder, executed, phase
+from services.episodes.toolkit import IMAGE_SIZE, Clock, EpisodeFailed, EpisodeResult, Recorder, executed, phase
 
 LOOK_RAISE = 0.2  # [m] the overview: the wrist camera's home pose raised this much (the whole region in view)
 VIEW_DISTANCE = 0.5  # [m] aimed view: camera to the object's keypoint centroid (inside the training views' range)
@@ -58,10 +58,8 @@ MAX_GRASPS = 24  # grasp candidates asked for (each with IK); the first that `_p
 # mug's first 8 can all be body grasps low enough to set the hand on the shelf at the place)
 DROOP_MAX = 0.01  # [m] a larger static tcp error at the approach is not droop (a contact?): not compensated
 FACING = {"mug": "handle_center", "shoe": "heel_top"}  # the keypoint whose side the views favour
-IMAGE_SIZE = (320, 240)  # [px] perception frames
 SETTLE_MAX_S = 1.0  # [s] simulated: the longest hold before looking (a lying object rolls to rest)
 SETTLE_CHECK_S = 0.1  # [s] simulated between the settle checks' depth frames
-SETTLE_SIZE = (160, 120)  # [px] the settle check's depth frames (disparity steps of ~4 mm at 0.6 m)
 SETTLE_DEPTH_TOL = 0.01  # [m] a pixel whose depth changes by more between two frames is moving
 SETTLE_MOVING_MAX = 0.002  # [-] at rest when at most this fraction of the pixels with depth in both frames move
 FREE_SPEED = 1.0  # fraction of the arm's limits on moves with nothing in the hand (to the views, the pre-grasp)
@@ -145,13 +143,13 @@ class _Episode:
             raise EpisodeFailed("execution", reply.message)
         return reply
 
-    def settle(self, camera_size: tuple[int, int] = SETTLE_SIZE) -> None:
+    def settle(self) -> None:
         """Hold until two wrist-camera depth frames SETTLE_CHECK_S apart agree (at most SETTLE_MOVING_MAX of the
         pixels with depth in both change by more than SETTLE_DEPTH_TOL), at most SETTLE_MAX_S."""
-        previous = self.stack.render(self.world_id, WRIST_CAMERA, *camera_size).depth
+        previous = self.stack.render(self.world_id, WRIST_CAMERA, *IMAGE_SIZE).depth
         for _ in range(round(SETTLE_MAX_S / SETTLE_CHECK_S)):
             self.hold(SETTLE_CHECK_S)
-            depth = self.stack.render(self.world_id, WRIST_CAMERA, *camera_size).depth
+            depth = self.stack.render(self.world_id, WRIST_CAMERA, *IMAGE_SIZE).depth
             both = (depth > 0) & (previous > 0)
             if both.any() and np.mean(np.abs(depth[both] - previous[both]) > SETTLE_DEPTH_TOL) <= SETTLE_MOVING_MAX:
                 return
@@ -204,10 +202,10 @@ class _Episode:
                 continue
         return None
 
-    def view(self, path: np.ndarray, what: str, size: tuple[int, int] = IMAGE_SIZE):
+    def view(self, path: np.ndarray, what: str):
         """Move the wrist camera along a joint path and render there."""
         self.follow(path, what, "planning")
-        return self.stack.render(self.world_id, WRIST_CAMERA, *size)
+        return self.stack.render(self.world_id, WRIST_CAMERA, *IMAGE_SIZE)
 
     def look(self, path: np.ndarray, what: str) -> DetectReply:
         """Move the wrist camera along a joint path, render and detect."""
@@ -273,7 +271,7 @@ def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
     recorder = Recorder(stack, world_id) if options.video else None
     ep = _Episode(stack, bound, world_id, seed)
     try:
-        ep.X_WC_home = stack.render(world_id, WRIST_CAMERA, 8, 8, depth=False).X_WC
+        ep.X_WC_home = stack.render(world_id, WRIST_CAMERA, *IMAGE_SIZE, depth=False).X_WC
         X_GC = inv(reset.state.X_WG) @ ep.X_WC_home  # the wrist camera's calibration
         ep.settle()
         clock.lap("reset")

@@ -15,6 +15,8 @@ from common.messages import ExecStatus, ExecuteReply
 from services.episodes.client import Stack
 
 FAILURES = ("perception", "planning", "grasp", "execution")  # a failed episode's category
+IMAGE_SIZE = (320, 240)  # [px] every wrist-camera frame of an episode (perception, settle, belief): the simulator
+# makes a renderer per image size and world, ~0.14 s each
 VIDEO_FPS = 15.0  # [frames/s] of simulated time
 VIDEO_SIZE = (320, 240)  # [px] per camera
 
