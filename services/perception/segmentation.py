@@ -119,7 +119,9 @@ def segment_target(depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray, params: S
     if not clusters:
         return Segmentation(mask, plane, 0)
     target = min(clusters, key=lambda c: np.linalg.norm(pixels[c].mean(axis=0) - centre))
-    parts = [c for c in clusters if _distance(points[c], points[target]) <= params.merge_distance]
+    near_target = cKDTree(points[target])
+    parts = [c for c in clusters if near_target.query(points[c], k=1, distance_upper_bound=params.merge_distance)[0].min()
+             <= params.merge_distance]
     for c in parts:
         mask[pixels[c, 0], pixels[c, 1]] = 1
     mask = complete_mask(mask, depth == 0.0, params.fill_radius_px)
@@ -204,11 +206,6 @@ def dbscan(points: np.ndarray, eps: float, min_samples: int, weight: np.ndarray 
     reached = border < np.iinfo(int).max
     labels[reached] = border[reached]
     return labels
-
-
-def _distance(a: np.ndarray, b: np.ndarray) -> float:
-    """Smallest distance [m] between two point sets."""
-    return float(cKDTree(b).query(a, k=1)[0].min())
 
 
 def complete_mask(mask: np.ndarray, missing: np.ndarray, radius_px: int) -> np.ndarray:
