@@ -359,8 +359,9 @@ def _cloud(ep: _Episode, X_GC: np.ndarray, keypoints_W: dict[str, np.ndarray]) -
 
 
 def _weight_felt(state) -> float:
-    """[N] the wrist force along -z_W (what a held load's weight adds), from the sensor frame S (aligned with G)."""
-    return float(-(state.X_WG[:3, :3] @ state.wrench_S[:3])[2])
+    """[N] the weight hanging from the wrist: the sensor's force (frame S, aligned with G) along +z_W, which a held
+    load's weight raises (the gripper alone reads ~10.6 N)."""
+    return float((state.X_WG[:3, :3] @ state.wrench_S[:3])[2])
 
 
 def _recover(ep: _Episode) -> None:
@@ -445,7 +446,7 @@ def _pick(ep: _Episode, grasps, i: int) -> None:
     ep.X_WG_grasp = grip.state.X_WG  # measured: the object is held rigidly from here
     ep.X_WG_lifted = make_X(X_WG[:3, :3], X_WG[:3, 3] + [0.0, 0.0, LIFT_HEIGHT])
     lifted = ep.move(ep.X_WG_lifted, PathKind.CARTESIAN, "lift", "grasp", speed=0.2).state
-    load = _weight_felt(at_grasp) - _weight_felt(lifted)  # [N] the wrist reads a load's weight as a force along -z_W
+    load = _weight_felt(lifted) - _weight_felt(at_grasp)  # [N] what the object adds
     if lifted.gripper_width < HELD_WIDTH_MIN or load < HELD_LOAD_MIN:
         raise EpisodeFailed("grasp", f"the object is not held after the lift (slipped): the pads are "
                                      f"{lifted.gripper_width * 1000:.0f} mm apart (at least {HELD_WIDTH_MIN * 1000:.0f}), "
