@@ -69,6 +69,7 @@ def build_model(scene: SceneSpec) -> tuple[mujoco.MjModel, list[SceneObject]]:
     except ValueError as exc:
         raise KpamError(ErrorCode.INVALID_FIELD, f"SceneSpec does not compile: {exc}") from exc
     model.vis.quality.offsamples = 0  # no MSAA: software rendering cost (LIBRARIES.md)
+    model.vis.quality.shadowsize = 0  # no shadow map (the renderers draw no shadows): a renderer is made 145 -> 100 ms
     return model, objects
 
 
