@@ -15,8 +15,9 @@ from common.messages import (
     StepRequest,
     StepStatus,
 )
-from common.robot.model import DQ_MAX, Q_HOME, Q_MAX, TAU_MAX
+from common.robot.model import DQ_MAX, Q_HOME, Q_MAX, TAU_MAX, WRIST_CAMERA
 from common.scenes import single_object_scene
+from services.simulator import render
 from services.simulator.core import SimulatorCore
 from services.simulator.world import WRENCH_FILTER_S, World
 
@@ -217,3 +218,33 @@ def test_reset_reports_the_fixture_sites_as_the_workcell_calibration(core):
     np.testing.assert_allclose(frames["shelf_surface"][:3, 3], [0.45, -0.42, 0.10], atol=1e-9)
     peg = frames["rack_peg_tip"][:3, 3] - frames["rack_peg_root"][:3, 3]
     np.testing.assert_allclose(peg / np.linalg.norm(peg), frames["rack_peg_tip"][:3, 0], atol=1e-9)  # +x along the peg
+
+
+def _drop_spare_renderers() -> None:
+    def drop():
+        for spare in render._SPARE.values():
+            for r in spare:
+                r.close()
+        render._SPARE.clear()
+
+    render._GL_THREAD.submit(drop).result()
+
+
+def test_a_reset_reuses_the_last_worlds_renderer_and_draws_the_same_frames():
+    scenes = [single_object_scene("mug", s) for s in (3, 4)]
+    _drop_spare_renderers()
+    fresh = SimulatorCore()
+    fresh.reset(ResetRequest("w", scenes[1], 4))
+    expected = fresh.render("w", RenderRequest(WRIST_CAMERA, 160, 120, noise=False))
+    fresh.close()
+    _drop_spare_renderers()
+    core = SimulatorCore()
+    core.reset(ResetRequest("w", scenes[0], 3))
+    core.render("w", RenderRequest(WRIST_CAMERA, 160, 120, noise=False))
+    core.reset(ResetRequest("w", scenes[1], 4))  # the first world's renderer is rebound to the second's model
+    assert len(render._SPARE[(160, 120)]) == 1
+    frame = core.render("w", RenderRequest(WRIST_CAMERA, 160, 120, noise=False))
+    assert not render._SPARE[(160, 120)]  # taken
+    core.close()
+    np.testing.assert_array_equal(frame.rgb, expected.rgb)
+    np.testing.assert_array_equal(frame.depth, expected.depth)

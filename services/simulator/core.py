@@ -87,7 +87,7 @@ class SimulatorCore:
             self._recordings.pop(req.world_id, None)
             old = self._cameras.pop(req.world_id, None)
             if old:
-                old.close()
+                old.release()
             self._worlds[req.world_id] = world
             self._cameras[req.world_id] = Cameras(world.model)
             return world.reset_reply()

@@ -18,8 +18,23 @@ from common.robot.model import camera_intrinsics
 from services.simulator.scene_builder import R_CV_TO_MJ
 
 MAX_RENDERERS = 4  # image sizes kept per world (each holds a GL context and buffers)
+MAX_SPARE = 4  # renderers a released world leaves for the next one, per image size
 HIDDEN_GEOM_GROUPS = (3,)  # collision-only geoms (see common/objects): never drawn
 _GL_THREAD = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gl")
+_SPARE: dict[tuple[int, int], list[mujoco.Renderer]] = {}  # renderers no world holds, by (width, height); GL thread only
+
+
+def _rebind(renderer: mujoco.Renderer, model: mujoco.MjModel) -> None:
+    """Point a renderer at another model: a new MjrContext and MjvScene in its GL context, ~45 ms instead of
+    ~100 ms for a new renderer (its GL context and framebuffers are kept). Uses mujoco.Renderer's private
+    attributes (mujoco 4.0.1); tests/test_simulator.py checks the frames against a new renderer's."""
+    renderer._gl_context.make_current()
+    renderer._mjr_context.free()
+    renderer._mjr_context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+    mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, renderer._mjr_context)
+    renderer._mjr_context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+    renderer._scene = mujoco.MjvScene(model=model, maxgeom=renderer._scene.maxgeom)
+    renderer._model = model
 
 
 def _on_gl_thread(method):
@@ -49,7 +64,12 @@ class Cameras:
                 self._renderers.pop(next(iter(self._renderers))).close()
             self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, width)
             self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, height)
-            r = mujoco.Renderer(self.model, height, width)
+            spare = _SPARE.get(key)
+            if spare:
+                r = spare.pop()
+                _rebind(r, self.model)
+            else:
+                r = mujoco.Renderer(self.model, height, width)
             r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False  # shadows dominate software rendering
             self._renderers[key] = r
         return self._renderers[key]
@@ -92,6 +112,17 @@ class Cameras:
         geom = seg[..., 0].copy()
         geom[seg[..., 1] != mujoco.mjtObj.mjOBJ_GEOM] = -1
         return geom
+
+    @_on_gl_thread
+    def release(self) -> None:
+        """This world's renderers are spare for the next world (up to MAX_SPARE per size), the rest closed."""
+        for key, r in self._renderers.items():
+            spare = _SPARE.setdefault(key, [])
+            if len(spare) < MAX_SPARE:
+                spare.append(r)
+            else:
+                r.close()
+        self._renderers.clear()
 
     @_on_gl_thread
     def close(self) -> None:
