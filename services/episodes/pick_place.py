@@ -66,8 +66,8 @@ FREE_SPEED = 1.0  # fraction of the arm's limits on moves with nothing in the ha
 PLACE_SPEED = 0.15  # fraction of the limits on the approach-to-place and retreat lines
 GUARDED_SPEED = 0.10  # fraction of the limits on a guarded line (the wrist feels the load's inertia, m a, as a force;
 # dev rack trials, test split seed 101: 29 of 30 placed at 0.05 and at 0.10, median simulated 49.1 -> 44.7 s)
-CARRY_SPEED = 0.3  # fraction of the limits while the object hangs in the gripper, and the insertion search's moves (dev
-# trials, test split seed 101, 0.15 -> 0.3: rack 29 -> 29 of 30, shelf 28 -> 28 of 30, shoe 20 -> 20 of 20; rack at 0.5: 28)
+CARRY_SPEED = 0.15  # fraction of the limits while the object hangs in the gripper (0.3 kept the dev trials' outcomes,
+# rack 29, shelf 28, shoe 20, but lost the demo's trial, rack seed 3, as did 0.3 with 0.15's accelerations: not kept)
 CARRY_RAISES = (0.20, 0.12, 0.06)  # [m] the carry height: this much above the higher of the lift and the approach
 # poses, the first whose two carry poses have IK (a high approach pose leaves little reach above it). Not the first
 # with straight lines: a low carry with a straight line can knock the load on the fixture it is carried to.
@@ -522,7 +522,7 @@ def _insert(ep: _Episode, X_WG_place: np.ndarray, back_W: np.ndarray, offsets_W:
         goal = _shifted(X_WG_place, offset_W)
         try:
             if back is not None:  # back along the approach, onto this offset's line
-                ep.move(_shifted(goal, back * d_W), PathKind.CARTESIAN, "insertion search", "execution", speed=CARRY_SPEED)
+                ep.move(_shifted(goal, back * d_W), PathKind.CARTESIAN, "insertion search", "execution", speed=PLACE_SPEED)
             line = ep.guarded(goal, -d_W, force, "place")
         except EpisodeFailed as exc:
             if exc.category != "planning":
