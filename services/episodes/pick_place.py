@@ -58,7 +58,8 @@ MAX_GRASPS = 24  # grasp candidates asked for (each with IK); the first that `_p
 # mug's first 8 can all be body grasps low enough to set the hand on the shelf at the place)
 DROOP_MAX = 0.01  # [m] a larger static tcp error at the approach is not droop (a contact?): not compensated
 FACING = {"mug": "handle_center", "shoe": "heel_top"}  # the keypoint whose side the views favour
-SETTLE_MAX_S = 1.0  # [s] simulated: the longest hold before looking (a lying object rolls to rest)
+SETTLE_MAX_S = 1.0  # [s] simulated: the longest hold before looking (a lying object rolls to rest) and after the
+# release (a placed object tips or swings)
 SETTLE_CHECK_S = 0.1  # [s] simulated between the settle checks' depth frames
 SETTLE_DEPTH_TOL = 0.01  # [m] a pixel whose depth changes by more between two frames is moving
 SETTLE_MOVING_MAX = 0.002  # [-] at rest when at most this fraction of the pixels with depth in both frames move
@@ -145,17 +146,19 @@ class _Episode:
             raise EpisodeFailed("execution", reply.message)
         return reply
 
-    def settle(self) -> None:
-        """Hold until two wrist-camera depth frames SETTLE_CHECK_S apart agree (at most SETTLE_MOVING_MAX of the
-        pixels with depth in both change by more than SETTLE_DEPTH_TOL), at most SETTLE_MAX_S."""
-        previous = self.stack.render(self.world_id, WRIST_CAMERA, *IMAGE_SIZE).depth
+    def settle(self):
+        """Hold until two wrist-camera frames SETTLE_CHECK_S apart agree (at most SETTLE_MOVING_MAX of the
+        pixels with depth in both change by more than SETTLE_DEPTH_TOL), at most SETTLE_MAX_S: the last frame."""
+        previous = self.stack.render(self.world_id, WRIST_CAMERA, *IMAGE_SIZE)
         for _ in range(round(SETTLE_MAX_S / SETTLE_CHECK_S)):
             self.hold(SETTLE_CHECK_S)
-            depth = self.stack.render(self.world_id, WRIST_CAMERA, *IMAGE_SIZE).depth
-            both = (depth > 0) & (previous > 0)
-            if both.any() and np.mean(np.abs(depth[both] - previous[both]) > SETTLE_DEPTH_TOL) <= SETTLE_MOVING_MAX:
-                return
-            previous = depth
+            frame = self.stack.render(self.world_id, WRIST_CAMERA, *IMAGE_SIZE)
+            both = (frame.depth > 0) & (previous.depth > 0)
+            moving = np.abs(frame.depth[both] - previous.depth[both]) > SETTLE_DEPTH_TOL
+            if both.any() and np.mean(moving) <= SETTLE_MOVING_MAX:
+                break
+            previous = frame
+        return frame
 
     def plan(self, X_WG: np.ndarray, kind: PathKind, what: str) -> np.ndarray:
         """A path from the commanded configuration to X_WG; a planning failure names ``what``."""
