@@ -15,7 +15,8 @@ from common.errors import ErrorCode, KpamError
 from common.messages import ControlMode, HealthReply, HealthRequest, ResetReply, StepReply, StepRequest
 from common.robot.model import Q_HOME, Q_MAX
 from common.scenes import single_object_scene
-from services.episodes.lift import LIFT_HEIGHT, run_lift_episode
+from services.episodes.lift import run_lift_episode
+from services.episodes.toolkit import LIFT_HEIGHT
 from services.episodes.client import Stack
 from services.supervisor import INSTANCES
 from tests.test_codec import EXAMPLES

@@ -20,9 +20,8 @@ from common.robot.model import Q_HOME
 from common.robot.physics import PHYSICS_DT
 from common.scenes import single_object_scene
 from services.episodes.client import Stack
-from services.episodes.toolkit import Clock, EpisodeFailed, EpisodeResult, Recorder, executed
+from services.episodes.toolkit import LIFT_HEIGHT, Clock, EpisodeFailed, EpisodeResult, Recorder, executed
 
-LIFT_HEIGHT = 0.10  # [m]
 HOLD_S = 2.0  # [s] simulated hold after the lift
 HOLD_TARGET_S = 0.02  # [s] per hold target
 PRE_GRASP_WIDTH = 0.045  # [m] fingers straddle the rim without touching the far wall

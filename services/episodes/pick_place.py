@@ -43,7 +43,7 @@ from services.episodes.belief import Belief, believe_placed
 from services.episodes.client import Stack
 from services.episodes.scoring import Scorer
 from services.episodes.task import BoundTask, episode_task
-from services.episodes.toolkit import IMAGE_SIZE, Clock, EpisodeFailed, EpisodeResult, Recorder, executed, phase
+from services.episodes.toolkit import IMAGE_SIZE, LIFT_HEIGHT, Clock, EpisodeFailed, EpisodeResult, Recorder, executed, phase
 
 LOOK_RAISE = 0.2  # [m] the overview: the wrist camera's home pose raised this much (the whole region in view)
 VIEW_DISTANCE = 0.5  # [m] aimed view: camera to the object's keypoint centroid (inside the training views' range)
@@ -77,7 +77,6 @@ RETREATS = (0.10, 0.05)  # [m] back along the gripper's approach axis after rele
 # (the insertion search can end where the planned retreat's straight line has no IK)
 SEARCH_BACKOFF = 0.015  # [m] a blocked insertion backs off this much along the approach before its next try
 RELEASE_MARGIN = 0.02  # [m] opening beyond the grasp width on release
-LIFT_HEIGHT = 0.10  # [m] straight up after closing
 HELD_LOAD_MIN = 0.5  # [N] the wrist must feel at least this much more weight after the lift (a third of the lightest
 # mug's, 0.15 kg), else the grasp failed
 HELD_WIDTH_MIN = 0.002  # [m] pads closer than this hold nothing

@@ -15,6 +15,7 @@ from common.messages import ExecStatus, ExecuteReply
 from services.episodes.client import Stack
 
 FAILURES = ("perception", "planning", "grasp", "execution")  # a failed episode's category
+LIFT_HEIGHT = 0.10  # [m] straight up after closing on an object
 IMAGE_SIZE = (320, 240)  # [px] every wrist-camera frame of an episode (perception, settle, belief): the simulator
 # makes a renderer per image size and world, ~0.14 s each
 VIDEO_FPS = 15.0  # [frames/s] of simulated time
