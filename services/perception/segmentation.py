@@ -115,7 +115,8 @@ def segment_target(depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray, params: S
     labels = _voxel_dbscan(p_W[above], params.object_voxel, params.cluster_eps, params.cluster_min_samples)
     pixels, points = pixels[above], p_W[above]
     centre = (np.array(depth.shape) - 1) / 2.0
-    clusters = [labels == c for c in np.unique(labels[labels >= 0]) if (labels == c).sum() >= params.min_cluster_pixels]
+    sizes = np.bincount(labels[labels >= 0]) if (labels >= 0).any() else np.zeros(0, dtype=int)
+    clusters = [labels == c for c in np.flatnonzero(sizes >= params.min_cluster_pixels)]
     if not clusters:
         return Segmentation(mask, plane, 0)
     target = min(clusters, key=lambda c: np.linalg.norm(pixels[c].mean(axis=0) - centre))
@@ -174,8 +175,11 @@ def raised_supports(p_W: np.ndarray, pixels: np.ndarray, depth: np.ndarray, K: n
 def _voxel_dbscan(points: np.ndarray, voxel: float, eps: float, min_samples: int) -> np.ndarray:
     """DBSCAN labels (N,) of points (N, 3) clustered by their voxels' centroids, each weighted by its points:
     a dense patch's pairs within eps drop by about (voxel / spacing)^4 (~10x at 5 mm on a 2-3 mm grid)."""
-    _, voxel_of, weight = np.unique(np.floor(points / voxel).astype(np.int64), axis=0, return_inverse=True, return_counts=True)
-    voxel_of = voxel_of.ravel()
+    cells = np.floor(points / voxel).astype(np.int64)
+    cells -= cells.min(axis=0)
+    span = cells.max(axis=0) + 1
+    key = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]  # row-major: sorts as the rows (x, y, z) do
+    _, voxel_of, weight = np.unique(key, return_inverse=True, return_counts=True)
     centroids = np.column_stack([np.bincount(voxel_of, points[:, k]) for k in range(3)]) / weight[:, None]
     return dbscan(centroids, eps, min_samples, weight)[voxel_of]
 
