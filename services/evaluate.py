@@ -126,6 +126,13 @@ def run_eval(stack: Stack, args: argparse.Namespace, out: Path) -> dict[str, lis
     return results
 
 
+def _non_negative(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} < 0")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     tasks = task_names()
     p = argparse.ArgumentParser(prog="kpam eval", description="Full pick-and-place episodes over the services on held-out instances: "
@@ -136,7 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="run seed: trial i uses scene seed trial_seed(seed, i) (default 0)")
     p.add_argument("--method", choices=(*METHODS, "both"), default="kpam", help="kpam, the pose baseline, or both on the same trials")
     p.add_argument("--start", choices=STARTS, default="upright", help="object start pose: upright, lying on its side, or alternating")
-    p.add_argument("--retries", type=int, default=0, help="attempts after one the episode itself believes failed (default 0)")
+    p.add_argument("--retries", type=_non_negative, default=0, help="attempts after one the episode itself believes failed, "
+                   "or whose grasp did not hold (default 0)")
     p.add_argument("--videos", type=int, default=2, help="record the first N trials per method (default 2)")
     p.add_argument("--out", type=Path, help="output folder (default runs/eval-<task>-<time>)")
     p.add_argument("--in-process", action="store_true", help="run the service cores in this process (same cores, no bus): for debugging")
