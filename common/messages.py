@@ -27,6 +27,14 @@ def _rigid(X, name):
     check_rigid(X, name)
 
 
+def _category_keypoints(category: str) -> tuple[str, ...]:
+    """The keypoint names of a registered category; INVALID_FIELD naming the known ones otherwise (imported
+    here: the registry loads MuJoCo, which the messages module otherwise keeps out)."""
+    from common.objects.registry import get_category
+
+    return get_category(category).keypoint_names
+
+
 def _check_cloud(points: np.ndarray, name: str) -> None:
     if not 0 < len(points) <= MAX_REQUEST_POINTS:
         raise _field_error(f"{name}: {len(points)} points; give 1 to {MAX_REQUEST_POINTS}")
@@ -197,7 +205,7 @@ class StepRequest(Message):
     # Position mode: stop after the first target, from index still_from on, where every joint is within
     # still_err of it and slower than still_dq (a settle hold that ends once the arm is at rest).
     still_from: int | None = number(0, default=None)
-    still_dq: float = number(0.0, default=0.01)  # [rad/s]
+    still_dq: float = number(1e-6, default=0.01)  # [rad/s]
     still_err: float = number(0.0, default=0.005)  # [rad]
 
     def __post_init__(self):
@@ -213,6 +221,8 @@ class StepRequest(Message):
             if v is not None and len(v) != k:
                 raise _field_error(f"StepRequest.{name}: {len(v)} rows, targets has {k}")
         _check_guard("StepRequest", self.abort_force, self.force_axis_S, self.force_ref_S)
+        if self.still_from is not None and (self.mode is not ControlMode.POSITION or self.still_from >= k):
+            raise _field_error(f"StepRequest.still_from: {self.still_from} needs position mode and fewer than the {k} targets")
 
 
 def _check_guard(name: str, abort_force: float | None, axis: np.ndarray | None, ref: np.ndarray | None = None) -> None:
@@ -620,6 +630,10 @@ class FuseRequest(Message):
     def __post_init__(self):
         super().__post_init__()
         _check_cloud(self.points_W, "FuseRequest.points_W")
+        names = _category_keypoints(self.category)
+        if sorted(self.keypoints_W) != sorted(names):
+            raise _field_error(f"FuseRequest.keypoints_W: the {self.category} keypoints are {sorted(names)}, got "
+                               f"{sorted(self.keypoints_W)}")
         views = {len(v) for v in self.keypoints_W.values()}
         if not self.keypoints_W or len(views) != 1 or 0 in views:
             raise _field_error(f"FuseRequest.keypoints_W: every keypoint needs the same number (>= 1) of views, got "

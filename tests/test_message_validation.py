@@ -8,7 +8,7 @@ import pytest
 
 from common import codec
 from common.errors import ErrorCode, KpamError
-from common.messages import ObjectSpec, RenderRequest, RobotState, StepRequest
+from common.messages import ControlMode, FuseRequest, ObjectSpec, RenderRequest, RobotState, StepRequest
 from tests.test_codec import EXAMPLES
 
 
@@ -115,3 +115,16 @@ def test_array_extension_lies_about_its_size():
     d["targets"] = ext
     payload = msgpack.packb(d, default=codec._default, use_bin_type=True)
     assert decode_error(StepRequest, payload).code is ErrorCode.MALFORMED
+
+
+@pytest.mark.parametrize("build, says", [
+    (lambda: FuseRequest("mug", {"top_center": np.ones((2, 3))}, np.zeros((10, 3))), "the mug keypoints are"),
+    (lambda: FuseRequest("banana", {"top_center": np.ones((2, 3))}, np.zeros((10, 3))), "unknown object category 'banana'"),
+    (lambda: StepRequest(ControlMode.VELOCITY, np.zeros((3, 7)), still_from=1), "needs position mode"),
+    (lambda: StepRequest(ControlMode.POSITION, np.zeros((3, 7)), still_from=3), "fewer than the 3 targets"),
+    (lambda: StepRequest(ControlMode.POSITION, np.zeros((3, 7)), still_dq=0.0), "still_dq"),
+])
+def test_new_fields_are_checked_against_each_other(build, says):
+    with pytest.raises(KpamError) as err:
+        build()
+    assert err.value.code in (ErrorCode.INVALID_FIELD, ErrorCode.OUT_OF_LIMITS) and says in err.value.message

@@ -31,8 +31,8 @@ DEPTH_TOL = 0.04  # [m] measured vs predicted depth of a moved cloud point that 
 # failed place (a hanging mug swings on the peg after release)
 LOOK_BACK = 0.25  # [m] further back along the approach from the retreat: the camera then sees the place from ~0.45 m
 LOOK_LIFT = 0.15  # [m] straight up from the retreat before an aimed look's joint move (it swings clear of the fixture)
-NEAR_TOL = DEPTH_TOL  # [m] a surface seen past a point this near another point of the cloud is the object's (1 cm:
-# 3 of 8 lying successes believed failed, no failure caught more)
+NEAR_TOL = DEPTH_TOL  # [m] a surface seen past a point this near another point of the cloud is the object's (at 1 cm
+# instead, 3 of 8 lying successes were believed failed and no failure more was caught)
 MIN_CONFIRMED = 0.5  # [-] fraction of the counted points
 MIN_COUNTED = 30  # counted points below which the look says nothing
 MAX_POINTS = 3000  # of the moved cloud checked (a fixed stride)

@@ -367,13 +367,15 @@ def _weight_felt(state) -> float:
 
 
 def _recover(ep: _Episode) -> None:
-    """After a believed failure: open fully and back off LIFT_HEIGHT along the approach, before looking again."""
+    """After a believed failure: open fully, back off LIFT_HEIGHT along the approach and hold until what was
+    dropped is at rest, before looking again."""
     state = phase("execution", ep.stack.gripper, ep.world_id, GRIPPER_WIDTH_MAX).state
     try:
         ep.move(_retreat(state.X_WG, LIFT_HEIGHT), PathKind.CARTESIAN, "recover", "execution", speed=PLACE_SPEED)
     except EpisodeFailed as exc:
         if exc.category != "planning":
             raise
+    ep.settle()
 
 
 def subset_of(category: str, instance_seed: int) -> str:

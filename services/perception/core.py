@@ -41,11 +41,12 @@ class PerceptionCore:
 
     def detect(self, req: DetectRequest) -> DetectReply:
         started = time.perf_counter()
-        detector = self._detector(req.category)
+        get_category(req.category)  # INVALID_FIELD for an unknown one, also where no network is asked for
         mask = self._mask(req)
         area = int((mask > 0).sum())  # [px]
         if not req.keypoints:
             return DetectReply({}, {}, time.perf_counter() - started, area, self._cloud(req, mask))
+        detector = self._detector(req.category)
         found = detector.detect(req.rgb, req.depth, mask, req.K, req.X_WC)
         if found is None:
             raise KpamError(ErrorCode.INVALID_FIELD, f"DetectRequest.depth: none of the mask's {area} px has depth: "

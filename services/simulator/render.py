@@ -95,9 +95,11 @@ class Cameras:
         if not depth:
             return rgb, None
         r.enable_depth_rendering()
-        r.update_scene(data, camera=cam, scene_option=self._option)
-        z = r.render().astype(np.float32)
-        r.disable_depth_rendering()
+        try:
+            r.update_scene(data, camera=cam, scene_option=self._option)
+            z = r.render().astype(np.float32)
+        finally:
+            r.disable_depth_rendering()
         z[z >= 0.99 * self.model.vis.map.zfar * self.model.stat.extent] = 0.0  # nothing hit
         return rgb, z
 
@@ -106,9 +108,11 @@ class Cameras:
         """(H, W) geom ids, -1 for background."""
         r = self._renderer(width, height)
         r.enable_segmentation_rendering()
-        r.update_scene(data, camera=cam, scene_option=self._option)
-        seg = r.render()
-        r.disable_segmentation_rendering()
+        try:
+            r.update_scene(data, camera=cam, scene_option=self._option)
+            seg = r.render()
+        finally:
+            r.disable_segmentation_rendering()
         geom = seg[..., 0].copy()
         geom[seg[..., 1] != mujoco.mjtObj.mjOBJ_GEOM] = -1
         return geom
@@ -117,6 +121,8 @@ class Cameras:
     def release(self) -> None:
         """This world's renderers are spare for the next world (up to MAX_SPARE per size), the rest closed."""
         for key, r in self._renderers.items():
+            r.disable_depth_rendering()
+            r.disable_segmentation_rendering()
             spare = _SPARE.setdefault(key, [])
             if len(spare) < MAX_SPARE:
                 spare.append(r)
