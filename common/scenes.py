@@ -54,10 +54,8 @@ def single_object_scene(category: str, seed: int) -> SceneSpec:
     rng = np.random.default_rng(seed)
     instance_seed, texture_seed = (int(s) for s in rng.integers(0, 2**62, size=2))
     region_x, region_y = object_region(category)
-    p = [rng.uniform(*region_x), rng.uniform(*region_y), 0.0]
-    X_WO = make_X(rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi)), p)
-    obj = ObjectSpec(category, category, instance_seed, texture_seed, X_WO)
-    return SceneSpec(tabletop_fixtures(), [obj], [external_camera()], q_init=Q_HOME.copy(), gripper_width_init=0.1)
+    x, y, yaw = rng.uniform(*region_x), rng.uniform(*region_y), rng.uniform(-np.pi, np.pi)
+    return scene_spec(SceneSample(category, instance_seed, texture_seed, float(x), float(y), float(yaw)))
 
 
 @dataclass(frozen=True)
