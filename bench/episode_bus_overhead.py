@@ -12,11 +12,8 @@ import numpy as np
 from tqdm import tqdm
 
 from bench.report import write
-from common.bus import Bus, BusConfig
 from services.episodes.lift import run_lift_episode
-from services.episodes.client import Stack
-from services.stacks import local_stack
-from services.supervisor import Supervisor
+from services.stacks import local_stack, served_stack
 
 
 def main() -> None:
@@ -25,24 +22,17 @@ def main() -> None:
     parser.add_argument("--endpoint", default="tcp/127.0.0.1:7461")
     args = parser.parse_args()
     local, _ = local_stack()
-    sup = Supervisor(args.endpoint, Path(tempfile.mkdtemp(prefix="kpam-bench-")))
-    sup.start_stack()
     walls = {"in-process": [], "bus": []}
     sims, ok = [], {"in-process": 0, "bus": 0}
-    try:
-        sup.wait_ready()
-        with Bus(BusConfig(connect=(args.endpoint,))) as bus:
-            remote = Stack(bus)
-            run_lift_episode(remote, 0, "warmup")
-            run_lift_episode(local, 0, "warmup")
-            for seed in tqdm(range(1, args.episodes + 1), desc="episodes"):
-                for mode, stack in (("in-process", local), ("bus", remote)) if seed % 2 else (("bus", remote), ("in-process", local)):
-                    r = run_lift_episode(stack, seed, f"ep-{mode}")
-                    walls[mode].append(r.wall_time)
-                    ok[mode] += r.success
-                    sims.append(r.sim_time)
-    finally:
-        sup.stop()
+    with served_stack(args.endpoint, Path(tempfile.mkdtemp(prefix="kpam-bench-"))) as remote:
+        run_lift_episode(remote, 0, "warmup")
+        run_lift_episode(local, 0, "warmup")
+        for seed in tqdm(range(1, args.episodes + 1), desc="episodes"):
+            for mode, stack in (("in-process", local), ("bus", remote)) if seed % 2 else (("bus", remote), ("in-process", local)):
+                r = run_lift_episode(stack, seed, f"ep-{mode}")
+                walls[mode].append(r.wall_time)
+                ok[mode] += r.success
+                sims.append(r.sim_time)
     w_local, w_bus = np.sum(walls["in-process"]), np.sum(walls["bus"])
     rtf = np.sum(sims) / (w_local + w_bus)
     body = (
