@@ -118,14 +118,30 @@ class CameraSpec(Message):
 
 
 @dataclass(eq=False)
+class LightingSpec(Message):
+    """The scene's light: a directional key light from above and the camera's headlight (grey levels in [0, 1])."""
+
+    key_dir_W: np.ndarray = array((3,), default=np.array([0.2, 0.0, -1.0]))  # where the key light shines (-z: down)
+    key_diffuse: float = number(0.0, 1.0, default=0.7)
+    headlight_ambient: float = number(0.0, 1.0, default=0.35)
+    headlight_diffuse: float = number(0.0, 1.0, default=0.4)
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.key_dir_W[2] < -1e-3 * np.linalg.norm(self.key_dir_W):
+            raise _field_error(f"LightingSpec.key_dir_W: {self.key_dir_W.tolist()} must point down (z < 0)")
+
+
+@dataclass(eq=False)
 class SceneSpec(Message):
-    """Everything a world is built from: fixtures, objects, cameras and the robot's initial state."""
+    """Everything a world is built from: fixtures, objects, cameras, lighting and the robot's initial state."""
 
     fixtures: list[FixtureSpec]
     objects: list[ObjectSpec]
     cameras: list[CameraSpec] = field(default_factory=list)
     q_init: np.ndarray = array((N_ARM,), default=np.zeros(N_ARM))
     gripper_width_init: float = number(0.0, GRIPPER_WIDTH_MAX, default=0.1)  # [m]
+    lighting: LightingSpec = field(default_factory=LightingSpec)
 
 
 # ---------------------------------------------------------------- simulator

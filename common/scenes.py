@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from common.geometry import make_X, rot_axis_angle
-from common.messages import CameraSpec, FixtureKind, FixtureSpec, ObjectSpec, SceneSpec
+from common.messages import CameraSpec, FixtureKind, FixtureSpec, LightingSpec, ObjectSpec, SceneSpec
 from common.objects.splits import draw_instance_seed
 from common.robot.model import Q_HOME
 
@@ -39,9 +39,13 @@ def tabletop_fixtures() -> list[FixtureSpec]:
     ]
 
 
-def external_camera() -> CameraSpec:
-    """A camera watching the workspace from the front-left, for videos."""
-    return CameraSpec("external", look_at(np.array([1.35, 0.75, 0.65]), np.array([0.5, 0.0, 0.12])), fovy_deg=50.0)
+EXTERNAL_EYE = (1.35, 0.75, 0.65)  # [m] the external camera, watching the workspace from the front-left (videos)
+EXTERNAL_TARGET = (0.5, 0.0, 0.12)  # [m] what it looks at
+
+
+def external_camera(eye=EXTERNAL_EYE, target=EXTERNAL_TARGET) -> CameraSpec:
+    """A camera at ``eye`` looking at ``target`` [m] in W, for videos."""
+    return CameraSpec("external", look_at(np.asarray(eye, float), np.asarray(target, float)), fovy_deg=50.0)
 
 
 def object_region(category: str) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -61,8 +65,9 @@ def single_object_scene(category: str, seed: int) -> SceneSpec:
 @dataclass(frozen=True)
 class SceneSample:
     """One sampled scene as plain numbers, the input a runner or a risk scenario draws: the object
-    (category, instance seed, texture seed) and its pose on the table. ``scene_spec`` turns it into the
-    SceneSpec the simulator builds."""
+    (category, instance seed, texture seed), its pose on the table, the lighting and the external
+    camera (the defaults: the standard workcell's). ``scene_spec`` turns it into the SceneSpec the
+    simulator builds."""
 
     category: str
     instance_seed: int
@@ -72,6 +77,12 @@ class SceneSample:
     yaw: float  # [rad] about W's z
     lying: bool = False  # dropped on its side from DROP_HEIGHT (it falls and rolls to rest: step before looking)
     roll: float = 0.0  # [rad] a lying object's turn about its own axis
+    key_light_dir: tuple[float, float, float] = (0.2, 0.0, -1.0)  # where the key light shines, in W (z < 0)
+    key_light: float = 0.7  # [-] its diffuse grey level
+    ambient: float = 0.35  # [-] the headlight's ambient grey level
+    headlight: float = 0.4  # [-] the headlight's diffuse grey level
+    camera_eye: tuple[float, float, float] = EXTERNAL_EYE  # [m] the external camera (videos), in W
+    camera_target: tuple[float, float, float] = EXTERNAL_TARGET  # [m]
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -90,7 +101,9 @@ def scene_spec(sample: SceneSample) -> SceneSpec:
     if sample.lying:
         X_WO = on_its_side(X_WO, sample.roll)
     obj = ObjectSpec(sample.category, sample.category, sample.instance_seed, sample.texture_seed, X_WO)
-    return SceneSpec(tabletop_fixtures(), [obj], [external_camera()], q_init=Q_HOME.copy(), gripper_width_init=0.1)
+    lighting = LightingSpec(np.asarray(sample.key_light_dir, float), sample.key_light, sample.ambient, sample.headlight)
+    return SceneSpec(tabletop_fixtures(), [obj], [external_camera(sample.camera_eye, sample.camera_target)],
+                     q_init=Q_HOME.copy(), gripper_width_init=0.1, lighting=lighting)
 
 
 def draw_scene_sample(category: str, split: str, seed: int, lying: bool = False) -> SceneSample:

@@ -51,6 +51,7 @@ EXAMPLES: dict[type, Message] = {
     m.FuseRequest: m.FuseRequest("mug", {k: np.ones((3, 3)) for k in ("bottom_center", "top_center", "handle_center")},
                                  np.zeros((50, 3))),
     m.FuseReply: m.FuseReply({"top_center": np.ones(3)}, True),
+    m.LightingSpec: m.LightingSpec(np.array([0.1, 0.2, -1.0]), 0.5, 0.2, 0.3),
     m.GraspRequest: m.GraspRequest("mug", np.zeros((50, 3)), {"top_center": np.ones(3)}, np.zeros(7), seed=3),
     m.GraspReply: m.GraspReply(np.tile(np.eye(4), (2, 1, 1)), np.tile(np.eye(4), (2, 1, 1)), np.full(2, 0.04),
                                np.array([2.1, 1.7]), np.zeros((2, 7))),

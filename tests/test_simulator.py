@@ -248,3 +248,22 @@ def test_a_reset_reuses_the_last_worlds_renderer_and_draws_the_same_frames():
     core.close()
     np.testing.assert_array_equal(frame.rgb, expected.rgb)
     np.testing.assert_array_equal(frame.depth, expected.depth)
+
+
+def test_the_scene_samples_lighting_reaches_the_render_and_a_light_from_below_is_refused():
+    from dataclasses import replace
+
+    from common.messages import LightingSpec
+    from common.scenes import draw_scene_sample, scene_spec
+
+    sample = draw_scene_sample("mug", "test", 5)
+    brightness = []
+    for light in (replace(sample, key_light=0.2, ambient=0.1), sample, replace(sample, key_light=1.0, ambient=0.6)):
+        core = SimulatorCore()
+        core.reset(ResetRequest("w", scene_spec(light), 5))
+        brightness.append(core.render("w", RenderRequest("external", 80, 60, noise=False)).rgb.mean())
+        core.close()
+    assert brightness[0] < brightness[1] < brightness[2]
+    with pytest.raises(KpamError) as err:
+        LightingSpec(np.array([0.0, 0.0, 1.0]))
+    assert err.value.code is ErrorCode.INVALID_FIELD and "must point down" in err.value.message

@@ -9,7 +9,7 @@ import numpy as np
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import quat_wxyz
-from common.messages import FixtureKind, FixtureSpec, SceneSpec
+from common.messages import FixtureKind, FixtureSpec, LightingSpec, SceneSpec
 from common.objects import fixtures
 from common.objects.registry import get_category
 from common.robot.model import ARM_JOINTS, KD_ARM, KP_ARM, MJCF_PATH, TAU_MAX
@@ -61,7 +61,7 @@ def build_model(scene: SceneSpec) -> tuple[mujoco.MjModel, list[SceneObject]]:
         texture = category.sample_texture(np.random.default_rng(o.texture_seed))
         category.add_body(spec, world, o.name, params, texture, pos=o.X_WO[:3, 3], quat=quat_wxyz(o.X_WO[:3, :3]))
         objects.append(SceneObject(o.name, o.category, params, category.keypoints(params)))
-    _add_lights(spec)
+    _add_lights(spec, scene.lighting)
     for c in scene.cameras:
         world.add_camera(name=c.name, pos=c.X_WC[:3, 3], quat=quat_wxyz(c.X_WC[:3, :3] @ R_CV_TO_MJ), fovy=c.fovy_deg)
     try:
@@ -124,9 +124,10 @@ def _add_fixture(world: mujoco.MjsBody, f: FixtureSpec) -> None:
         raise KpamError(ErrorCode.INVALID_FIELD, f"fixture {f.name!r} size: {exc}") from exc
 
 
-def _add_lights(spec: mujoco.MjSpec) -> None:
+def _add_lights(spec: mujoco.MjSpec, lighting: LightingSpec) -> None:
     """A key light from above the robot's shoulder and a soft ambient headlight."""
-    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
-    spec.visual.headlight.diffuse = [0.4, 0.4, 0.4]
-    spec.worldbody.add_light(name="key_light", pos=[0.3, 0.0, 2.0], dir=[0.2, 0.0, -1.0], diffuse=[0.7, 0.7, 0.7], castshadow=False)
+    spec.visual.headlight.ambient = [lighting.headlight_ambient] * 3
+    spec.visual.headlight.diffuse = [lighting.headlight_diffuse] * 3
+    spec.worldbody.add_light(name="key_light", pos=[0.3, 0.0, 2.0], dir=list(lighting.key_dir_W), diffuse=[lighting.key_diffuse] * 3,
+                             castshadow=False)
 
