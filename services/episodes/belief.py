@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 from common.camera import back_project, in_image, project
 from common.geometry import apply, make_X
 from common.messages import PathKind
-from services.episodes.toolkit import EpisodeFailed
+from services.episodes.toolkit import EpisodeFailed, unless_unreachable
 
 DEPTH_TOL = 0.04  # [m] measured vs predicted depth of a moved cloud point that confirms it: the thesis's 4 cm of a
 # failed place (a hanging mug swings on the peg after release)
@@ -68,12 +68,11 @@ def depth_agreement(points_W: np.ndarray, depth: np.ndarray, K: np.ndarray, X_WC
     return (float(confirms.sum()) / counted if counted else float("nan")), counted
 
 
-def believe_placed(ep, X_GC: np.ndarray, X_move: np.ndarray, keypoints_W: dict[str, np.ndarray],
-                   points_W: np.ndarray) -> Belief:
+def believe_placed(ep, X_move: np.ndarray, keypoints_W: dict[str, np.ndarray], points_W: np.ndarray) -> Belief:
     """The belief after a release (``ep``: the pick-and-place episode's state; it moves the arm to look)."""
     moved_W = {k: apply(X_move, p) for k, p in keypoints_W.items()}
     try:
-        looked = _look(ep, X_GC, moved_W)
+        looked = _look(ep, moved_W)
     except EpisodeFailed as exc:
         ep.settle()
         return Belief(True, f"released as planned; the look failed ({exc.reason})")
@@ -88,25 +87,18 @@ def believe_placed(ep, X_GC: np.ndarray, X_move: np.ndarray, keypoints_W: dict[s
     return Belief(fraction >= MIN_CONFIRMED, seen, fraction)
 
 
-def _look(ep, X_GC: np.ndarray, keypoints_W: dict[str, np.ndarray]) -> bool:
+def _look(ep, keypoints_W: dict[str, np.ndarray]) -> bool:
     """Move the wrist camera to see the place: straight back along the approach axis LOOK_BACK more (away
     from what was released; the camera looks along the axis, so the place is in the middle of the image), or
     where that line has no path, straight up LOOK_LIFT and an aimed view of ``keypoints_W`` (a joint move:
     nothing checks it for collisions yet). False where neither is reachable."""
-    try:
-        ep.move(ep.X_WG @ make_X(p=[0.0, 0.0, -LOOK_BACK]), PathKind.CARTESIAN, "belief look", "execution")
+    if unless_unreachable(ep.move, ep.X_WG @ make_X(p=[0.0, 0.0, -LOOK_BACK]), PathKind.CARTESIAN, "belief look",
+                          "execution") is not None:
         return True
-    except EpisodeFailed as exc:
-        if exc.category != "planning":
-            raise
     X_WG_up = ep.X_WG.copy()
     X_WG_up[2, 3] += LOOK_LIFT
-    try:
-        ep.move(X_WG_up, PathKind.CARTESIAN, "belief lift", "execution")
-    except EpisodeFailed as exc:
-        if exc.category != "planning":
-            raise
-    path = next(ep.aimed_paths(X_GC, keypoints_W, 1), None)
+    unless_unreachable(ep.move, X_WG_up, PathKind.CARTESIAN, "belief lift", "execution")
+    path = next(ep.aimed_paths(keypoints_W, 1), None)
     if path is None:
         return False
     ep.follow(path, "belief look", "execution")

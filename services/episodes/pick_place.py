@@ -43,7 +43,8 @@ from services.episodes.belief import Belief, believe_placed
 from services.episodes.client import Stack
 from services.episodes.scoring import Scorer
 from services.episodes.task import BoundTask, episode_task
-from services.episodes.toolkit import IMAGE_SIZE, LIFT_HEIGHT, Clock, EpisodeFailed, EpisodeResult, Recorder, executed, phase
+from services.episodes.toolkit import (IMAGE_SIZE, LIFT_HEIGHT, Clock, EpisodeFailed, EpisodeResult, Recorder, executed, phase,
+                                       unless_unreachable)
 
 LOOK_RAISE = 0.2  # [m] the overview: the wrist camera's home pose raised this much (the whole region in view)
 VIEW_DISTANCE = 0.5  # [m] aimed view: camera to the object's keypoint centroid (inside the training views' range)
@@ -137,6 +138,7 @@ class _Episode:
         self.X_WG_grasp = np.eye(4)  # the gripper once closed on the object (measured)
         self.X_WG_lifted = np.eye(4)  # the lift's goal
         self.X_WC_home = np.eye(4)  # the wrist camera at the home configuration
+        self.X_GC = np.eye(4)  # the wrist camera in the gripper frame (its calibration)
         self.X_WG = np.eye(4)  # the gripper where the last motion ended (measured)
 
     def hold(self, duration: float):
@@ -190,18 +192,14 @@ class _Episode:
     def carry(self, X_WG: np.ndarray, what: str):
         """A straight line to X_WG at CARRY_SPEED, or a joint move where the line has no IK: a joint
         move may swing the load low, into the fixtures."""
-        try:
-            return self.move(X_WG, PathKind.CARTESIAN, what, "execution", speed=CARRY_SPEED)
-        except EpisodeFailed as exc:
-            if exc.category != "planning":
-                raise
-        return self.move(X_WG, PathKind.JOINT, what, "execution", speed=CARRY_SPEED)
+        line = unless_unreachable(self.move, X_WG, PathKind.CARTESIAN, what, "execution", speed=CARRY_SPEED)
+        return line if line is not None else self.move(X_WG, PathKind.JOINT, what, "execution", speed=CARRY_SPEED)
 
-    def reachable(self, X_GC: np.ndarray, views_WC: list[np.ndarray]) -> np.ndarray | None:
+    def reachable(self, views_WC: list[np.ndarray]) -> np.ndarray | None:
         """A joint path to the first of ``views_WC`` the planner reaches, or None."""
         for X_WC in views_WC:
             try:
-                return self.stack.plan(self.q, X_WC @ inv(X_GC), PathKind.JOINT, seed=self.seed).path
+                return self.stack.plan(self.q, X_WC @ inv(self.X_GC), PathKind.JOINT, seed=self.seed).path
             except KpamError:
                 continue
         return None
@@ -216,7 +214,7 @@ class _Episode:
         frame = self.view(path, what)
         return phase("perception", self.stack.detect, DetectRequest(self.category, frame.rgb, frame.depth, frame.K, frame.X_WC))
 
-    def aimed_paths(self, X_GC: np.ndarray, coarse_W: dict[str, np.ndarray], n: int):
+    def aimed_paths(self, coarse_W: dict[str, np.ndarray], n: int):
         """Joint paths to up to ``n`` aimed views at the coarse keypoints' centroid (the first reachable
         roll of each direction, the category's FACING keypoint's side first), as they are reached: each
         path starts where the last one ends."""
@@ -224,16 +222,16 @@ class _Episode:
         facing_W = coarse_W[FACING[self.category]] - aim_W if self.category in FACING else -aim_W
         found = 0
         for group in aimed_views(aim_W, facing_W):
-            path = self.reachable(X_GC, group)
+            path = self.reachable(group)
             if path is not None:
                 found += 1
                 yield path
             if found == n:
                 return
 
-    def look_around(self, X_GC: np.ndarray, coarse_W: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray, float, bool]:
+    def look_around(self, coarse_W: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray, float, bool]:
         """N_VIEWS aimed views, fused by perception: (keypoints, the clouds together, mean latency [s], ends refit)."""
-        replies = [self.look(path, f"view {i + 1}") for i, path in enumerate(self.aimed_paths(X_GC, coarse_W, N_VIEWS))]
+        replies = [self.look(path, f"view {i + 1}") for i, path in enumerate(self.aimed_paths(coarse_W, N_VIEWS))]
         if not replies:
             raise EpisodeFailed("planning", "no aimed wrist-camera view of the object is reachable")
         points_W = np.vstack([r.points_W for r in replies])
@@ -276,13 +274,13 @@ def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
     ep = _Episode(stack, bound, world_id, seed)
     try:
         ep.X_WC_home = stack.render(world_id, WRIST_CAMERA, *IMAGE_SIZE, depth=False).X_WC
-        X_GC = inv(reset.state.X_WG) @ ep.X_WC_home  # the wrist camera's calibration
+        ep.X_GC = inv(reset.state.X_WG) @ ep.X_WC_home
         ep.settle()
         clock.lap("reset")
         for attempt in range(options.retries + 1):
             result.attempts = attempt + 1
             try:
-                belief = _attempt(ep, X_GC, options, scorer, result, clock)
+                belief = _attempt(ep, options, scorer, result, clock)
             except EpisodeFailed as exc:
                 if exc.category != "grasp" or attempt == options.retries:
                     raise
@@ -309,16 +307,15 @@ def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
     return result
 
 
-def _attempt(ep: _Episode, X_GC: np.ndarray, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult,
-             clock: Clock) -> Belief:
+def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock) -> Belief:
     """Perceive, plan, pick and place once; what the episode's own sensing then believes of the place."""
     scorer.snapshot()
     if options.keypoints == "given":
         keypoints_W = scorer.given_keypoints(options.keypoint_offsets_W)
-        points_W = _cloud(ep, X_GC, keypoints_W)
+        points_W = _cloud(ep, keypoints_W)
     else:
-        first = ep.look(ep.plan(_overview_pose(ep, X_GC), PathKind.JOINT, "overview"), "overview")
-        keypoints_W, points_W, result.perception_latency_s, result.ends_refit = ep.look_around(X_GC, first.keypoints_W)
+        first = ep.look(ep.plan(_overview_pose(ep), PathKind.JOINT, "overview"), "overview")
+        keypoints_W, points_W, result.perception_latency_s, result.ends_refit = ep.look_around(first.keypoints_W)
     if options.method == "pose":
         fit = phase("perception", ep.stack.fit_template, FitTemplateRequest(ep.category, points_W, keypoints_W, ep.seed))
         keypoints_W = fit.keypoints_W
@@ -338,21 +335,21 @@ def _attempt(ep: _Episode, X_GC: np.ndarray, options: EpisodeOptions, scorer: Sc
     clock.lap("pick")
     X_WG_released = _place(ep, T_action, grasps.width_open[chosen])
     clock.lap("place")
-    belief = believe_placed(ep, X_GC, X_WG_released @ inv(ep.X_WG_grasp), keypoints_W, points_W)
+    belief = believe_placed(ep, X_WG_released @ inv(ep.X_WG_grasp), keypoints_W, points_W)
     clock.lap("belief")
     return belief
 
 
-def _overview_pose(ep: _Episode, X_GC: np.ndarray) -> np.ndarray:
+def _overview_pose(ep: _Episode) -> np.ndarray:
     """X_WG that puts the wrist camera LOOK_RAISE above its home pose (the whole object region in view)."""
     X_WC_overview = ep.X_WC_home @ make_X(p=inv(ep.X_WC_home)[:3, :3] @ [0.0, 0.0, LOOK_RAISE])
-    return X_WC_overview @ inv(X_GC)
+    return X_WC_overview @ inv(ep.X_GC)
 
 
-def _cloud(ep: _Episode, X_GC: np.ndarray, keypoints_W: dict[str, np.ndarray]) -> np.ndarray:
+def _cloud(ep: _Episode, keypoints_W: dict[str, np.ndarray]) -> np.ndarray:
     """The instance's cloud from one aimed view at ``keypoints_W``, segmented by perception without its
     keypoint network: what the grasp planner needs when the keypoints are given."""
-    path = next(ep.aimed_paths(X_GC, keypoints_W, 1), None)
+    path = next(ep.aimed_paths(keypoints_W, 1), None)
     if path is None:
         raise EpisodeFailed("planning", "no aimed wrist-camera view of the object is reachable")
     frame = ep.view(path, "view 1")
@@ -370,11 +367,7 @@ def _recover(ep: _Episode) -> None:
     """After a believed failure: open fully, back off LIFT_HEIGHT along the approach and hold until what was
     dropped is at rest, before looking again."""
     state = phase("execution", ep.stack.gripper, ep.world_id, GRIPPER_WIDTH_MAX).state
-    try:
-        ep.move(_retreat(state.X_WG, LIFT_HEIGHT), PathKind.CARTESIAN, "recover", "execution", speed=PLACE_SPEED)
-    except EpisodeFailed as exc:
-        if exc.category != "planning":
-            raise
+    unless_unreachable(ep.move, _retreat(state.X_WG, LIFT_HEIGHT), PathKind.CARTESIAN, "recover", "execution", speed=PLACE_SPEED)
     ep.settle()
 
 
@@ -479,13 +472,12 @@ def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float) -> np.ndarray
     else:
         ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED)
     released = phase("execution", ep.stack.gripper, ep.world_id, min(width_grasp + RELEASE_MARGIN, GRIPPER_WIDTH_MAX))
-    for distance, kind in [(d, PathKind.CARTESIAN) for d in RETREATS] + [(RETREATS[-1], PathKind.JOINT)]:
-        try:
-            ep.move(_retreat(X_WG_place, distance), kind, "retreat", "execution", speed=PLACE_SPEED)
+    for distance in RETREATS:
+        if unless_unreachable(ep.move, _retreat(X_WG_place, distance), PathKind.CARTESIAN, "retreat", "execution",
+                              speed=PLACE_SPEED) is not None:
             break
-        except EpisodeFailed as exc:
-            if exc.category != "planning" or kind is PathKind.JOINT:
-                raise
+    else:
+        ep.move(_retreat(X_WG_place, RETREATS[-1]), PathKind.JOINT, "retreat", "execution", speed=PLACE_SPEED)
     return released.state.X_WG
 
 
@@ -524,21 +516,18 @@ def _insert(ep: _Episode, X_WG_place: np.ndarray, back_W: np.ndarray, offsets_W:
     back = None  # [m] the arm is this far back along the approach from the last line's goal (None: at the approach)
     for offset_W in offsets_W:
         goal = _shifted(X_WG_place, offset_W)
-        try:
-            if back is not None:  # back along the approach, onto this offset's line
-                ep.move(_shifted(goal, back * d_W), PathKind.CARTESIAN, "insertion search", "execution", speed=PLACE_SPEED)
-            line = ep.guarded(goal, -d_W, force, "place")
-        except EpisodeFailed as exc:
-            if exc.category != "planning":
-                raise
+        line = None
+        if back is None or unless_unreachable(  # back along the approach, onto this offset's line
+                ep.move, _shifted(goal, back * d_W), PathKind.CARTESIAN, "insertion search", "execution",
+                speed=PLACE_SPEED) is not None:
+            line = unless_unreachable(ep.guarded, goal, -d_W, force, "place")
+        if line is None:
             counts["unreachable"] += 1
             continue
         if line.status is ExecStatus.DONE:
-            try:
-                probe = ep.guarded(_shifted(goal, probe_W), probe_W / np.linalg.norm(probe_W), force, "engagement probe")
-            except EpisodeFailed as exc:
-                if exc.category != "planning":
-                    raise
+            probe = unless_unreachable(ep.guarded, _shifted(goal, probe_W), probe_W / np.linalg.norm(probe_W), force,
+                                       "engagement probe")
+            if probe is None:
                 return goal  # the probe has no straight path here: released where the line arrived, unverified
             if probe.status is ExecStatus.CONTACT:
                 return probe.state.X_WG

@@ -21,15 +21,9 @@ class Scorer:
     def __init__(self, stack: Stack, world_id: str, task: BoundTask, object_name: str):
         self.stack, self.world_id, self.task, self.object_name = stack, world_id, task, object_name
         self._keypoints_W: dict[str, np.ndarray] = {}  # the snapshot's true keypoints [m]
-        self._time = 0.0  # [s] simulated, at the last read
-
-    def _read(self):
-        truth = self.stack.truth(self.world_id)
-        self._time = truth.time
-        return truth.objects[self.object_name]
 
     def snapshot(self) -> None:
-        self._keypoints_W = self._read().keypoints_W
+        self._keypoints_W = self.stack.truth(self.world_id).objects[self.object_name].keypoints_W
 
     def keypoint_errors(self, keypoints_W: dict[str, np.ndarray]) -> dict[str, float]:
         """[m] per keypoint planned on: its distance to the snapshot's truth."""
@@ -44,7 +38,8 @@ class Scorer:
 
     def score(self, result) -> None:
         """The final truth into ``result``: sim_time, placement errors and the failed success checks."""
-        keypoints_W = self._read().keypoints_W
-        result.sim_time = self._time
+        truth = self.stack.truth(self.world_id)
+        keypoints_W = truth.objects[self.object_name].keypoints_W
+        result.sim_time = truth.time
         result.placement_errors = self.task.placement_errors(keypoints_W)
         result.failed_checks = self.task.failed_checks(keypoints_W)

@@ -38,6 +38,17 @@ def phase(category: str, call, *args, **kw):
         raise EpisodeFailed(category, f"{exc.code.value}: {exc.message}") from None
 
 
+def unless_unreachable(call, *args, **kw):
+    """``call(*args, **kw)``, or None where it failed for want of a path (a planning failure); any other
+    failure propagates."""
+    try:
+        return call(*args, **kw)
+    except EpisodeFailed as exc:
+        if exc.category != "planning":
+            raise
+        return None
+
+
 def executed(reply: ExecuteReply, what: str, category: str = "execution") -> ExecuteReply:
     """The reply of a motion that ended DONE; any other end fails the episode, naming ``what``."""
     if reply.status is not ExecStatus.DONE:
