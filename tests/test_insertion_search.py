@@ -45,6 +45,7 @@ class ScriptedEpisode:
 
     def move(self, X_WG, kind, phase, category, speed=0.5):
         self.moves.append(X_WG[:3, 3].copy())
+        return SimpleNamespace(status=ExecStatus.DONE, state=SimpleNamespace(X_WG=X_WG.copy()))  # as the episode's move
 
 
 def test_a_blocked_line_backs_off_from_the_contact_onto_the_next_offset():
