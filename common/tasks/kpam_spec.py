@@ -20,6 +20,17 @@ from common.tasks.toml_table import TomlTable, invalid
 WORLD = "world"
 
 
+def fixture_frame(X_WF: dict[str, np.ndarray], frame: str, path: str) -> np.ndarray:
+    """X_WF of ``frame`` among a scene's fixture frames, or the identity for ``world``; INVALID_FIELD naming
+    ``path`` where the scene has no such site."""
+    if frame == WORLD:
+        return np.eye(4)
+    if frame not in X_WF:
+        raise invalid(f"{path}.frame", f"frame {frame!r} missing from the fixture frames {sorted(X_WF)}; pass its X_WF "
+                      f"(the site's pose) or use {WORLD!r}")
+    return X_WF[frame]
+
+
 class TermKind(str, enum.Enum):
     POINT_TARGET = "point_target"  # (3.1)
     AXIS_ALIGNMENT = "axis_alignment"  # (3.2, 3.3; 5.5 with a tolerance)

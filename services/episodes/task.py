@@ -13,7 +13,7 @@ from common.errors import ErrorCode, KpamError
 from common.geometry import apply, inv, make_X, rot_axis_angle
 from common.tasks import Task, load_task
 from common.tasks.episode_spec import AxisWithin, EpisodeSpec, InBox
-from common.tasks.kpam_spec import WORLD, KeypointL2Spec, PointTargetSpec
+from common.tasks.kpam_spec import KeypointL2Spec, PointTargetSpec, fixture_frame
 
 
 @dataclass(frozen=True)
@@ -31,11 +31,7 @@ class BoundTask:
 
     def frame(self, name: str) -> np.ndarray:
         """X_WF of a fixture site, or the identity for ``world``."""
-        if name == WORLD:
-            return np.eye(4)
-        if name not in self.X_WF:
-            raise KpamError(ErrorCode.INVALID_FIELD, f"frame {name!r} is not a fixture site of this scene: {sorted(self.X_WF)}")
-        return self.X_WF[name]
+        return fixture_frame(self.X_WF, name, f"{self.name}.episode")
 
     def height_over_support(self, p_W: np.ndarray) -> float:
         """[m] the lowest of points ``p_W`` (N, 3) above the support plane (inf without one)."""

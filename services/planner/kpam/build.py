@@ -8,7 +8,6 @@ import numpy as np
 
 from common.geometry import apply
 from common.tasks.kpam_spec import (
-    WORLD,
     AxisAlignmentSpec,
     KeypointL2Spec,
     OrientedTargetSpec,
@@ -17,6 +16,7 @@ from common.tasks.kpam_spec import (
     TaskSpec,
     TermKind,
     TermSpec,
+    fixture_frame,
 )
 from common.tasks.toml_table import MIN_NORM, invalid
 from services.planner.kpam.terms import AxisAlignment, HalfSpace, KeypointL2, OrientedTarget, PointTarget, PointToPlane, Term
@@ -30,17 +30,8 @@ class Frames:
     index: dict[str, int]
     R_WK: dict[str, np.ndarray]
 
-    def X(self, frame: str, path: str) -> np.ndarray:
-        if frame == WORLD:
-            return np.eye(4)
-        if frame not in self.X_WF:
-            raise invalid(f"{path}.frame", f"frame {frame!r} missing from the request's fixture frames "
-                          f"{sorted(self.X_WF)}; pass its X_WF (the site's pose) or use {WORLD!r}")
-        return self.X_WF[frame]
-
-
 def _term(spec: TermSpec, frames: Frames) -> Term:
-    X_WF = frames.X(spec.frame, spec.path)
+    X_WF = fixture_frame(frames.X_WF, spec.frame, spec.path)
     if isinstance(spec, PointTargetSpec):
         return PointTarget(spec.name, frames.index[spec.keypoint], apply(X_WF, spec.target_F), spec.tolerance)
     if isinstance(spec, AxisAlignmentSpec):
