@@ -137,13 +137,13 @@ class ControllerCore:
         max_err = 0.0
         for k0 in range(0, len(q_all), CHUNK):
             q, dq = q_all[k0:k0 + CHUNK], dq_all[k0:k0 + CHUNK]
-            still_from = settle_from - k0 if settle_from < k0 + len(q) else None
+            still_from = max(settle_from - k0, 0) if settle_from < k0 + len(q) else None
             reply = self._step(req.sim, req.world_id, StepRequest(ControlMode.POSITION, q, dq_ff=dq, n_steps=CONTROL_STEPS,
                                                                   expect_q_cmd=path[0] if k0 == 0 else None,
                                                                   abort_tracking_err=TRACKING_LIMIT,
                                                                   abort_force=req.abort_force, force_ref_S=force_ref_S,
                                                                   force_axis_S=req.force_axis_S,
-                                                                  still_from=None if still_from is None else max(still_from, 0)))
+                                                                  still_from=still_from))
             duration = (k0 + reply.n_done) * CONTROL_DT
             if reply.status is StepStatus.UNSTABLE:
                 return ExecuteReply(ExecStatus.UNSTABLE, reply.state, duration, max_err, reply.message)

@@ -55,10 +55,11 @@ class World:
         m = self.model
         d = self.data = mujoco.MjData(m)
         self.arm = arm = ArmIndices.of(m)
-        if not all(isinstance(i, slice) for i in (arm.qpos, arm.actuator, arm.finger_actuator, arm.finger_qpos)):
+        if not all(isinstance(i, slice) for i in (arm.qpos, arm.dof, arm.actuator, arm.finger_actuator, arm.finger_qpos)):
             raise ValueError("the robot model must declare the arm's joints and actuators, and the fingers', in blocks")
         # views, read and written between physics steps
         self._qpos, self._q_arm, self._q_fingers = d.qpos, d.qpos[arm.qpos], d.qpos[arm.finger_qpos]
+        self._dq_arm = d.qvel[arm.dof]
         self._ctrl_arm, self._ctrl_fingers = d.ctrl[arm.actuator], d.ctrl[arm.finger_actuator]
         self._unstable_counts = d.warning.number[UNSTABLE_WARNINGS]
         # the servo's gains as compiled (scene_builder): ctrl = q_ref + KD / KP dq_ff
@@ -174,7 +175,7 @@ class World:
                     status, message = StepStatus.CONTACT, f"wrist force changed by {change:.2f} N at target {k} of {n}: stopped there"
                     break
             if (position and req.still_from is not None and k >= req.still_from and err <= req.still_err
-                    and float(np.abs(d.qvel[self.arm.dof]).max()) < req.still_dq):
+                    and float(np.abs(self._dq_arm).max()) < req.still_dq):
                 status = StepStatus.STILL
                 break
         if req.record and k < n - 1:
