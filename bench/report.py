@@ -2,26 +2,14 @@
 
 from __future__ import annotations
 
-import os
-import platform
 import shlex
 import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
-import numpy as np
+from common.provenance import machine
 
 RESULTS = Path(__file__).parent / "results"
-
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as info:
-            cpu = next(line.split(":", 1)[1].strip() for line in info if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}"
 
 
 def header(title: str) -> str:

@@ -5,6 +5,10 @@ Trial i of a run with seed S uses scene seed ``trial_seed(S, i)`` (stored with i
 is appended to ``trials.jsonl`` as it ends; ``summary.json`` and ``summary.md`` (success rate with a
 95% Wilson interval, keypoint detection error, final placement error of the task's keypoints,
 failures by category) are written at the end, with videos of the first ``--videos`` trials.
+
+Development runs go on ``--split val`` (the default). A ``--split test`` run is a report: its seed
+must be new (``services.test_ledger``; left out, a fresh one is drawn), it is claimed in the ledger
+before the first episode, and its trial-level JSON and summary are kept in ``bench/results/eval/``.
 """
 
 from __future__ import annotations
@@ -20,12 +24,14 @@ import numpy as np
 from scipy.stats import binomtest
 from tqdm import tqdm
 
+from common.provenance import code_commit, machine
 from common.scenes import draw_scene_sample
 from common.tasks import task_names
 from services.episodes.client import Stack
 from services.episodes.pick_place import METHODS, EpisodeOptions, PickPlaceResult, run_pick_place
 from services.episodes.task import episode_task
 from services.episodes.toolkit import FAILURES
+from services import test_ledger
 from services.stacks import stack_session
 
 STARTS = ("upright", "lying", "mixed")
@@ -84,9 +90,9 @@ def _by_subset(results: list[PickPlaceResult]) -> dict[str, dict[str, int]]:
     return dict(sorted(counts.items()))
 
 
-def markdown(task: str, summaries: dict[str, dict], command: str) -> str:
+def markdown(task: str, summaries: dict[str, dict], command: str, split: str, commit: str) -> str:
     """The fig. 3-8 table: one row per method."""
-    lines = [f"# `{task}`: {next(iter(summaries.values()))['trials']} held-out trials", "", f"`{command}`", "",
+    lines = [f"# `{task}`: {next(iter(summaries.values()))['trials']} `{split}` trials", "", f"`{command}` at commit {commit}", "",
              "| method | success | 95% CI | keypoint error [cm] | placement error of successes [cm] | failures (perception / planning / grasp / execution) |",
              "|---|---|---|---|---|---|"]
     for method, s in summaries.items():
@@ -138,9 +144,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="kpam eval", description="Full pick-and-place episodes over the services on held-out instances: "
                                 "success rate, keypoint and placement errors, failure categories (thesis fig. 3-8).")
     p.add_argument("task", choices=tasks, help="a task file in common/tasks")
-    p.add_argument("--split", default="test", help="instance split (default test: never seen in training)")
+    p.add_argument("--split", choices=("val", "test"), default="val",
+                   help="instance split, neither seen in training: val for development (default), test for a report: "
+                        "a new seed, claimed in bench/results/eval/test_seeds.jsonl, the trials kept there")
     p.add_argument("--trials", type=int, default=20, help="episodes per method (default 20)")
-    p.add_argument("--seed", type=int, default=0, help="run seed: trial i uses scene seed trial_seed(seed, i) (default 0)")
+    p.add_argument("--seed", type=int, help="run seed: trial i uses scene seed trial_seed(seed, i) (default: 0 on val; "
+                   "on test a fresh random seed, as a test seed may be run only once)")
     p.add_argument("--method", choices=(*METHODS, "both"), default="kpam", help="kpam, the pose baseline, or both on the same trials")
     p.add_argument("--start", choices=STARTS, default="upright", help="object start pose: upright, lying on its side, or alternating")
     p.add_argument("--retries", type=_non_negative, default=0, help="attempts after one the episode itself believes failed, "
@@ -156,12 +165,26 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     out = args.out or Path("runs") / f"eval-{args.task}-{time.strftime('%Y%m%d-%H%M%S')}"
     command = "kpam eval " + shlex.join(sys.argv[1:] if argv is None else argv)
+    report = None
+    if args.split == "test":
+        args.seed = test_ledger.fresh_seed(args.task) if args.seed is None else args.seed
+        try:
+            report = test_ledger.claim(args.task, args.start, args.seed, command)
+        except test_ledger.SeedUsed as exc:
+            print(f"kpam eval: {exc}", file=sys.stderr)
+            return 2
+        print(f"kpam eval: test seed {args.seed}, claimed in {test_ledger.ledger_path()}", flush=True)
+    args.seed = 0 if args.seed is None else args.seed
+    commit = code_commit()
     with stack_session(None if args.in_process else args.endpoint, out / "logs") as stack:
         results = run_eval(stack, args, out)
     summaries = {m: summarise(rs) for m, rs in results.items()}
-    (out / "summary.json").write_text(json.dumps({"command": command, "task": args.task, "split": args.split, "seed": args.seed,
-                                                  "start": args.start, "methods": summaries}, indent=2))
-    table = markdown(args.task, summaries, command)
+    (out / "summary.json").write_text(json.dumps({"command": command, "commit": commit, "machine": machine(), "task": args.task,
+                                                  "split": args.split, "seed": args.seed, "start": args.start,
+                                                  "methods": summaries}, indent=2))
+    table = markdown(args.task, summaries, command, args.split, commit)
     (out / "summary.md").write_text(table)
-    print(table + f"\nwritten to {out}")
+    if report is not None:
+        test_ledger.keep(out, report)
+    print(table + f"\nwritten to {out}" + (f" (the report: {report})" if report else ""))
     return 0

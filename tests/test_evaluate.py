@@ -36,12 +36,14 @@ def test_summary_by_hand():
                            "believed failure, succeeded": 0, "believed failure, failed": 2}
     rs[0].subset, rs[1].subset, rs[2].subset, rs[3].subset = "small", "regular", "regular", "small"
     assert summarise(rs)["by_subset"] == {"regular": {"trials": 2, "successes": 1}, "small": {"trials": 2, "successes": 1}}
-    table = markdown("mug_on_rack", {"kpam": s}, "kpam eval mug_on_rack")
+    table = markdown("mug_on_rack", {"kpam": s}, "kpam eval mug_on_rack", "val", "abc1234")
     assert "| kpam | 2/4 (50%) | 15%–85% |" in table and "handle_center 3.00" in table
+    assert "4 `val` trials" in table and "at commit abc1234" in table
 
 
-def test_cli_defaults_are_held_out_and_kpam():
+def test_cli_defaults_are_development_runs_of_kpam():
     args = build_parser().parse_args(["mug_on_shelf"])
-    assert (args.split, args.method, args.start, args.seed) == ("test", "kpam", "upright", 0)
-    with pytest.raises(SystemExit):
-        build_parser().parse_args(["no_such_task"])
+    assert (args.split, args.method, args.start, args.seed) == ("val", "kpam", "upright", None)
+    for bad in (["no_such_task"], ["mug_on_shelf", "--split", "train"]):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(bad)

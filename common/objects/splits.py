@@ -1,9 +1,14 @@
-"""Train/test splits of procedural instances, by instance seed.
+"""Train, val and test splits of procedural instances, by instance seed.
 
 An instance of any category is its ``instance_seed`` (``ObjectSpec.instance_seed``), so a split is a
-range of seeds: data for training draws instances from ``SPLITS["train"]``, held-out evaluation from
-``SPLITS["test"]``, and no test instance is ever seen in training. (``common.scenes`` draws its
-instances from [0, 2**62), which overlaps both: use these ranges wherever held-out instances matter.)
+range of seeds, and the three ranges are disjoint:
+- ``train``: the instances training data is rendered from;
+- ``val``: development. Every choice (a constant, a search width, an ablation, a network, its epochs)
+  is made on val trials and val views;
+- ``test``: reporting only, on seeds run for the first time after the choices (docs/results.md,
+  "Evaluation protocol").
+No val or test instance is ever seen in training. (``common.scenes.single_object_scene`` draws from
+[0, 2**62), outside every split but by chance: use these ranges wherever held-out instances matter.)
 """
 
 from __future__ import annotations
@@ -12,7 +17,7 @@ import numpy as np
 
 from common.errors import ErrorCode, KpamError
 
-SPLITS: dict[str, range] = {"train": range(0, 10**6), "test": range(10**6, 2 * 10**6)}
+SPLITS: dict[str, range] = {"train": range(0, 10**6), "test": range(10**6, 2 * 10**6), "val": range(2 * 10**6, 3 * 10**6)}
 
 
 def split_range(split: str) -> range:
