@@ -190,6 +190,20 @@ def test_training_writes_weights_and_metrics(weights_dir):
     assert KeypointDetector.load(weights_dir / "mug.pt").keypoint_names == NAMES
 
 
+def test_the_held_out_folder_only_monitors_training(dataset, tmp_path):
+    """The weights are the last epoch's whatever --val-data is: a folder that only monitors selects nothing."""
+    saved = []
+    for k in (5, 6):
+        write_dataset(tmp_path / f"val{k}", 6, seed=k)
+        out = tmp_path / f"w{k}.pt"
+        assert train_keypoints.main(["--category", "mug", "--data", str(dataset), "--val-data", str(tmp_path / f"val{k}"),
+                                     "--epochs", "2", "--batch", "8", "--out", str(out)]) == 0
+        saved.append(torch.load(out, weights_only=True))
+    assert saved[0]["held_out_mean_cm"] != saved[1]["held_out_mean_cm"]
+    assert saved[0]["state_dict"].keys() == saved[1]["state_dict"].keys()
+    assert all(torch.equal(saved[0]["state_dict"][k], saved[1]["state_dict"][k]) for k in saved[0]["state_dict"])
+
+
 def detect_request(seed: int = 11, **changes) -> DetectRequest:
     f = synthetic_frame(np.random.default_rng(seed))
     return DetectRequest("mug", f["rgb"], f["depth"], f["K"], f["X_WC"], f["mask"]).replace(**changes)
