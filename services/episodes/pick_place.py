@@ -126,6 +126,7 @@ class PickPlaceResult(EpisodeResult):
     kpam_solve_s: float = 0.0  # [s]
     place_yaw_deg: float = 0.0  # [deg] the yaw search's turn of the place (0: kPAM's T_action)
     ends_refit: bool = False  # the detected end keypoints were refit to the cloud (a lying object)
+    retreat_reopened: bool = False  # the retreat stopped on contact and went out again with the gripper fully open
 
 
 class _Episode:
@@ -333,7 +334,7 @@ def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pick
     clock.lap("plan")
     _pick(ep, grasps, chosen)
     clock.lap("pick")
-    X_WG_released = _place(ep, T_action, grasps.width_open[chosen])
+    X_WG_released, result.retreat_reopened = _place(ep, T_action, grasps.width_open[chosen])
     clock.lap("place")
     belief = believe_placed(ep, X_WG_released @ inv(ep.X_WG_grasp), keypoints_W, points_W)
     clock.lap("belief")
@@ -450,10 +451,12 @@ def _pick(ep: _Episode, grasps, i: int) -> None:
                                      f"the wrist feels {load:.2f} N more than at the grasp (at least {HELD_LOAD_MIN})")
 
 
-def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float) -> np.ndarray:
+def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float) -> tuple[np.ndarray, bool]:
     """Up to the carry height, over to above the approach pose, down to it; a droop correction; place,
-    release, retreat (10 cm, else 5 cm, else 5 cm by a joint move); returns the gripper's measured pose at release. No planner sees the
-    fixtures before kPAM-SC: the carry height and straight lines keep the load clear of them."""
+    release, retreat (10 cm, else 5 cm, else 5 cm by a joint move; where it stops on contact, again with
+    the gripper fully open); returns the gripper's measured pose at release and whether the retreat
+    had to open fully. No planner sees the fixtures before kPAM-SC: the carry height and straight
+    lines keep the load clear of them."""
     X_WG_place = T_action @ ep.X_WG_grasp
     X_WG_approach = _shifted(X_WG_place, ep.task.approach_shift_W())
     up, over = _carry_poses(ep, X_WG_approach)
@@ -472,13 +475,26 @@ def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float) -> np.ndarray
     else:
         ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED)
     released = phase("execution", ep.stack.gripper, ep.world_id, min(width_grasp + RELEASE_MARGIN, GRIPPER_WIDTH_MAX))
+    try:
+        _retreat_lines(ep, X_WG_place)
+    except EpisodeFailed as exc:
+        if exc.stopped is not ExecStatus.TRACKING:
+            raise
+        # a finger caught on what was released (a hanging mug swings on the peg into it): open fully, out again
+        state = phase("execution", ep.stack.gripper, ep.world_id, GRIPPER_WIDTH_MAX).state
+        _retreat_lines(ep, state.X_WG)
+        return released.state.X_WG, True
+    return released.state.X_WG, False
+
+
+def _retreat_lines(ep: _Episode, X_WG_from: np.ndarray) -> None:
+    """Back along the gripper's approach axis from ``X_WG_from``: the first of RETREATS with a straight
+    path, else the last by a joint move."""
     for distance in RETREATS:
-        if unless_unreachable(ep.move, _retreat(X_WG_place, distance), PathKind.CARTESIAN, "retreat", "execution",
+        if unless_unreachable(ep.move, _retreat(X_WG_from, distance), PathKind.CARTESIAN, "retreat", "execution",
                               speed=PLACE_SPEED) is not None:
-            break
-    else:
-        ep.move(_retreat(X_WG_place, RETREATS[-1]), PathKind.JOINT, "retreat", "execution", speed=PLACE_SPEED)
-    return released.state.X_WG
+            return
+    ep.move(_retreat(X_WG_from, RETREATS[-1]), PathKind.JOINT, "retreat", "execution", speed=PLACE_SPEED)
 
 
 def _carry_poses(ep: _Episode, X_WG_approach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -23,11 +23,12 @@ VIDEO_SIZE = (320, 240)  # [px] per camera
 
 
 class EpisodeFailed(Exception):
-    """An episode that cannot go on: its category (one of FAILURES) and a reason naming the phase."""
+    """An episode that cannot go on: its category (one of FAILURES), a reason naming the phase and, for a
+    motion that stopped, how it ended (``stopped``)."""
 
-    def __init__(self, category: str, reason: str):
+    def __init__(self, category: str, reason: str, stopped: ExecStatus | None = None):
         super().__init__(reason)
-        self.category, self.reason = category, reason
+        self.category, self.reason, self.stopped = category, reason, stopped
 
 
 def phase(category: str, call, *args, **kw):
@@ -52,7 +53,7 @@ def unless_unreachable(call, *args, **kw):
 def executed(reply: ExecuteReply, what: str, category: str = "execution") -> ExecuteReply:
     """The reply of a motion that ended DONE; any other end fails the episode, naming ``what``."""
     if reply.status is not ExecStatus.DONE:
-        raise EpisodeFailed(category, f"{what}: {reply.status.value}: {reply.message}")
+        raise EpisodeFailed(category, f"{what}: {reply.status.value}: {reply.message}", reply.status)
     return reply
 
 
