@@ -165,17 +165,16 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     out = args.out or Path("runs") / f"eval-{args.task}-{time.strftime('%Y%m%d-%H%M%S')}"
     command = "kpam eval " + shlex.join(sys.argv[1:] if argv is None else argv)
-    report = None
+    report, commit = None, code_commit()
     if args.split == "test":
         args.seed = test_ledger.fresh_seed(args.task) if args.seed is None else args.seed
         try:
-            report = test_ledger.claim(args.task, args.start, args.seed, command)
+            report = test_ledger.claim(args.task, args.start, args.seed, command, commit)
         except test_ledger.SeedUsed as exc:
             print(f"kpam eval: {exc}", file=sys.stderr)
             return 2
         print(f"kpam eval: test seed {args.seed}, claimed in {test_ledger.ledger_path()}", flush=True)
     args.seed = 0 if args.seed is None else args.seed
-    commit = code_commit()
     with stack_session(None if args.in_process else args.endpoint, out / "logs") as stack:
         results = run_eval(stack, args, out)
     summaries = {m: summarise(rs) for m, rs in results.items()}

@@ -16,7 +16,7 @@ import shutil
 from datetime import datetime, timezone
 from pathlib import Path
 
-from common.provenance import ROOT, code_commit
+from common.provenance import ROOT
 
 REPORTS = ROOT / "bench" / "results" / "eval"
 # seeds of `kpam eval --split test` runs of sessions 1-18 (docs/results.md, the README, dev runs); the
@@ -46,14 +46,15 @@ def fresh_seed(task: str, reports: Path = REPORTS) -> int:
             return seed
 
 
-def claim(task: str, start: str, seed: int, command: str, reports: Path = REPORTS) -> Path:
-    """Record that ``task`` runs test seed ``seed`` now; the folder its report goes to. SeedUsed if it ran before."""
+def claim(task: str, start: str, seed: int, command: str, commit: str, reports: Path = REPORTS) -> Path:
+    """Record that ``task`` runs test seed ``seed`` now, at ``commit``; the folder its report goes to. SeedUsed
+    if it ran before."""
     before = _previous(task, seed, reports)
     if before is not None:
         raise SeedUsed(f"test seed {seed} of {task} was run before ({before}): a test number needs a seed run for the "
                        "first time (leave --seed out to draw one), or run it with --split val")
     reports.mkdir(parents=True, exist_ok=True)
-    entry = {"task": task, "start": start, "seed": seed, "commit": code_commit(),
+    entry = {"task": task, "start": start, "seed": seed, "commit": commit,
              "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "command": command}
     with open(ledger_path(reports), "a") as ledger:
         ledger.write(json.dumps(entry) + "\n")

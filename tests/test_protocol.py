@@ -36,16 +36,16 @@ def test_a_val_scene_and_a_test_scene_of_one_seed_hold_different_instances():
 
 
 def test_a_test_seed_is_claimed_once_per_task(tmp_path):
-    report = test_ledger.claim("mug_on_rack", "upright", 12345, "kpam eval mug_on_rack --split test", tmp_path)
+    report = test_ledger.claim("mug_on_rack", "upright", 12345, "kpam eval mug_on_rack --split test", "abc1234", tmp_path)
     assert report == tmp_path / "mug_on_rack-upright-seed12345"
     (entry,) = test_ledger.entries(tmp_path)
-    assert (entry["task"], entry["seed"], entry["start"]) == ("mug_on_rack", 12345, "upright") and entry["commit"]
+    assert (entry["task"], entry["seed"], entry["start"], entry["commit"]) == ("mug_on_rack", 12345, "upright", "abc1234")
     with pytest.raises(test_ledger.SeedUsed, match="test seed 12345 of mug_on_rack was run before"):
-        test_ledger.claim("mug_on_rack", "lying", 12345, "again", tmp_path)
-    test_ledger.claim("shoe_on_rack", "upright", 12345, "another task", tmp_path)
+        test_ledger.claim("mug_on_rack", "lying", 12345, "again", "abc1234", tmp_path)
+    test_ledger.claim("shoe_on_rack", "upright", 12345, "another task", "abc1234", tmp_path)
     for seed in test_ledger.BEFORE_PROTOCOL:
         with pytest.raises(test_ledger.SeedUsed, match="before the protocol"):
-            test_ledger.claim("mug_on_shelf", "upright", seed, "a seed of the sessions before", tmp_path)
+            test_ledger.claim("mug_on_shelf", "upright", seed, "a seed of the sessions before", "abc1234", tmp_path)
     assert len(test_ledger.entries(tmp_path)) == 2
 
 
@@ -53,7 +53,7 @@ def test_fresh_seeds_avoid_the_ledger_and_reports_keep_the_trials(tmp_path, monk
     draws = iter([0, 777, 777, 778])  # 0 ran before the protocol; 777 is claimed after its first draw
     monkeypatch.setattr(test_ledger.secrets, "randbelow", lambda n: next(draws))
     assert test_ledger.fresh_seed("mug_on_rack", tmp_path) == 777
-    report = test_ledger.claim("mug_on_rack", "upright", 777, "cmd", tmp_path)
+    report = test_ledger.claim("mug_on_rack", "upright", 777, "cmd", "abc1234", tmp_path)
     assert test_ledger.fresh_seed("mug_on_rack", tmp_path) == 778
     run = tmp_path / "run"
     run.mkdir()
@@ -66,3 +66,4 @@ def test_fresh_seeds_avoid_the_ledger_and_reports_keep_the_trials(tmp_path, monk
 def test_kpam_eval_refuses_a_used_test_seed_before_it_starts_anything(capsys):
     assert kpam_eval(["mug_on_rack", "--split", "test", "--seed", "0", "--in-process", "--trials", "1"]) == 2
     assert "test seed 0 of mug_on_rack was run before (before the protocol)" in capsys.readouterr().err
+
