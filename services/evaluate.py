@@ -73,6 +73,15 @@ def summarise(results: list[PickPlaceResult]) -> dict:
     }
 
 
+def paired_difference(a: list[PickPlaceResult], b: list[PickPlaceResult], resamples: int = 10_000) -> dict:
+    """Success rate of ``a`` minus ``b`` on the same trials, with a 95% paired bootstrap interval (seeded)."""
+    if len(a) != len(b) or not a:
+        raise ValueError(f"paired trials needed, got {len(a)} and {len(b)}")
+    x = np.array([r.success for r in a], float) - np.array([r.success for r in b], float)
+    means = x[np.random.default_rng(0).integers(0, len(x), (resamples, len(x)))].mean(axis=1)
+    return {"difference": float(x.mean()), "ci95": [float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))]}
+
+
 def belief_confusion(results: list[PickPlaceResult]) -> dict[str, int]:
     """The episode's own success detector (``believed_success``) against the ground-truth check."""
     return {f"believed {'success' if b else 'failure'}, {'succeeded' if t else 'failed'}":
@@ -90,8 +99,8 @@ def _by_subset(results: list[PickPlaceResult]) -> dict[str, dict[str, int]]:
     return dict(sorted(counts.items()))
 
 
-def markdown(task: str, summaries: dict[str, dict], command: str, split: str, commit: str) -> str:
-    """The fig. 3-8 table: one row per method."""
+def markdown(task: str, summaries: dict[str, dict], command: str, split: str, commit: str, difference: dict | None = None) -> str:
+    """The fig. 3-8 table: one row per method; ``difference``: kPAM minus the pose baseline (paired_difference)."""
     lines = [f"# `{task}`: {next(iter(summaries.values()))['trials']} `{split}` trials", "", f"`{command}` at commit {commit}", "",
              "| method | success | 95% CI | keypoint error [cm] | placement error of successes [cm] | failures (perception / planning / grasp / execution) |",
              "|---|---|---|---|---|---|"]
@@ -103,6 +112,10 @@ def markdown(task: str, summaries: dict[str, dict], command: str, split: str, co
         lines.append(f"| {method} | {s['successes']}/{s['trials']} ({s['success_rate']:.0%}) | {ci} | {kp} | {pl} | {fails} |")
         for sub, c in s["by_subset"].items():
             lines.append(f"| {method}, {sub} mugs | {c['successes']}/{c['trials']} | | | | |")
+    if difference:
+        lo, hi = difference["ci95"]
+        lines += ["", f"kPAM minus the pose baseline on the same trials: {difference['difference']:+.0%} "
+                      f"(95% paired bootstrap interval {lo:+.0%} to {hi:+.0%})."]
     lines += ["", "The episode's own success detector (a wrist-camera look at the place, no ground truth) against the "
               "ground-truth check:", "", "| method | believed success, succeeded | believed success, failed | "
               "believed failure, succeeded | believed failure, failed |", "|---|---|---|---|---|"]
@@ -178,10 +191,11 @@ def main(argv: list[str] | None = None) -> int:
     with stack_session(None if args.in_process else args.endpoint, out / "logs") as stack:
         results = run_eval(stack, args, out)
     summaries = {m: summarise(rs) for m, rs in results.items()}
+    difference = paired_difference(results["kpam"], results["pose"]) if len(results) == 2 else None
     (out / "summary.json").write_text(json.dumps({"command": command, "commit": commit, "machine": machine(), "task": args.task,
                                                   "split": args.split, "seed": args.seed, "start": args.start,
-                                                  "methods": summaries}, indent=2))
-    table = markdown(args.task, summaries, command, args.split, commit)
+                                                  "methods": summaries, "kpam_minus_pose": difference}, indent=2))
+    table = markdown(args.task, summaries, command, args.split, commit, difference)
     (out / "summary.md").write_text(table)
     if report is not None:
         test_ledger.keep(out, report)

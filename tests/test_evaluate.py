@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.evaluate import build_parser, markdown, summarise, trial_lying, trial_seed
+from services.evaluate import build_parser, markdown, paired_difference, summarise, trial_lying, trial_seed
 from services.episodes.pick_place import PickPlaceResult
 
 
@@ -47,3 +47,16 @@ def test_cli_defaults_are_development_runs_of_kpam():
     for bad in (["no_such_task"], ["mug_on_shelf", "--split", "train"]):
         with pytest.raises(SystemExit):
             build_parser().parse_args(bad)
+
+
+def test_the_paired_difference_of_two_methods_on_the_same_trials():
+    kpam = [result(True)] * 18 + [result(False, "grasp")] * 2
+    pose = [result(True)] * 12 + [result(False, "perception")] * 8
+    d = paired_difference(kpam, pose)
+    assert d["difference"] == pytest.approx(0.3)
+    assert 0.0 < d["ci95"][0] < 0.3 < d["ci95"][1] <= 0.6
+    assert paired_difference(kpam, kpam) == {"difference": 0.0, "ci95": [0.0, 0.0]}
+    with pytest.raises(ValueError, match="paired"):
+        paired_difference(kpam, pose[:5])
+    assert "kPAM minus the pose baseline on the same trials: +30%" in markdown(
+        "mug_on_rack", {"kpam": summarise(kpam), "pose": summarise(pose)}, "cmd", "val", "abc1234", d)
