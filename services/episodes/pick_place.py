@@ -2,8 +2,9 @@
 
 ``run_pick_place(stack, task, scene, seed, options)`` runs one episode of a task file on a scene given
 as data (``common.scenes.SceneSample``):
-1. reset the scene, hold until the wrist camera's depth stops changing (a lying object rolls to rest);
-2. look: the wrist camera over the table finds the object, then three views aimed at it give
+1. reset the scene;
+2. look: the wrist camera over the table holds until its depth stops changing (a dropped lying mug
+   rolls for seconds) and finds the object there, then three views aimed at it give
    keypoints and the local cloud, fused by perception (a lying object's end keypoints refit to the
    cloud); perception sees only RGB-D and calibration. With ``options.keypoints = "given"`` the
    keypoints come from the caller instead (``scoring.given_keypoints``) and one view gives the cloud;
@@ -212,7 +213,10 @@ class _Episode:
 
     def look(self, path: np.ndarray, what: str) -> DetectReply:
         """Move the wrist camera along a joint path, render and detect."""
-        frame = self.view(path, what)
+        return self.detect(self.view(path, what))
+
+    def detect(self, frame) -> DetectReply:
+        """The perception's instance and keypoints in a wrist-camera frame."""
         return phase("perception", self.stack.detect, DetectRequest(self.category, frame.rgb, frame.depth, frame.K, frame.X_WC))
 
     def aimed_paths(self, coarse_W: dict[str, np.ndarray], n: int):
@@ -276,7 +280,6 @@ def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
     try:
         ep.X_WC_home = stack.render(world_id, WRIST_CAMERA, *IMAGE_SIZE, depth=False).X_WC
         ep.X_GC = inv(reset.state.X_WG) @ ep.X_WC_home
-        ep.settle()
         clock.lap("reset")
         for attempt in range(options.retries + 1):
             result.attempts = attempt + 1
@@ -310,12 +313,16 @@ def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
 
 def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock) -> Belief:
     """Perceive, plan, pick and place once; what the episode's own sensing then believes of the place."""
+    # the overview has the whole object region in view: hold there until what was dropped (a lying mug
+    # rolls for seconds) or bumped is at rest, and take the truth of the keypoints then
+    ep.follow(ep.plan(_overview_pose(ep), PathKind.JOINT, "overview"), "overview", "planning")
+    overview = ep.settle()
     scorer.snapshot()
     if options.keypoints == "given":
         keypoints_W = scorer.given_keypoints(options.keypoint_offsets_W)
         points_W = _cloud(ep, keypoints_W)
     else:
-        first = ep.look(ep.plan(_overview_pose(ep), PathKind.JOINT, "overview"), "overview")
+        first = ep.detect(overview)
         keypoints_W, points_W, result.perception_latency_s, result.ends_refit = ep.look_around(first.keypoints_W)
     if options.method == "pose":
         fit = phase("perception", ep.stack.fit_template, FitTemplateRequest(ep.category, points_W, keypoints_W, ep.seed))
