@@ -7,7 +7,7 @@ is appended to ``trials.jsonl`` as it ends; ``summary.json`` and ``summary.md`` 
 failures by category) are written at the end, with videos of the first ``--videos`` trials.
 
 Development runs go on ``--split val`` (the default). A ``--split test`` run is a report: its seed
-must be new (``services.test_ledger``; left out, a fresh one is drawn), it is claimed in the ledger
+must be new (``services.eval_ledger``; left out, a fresh one is drawn), it is claimed in the ledger
 before the first episode, and its trial-level JSON and summary are kept in ``bench/results/eval/``.
 """
 
@@ -31,7 +31,7 @@ from services.episodes.client import Stack
 from services.episodes.pick_place import METHODS, EpisodeOptions, PickPlaceResult, run_pick_place
 from services.episodes.task import episode_task
 from services.episodes.toolkit import FAILURES
-from services import test_ledger
+from services import eval_ledger
 from services.stacks import stack_session
 
 STARTS = ("upright", "lying", "mixed")
@@ -180,13 +180,13 @@ def main(argv: list[str] | None = None) -> int:
     command = "kpam eval " + shlex.join(sys.argv[1:] if argv is None else argv)
     report, commit = None, code_commit()
     if args.split == "test":
-        args.seed = test_ledger.fresh_seed(args.task) if args.seed is None else args.seed
+        args.seed = eval_ledger.fresh_seed(args.task) if args.seed is None else args.seed
         try:
-            report = test_ledger.claim(args.task, args.start, args.seed, command, commit)
-        except test_ledger.SeedUsed as exc:
+            report = eval_ledger.claim(args.task, args.start, args.seed, command, commit)
+        except eval_ledger.SeedUsed as exc:
             print(f"kpam eval: {exc}", file=sys.stderr)
             return 2
-        print(f"kpam eval: test seed {args.seed}, claimed in {test_ledger.ledger_path()}", flush=True)
+        print(f"kpam eval: test seed {args.seed}, claimed in {eval_ledger.ledger_path()}", flush=True)
     args.seed = 0 if args.seed is None else args.seed
     with stack_session(None if args.in_process else args.endpoint, out / "logs") as stack:
         results = run_eval(stack, args, out)
@@ -198,6 +198,6 @@ def main(argv: list[str] | None = None) -> int:
     table = markdown(args.task, summaries, command, args.split, commit, difference)
     (out / "summary.md").write_text(table)
     if report is not None:
-        test_ledger.keep(out, report)
+        eval_ledger.keep(out, report)
     print(table + f"\nwritten to {out}" + (f" (the report: {report})" if report else ""))
     return 0

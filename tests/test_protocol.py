@@ -10,7 +10,7 @@ import pytest
 from common.errors import KpamError
 from common.objects.splits import SPLITS, draw_instance_seed, split_of, split_range
 from common.scenes import draw_scene_sample
-from services import test_ledger
+from services import eval_ledger
 from services.evaluate import main as kpam_eval
 
 
@@ -36,30 +36,30 @@ def test_a_val_scene_and_a_test_scene_of_one_seed_hold_different_instances():
 
 
 def test_a_test_seed_is_claimed_once_per_task(tmp_path):
-    report = test_ledger.claim("mug_on_rack", "upright", 12345, "kpam eval mug_on_rack --split test", "abc1234", tmp_path)
+    report = eval_ledger.claim("mug_on_rack", "upright", 12345, "kpam eval mug_on_rack --split test", "abc1234", tmp_path)
     assert report == tmp_path / "mug_on_rack-upright-seed12345"
-    (entry,) = test_ledger.entries(tmp_path)
+    (entry,) = eval_ledger.entries(tmp_path)
     assert (entry["task"], entry["seed"], entry["start"], entry["commit"]) == ("mug_on_rack", 12345, "upright", "abc1234")
-    with pytest.raises(test_ledger.SeedUsed, match="test seed 12345 of mug_on_rack was run before"):
-        test_ledger.claim("mug_on_rack", "lying", 12345, "again", "abc1234", tmp_path)
-    test_ledger.claim("shoe_on_rack", "upright", 12345, "another task", "abc1234", tmp_path)
-    for seed in test_ledger.BEFORE_PROTOCOL:
-        with pytest.raises(test_ledger.SeedUsed, match="before the protocol"):
-            test_ledger.claim("mug_on_shelf", "upright", seed, "a seed of the sessions before", "abc1234", tmp_path)
-    assert len(test_ledger.entries(tmp_path)) == 2
+    with pytest.raises(eval_ledger.SeedUsed, match="test seed 12345 of mug_on_rack was run before"):
+        eval_ledger.claim("mug_on_rack", "lying", 12345, "again", "abc1234", tmp_path)
+    eval_ledger.claim("shoe_on_rack", "upright", 12345, "another task", "abc1234", tmp_path)
+    for seed in eval_ledger.BEFORE_PROTOCOL:
+        with pytest.raises(eval_ledger.SeedUsed, match="before the protocol"):
+            eval_ledger.claim("mug_on_shelf", "upright", seed, "a seed of the sessions before", "abc1234", tmp_path)
+    assert len(eval_ledger.entries(tmp_path)) == 2
 
 
 def test_fresh_seeds_avoid_the_ledger_and_reports_keep_the_trials(tmp_path, monkeypatch):
     draws = iter([0, 777, 777, 778])  # 0 ran before the protocol; 777 is claimed after its first draw
-    monkeypatch.setattr(test_ledger.secrets, "randbelow", lambda n: next(draws))
-    assert test_ledger.fresh_seed("mug_on_rack", tmp_path) == 777
-    report = test_ledger.claim("mug_on_rack", "upright", 777, "cmd", "abc1234", tmp_path)
-    assert test_ledger.fresh_seed("mug_on_rack", tmp_path) == 778
+    monkeypatch.setattr(eval_ledger.secrets, "randbelow", lambda n: next(draws))
+    assert eval_ledger.fresh_seed("mug_on_rack", tmp_path) == 777
+    report = eval_ledger.claim("mug_on_rack", "upright", 777, "cmd", "abc1234", tmp_path)
+    assert eval_ledger.fresh_seed("mug_on_rack", tmp_path) == 778
     run = tmp_path / "run"
     run.mkdir()
     for name in ("trials.jsonl", "summary.json", "summary.md"):
         (run / name).write_text(json.dumps({"name": name}))
-    test_ledger.keep(run, report)
+    eval_ledger.keep(run, report)
     assert json.loads((report / "summary.md").read_text()) == {"name": "summary.md"}
 
 
