@@ -19,8 +19,9 @@ from pathlib import Path
 from common.provenance import ROOT
 
 REPORTS = ROOT / "bench" / "results" / "eval"
-# seeds of `kpam eval --split test` runs of sessions 1-18 (docs/results.md, the README, dev runs); the
-# demo's random seeds were not recorded, which is why a fresh seed is drawn at random
+# seeds of `kpam eval --split test` runs of sessions 1-18 (docs/results.md, the README, dev runs), for every
+# task (a seed draws the same instances and poses for every task of a category); the demo's random seeds
+# were not recorded, which is why a fresh seed is drawn at random
 BEFORE_PROTOCOL = frozenset({0, 1, 2, 3, 101, 55117, 20261218})
 SEED_SPACE = 2**31  # fresh test seeds are drawn uniformly from [0, SEED_SPACE)
 
@@ -50,15 +51,20 @@ def claim(task: str, start: str, seed: int, command: str, commit: str, reports: 
     """Record that ``task`` runs test seed ``seed`` now, at ``commit``; the folder its report goes to. SeedUsed
     if it ran before."""
     before = _previous(task, seed, reports)
+    dest = report_dir(task, start, seed, reports)
+    if before is None:
+        try:
+            dest.mkdir(parents=True)  # atomic: of two runs that claim one seed at once, one gets it
+        except FileExistsError:
+            before = f"its report folder {dest} exists"
     if before is not None:
         raise SeedUsed(f"test seed {seed} of {task} was run before ({before}): a test number needs a seed run for the "
                        "first time (leave --seed out to draw one), or run it with --split val")
-    reports.mkdir(parents=True, exist_ok=True)
     entry = {"task": task, "start": start, "seed": seed, "commit": commit,
              "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "command": command}
     with open(ledger_path(reports), "a") as ledger:
         ledger.write(json.dumps(entry) + "\n")
-    return report_dir(task, start, seed, reports)
+    return dest
 
 
 def report_dir(task: str, start: str, seed: int, reports: Path = REPORTS) -> Path:
@@ -66,10 +72,11 @@ def report_dir(task: str, start: str, seed: int, reports: Path = REPORTS) -> Pat
 
 
 def keep(run_dir: Path, dest: Path) -> None:
-    """Copy a finished run's trial-level JSON and summaries into its report folder ``dest``."""
-    dest.mkdir(parents=True, exist_ok=True)
+    """Copy a run's trial-level JSON and summaries into its report folder ``dest``: what there is (a run
+    that broke off keeps the trials it ran)."""
     for name in ("trials.jsonl", "summary.json", "summary.md"):
-        shutil.copyfile(run_dir / name, dest / name)
+        if (run_dir / name).exists():
+            shutil.copyfile(run_dir / name, dest / name)
 
 
 def _previous(task: str, seed: int, reports: Path) -> str | None:

@@ -129,7 +129,7 @@ def run_eval(stack: Stack, args: argparse.Namespace, out: Path) -> dict[str, lis
     results: dict[str, list[PickPlaceResult]] = {m: [] for m in methods}
     out.mkdir(parents=True, exist_ok=True)
     category = episode_task(args.task).episode.category
-    with open(out / "trials.jsonl", "a") as log, tqdm(total=args.trials * len(methods), desc=f"eval {args.task}", unit="episode") as bar:
+    with open(out / "trials.jsonl", "w") as log, tqdm(total=args.trials * len(methods), desc=f"eval {args.task}", unit="episode") as bar:
         for i in range(args.trials):
             seed = trial_seed(args.seed, i)
             scene = draw_scene_sample(category, args.split, seed, trial_lying(args.start, i))
@@ -152,6 +152,13 @@ def _non_negative(text: str) -> int:
     return value
 
 
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} < 1")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     tasks = task_names()
     p = argparse.ArgumentParser(prog="kpam eval", description="Full pick-and-place episodes over the services on held-out instances: "
@@ -160,7 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", choices=("val", "test"), default="val",
                    help="instance split, neither seen in training: val for development (default), test for a report: "
                         "a new seed, claimed in bench/results/eval/test_seeds.jsonl, the trials kept there")
-    p.add_argument("--trials", type=int, default=20, help="episodes per method (default 20)")
+    p.add_argument("--trials", type=_positive, default=20, help="episodes per method (default 20)")
     p.add_argument("--seed", type=int, help="run seed: trial i uses scene seed trial_seed(seed, i) (default: 0 on val; "
                    "on test a fresh random seed, as a test seed may be run only once)")
     p.add_argument("--method", choices=(*METHODS, "both"), default="kpam", help="kpam, the pose baseline, or both on the same trials")
@@ -180,7 +187,9 @@ def main(argv: list[str] | None = None) -> int:
     command = "kpam eval " + shlex.join(sys.argv[1:] if argv is None else argv)
     report, commit = None, code_commit()
     if args.split == "test":
-        args.seed = eval_ledger.fresh_seed(args.task) if args.seed is None else args.seed
+        if args.seed is None:
+            args.seed = eval_ledger.fresh_seed(args.task)
+            command += f" --seed {args.seed}"  # drawn: the command that replays it
         try:
             report = eval_ledger.claim(args.task, args.start, args.seed, command, commit)
         except eval_ledger.SeedUsed as exc:
@@ -188,8 +197,12 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         print(f"kpam eval: test seed {args.seed}, claimed in {eval_ledger.ledger_path()}", flush=True)
     args.seed = 0 if args.seed is None else args.seed
-    with stack_session(None if args.in_process else args.endpoint, out / "logs") as stack:
-        results = run_eval(stack, args, out)
+    try:
+        with stack_session(None if args.in_process else args.endpoint, out / "logs") as stack:
+            results = run_eval(stack, args, out)
+    finally:
+        if report is not None:  # a run that broke off keeps the trials it ran beside its claimed seed
+            eval_ledger.keep(out, report)
     summaries = {m: summarise(rs) for m, rs in results.items()}
     difference = paired_difference(results["kpam"], results["pose"]) if len(results) == 2 else None
     (out / "summary.json").write_text(json.dumps({"command": command, "commit": commit, "machine": machine(), "task": args.task,

@@ -56,6 +56,10 @@ def test_the_paired_difference_of_two_methods_on_the_same_trials():
     assert d["difference"] == pytest.approx(0.3)
     assert 0.0 < d["ci95"][0] < 0.3 < d["ci95"][1] <= 0.6
     assert paired_difference(kpam, kpam) == {"difference": 0.0, "ci95": [0.0, 0.0]}
+    # the same rates, discordant both ways: the paired interval is wider than for pairs that agree
+    mixed = [result(False, "grasp")] * 2 + [result(True)] * 18  # loses 2 trials pose places, wins 8
+    wide = paired_difference(mixed, pose)
+    assert wide["difference"] == pytest.approx(0.3) and wide["ci95"][1] - wide["ci95"][0] > d["ci95"][1] - d["ci95"][0]
     with pytest.raises(ValueError, match="paired"):
         paired_difference(kpam, pose[:5])
     assert "kPAM minus the pose baseline on the same trials: +30%" in markdown(

@@ -47,6 +47,9 @@ def test_a_test_seed_is_claimed_once_per_task(tmp_path):
         with pytest.raises(eval_ledger.SeedUsed, match="before the protocol"):
             eval_ledger.claim("mug_on_shelf", "upright", seed, "a seed of the sessions before", "abc1234", tmp_path)
     assert len(eval_ledger.entries(tmp_path)) == 2
+    (tmp_path / "mug_on_shelf-upright-seed4242").mkdir()  # another run claiming it at this moment
+    with pytest.raises(eval_ledger.SeedUsed, match="report folder"):
+        eval_ledger.claim("mug_on_shelf", "upright", 4242, "at the same time", "abc1234", tmp_path)
 
 
 def test_fresh_seeds_avoid_the_ledger_and_reports_keep_the_trials(tmp_path, monkeypatch):

@@ -3,8 +3,8 @@
 ``run_pick_place(stack, task, scene, seed, options)`` runs one episode of a task file on a scene given
 as data (``common.scenes.SceneSample``):
 1. reset the scene;
-2. look: the wrist camera over the table holds until its depth stops changing (a dropped lying mug
-   rolls for seconds) and finds the object there, then three views aimed at it give
+2. look: the wrist camera over the table holds until its depth stops changing (at most 1 s after the
+   move there: a dropped lying mug rolls on after it lands) and finds the object there, then three views aimed at it give
    keypoints and the local cloud, fused by perception (a lying object's end keypoints refit to the
    cloud); perception sees only RGB-D and calibration. With ``options.keypoints = "given"`` the
    keypoints come from the caller instead (``scoring.given_keypoints``) and one view gives the cloud;
@@ -127,7 +127,7 @@ class PickPlaceResult(EpisodeResult):
     kpam_solve_s: float = 0.0  # [s]
     place_yaw_deg: float = 0.0  # [deg] the yaw search's turn of the place (0: kPAM's T_action)
     ends_refit: bool = False  # the detected end keypoints were refit to the cloud (a lying object)
-    retreat_reopened: bool = False  # the retreat stopped on contact and went out again with the gripper fully open
+    retreat_reopened: bool = False  # a retreat (of any attempt) stopped on contact and went out again with the gripper fully open
 
 
 class _Episode:
@@ -174,9 +174,9 @@ class _Episode:
         return self.follow(self.plan(X_WG, kind, what), what, category, speed)
 
     def follow(self, path: np.ndarray, what: str, category: str, speed: float = FREE_SPEED):
-        done = executed(phase(category, self.stack.execute, self.world_id, path, speed=speed), what, category)
-        self.q, self.X_WG = done.state.q_cmd, done.state.X_WG
-        return done
+        reply = phase(category, self.stack.execute, self.world_id, path, speed=speed)
+        self.q, self.X_WG = reply.state.q_cmd, reply.state.X_WG  # a motion that stopped holds the arm where it stopped
+        return executed(reply, what, category)
 
     def guarded(self, X_WG: np.ndarray, axis_W: np.ndarray, force: float, what: str):
         """A straight line to X_WG that stops where the wrist force along the unit ``axis_W`` changes by
@@ -314,7 +314,7 @@ def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
 def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock) -> Belief:
     """Perceive, plan, pick and place once; what the episode's own sensing then believes of the place."""
     # the overview has the whole object region in view: hold there until what was dropped (a lying mug
-    # rolls for seconds) or bumped is at rest, and take the truth of the keypoints then
+    # rolls on after it lands) or bumped is at rest, and take the truth of the keypoints then
     ep.follow(ep.plan(_overview_pose(ep), PathKind.JOINT, "overview"), "overview", "planning")
     overview = ep.settle()
     scorer.snapshot()
@@ -341,7 +341,7 @@ def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pick
     clock.lap("plan")
     _pick(ep, grasps, chosen)
     clock.lap("pick")
-    X_WG_released, result.retreat_reopened = _place(ep, T_action, grasps.width_open[chosen])
+    X_WG_released = _place(ep, T_action, grasps.width_open[chosen], result)
     clock.lap("place")
     belief = believe_placed(ep, X_WG_released @ inv(ep.X_WG_grasp), keypoints_W, points_W)
     clock.lap("belief")
@@ -372,11 +372,10 @@ def _weight_felt(state) -> float:
 
 
 def _recover(ep: _Episode) -> None:
-    """After a believed failure: open fully, back off LIFT_HEIGHT along the approach and hold until what was
-    dropped is at rest, before looking again."""
+    """After a believed failure: open fully and back off LIFT_HEIGHT along the approach (the next attempt
+    holds at the overview until what was dropped is at rest)."""
     state = phase("execution", ep.stack.gripper, ep.world_id, GRIPPER_WIDTH_MAX).state
     unless_unreachable(ep.move, _retreat(state.X_WG, LIFT_HEIGHT), PathKind.CARTESIAN, "recover", "execution", speed=PLACE_SPEED)
-    ep.settle()
 
 
 def subset_of(category: str, instance_seed: int) -> str:
@@ -458,12 +457,12 @@ def _pick(ep: _Episode, grasps, i: int) -> None:
                                      f"the wrist feels {load:.2f} N more than at the grasp (at least {HELD_LOAD_MIN})")
 
 
-def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float) -> tuple[np.ndarray, bool]:
+def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, result: PickPlaceResult) -> np.ndarray:
     """Up to the carry height, over to above the approach pose, down to it; a droop correction; place,
     release, retreat (10 cm, else 5 cm, else 5 cm by a joint move; where it stops on contact, again with
-    the gripper fully open); returns the gripper's measured pose at release and whether the retreat
-    had to open fully. No planner sees the fixtures before kPAM-SC: the carry height and straight
-    lines keep the load clear of them."""
+    the gripper fully open: ``result.retreat_reopened``); returns the gripper's measured pose at
+    release. No planner sees the fixtures before kPAM-SC: the carry height and straight lines keep
+    the load clear of them."""
     X_WG_place = T_action @ ep.X_WG_grasp
     X_WG_approach = _shifted(X_WG_place, ep.task.approach_shift_W())
     up, over = _carry_poses(ep, X_WG_approach)
@@ -487,11 +486,12 @@ def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float) -> tuple[np.n
     except EpisodeFailed as exc:
         if exc.stopped is not ExecStatus.TRACKING:
             raise
-        # a finger caught on what was released (a hanging mug swings on the peg into it): open fully, out again
+        # a finger caught on what was released (a hanging mug swings on the peg into it): open fully, and
+        # out again from where the arm stopped
+        result.retreat_reopened = True
         state = phase("execution", ep.stack.gripper, ep.world_id, GRIPPER_WIDTH_MAX).state
         _retreat_lines(ep, state.X_WG)
-        return released.state.X_WG, True
-    return released.state.X_WG, False
+    return released.state.X_WG
 
 
 def _retreat_lines(ep: _Episode, X_WG_from: np.ndarray) -> None:
