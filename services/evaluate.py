@@ -200,17 +200,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with stack_session(None if args.in_process else args.endpoint, out / "logs") as stack:
             results = run_eval(stack, args, out)
+        summaries = {m: summarise(rs) for m, rs in results.items()}
+        difference = paired_difference(results["kpam"], results["pose"]) if len(results) == 2 else None
+        (out / "summary.json").write_text(json.dumps({"command": command, "commit": commit, "machine": machine(), "task": args.task,
+                                                      "split": args.split, "seed": args.seed, "start": args.start,
+                                                      "methods": summaries, "kpam_minus_pose": difference}, indent=2))
+        table = markdown(args.task, summaries, command, args.split, commit, difference)
+        (out / "summary.md").write_text(table)
     finally:
-        if report is not None:  # a run that broke off keeps the trials it ran beside its claimed seed
+        if report is not None:  # beside its claimed seed; a run that broke off keeps the trials it ran
             eval_ledger.keep(out, report)
-    summaries = {m: summarise(rs) for m, rs in results.items()}
-    difference = paired_difference(results["kpam"], results["pose"]) if len(results) == 2 else None
-    (out / "summary.json").write_text(json.dumps({"command": command, "commit": commit, "machine": machine(), "task": args.task,
-                                                  "split": args.split, "seed": args.seed, "start": args.start,
-                                                  "methods": summaries, "kpam_minus_pose": difference}, indent=2))
-    table = markdown(args.task, summaries, command, args.split, commit, difference)
-    (out / "summary.md").write_text(table)
-    if report is not None:
-        eval_ledger.keep(out, report)
     print(table + f"\nwritten to {out}" + (f" (the report: {report})" if report else ""))
     return 0

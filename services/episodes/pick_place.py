@@ -315,7 +315,7 @@ def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pick
     """Perceive, plan, pick and place once; what the episode's own sensing then believes of the place."""
     # the overview has the whole object region in view: hold there until what was dropped (a lying mug
     # rolls on after it lands) or bumped is at rest, and take the truth of the keypoints then
-    ep.follow(ep.plan(_overview_pose(ep), PathKind.JOINT, "overview"), "overview", "planning")
+    ep.move(_overview_pose(ep), PathKind.JOINT, "overview", "planning")
     overview = ep.settle()
     scorer.snapshot()
     if options.keypoints == "given":
