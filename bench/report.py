@@ -7,6 +7,8 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
+import numpy as np
+
 from common.provenance import machine
 
 RESULTS = Path(__file__).parent / "results"

@@ -77,6 +77,7 @@ class Bus:
         self.session = zenoh.open(config.zenoh_config())
         self._declared: list = []
         self._servers: list[threading.Thread] = []
+        self.failed: str | None = None  # why a serving thread stopped: the process should exit and be restarted
         self._opened = time.monotonic()
         self._alive_seen: set[str] = set()  # tokens up, as this session's liveliness subscriber saw them (zenoh
         # merges tokens of one key: a PUT for the first, a DELETE after the last, so a set and not a count)
@@ -133,11 +134,11 @@ class Bus:
 
         def on_sample(sample: zenoh.Sample):
             try:
-                msg = msg_type.decode(sample.payload.to_bytes())
+                callback(str(sample.key_expr), msg_type.decode(sample.payload.to_bytes()))
             except KpamError as exc:
-                log.warning("dropped a bad %s on %s: %s", msg_type.__name__, sample.key_expr, exc)
-                return
-            callback(str(sample.key_expr), msg)
+                log.warning("dropped a %s on %s: %s", msg_type.__name__, sample.key_expr, str(exc)[:300])
+            except BaseException:  # nothing a publisher sends may escape into zenoh's callback thread
+                log.exception("subscriber callback on %s failed", sample.key_expr)
 
         return self._keep(self.session.declare_subscriber(key, on_sample))
 
@@ -159,28 +160,39 @@ class Bus:
             try:
                 if query.payload is None:
                     raise KpamError(ErrorCode.MALFORMED, f"{reply_key} expects a {request_type.__name__} payload")
-                reply = handler(request_type.decode(query.payload.to_bytes()), reply_key)
-                query.reply(reply_key, reply.encode(), encoding=ENCODING, express=True)
-            except KpamError as exc:
-                query.reply_err(ErrorReply(exc.code, exc.message).encode(), encoding=ENCODING)
-            except Exception as exc:  # a bug in a handler must not kill the service: report it
-                log.exception("handler for %s failed", reply_key)
-                query.reply_err(ErrorReply(ErrorCode.INTERNAL, f"{type(exc).__name__}: {exc}").encode(), encoding=ENCODING)
+                payload = handler(request_type.decode(query.payload.to_bytes()), reply_key).encode()
+                query.reply(reply_key, payload, encoding=ENCODING, express=True)
+            except BaseException as exc:  # whatever a handler (or a reply) raises, the next query is answered
+                if not isinstance(exc, KpamError):
+                    log.exception("handler for %s failed", reply_key)
+                try:
+                    query.reply_err(ErrorReply.of(exc).encode(), encoding=ENCODING)
+                except BaseException:
+                    log.exception("could not reply on %s", reply_key)
             finally:
                 query.drop()
 
         def serve_forever():
-            while True:
-                try:
-                    query = queryable.recv()
-                except zenoh.ZError:  # undeclared: the session is closing
-                    return
-                answer(query)
+            try:
+                while True:
+                    try:
+                        query = queryable.recv()
+                    except zenoh.ZError:  # undeclared: the session is closing
+                        return
+                    answer(query)
+            except BaseException as exc:  # the queue itself broke: this service cannot go on serving
+                log.critical("serving %s stopped: %s: %s", key, type(exc).__name__, exc)
+                self.failed = f"serving {key} stopped: {type(exc).__name__}: {exc}"
 
         thread = threading.Thread(target=serve_forever, name=f"serve {key}", daemon=True)
         thread.start()
         self._servers.append(thread)
         return queryable
+
+    def check_serving(self) -> None:
+        """INTERNAL unless every queryable's serving thread is answering (what health reports)."""
+        if self.failed:
+            raise KpamError(ErrorCode.INTERNAL, self.failed)
 
     def call(self, key: str, request: Message, reply_type: type[M], timeout: float = 10.0) -> M:
         """Send one request and return the typed reply, or raise ``KpamError`` (remote code or TIMEOUT)."""

@@ -15,6 +15,9 @@ from common.errors import ErrorCode, KpamError
 
 NDARRAY_EXT = 1
 MAX_PAYLOAD_BYTES = 64 * 1024 * 1024  # [B] larger payloads are refused before decoding
+MAX_STR_BYTES = 1024 * 1024  # [B] one msgpack string (message fields have tighter limits of their own)
+MAX_CONTAINER_LEN = 1024 * 1024  # items in one msgpack list or map (arrays travel as extensions)
+MAX_DEPTH = 32  # nesting of lists and maps, far beyond any message (the deepest is about 6)
 ALLOWED_DTYPES = frozenset(
     np.dtype(t).str for t in ("<f4", "<f8", "<i4", "<i8", "|u1", "<u2", "<u4", "|b1", "<i2")
 )
@@ -63,8 +66,22 @@ def unpack(payload: bytes, max_bytes: int = MAX_PAYLOAD_BYTES):
     if len(payload) > max_bytes:
         raise KpamError(ErrorCode.OVERSIZE, f"payload of {len(payload)} B exceeds the {max_bytes} B limit")
     try:
-        return msgpack.unpackb(payload, ext_hook=_ext_hook, raw=False, strict_map_key=True)
+        data = msgpack.unpackb(payload, ext_hook=_ext_hook, raw=False, strict_map_key=True, max_str_len=MAX_STR_BYTES,
+                               max_bin_len=max_bytes, max_ext_len=max_bytes, max_array_len=MAX_CONTAINER_LEN,
+                               max_map_len=MAX_CONTAINER_LEN)
     except KpamError:
         raise
     except (ValueError, TypeError, msgpack.UnpackException) as exc:
-        raise KpamError(ErrorCode.MALFORMED, f"not valid msgpack: {exc}") from exc
+        raise KpamError(ErrorCode.MALFORMED, f"not valid msgpack: {str(exc)[:200]}") from exc
+    _check_depth(data)
+    return data
+
+
+def _check_depth(data) -> None:
+    """MALFORMED beyond MAX_DEPTH levels of lists and maps (iterative: no recursion to exhaust)."""
+    level = [data]
+    for _ in range(MAX_DEPTH + 1):
+        level = [x for c in level if isinstance(c, (list, dict)) for x in (c.values() if isinstance(c, dict) else c)]
+        if not level:
+            return
+    raise KpamError(ErrorCode.MALFORMED, f"nested deeper than {MAX_DEPTH} levels")

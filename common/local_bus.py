@@ -14,6 +14,7 @@ import zenoh
 
 from common.errors import ErrorCode, KpamError
 from common.message import Message
+from common.messages import ErrorReply
 
 log = logging.getLogger(__name__)
 
@@ -42,11 +43,11 @@ class LocalBus:
             if pattern.intersects(k):
                 try:
                     return handler(request, key)
-                except KpamError:
-                    raise
-                except Exception as exc:  # same contract as the networked bus
-                    log.exception("handler for %s failed", key)
-                    raise KpamError(ErrorCode.INTERNAL, f"{type(exc).__name__}: {exc}") from exc
+                except Exception as exc:  # same contract as the networked bus (Ctrl-C still stops this process)
+                    if not isinstance(exc, KpamError):
+                        log.exception("handler for %s failed", key)
+                    err = ErrorReply.of(exc)
+                    raise KpamError(err.code, err.message) from exc
         raise KpamError(ErrorCode.TIMEOUT, f"nothing serves {key} in this process")
 
     def put(self, key: str, msg: Message) -> None:

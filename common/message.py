@@ -12,6 +12,8 @@ import dataclasses
 from collections.abc import Callable
 import enum
 import math
+import re
+import reprlib
 import types
 import typing
 from dataclasses import dataclass, field
@@ -23,6 +25,12 @@ from common import codec
 from common.errors import ErrorCode, KpamError
 
 MAX_ARRAY_ELEMENTS = 16 * 1024 * 1024  # per array, beyond any image we render
+MAX_TEXT = 256  # [characters] a str field (or map key) without its own ``text(...)`` limit
+MAX_KEY_CHUNK = 64  # [characters] a name that becomes part of a Zenoh key
+KEY_CHUNK = re.compile(r"[A-Za-z0-9_-]+")  # the characters of such a name: no '/', '*', '$', '?', '#' or spaces
+_SHORT = reprlib.Repr()  # values quoted in error messages: a 10 MB string or a deep list stays a line
+_SHORT.maxstring, _SHORT.maxother, _SHORT.maxlist, _SHORT.maxlevel = 60, 60, 6, 2
+_short = _SHORT.repr
 
 
 @dataclass(frozen=True)
@@ -33,6 +41,16 @@ class ArraySpec:
     kind: str = "f"
     finite: bool = True
     max_elements: int = MAX_ARRAY_ELEMENTS
+    bounds: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # per element of the last axis: (lo, hi)
+
+
+@dataclass(frozen=True)
+class TextSpec:
+    """A str field's length limit, and a pattern it must match in full (``None``: any text)."""
+
+    max_len: int = MAX_TEXT
+    pattern: re.Pattern | None = None
+    allow_empty: bool = True
 
 
 @dataclass(frozen=True)
@@ -41,13 +59,27 @@ class NumberSpec:
     hi: float = math.inf
 
 
-def array(shape, kind: str = "f", finite: bool = True, default=dataclasses.MISSING, **kw):
-    """A numpy-array field of the given shape, e.g. ``array((7,))`` or ``array((None, 3))``."""
+def array(shape, kind: str = "f", finite: bool = True, default=dataclasses.MISSING, bounds=None, **kw):
+    """A numpy-array field of the given shape, e.g. ``array((7,))`` or ``array((None, 3))``; ``bounds``
+    = (lo, hi), each one value per element of the last axis (OUT_OF_LIMITS outside)."""
     if default is None:
         kw["default"] = None
     elif default is not dataclasses.MISSING:
         kw["default_factory"] = lambda: np.array(default)
-    return field(metadata={"spec": ArraySpec(shape, kind, finite)}, **kw)
+    if bounds is not None:
+        bounds = tuple(tuple(float(x) for x in b) for b in bounds)
+    return field(metadata={"spec": ArraySpec(shape, kind, finite, bounds=bounds)}, **kw)
+
+
+def text(max_len: int, **kw):
+    """A str field of at most ``max_len`` characters (free text: messages, task files)."""
+    return field(metadata={"spec": TextSpec(max_len)}, **kw)
+
+
+def key_chunk(**kw):
+    """A str field that becomes part of a Zenoh key (a world id, an instance): 1 to MAX_KEY_CHUNK of
+    ``[A-Za-z0-9_-]``; with ``default=""`` it may also be empty (none)."""
+    return field(metadata={"spec": TextSpec(MAX_KEY_CHUNK, KEY_CHUNK, allow_empty=kw.get("default") == "")}, **kw)
 
 
 def array_map(shape, kind: str = "f"):
@@ -89,16 +121,17 @@ class Message:
         if not isinstance(data, dict):
             raise KpamError(ErrorCode.MALFORMED, f"{path}: expected a map, got {type(data).__name__}")
         if data.get("_type") != cls.__name__:
-            raise KpamError(ErrorCode.WRONG_TYPE, f"{path}: expected message {cls.__name__}, got {data.get('_type')!r}")
-        if data.get("_v") != cls.VERSION:
+            raise KpamError(ErrorCode.WRONG_TYPE, f"{path}: expected message {cls.__name__}, got {_short(data.get('_type'))}")
+        version = data.get("_v")
+        if type(version) is not int or version != cls.VERSION:  # not True, not 1.0
             raise KpamError(
                 ErrorCode.WRONG_VERSION,
-                f"{path}: schema version {data.get('_v')!r}, this side speaks {cls.VERSION}; run matching kpam versions",
+                f"{path}: schema version {_short(version)} (an integer), this side speaks {cls.VERSION}; run matching kpam versions",
             )
         required, allowed = _field_names(cls)
         unknown = data.keys() - allowed
         if unknown:
-            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: unknown fields {sorted(unknown)}")
+            raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: unknown fields {_short(sorted(map(str, unknown)))}")
         missing = [k for k in required if k not in data]
         if missing:
             raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: missing field {missing[0]!r}")
@@ -196,7 +229,7 @@ def _compile_from_plain(tp) -> Callable:
         def from_dict(v, path):
             if not isinstance(v, dict):
                 raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected a map, got {type(v).__name__}")
-            return {k: conv(x, f"{path}[{k!r}]") for k, x in v.items()}
+            return {k: conv(x, f"{path}[{_short(k)}]") for k, x in v.items()}
 
         return from_dict
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
@@ -208,7 +241,7 @@ def _enum(tp, value, path):
     try:
         return tp(value)
     except ValueError:
-        raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: {value!r} is not one of {[e.value for e in tp]}") from None
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: {_short(value)} is not one of {[e.value for e in tp]}") from None
 
 
 def _compile_check(tp, spec) -> Callable:
@@ -238,9 +271,9 @@ def _compile_check(tp, spec) -> Callable:
             if not isinstance(v, dict):
                 raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected a map, got {type(v).__name__}")
             for k in v:
-                if not isinstance(k, str):
-                    raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: keys must be strings, got {k!r}")
-            return {k: check(x, f"{path}[{k!r}]") for k, x in v.items()}
+                if not isinstance(k, str) or len(k) > MAX_TEXT:
+                    raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: keys must be strings of at most {MAX_TEXT} characters, got {_short(k)}")
+            return {k: check(x, f"{path}[{_short(k)}]") for k, x in v.items()}
 
         return check_dict
     if isinstance(tp, type) and issubclass(tp, Message):
@@ -261,14 +294,26 @@ def _compile_check(tp, spec) -> Callable:
         return check_bool
     if tp in (int, float):
         return lambda v, path: _check_number(tp, v, spec, path)
-    if tp in (str, bytes):
-        def check_text(v, path):
-            if not isinstance(v, tp):
-                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected {tp.__name__}, got {type(v).__name__}")
+    if tp is str:
+        return lambda v, path: _check_text(v, spec or TextSpec(), path)
+    if tp is bytes:
+        def check_bytes(v, path):
+            if not isinstance(v, bytes):
+                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected bytes, got {type(v).__name__}")
             return v
 
-        return check_text
+        return check_bytes
     raise TypeError(f"unsupported message field annotation {tp!r}")
+
+
+def _check_text(value, spec: TextSpec, path):
+    if not isinstance(value, str):
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected str, got {type(value).__name__}")
+    if len(value) > spec.max_len:
+        raise KpamError(ErrorCode.OVERSIZE, f"{path}: {len(value)} characters exceed {spec.max_len}")
+    if spec.pattern is not None and not (spec.pattern.fullmatch(value) or spec.allow_empty and not value):
+        raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: {_short(value)} is not a key chunk (1 to {MAX_KEY_CHUNK} of A-Z a-z 0-9 _ -)")
+    return value
 
 
 def _check_number(tp, value, spec, path):
@@ -277,7 +322,7 @@ def _check_number(tp, value, spec, path):
     if tp is int:
         if isinstance(value, (float, np.floating)):
             if not float(value).is_integer():
-                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected an integer, got {value!r}")
+                raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected an integer, got {_short(value)}")
         value = int(value)
     else:
         value = float(value)
@@ -293,7 +338,7 @@ def _check_array(value, spec: ArraySpec, path):
             and all(e is None or e == s for e, s in zip(spec.shape, value.shape)) and value.size <= spec.max_elements:
         if spec.finite and not np.isfinite(value).all():
             raise KpamError(ErrorCode.NOT_FINITE, f"{path}: contains NaN or inf")
-        return value  # the common case, checked without copies
+        return _check_bounds(value, spec, path)  # the common case, checked without copies
     try:
         arr = np.asarray(value)
     except (ValueError, TypeError) as exc:
@@ -311,4 +356,16 @@ def _check_array(value, spec: ArraySpec, path):
             raise KpamError(ErrorCode.INVALID_FIELD, f"{path}: expected shape ({want}), got {arr.shape}")
     if spec.finite and arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
         raise KpamError(ErrorCode.NOT_FINITE, f"{path}: contains NaN or inf")
+    return _check_bounds(arr, spec, path)
+
+
+def _check_bounds(arr: np.ndarray, spec: ArraySpec, path):
+    if spec.bounds is None:
+        return arr
+    lo, hi = (np.asarray(b) for b in spec.bounds)
+    bad = np.argwhere((arr < lo) | (arr > hi))  # NaN (where allowed) is not out of bounds
+    if len(bad):
+        *index, j = bad[0]
+        where = f"[{', '.join(map(str, (*index, j)))}]"
+        raise KpamError(ErrorCode.OUT_OF_LIMITS, f"{path}{where} = {arr[tuple(bad[0])]:.4g} outside [{lo[j]:.4g}, {hi[j]:.4g}]")
     return arr

@@ -12,8 +12,8 @@ import numpy as np
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import check_rigid
-from common.robot.model import GRIPPER_FORCE_MAX, GRIPPER_WIDTH_MAX
-from common.message import ArraySpec, Message, array, array_map, number
+from common.robot.model import GRIPPER_FORCE_MAX, GRIPPER_WIDTH_MAX, Q_MAX, Q_MIN
+from common.message import ArraySpec, Message, array, array_map, key_chunk, number, text
 
 N_ARM = 7  # arm joints
 MAX_CHUNK = 10_000  # [targets] per step request
@@ -21,6 +21,11 @@ MAX_STEPS_PER_REQUEST = 100_000  # physics steps per step request (about 4 s of 
 MAX_IMAGE_SIDE = 1024  # [px]
 MIN_ABORT_FORCE = 0.05  # [N] a guarded move's least force change (below the filtered F/T's noise it would stop at once)
 MAX_REQUEST_POINTS = 100_000  # cloud points per grasp or template-fit request
+MAX_MESSAGE_TEXT = 16_384  # [characters] an error or status message
+MAX_TASK_TOML = 65_536  # [characters] a task file sent inline
+JOINT_LIMITS = (Q_MIN, Q_MAX)  # [rad] what a commanded configuration must respect
+MEASURED_JOINT_SLACK = 0.02  # [rad] a measured configuration (a seed, a start) may pass a limit by the servo's deflection
+MEASURED_JOINT_LIMITS = (Q_MIN - MEASURED_JOINT_SLACK, Q_MAX + MEASURED_JOINT_SLACK)  # [rad]
 
 
 def _rigid(X, name):
@@ -48,7 +53,15 @@ class ErrorReply(Message):
     """The typed error reply to any request: a code and what was wrong."""
 
     code: ErrorCode
-    message: str
+    message: str = text(MAX_MESSAGE_TEXT)
+
+    @classmethod
+    def of(cls, exc: BaseException) -> ErrorReply:
+        """Any exception as a reply: a ``KpamError`` with its code, anything else (``BaseException``
+        included: zenoh's ``PanicException`` is one) as ``internal``; long messages cut."""
+        if isinstance(exc, KpamError):
+            return cls(exc.code, exc.message[:MAX_MESSAGE_TEXT])
+        return cls(ErrorCode.INTERNAL, f"{type(exc).__name__}: {exc}"[:MAX_MESSAGE_TEXT])
 
 
 @dataclass(eq=False)
@@ -58,11 +71,11 @@ class HealthRequest(Message):
 
 @dataclass(eq=False)
 class HealthReply(Message):
-    service: str
-    instance: str
+    service: str = key_chunk()
+    instance: str = key_chunk()
     version: str
     uptime_s: float = number(0.0)
-    detail: dict[str, str] = field(default_factory=dict)
+    detail: dict[str, str] = text(MAX_MESSAGE_TEXT, default_factory=dict)
 
 
 # ---------------------------------------------------------------- scene spec
@@ -139,7 +152,7 @@ class SceneSpec(Message):
     fixtures: list[FixtureSpec]
     objects: list[ObjectSpec]
     cameras: list[CameraSpec] = field(default_factory=list)
-    q_init: np.ndarray = array((N_ARM,), default=np.zeros(N_ARM))
+    q_init: np.ndarray = array((N_ARM,), default=np.zeros(N_ARM), bounds=JOINT_LIMITS)  # [rad]
     gripper_width_init: float = number(0.0, GRIPPER_WIDTH_MAX, default=0.1)  # [m]
     lighting: LightingSpec = field(default_factory=LightingSpec)
 
@@ -165,7 +178,7 @@ class StepStatus(str, enum.Enum):
 class ResetRequest(Message):
     """Build (or rebuild) world ``world_id`` from a scene; ``seed`` drives every random thing in it."""
 
-    world_id: str
+    world_id: str = key_chunk()
     scene: SceneSpec
     seed: int = number(0, 2**63 - 1)
 
@@ -186,7 +199,7 @@ class RobotState(Message):
 
 @dataclass(eq=False)
 class ResetReply(Message):
-    world_id: str
+    world_id: str = key_chunk()
     state: RobotState
     objects: list[str]
     cameras: list[str]
@@ -258,7 +271,7 @@ class StepReply(Message):
     q_trace: np.ndarray | None = array((None, N_ARM), default=None)  # [rad] after each target, if recorded
     time_trace: np.ndarray | None = array((None,), default=None)  # [s]
     width_trace: np.ndarray | None = array((None,), default=None)  # [m] gripper width after each target
-    message: str = ""
+    message: str = text(MAX_MESSAGE_TEXT, default="")
     n_done: int = number(0, default=0)  # targets held (fewer than sent when it stopped early)
 
 
@@ -320,7 +333,7 @@ class ObjectTruth(Message):
 
 @dataclass(eq=False)
 class WorldTruth(Message):
-    world_id: str
+    world_id: str = key_chunk()
     time: float
     objects: dict[str, ObjectTruth]
 
@@ -349,7 +362,7 @@ class IkRequest(Message):
     """Joint configuration that puts the gripper (tcp) at X_WG."""
 
     X_WG: np.ndarray = array((4, 4))
-    q_seed: np.ndarray | None = array((N_ARM,), default=None)
+    q_seed: np.ndarray | None = array((N_ARM,), default=None, bounds=MEASURED_JOINT_LIMITS)  # [rad]
     restarts: int = number(1, 64, default=8)
     seed: int = number(0, 2**63 - 1, default=0)
     pos_tol: float = number(1e-6, 0.1, default=5e-4)  # [m]
@@ -375,7 +388,7 @@ class PathKind(str, enum.Enum):
 
 @dataclass(eq=False)
 class PlanRequest(Message):
-    q_start: np.ndarray = array((N_ARM,))
+    q_start: np.ndarray = array((N_ARM,), bounds=MEASURED_JOINT_LIMITS)  # [rad]
     X_WG_goal: np.ndarray = array((4, 4))
     kind: PathKind = PathKind.JOINT
     seed: int = number(0, 2**63 - 1, default=0)
@@ -400,7 +413,7 @@ class GraspRequest(Message):
     category: str
     points_W: np.ndarray = array((None, 3))  # [m] the instance's local cloud
     keypoints_W: dict[str, np.ndarray] = array_map((3,))  # [m] detected
-    q_seed: np.ndarray | None = array((N_ARM,), default=None)  # [rad] IK seed, e.g. the current q
+    q_seed: np.ndarray | None = array((N_ARM,), default=None, bounds=MEASURED_JOINT_LIMITS)  # [rad] IK seed, e.g. the current q
     table_z: float = number(-1.0, 2.0, default=0.0)  # [m] support plane height in W
     max_candidates: int = number(1, 64, default=8)
     seed: int = number(0, 2**63 - 1, default=0)
@@ -429,9 +442,9 @@ class GraspReply(Message):
 class ExecuteRequest(Message):
     """Follow joint waypoints with time-optimal ruckig segments, streamed to a world in lockstep."""
 
-    sim: str
-    world_id: str
-    path: np.ndarray = array((None, N_ARM))  # [rad], at least one waypoint
+    sim: str = key_chunk()
+    world_id: str = key_chunk()
+    path: np.ndarray = array((None, N_ARM), bounds=JOINT_LIMITS)  # [rad], at least one waypoint
     speed: float = number(0.01, 1.0, default=0.5)  # fraction of the velocity/acceleration/jerk limits
     settle_s: float = number(0.0, 10.0, default=0.2)  # [s] hold at the end, at most: unguarded, it ends once the arm rests on the goal
     # A guarded move: stop where the wrist force has changed since the start by more than abort_force
@@ -459,15 +472,15 @@ class ExecuteReply(Message):
     state: RobotState
     duration: float  # [s] simulated
     max_tracking_err: float  # [rad]
-    message: str = ""
+    message: str = text(MAX_MESSAGE_TEXT, default="")
 
 
 @dataclass(eq=False)
 class GripperRequest(Message):
     """Move the fingers to ``width`` with at most ``force`` (closing on an object stalls); the arm holds."""
 
-    sim: str
-    world_id: str
+    sim: str = key_chunk()
+    world_id: str = key_chunk()
     width: float = number(0.0, GRIPPER_WIDTH_MAX)  # [m]
     force: float = number(1.0, GRIPPER_FORCE_MAX, default=40.0)  # [N] per finger
     timeout: float = number(0.1, 10.0, default=2.0)  # [s] simulated
@@ -493,21 +506,21 @@ class ControllerMode(str, enum.Enum):
 
 @dataclass(eq=False)
 class ControllerStatus(Message):
-    instance: str
+    instance: str = key_chunk()
     mode: ControllerMode
-    sim: str = ""
-    world_id: str = ""
+    sim: str = key_chunk(default="")
+    world_id: str = key_chunk(default="")
     progress: float = number(0.0, 1.0, default=0.0)
-    last_error: str = ""
+    last_error: str = text(MAX_MESSAGE_TEXT, default="")
 
 
 @dataclass(eq=False)
 class ServoCommand(Message):
     """A streamed joint setpoint (real-time use). If they stop, the watchdog holds the arm."""
 
-    sim: str
-    world_id: str
-    q: np.ndarray = array((N_ARM,))
+    sim: str = key_chunk()
+    world_id: str = key_chunk()
+    q: np.ndarray = array((N_ARM,), bounds=JOINT_LIMITS)  # [rad]
 
 
 def _field_error(msg: str) -> KpamError:
@@ -521,7 +534,7 @@ def _field_error(msg: str) -> KpamError:
 class EvaluateRequest(Message):
     """Risks of a batch of campaign evaluations: (x, y, seed) per index, under a named scenario."""
 
-    campaign_id: str
+    campaign_id: str = key_chunk()
     scenario: str
     indices: np.ndarray = array((None,), kind="i")
     seeds: np.ndarray = array((None,), kind="i")  # per-evaluation rollout seeds, in [0, 2**63)
@@ -540,7 +553,7 @@ class EvaluateRequest(Message):
 class EvaluateReply(Message):
     """The risks, in request order. NaN marks an evaluation that failed (see the NaN policy)."""
 
-    worker: str
+    worker: str = key_chunk()
     indices: np.ndarray = array((None,), kind="i")
     risks: np.ndarray = array((None,), finite=False)
     elapsed_s: float = number(0.0, default=0.0)  # [s] wall time on the worker
@@ -548,13 +561,13 @@ class EvaluateReply(Message):
 
 @dataclass(eq=False)
 class CampaignProgress(Message):
-    campaign_id: str
+    campaign_id: str = key_chunk()
     status: str  # running | done | failed
     n_evaluations: int
     n_nan_evaluations: int = 0
     stage: str = ""  # e.g. "level 3 (threshold 2.71)"
     estimate: float | None = None
-    message: str = ""
+    message: str = text(MAX_MESSAGE_TEXT, default="")
 
 
 # ---------------------------------------------------------------- kPAM optimisation
@@ -565,11 +578,11 @@ class KpamRequest(Message):
     """T_action for a task on detected keypoints. ``task`` names ``common/tasks/<task>.toml``, or
     ``spec_toml`` carries a spec; fixture frames X_WF are the sites the spec's targets are in."""
 
-    task: str = ""
+    task: str = key_chunk(default="")  # a file name in common/tasks, without .toml
     keypoints_W: dict[str, np.ndarray] = array_map((3,))  # [m]
     fixture_frames: dict[str, np.ndarray] = array_map((4, 4))  # X_WF per site name
     oriented_keypoints_W: dict[str, np.ndarray] = array_map((4, 4))  # X_WK per oriented keypoint
-    spec_toml: str = ""
+    spec_toml: str = text(MAX_TASK_TOML, default="")
     allow_infeasible: bool = False  # reply with the violated flags instead of failing `unreachable`
 
     def __post_init__(self):

@@ -15,6 +15,8 @@ from common.messages import HealthReply, HealthRequest
 
 VERSION = "0.1.0"
 STOP_TIMEOUT = 10.0  # [s] from a stop signal to a hard exit
+HEALTH_POLL = 0.5  # [s] how often a service without a tick checks its serving threads
+EXIT_CANNOT_SERVE = 70  # exit status of a service whose serving threads stopped (EX_SOFTWARE): restart it
 
 
 def add_bus_args(parser: argparse.ArgumentParser) -> None:
@@ -40,6 +42,8 @@ def run_service(service: str, instance: str, config: BusConfig, declare: Callabl
 
     ``declare(bus)`` declares the service's keys and returns a function giving its health
     detail. ``tick(bus)`` (optional) runs every ``tick_period`` seconds on the main thread.
+    Health is served like every other key and fails while any key's serving thread has stopped;
+    the process then exits with EXIT_CANNOT_SERVE, for its supervisor to restart it.
     """
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {service}/{instance} %(levelname)s %(message)s")
     log = logging.getLogger(service)
@@ -47,18 +51,25 @@ def run_service(service: str, instance: str, config: BusConfig, declare: Callabl
     started = time.monotonic()
     with Bus(config) as bus:
         detail = declare(bus)
-        bus.serve(keys.health(service, instance), HealthRequest,
-                  lambda _req, _key: HealthReply(service, instance, VERSION, time.monotonic() - started, detail()))
+
+        def health(_req, _key) -> HealthReply:
+            bus.check_serving()
+            return HealthReply(service, instance, VERSION, time.monotonic() - started, detail())
+
+        bus.serve(keys.health(service, instance), HealthRequest, health)
         bus.announce(keys.alive(service, instance))
         log.info("up: %s", ", ".join(config.connect))
-        while not shutdown.wait(tick_period if tick else None):
+        while not shutdown.wait(tick_period if tick else HEALTH_POLL) and not bus.failed:
             if tick:
                 try:
                     tick(bus)
                 except Exception:  # a failing tick is logged; the service goes on answering
                     log.exception("periodic tick failed")
-        log.info("stopping")
+        failed = bus.failed
+        log.info("stopping" if not failed else f"cannot serve ({failed}): exiting")
         _exit_if_stuck(log)
+    if failed:
+        raise SystemExit(EXIT_CANNOT_SERVE)
 
 
 def _exit_if_stuck(log: logging.Logger) -> None:

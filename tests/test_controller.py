@@ -96,7 +96,7 @@ def test_execute_refuses_out_of_limit_paths(stack):
     before = stack.execute("w", np.stack([Q_HOME, Q_HOME]), settle_s=0.0).state
     with pytest.raises(KpamError) as err:
         stack.execute("w", np.stack([Q_HOME, bad]))
-    assert err.value.code is ErrorCode.OUT_OF_LIMITS and "waypoint 1" in err.value.message
+    assert err.value.code is ErrorCode.OUT_OF_LIMITS and "path[1, 1]" in err.value.message
     after = stack.execute("w", np.stack([Q_HOME, Q_HOME]), settle_s=0.0).state
     assert after.time - before.time < 0.01  # refused before anything moved
 

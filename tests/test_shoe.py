@@ -1,7 +1,5 @@
 """The procedural shoe category: ranges, keypoints against geometry, resting on a table, a heel grasp."""
 
-from dataclasses import fields
-
 import mujoco
 import numpy as np
 import pytest

@@ -108,11 +108,6 @@ class ControllerCore:
         """Start optimistically from path[0]: the first chunk asks the simulator to confirm that the
         servo reference is there (CONFLICT otherwise, before anything moves); only then is the
         state read and the path prefixed with the actual reference."""
-        bad = np.argwhere((req.path < Q_MIN) | (req.path > Q_MAX))
-        if len(bad):
-            i, j = bad[0]
-            raise KpamError(ErrorCode.OUT_OF_LIMITS, f"ExecuteRequest.path waypoint {i}, joint {j}: {req.path[i, j]:.4g} rad "
-                            f"outside [{Q_MIN[j]:.4g}, {Q_MAX[j]:.4g}]; nothing was executed")
         # a guarded move's reference: the wrist force before it starts (one physics step holding the servo reference)
         force_ref_S = None if req.abort_force is None else self._hold(req.sim, req.world_id, None, 1).state.wrench_S[:3]
         try:
@@ -193,8 +188,6 @@ class ControllerCore:
     # ---- servo stream and watchdog
     def servo(self, cmd: ServoCommand) -> None:
         """Take a streamed setpoint; ``tick`` applies it. Refused while a command executes."""
-        if np.any((cmd.q < Q_MIN) | (cmd.q > Q_MAX)):
-            raise KpamError(ErrorCode.OUT_OF_LIMITS, f"ServoCommand.q outside the joint limits: {np.round(cmd.q, 3).tolist()}")
         if not self._lock.acquire(blocking=False):
             raise KpamError(ErrorCode.BUSY, f"servo command while {self._status.mode.value}")
         try:

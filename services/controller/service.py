@@ -6,7 +6,7 @@ import argparse
 
 from common import keys
 from common.bus import Bus
-from common.messages import ControllerStatus, ExecuteRequest, GripperRequest, ServoCommand, StepReply, StatusRequest
+from common.messages import ExecuteRequest, GripperRequest, ServoCommand, StepReply, StatusRequest
 from common.service_shell import add_bus_args, bus_config, run_service
 from services.controller.core import ControllerCore
 

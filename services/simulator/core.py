@@ -78,8 +78,6 @@ class SimulatorCore:
         return w
 
     def reset(self, req: ResetRequest) -> ResetReply:
-        if not req.world_id or "/" in req.world_id or "*" in req.world_id:
-            raise KpamError(ErrorCode.INVALID_FIELD, f"ResetRequest.world_id {req.world_id!r}: a non-empty key chunk without '/' or '*'")
         world = World(req.world_id, req.scene, req.seed)  # build first: a bad scene leaves the old world intact
         with self._lock:
             if req.world_id not in self._worlds and len(self._worlds) >= self.max_worlds:

@@ -47,7 +47,6 @@ class World:
     """A world built from a scene and a seed. Not thread-safe: the core serialises access."""
 
     def __init__(self, world_id: str, scene: SceneSpec, seed: int):
-        _check_limits(scene.q_init[None], Q_MIN, Q_MAX, "SceneSpec.q_init", clamp=False)
         self.world_id = world_id
         self.seed = seed
         self.noise_rng = np.random.default_rng([seed, NOISE_STREAM])  # sensor noise only: physics stays deterministic
