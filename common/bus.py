@@ -177,7 +177,9 @@ class Bus:
                 while True:
                     try:
                         query = queryable.recv()
-                    except zenoh.ZError:  # undeclared: the session is closing
+                    except zenoh.ZError:  # undeclared: the session is closing (or someone undeclared it)
+                        if not self.session.is_closed():
+                            self.failed = f"serving {key} stopped: its queryable was undeclared"
                         return
                     answer(query)
             except BaseException as exc:  # the queue itself broke: this service cannot go on serving

@@ -72,7 +72,8 @@ def unpack(payload: bytes, max_bytes: int = MAX_PAYLOAD_BYTES):
     except KpamError:
         raise
     except (ValueError, TypeError, msgpack.UnpackException) as exc:
-        raise KpamError(ErrorCode.MALFORMED, f"not valid msgpack: {str(exc)[:200]}") from exc
+        code = ErrorCode.OVERSIZE if "exceeds max_" in str(exc) else ErrorCode.MALFORMED  # msgpack's limits are ValueErrors
+        raise KpamError(code, f"not valid msgpack: {str(exc)[:200]}") from exc
     _check_depth(data)
     return data
 
