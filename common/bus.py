@@ -119,6 +119,11 @@ class Bus:
         self._declared.append(entity)
         return entity
 
+    def undeclare(self, entity) -> None:
+        """Undeclare a publisher or subscriber of this bus before the session closes."""
+        self._declared.remove(entity)
+        entity.undeclare()
+
     # ---- publish / subscribe
     def put(self, key: str, msg: Message) -> None:
         """One-off publication (drops under congestion, like a state stream)."""
@@ -127,7 +132,7 @@ class Bus:
     def publisher(self, key: str, block: bool = False) -> TypedPublisher:
         """``block=True`` never drops under congestion (results); the default drops (state streams)."""
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-        return TypedPublisher(self._keep(self.session.declare_publisher(key, encoding=ENCODING, congestion_control=cc)))
+        return self._keep(TypedPublisher(self.session.declare_publisher(key, encoding=ENCODING, congestion_control=cc)))
 
     def subscribe(self, key: str, msg_type: type[M], callback: Callable[[str, M], None]):
         """Calls ``callback(key, message)``; messages that fail to decode are logged and skipped."""

@@ -39,6 +39,11 @@ def sim_render(inst: str, world: str) -> str:
     return f"{ROOT}/simulator/{inst}/{world}/render"
 
 
+def sim_delete(inst: str, world: str) -> str:
+    """DeleteWorldRequest -> DeleteWorldReply (query)."""
+    return f"{ROOT}/simulator/{inst}/{world}/delete"
+
+
 def sim_record(inst: str, world: str) -> str:
     """RecordRequest -> RecordReply (query): frames captured while stepping, for videos."""
     return f"{ROOT}/simulator/{inst}/{world}/record"

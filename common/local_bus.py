@@ -62,6 +62,9 @@ class LocalBus:
     def subscribe(self, key: str, msg_type: type, callback: Callable):
         self._subscribers.append((zenoh.KeyExpr(key), msg_type, callback))
 
+    def undeclare(self, entity) -> None:
+        pass  # a local publisher holds nothing
+
     def announce(self, key: str):
         return None
 

@@ -298,6 +298,17 @@ class RenderReply(Message):
 
 
 @dataclass(eq=False)
+class DeleteWorldRequest(Message):
+    """Removes the world of the key: its physics, renderers and recording (idle worlds also expire)."""
+
+
+@dataclass(eq=False)
+class DeleteWorldReply(Message):
+    world_id: str = key_chunk()
+    worlds_left: int = number(0)
+
+
+@dataclass(eq=False)
 class RecordRequest(Message):
     """Start, change or stop (``fps`` = 0) recording frames while the world steps; every request
     returns the frames recorded since the previous one (for rollout videos)."""

@@ -35,6 +35,8 @@ EXAMPLES: dict[type, Message] = {
     m.RenderRequest: m.RenderRequest("wrist_camera", 64, 48, True),
     m.RenderReply: m.RenderReply("wrist_camera", 0.5, RNG.integers(0, 255, (48, 64, 3), dtype=np.uint8),
                                  RNG.random((48, 64)).astype(np.float32), np.eye(3), np.eye(4)),
+    m.DeleteWorldRequest: m.DeleteWorldRequest(),
+    m.DeleteWorldReply: m.DeleteWorldReply("w0", 3),
     m.RecordRequest: m.RecordRequest(["external"], 10.0, 64, 48),
     m.RecordReply: m.RecordReply(np.arange(2.0), {"external": np.zeros((2, 48, 64, 3), np.uint8)}),
     m.TruthRequest: m.TruthRequest(),

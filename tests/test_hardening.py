@@ -20,8 +20,8 @@ from common import codec, keys
 from common.bus import Bus, BusConfig
 from common.errors import ErrorCode, KpamError
 from common.messages import (
-    ExecuteRequest, GripperReply, GripperRequest, HealthReply, HealthRequest, IkRequest, KpamRequest, PlanRequest,
-    ResetReply, ResetRequest, ServoCommand,
+    ControlMode, ExecuteRequest, GripperReply, GripperRequest, HealthReply, HealthRequest, IkRequest, KpamRequest, PlanRequest,
+    ResetReply, ResetRequest, RobotState, ServoCommand, StepRequest,
 )
 from common.robot.model import Q_HOME
 from common.scenes import single_object_scene
@@ -219,3 +219,20 @@ def test_the_findings_do_not_kill_the_stack(bus):
     stack = Stack(bus)
     stack.reset("hardening", single_object_scene("mug", 5), 5)
     assert stack.gripper("hardening", 0.05).state.gripper_width == pytest.approx(0.05, abs=2e-3)
+
+
+@pytest.mark.e2e
+def test_a_world_deleted_over_the_bus_is_gone_with_its_state_stream(bus):
+    stack = Stack(bus)
+    stack.reset("doomed", single_object_scene("mug", 5), 5)
+    states = []
+    bus.subscribe(keys.sim_joint_state("sim0", "doomed"), RobotState, lambda _k, s: states.append(s))
+    time.sleep(0.3)
+    stack.step("doomed", StepRequest(ControlMode.POSITION, Q_HOME[None]))
+    assert wait_until(lambda: len(states) == 1)
+    assert stack.delete("doomed").world_id == "doomed"
+    with pytest.raises(KpamError) as err:
+        stack.step("doomed", StepRequest(ControlMode.POSITION, Q_HOME[None]))
+    assert err.value.code is ErrorCode.UNKNOWN_WORLD
+    detail = bus.call(keys.health("simulator", "sim0"), HealthRequest(), HealthReply).detail
+    assert "doomed" not in detail["worlds"].split(",")

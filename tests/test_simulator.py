@@ -17,7 +17,7 @@ from common.messages import (
 )
 from common.robot.model import DQ_MAX, Q_HOME, Q_MAX, TAU_MAX, WRIST_CAMERA
 from common.scenes import single_object_scene
-from services.simulator import render
+from services.simulator import core as sim_core, render
 from services.simulator.core import SimulatorCore
 from services.simulator.world import WRENCH_FILTER_S, World
 
@@ -267,3 +267,26 @@ def test_the_scene_samples_lighting_reaches_the_render_and_a_light_from_below_is
     with pytest.raises(KpamError) as err:
         LightingSpec(np.array([0.0, 0.0, 1.0]))
     assert err.value.code is ErrorCode.INVALID_FIELD and "must point down" in err.value.message
+
+
+def test_worlds_can_be_deleted_and_idle_ones_expire_when_room_is_needed(monkeypatch):
+    clock = [1000.0]
+    monkeypatch.setattr(sim_core.time, "monotonic", lambda: clock[0])
+    core = SimulatorCore(max_worlds=2, world_ttl_s=60.0)
+    scene = single_object_scene("mug", 3)
+    core.reset(ResetRequest("a", scene, 0))
+    core.reset(ResetRequest("b", scene, 0))
+    with pytest.raises(KpamError) as err:
+        core.reset(ResetRequest("c", scene, 0))
+    assert err.value.code is ErrorCode.OVERSIZE and "DeleteWorldRequest" in err.value.message
+    assert core.delete("a").worlds_left == 1
+    with pytest.raises(KpamError) as err:
+        core.state("a")
+    assert err.value.code is ErrorCode.UNKNOWN_WORLD
+    core.reset(ResetRequest("c", scene, 0))  # room again
+    clock[0] += 30.0
+    core.state("c")  # c is used, b is not
+    clock[0] += 40.0  # b idle 70 s, c 40 s
+    core.reset(ResetRequest("d", scene, 0))
+    assert core.world_ids() == ["c", "d"]
+    core.close()

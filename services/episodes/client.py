@@ -8,6 +8,8 @@ from common import keys
 from common.bus import Bus
 from common.local_bus import LocalBus
 from common.messages import (
+    DeleteWorldReply,
+    DeleteWorldRequest,
     DetectReply,
     DetectRequest,
     ExecuteReply,
@@ -57,6 +59,9 @@ class Stack:
     # simulator
     def reset(self, world_id: str, scene: SceneSpec, seed: int) -> ResetReply:
         return self.bus.call(keys.sim_reset(self.sim), ResetRequest(world_id, scene, seed), ResetReply, CALL_TIMEOUT)
+
+    def delete(self, world_id: str) -> DeleteWorldReply:
+        return self.bus.call(keys.sim_delete(self.sim, world_id), DeleteWorldRequest(), DeleteWorldReply, CALL_TIMEOUT)
 
     def step(self, world_id: str, req: StepRequest) -> StepReply:
         return self.bus.call(keys.sim_step(self.sim, world_id), req, StepReply, CALL_TIMEOUT)

@@ -11,6 +11,7 @@ import numpy as np
 from common.errors import ErrorCode, KpamError
 from common.message import MAX_ARRAY_ELEMENTS
 from common.messages import (
+    DeleteWorldReply,
     ControlMode,
     RenderReply,
     RenderRequest,
@@ -30,6 +31,7 @@ from services.simulator.sensor_noise import SensorNoise
 from services.simulator.world import World
 
 MAX_WORLDS = 32
+WORLD_TTL_S = 600.0  # [s] a world no request touched for this long is removed when a reset needs room
 
 
 @dataclass
@@ -58,11 +60,14 @@ class SimulatorCore:
     ``hold_tick`` keep worlds moving between requests, holding their last reference.
     """
 
-    def __init__(self, realtime: bool = False, max_worlds: int = MAX_WORLDS, sensor_noise: SensorNoise = SensorNoise()):
+    def __init__(self, realtime: bool = False, max_worlds: int = MAX_WORLDS, sensor_noise: SensorNoise = SensorNoise(),
+                 world_ttl_s: float = WORLD_TTL_S):
         self.realtime = realtime
         self.sensor_noise = sensor_noise  # applied to RenderRequests with noise=True
         self.max_worlds = max_worlds
+        self.world_ttl_s = world_ttl_s
         self._worlds: dict[str, World] = {}
+        self._used: dict[str, float] = {}  # [s] monotonic time of each world's last request
         self._cameras: dict[str, Cameras] = {}
         self._recordings: dict[str, Recording] = {}
         self._lock = threading.RLock()
@@ -75,19 +80,40 @@ class SimulatorCore:
         w = self._worlds.get(world_id)
         if w is None:
             raise KpamError(ErrorCode.UNKNOWN_WORLD, f"no world {world_id!r} (have {sorted(self._worlds)}): send a ResetRequest first")
+        self._used[world_id] = time.monotonic()
         return w
+
+    def delete(self, world_id: str) -> DeleteWorldReply:
+        with self._lock:
+            self.world(world_id)
+            self._remove(world_id)
+            return DeleteWorldReply(world_id, len(self._worlds))
+
+    def _remove(self, world_id: str) -> None:
+        self._worlds.pop(world_id)
+        self._used.pop(world_id, None)
+        self._recordings.pop(world_id, None)
+        self._cameras.pop(world_id).release()
+
+    def _expire_idle(self) -> list[str]:
+        """Remove the worlds idle for longer than world_ttl_s; their ids."""
+        now = time.monotonic()
+        idle = [w for w, t in self._used.items() if now - t > self.world_ttl_s]
+        for w in idle:
+            self._remove(w)
+        return idle
 
     def reset(self, req: ResetRequest) -> ResetReply:
         world = World(req.world_id, req.scene, req.seed)  # build first: a bad scene leaves the old world intact
         with self._lock:
-            if req.world_id not in self._worlds and len(self._worlds) >= self.max_worlds:
-                raise KpamError(ErrorCode.OVERSIZE, f"already {self.max_worlds} worlds: reuse a world id")
-            self._recordings.pop(req.world_id, None)
-            old = self._cameras.pop(req.world_id, None)
-            if old:
-                old.release()
+            if req.world_id not in self._worlds and len(self._worlds) >= self.max_worlds and not self._expire_idle():
+                raise KpamError(ErrorCode.OVERSIZE, f"already {self.max_worlds} worlds, none idle for {self.world_ttl_s:.0f} s: "
+                                "reuse a world id or delete one (DeleteWorldRequest)")
+            if req.world_id in self._worlds:
+                self._remove(req.world_id)
             self._worlds[req.world_id] = world
             self._cameras[req.world_id] = Cameras(world.model)
+            self._used[req.world_id] = time.monotonic()
             return world.reset_reply()
 
     def step(self, world_id: str, req: StepRequest) -> StepReply:

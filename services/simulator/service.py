@@ -6,9 +6,9 @@ import argparse
 
 from common import keys
 from common.bus import Bus
-from common.messages import RecordRequest, RenderRequest, ResetRequest, SegmentationRequest, StepRequest, TruthRequest
+from common.messages import DeleteWorldRequest, RecordRequest, RenderRequest, ResetRequest, SegmentationRequest, StepRequest, TruthRequest
 from common.service_shell import add_bus_args, bus_config, run_service
-from services.simulator.core import SimulatorCore
+from services.simulator.core import MAX_WORLDS, WORLD_TTL_S, SimulatorCore
 
 REALTIME_TICK = 0.02  # [s] physics advanced per hold tick in real-time mode (50 Hz joint state)
 
@@ -30,12 +30,24 @@ def declare(bus: Bus, core: SimulatorCore, inst: str):
             pub.put(reply.state)
         return reply
 
+    def forget_removed_worlds():
+        """Undeclare the joint-state publishers of worlds deleted or expired."""
+        for world_id in set(state_publishers) - set(core.world_ids()):
+            bus.undeclare(state_publishers.pop(world_id))
+
     def on_reset(req, _key):
         reply = core.reset(req)
+        forget_removed_worlds()
         bus.put(keys.truth(inst, req.world_id), core.truth(req.world_id))
         return reply
 
+    def on_delete(_req, key):
+        reply = core.delete(world_of(key))
+        forget_removed_worlds()
+        return reply
+
     bus.serve(keys.sim_reset(inst), ResetRequest, on_reset)
+    bus.serve(keys.sim_delete(inst, "*"), DeleteWorldRequest, on_delete)
     bus.serve(keys.sim_step(inst, "*"), StepRequest, lambda r, k: publish_state(world_of(k), core.step(world_of(k), r)))
     bus.serve(keys.sim_render(inst, "*"), RenderRequest, lambda r, k: core.render(world_of(k), r))
     bus.serve(keys.sim_record(inst, "*"), RecordRequest, lambda r, k: core.record(world_of(k), r))
@@ -48,9 +60,11 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="kpam simulator", description="MuJoCo worlds by id: reset, lockstep step, render, truth.")
     parser.add_argument("--instance", default="sim0", help="instance name in the keys (default sim0)")
     parser.add_argument("--realtime", action="store_true", help="pace to the wall clock and keep worlds moving (for watching)")
+    parser.add_argument("--world-ttl", type=float, default=WORLD_TTL_S, metavar="S",
+                        help=f"a reset that finds {MAX_WORLDS} worlds removes those idle for S seconds (default {WORLD_TTL_S:.0f})")
     add_bus_args(parser)
     args = parser.parse_args(argv)
-    core = SimulatorCore(realtime=args.realtime)
+    core = SimulatorCore(realtime=args.realtime, world_ttl_s=args.world_ttl)
 
     def tick(bus: Bus):
         core.hold_tick(REALTIME_TICK)
