@@ -1,4 +1,4 @@
-"""`kpam up`: every service as its own process, logs under runs/, stopped together on Ctrl-C."""
+"""`kpam up`: every service as its own process, logs under runs/, restarted when it dies, stopped together on Ctrl-C."""
 
 from __future__ import annotations
 
@@ -16,6 +16,8 @@ from common import keys
 from common.bus import Bus, BusConfig
 
 STOP_GRACE = 5.0  # [s] between SIGINT and SIGKILL
+RESTART_BACKOFF = (0.5, 30.0)  # [s] first and longest wait before restarting a dead process (doubling in between)
+STABLE_S = 60.0  # [s] a process up this long restarts after the first wait again
 PR_SET_PDEATHSIG = 1
 INSTANCES = {"simulator": "sim0", "planner": "planner0", "controller": "ctrl0", "perception": "perception0", "risk": "risk0"}
 
@@ -33,21 +35,52 @@ def _die_with(parent_pid: int):
 
 
 @dataclass
+class Restarts:
+    """One process's restart history under the supervisor."""
+
+    count: int = 0  # restarts since it last ran STABLE_S
+    started: float = 0.0  # [s] monotonic
+    due: float | None = None  # [s] monotonic time of the scheduled restart
+
+
+@dataclass
 class Supervisor:
-    """Starts ``kpam <service>`` processes (and optionally a router) and stops them all."""
+    """Starts ``kpam <service>`` processes (and optionally a router), restarts those that die, and stops them all."""
 
     endpoint: str
     log_dir: Path
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+    args: dict[str, list[str]] = field(default_factory=dict)
+    restarts: dict[str, Restarts] = field(default_factory=dict)
 
     def start(self, name: str, args: list[str]) -> None:
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        log = open(self.log_dir / f"{name}.log", "w")
+        log = open(self.log_dir / f"{name}.log", "a" if name in self.procs else "w")  # a restart appends
         self.procs[name] = subprocess.Popen(
             [sys.executable, "-m", "services.cli", *args], stdout=log, stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=_die_with(os.getpid()),
         )
         log.close()
+        self.args[name] = args
+        self.restarts.setdefault(name, Restarts()).started = time.monotonic()
+
+    def restart_dead(self, say: Callable[[str], None]) -> None:
+        """Schedule a restart of each process that exited (waiting RESTART_BACKOFF, doubling per restart
+        of a process that keeps dying), and start those that are due."""
+        now = time.monotonic()
+        for name, p in list(self.procs.items()):
+            r = self.restarts[name]
+            if p.poll() is None:
+                continue
+            if r.due is None:
+                if now - r.started > STABLE_S:
+                    r.count = 0
+                wait = min(RESTART_BACKOFF[1], RESTART_BACKOFF[0] * 2 ** r.count)
+                r.due = now + wait
+                say(f"{name} exited with {p.returncode}; restarting in {wait:.1f} s (restart {r.count + 1}; log {self.log_dir / name}.log)")
+            elif now >= r.due:
+                r.due, r.count = None, r.count + 1
+                self.start(name, self.args[name])
 
     def start_stack(self, router: bool = True, realtime: bool = False) -> None:
         if router:
@@ -110,7 +143,7 @@ def run_up(endpoint: str, log_dir: Path, router: bool, realtime: bool) -> int:
             return 0
         print(f"kpam up: all services live on {endpoint}; logs in {log_dir}. Ctrl-C stops them.", flush=True)
         while not stop["flag"]:
-            sup.check_alive()
+            sup.restart_dead(lambda line: print(f"kpam up: {line}", flush=True))
             time.sleep(0.2)
         return 0
     except (RuntimeError, TimeoutError) as exc:

@@ -12,7 +12,10 @@ import time
 import psutil
 import pytest
 
-from common.bus import free_loopback_endpoint as free_endpoint
+from common import keys
+from common.bus import Bus, BusConfig, free_loopback_endpoint as free_endpoint
+from common.errors import KpamError
+from common.messages import HealthReply, HealthRequest
 
 pytestmark = pytest.mark.e2e
 READY = "all services live"
@@ -54,3 +57,27 @@ def test_a_killed_supervisor_takes_its_services_with_it(tmp_path):
     up.wait()
     gone, alive = psutil.wait_procs(children, timeout=30)
     assert alive == [], f"left behind: {[(p.pid, p.cmdline()) for p in alive]}"
+
+
+def test_a_service_killed_under_kpam_up_is_restarted_and_answers_again(tmp_path):
+    up = start_up(tmp_path)
+    try:
+        planner = next(p for p in psutil.Process(up.pid).children() if "planner" in p.cmdline())
+        endpoint = up.args[up.args.index("--endpoint") + 1]
+        planner.kill()
+        with Bus(BusConfig(connect=(endpoint,))) as bus:
+            deadline = time.monotonic() + 60
+            while True:
+                try:
+                    reply = bus.call(keys.health("planner", "planner0"), HealthRequest(), HealthReply, timeout=2.0)
+                    break
+                except KpamError:
+                    assert time.monotonic() < deadline, "the planner did not come back in 60 s"
+                    time.sleep(0.5)
+        assert reply.uptime_s < 60
+        replacement = next(p for p in psutil.Process(up.pid).children() if "planner" in p.cmdline())
+        assert replacement.pid != planner.pid and up.poll() is None  # the rest of the stack stayed up
+    finally:
+        up.send_signal(signal.SIGINT)
+        up.wait(timeout=30)
+    assert (next(tmp_path.glob("runs/up-*")) / "planner.log").read_text().count(" up: ") == 2  # one log across restarts
