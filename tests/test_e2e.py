@@ -19,7 +19,7 @@ from services.episodes.lift import run_lift_episode
 from services.episodes.toolkit import LIFT_HEIGHT
 from services.episodes.client import Stack
 from services.supervisor import INSTANCES
-from tests.test_codec import EXAMPLES
+from common.message_examples import EXAMPLES
 
 pytestmark = pytest.mark.e2e
 

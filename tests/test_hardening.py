@@ -27,7 +27,7 @@ from common.robot.model import Q_HOME
 from common.scenes import single_object_scene
 from common.service_shell import EXIT_CANNOT_SERVE
 from services.episodes.client import Stack
-from tests.test_codec import EXAMPLES
+from common.message_examples import EXAMPLES
 from tests.test_e2e import wait_until
 
 

@@ -9,7 +9,7 @@ import pytest
 from common import codec
 from common.errors import ErrorCode, KpamError
 from common.messages import ControlMode, FuseRequest, ObjectSpec, RenderRequest, RobotState, StepRequest
-from tests.test_codec import EXAMPLES
+from common.message_examples import EXAMPLES
 
 
 def wire(msg):
