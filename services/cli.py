@@ -47,7 +47,7 @@ def cmd_router(args: argparse.Namespace) -> int:
 def cmd_spy(args: argparse.Namespace) -> int:
     from services.spy import run_spy
 
-    run_spy(args.keyexpr, bus_config(args), count=args.count)
+    run_spy(args.keyexpr, bus_config(args), count=args.count, as_json=args.json)
     return 0
 
 
@@ -85,6 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("spy", help="print the decoded messages on a key expression, e.g. 'kpam/simulator/**' or 'kpam/alive/**'")
     p.add_argument("keyexpr")
     p.add_argument("--count", type=int, help="stop after this many messages")
+    p.add_argument("--json", action="store_true", help="one JSON object per line (arrays as dtype, shape, data; see docs/messages.md), for jq")
     add_bus_args(p)
     p.set_defaults(func=cmd_spy)
 

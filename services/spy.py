@@ -1,7 +1,8 @@
-"""`kpam spy KEYEXPR`: print the messages on a key expression, decoded."""
+"""`kpam spy KEYEXPR`: print the messages on a key expression, decoded (``--json``: one JSON object a line)."""
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 
@@ -10,6 +11,7 @@ import numpy as np
 from common import codec
 from common.bus import Bus, BusConfig
 from common.errors import KpamError
+from common.schema import to_json
 
 ALIVE_PREFIX = "kpam/alive"
 
@@ -28,16 +30,32 @@ def summarise(value, indent: str = "  ") -> str:
     return repr(value)
 
 
-def run_spy(keyexpr: str, config: BusConfig, count: int | None = None, out=sys.stdout) -> None:
+def json_line(key: str, payload: bytes | None, kind: str = "") -> str:
+    """``{"time", "key", "event"?, "message" | "error"}``: the message in the JSON view of docs/schema.json."""
+    line: dict = {"time": round(time.time(), 6), "key": key}
+    if kind:
+        line["event"] = kind.strip()
+    if payload:
+        try:
+            line["message"] = to_json(codec.unpack(payload))
+        except KpamError as exc:
+            line["error"] = str(exc)
+    return json.dumps(line, allow_nan=False)
+
+
+def run_spy(keyexpr: str, config: BusConfig, count: int | None = None, out=sys.stdout, as_json: bool = False) -> None:
     """Subscribe and print until Ctrl-C (or ``count`` messages). Liveliness keys list who is up."""
     seen = [0]
 
     def show(key: str, payload: bytes | None, kind: str = "") -> None:
-        try:
-            body = summarise(codec.unpack(payload)) if payload else ""
-        except KpamError as exc:
-            body = f"  (undecodable: {exc})"
-        print(f"{time.strftime('%H:%M:%S')} {kind}{key}\n{body}", file=out, flush=True)
+        if as_json:
+            print(json_line(key, payload, kind), file=out, flush=True)
+        else:
+            try:
+                body = summarise(codec.unpack(payload)) if payload else ""
+            except KpamError as exc:
+                body = f"  (undecodable: {exc})"
+            print(f"{time.strftime('%H:%M:%S')} {kind}{key}\n{body}", file=out, flush=True)
         seen[0] += 1
 
     with Bus(config) as bus:

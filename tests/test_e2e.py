@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
 
+import jsonschema
 import numpy as np
 import pytest
 
@@ -14,6 +16,7 @@ from common.bus import Bus, BusConfig
 from common.errors import ErrorCode, KpamError
 from common.messages import ControlMode, HealthReply, HealthRequest, ResetReply, StepReply, StepRequest
 from common.robot.model import Q_HOME, Q_MAX
+from common.schema import schema_document
 from common.scenes import single_object_scene
 from services.episodes.lift import run_lift_episode
 from services.episodes.toolkit import LIFT_HEIGHT
@@ -141,15 +144,27 @@ def test_lift_episode_end_to_end(bus):
     assert result.slip < 0.01
 
 
-def test_spy_prints_decoded_joint_state(bus, world, stack_endpoint):
+def spy_one(bus, world, stack_endpoint, *flags) -> str:
+    """What `kpam spy` prints for one joint state of ``world``."""
     spy = subprocess.Popen([sys.executable, "-m", "services.cli", "spy", keys.sim_joint_state("sim0", "*"), "--count", "1",
-                            "--connect", stack_endpoint], stdout=subprocess.PIPE, text=True)
+                            "--connect", stack_endpoint, *flags], stdout=subprocess.PIPE, text=True)
     time.sleep(1.5)  # the subscriber has joined
     for _ in range(20):
         good_step(bus, world)
         if spy.poll() is not None:
             break
         time.sleep(0.1)
-    out, _ = spy.communicate(timeout=10)
+    return spy.communicate(timeout=10)[0]
+
+
+def test_spy_prints_decoded_joint_state(bus, world, stack_endpoint):
+    out = spy_one(bus, world, stack_endpoint)
     assert keys.sim_joint_state("sim0", world) in out
     assert "_type: 'RobotState'" in out and "q_cmd: float64[7]" in out
+
+
+def test_spy_json_prints_a_line_that_validates_against_the_schema(bus, world, stack_endpoint):
+    line = json.loads(spy_one(bus, world, stack_endpoint, "--json").splitlines()[0])
+    assert line["key"] == keys.sim_joint_state("sim0", world)
+    jsonschema.Draft202012Validator({**schema_document(), "$ref": "#/$defs/RobotState"}).validate(line["message"])
+    assert line["message"]["q"]["shape"] == [7]
