@@ -71,6 +71,7 @@ TARGETS = [
     Target("controller", keys.ctrl_status(CTRL), m.StatusRequest, m.ControllerStatus),
     Target("controller", keys.ctrl_gripper(CTRL), m.GripperRequest, m.GripperReply),
     Target("controller", keys.ctrl_execute(CTRL), m.ExecuteRequest, m.ExecuteReply),
+    Target("controller", keys.ctrl_hold(CTRL), m.HoldRequest, m.HoldReply),
     Target("controller", keys.ctrl_servo(CTRL), m.ServoCommand, None),
     Target("perception", keys.perception_detect(PERCEPTION), m.DetectRequest, m.DetectReply),
     Target("perception", keys.perception_fuse(PERCEPTION), m.FuseRequest, m.FuseReply),

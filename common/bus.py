@@ -16,11 +16,12 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TypeVar
 
 import zenoh
 
-from common import keys
+from common import access, keys
 from common.errors import ErrorCode, KpamError
 from common.message import Message
 from common.messages import ErrorReply
@@ -28,6 +29,7 @@ from common.messages import ErrorReply
 log = logging.getLogger(__name__)
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"  # `kpam router` listens here unless told otherwise
+DEFAULT_SECURE_ROUTER = "tls/127.0.0.1:7447"  # and here with certificates (`kpam up` without --insecure)
 ENCODING = zenoh.Encoding("application/msgpack")
 DISCOVERY_GRACE = 3.0  # [s] after opening a session, during which "nobody answered" is retried
 M = TypeVar("M", bound=Message)
@@ -47,6 +49,9 @@ class BusConfig:
     connect: tuple[str, ...] = (DEFAULT_ROUTER,)
     listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
     multicast: bool = False
+    tls_dir: str | None = None  # certificates (`kpam certs`): mutual TLS as ``subject``; a router also applies the ACL
+    subject: str = "runner"  # whose certificate: a service's name, runner, risk-worker (common/access.py)
+    client_wait_s: float = 30.0  # [s] a client retries its router this long before opening fails (it may start first)
 
     def zenoh_config(self) -> zenoh.Config:
         c = zenoh.Config()
@@ -54,7 +59,19 @@ class BusConfig:
         c.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         c.insert_json5("listen/endpoints", json.dumps(list(self.listen) if self.mode != "client" else []))
         c.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
+        if self.mode == "client":
+            c.insert_json5("connect/timeout_ms", json.dumps({"client": int(self.client_wait_s * 1000)}))
+            c.insert_json5("connect/retry", json.dumps({"period_init_ms": 200, "period_max_ms": 2000, "period_increase_factor": 2}))
+        if self.tls_dir is not None:
+            c.insert_json5("transport/link/tls", json.dumps(access.tls_settings(self.tls_dir, self.subject)))
+            if self.mode == "router":
+                c.insert_json5("access_control", json.dumps(access.acl_config()))
         return c
+
+
+def secure_config(connect: tuple[str, ...], tls_dir: str | Path, subject: str = "runner", client_wait_s: float = 30.0) -> BusConfig:
+    """A client of the router at ``connect`` over mutual TLS: all its traffic crosses the router's ACL."""
+    return BusConfig(mode="client", connect=connect, listen=(), tls_dir=str(tls_dir), subject=subject, client_wait_s=client_wait_s)
 
 
 def free_loopback_endpoint() -> str:
@@ -64,8 +81,8 @@ def free_loopback_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-def router_config(listen: tuple[str, ...] = (DEFAULT_ROUTER,)) -> BusConfig:
-    return BusConfig(mode="router", connect=(), listen=listen)
+def router_config(listen: tuple[str, ...] = (DEFAULT_ROUTER,), tls_dir: str | Path | None = None) -> BusConfig:
+    return BusConfig(mode="router", connect=(), listen=listen, tls_dir=None if tls_dir is None else str(tls_dir), subject="router")
 
 
 class Bus:

@@ -87,6 +87,11 @@ def ctrl_gripper(inst: str) -> str:
     return f"{ROOT}/controller/{inst}/gripper"
 
 
+def ctrl_hold(inst: str) -> str:
+    """HoldRequest -> HoldReply (query; replies once the time has passed)."""
+    return f"{ROOT}/controller/{inst}/hold"
+
+
 def ctrl_status(inst: str) -> str:
     """ControllerStatus (publication on change, and query)."""
     return f"{ROOT}/controller/{inst}/status"

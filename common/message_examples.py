@@ -58,6 +58,8 @@ EXAMPLES: dict[type, Message] = {
     m.ExecuteReply: m.ExecuteReply(m.ExecStatus.DONE, STATE, 1.2, 0.01, ""),
     m.GripperRequest: m.GripperRequest("sim0", "w0", 0.02, 30.0, 1.0),
     m.GripperReply: m.GripperReply(STATE, True),
+    m.HoldRequest: m.HoldRequest("sim0", "w0", 0.5, np.zeros(7)),
+    m.HoldReply: m.HoldReply(STATE),
     m.StatusRequest: m.StatusRequest(),
     m.ControllerStatus: m.ControllerStatus("ctrl0", m.ControllerMode.HELD, "sim0", "w0", 0.5, "watchdog"),
     m.ServoCommand: m.ServoCommand("sim0", "w0", np.zeros(7)),

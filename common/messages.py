@@ -504,6 +504,21 @@ class GripperReply(Message):
 
 
 @dataclass(eq=False)
+class HoldRequest(Message):
+    """Let a world run for ``duration`` holding the arm (at ``q``, or at the servo's reference): objects settle."""
+
+    sim: str = key_chunk()
+    world_id: str = key_chunk()
+    duration: float = number(0.0, 10.0)  # [s] simulated
+    q: np.ndarray | None = array((N_ARM,), default=None, bounds=JOINT_LIMITS)  # [rad] None: the servo's reference
+
+
+@dataclass(eq=False)
+class HoldReply(Message):
+    state: RobotState
+
+
+@dataclass(eq=False)
 class StatusRequest(Message):
     """Asks a controller for its ControllerStatus."""
 

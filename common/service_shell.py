@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable
 
 from common import keys
-from common.bus import DEFAULT_ROUTER, Bus, BusConfig, Shutdown
+from common.bus import DEFAULT_ROUTER, DEFAULT_SECURE_ROUTER, Bus, BusConfig, Shutdown, secure_config
 from common.messages import HealthReply, HealthRequest
 
 VERSION = "0.1.0"
@@ -24,10 +24,16 @@ def add_bus_args(parser: argparse.ArgumentParser) -> None:
                         help=f"Zenoh endpoint to connect to (repeatable; default {DEFAULT_ROUTER})")
     parser.add_argument("--listen", action="append", metavar="ENDPOINT",
                         help="Zenoh endpoint to listen on (repeatable; default tcp/127.0.0.1:0)")
-    parser.add_argument("--mode", choices=("peer", "client"), default="peer", help="Zenoh session mode")
+    parser.add_argument("--mode", choices=("peer", "client"), default="peer", help="Zenoh session mode (with --tls always client)")
+    parser.add_argument("--tls", metavar="DIR", default=os.environ.get("KPAM_TLS") or None,
+                        help=f"certificates from `kpam certs DIR`: mutual TLS to the router (default $KPAM_TLS; then the "
+                             f"router defaults to {DEFAULT_SECURE_ROUTER})")
 
 
-def bus_config(args: argparse.Namespace) -> BusConfig:
+def bus_config(args: argparse.Namespace, subject: str = "runner") -> BusConfig:
+    """The session the command line asks for; with ``--tls``, a client of the router as ``subject``."""
+    if args.tls:
+        return secure_config(tuple(args.connect or [DEFAULT_SECURE_ROUTER]), args.tls, subject)
     default = BusConfig()
     return BusConfig(
         mode=args.mode,

@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from common.bus import DEFAULT_ROUTER
+from common.bus import DEFAULT_ROUTER, DEFAULT_SECURE_ROUTER
 from common.service_shell import add_bus_args, bus_config
 
 SERVICE_MAINS = {
@@ -20,7 +20,9 @@ SERVICE_MAINS = {
 TOOL_MAINS = {  # commands that are not services but parse their own flags too
     "data": ("services.datagen.views", "render self-labelled RGB-D keypoint and mask data (docs/data_format.md)"),
     "eval": ("services.evaluate", "pick-and-place episodes over the services on held-out instances: success rate, errors, videos"),
+    "certs": ("common.certs", "make a CA and a certificate per bus subject for mutual TLS (`kpam up` makes runs/certs)"),
 }
+CERTS_DIR = Path("runs") / "certs"  # what `kpam up` uses (made if missing); clients: KPAM_TLS=runs/certs
 TRAIN_MAINS = {"keypoints": "services.perception.train_keypoints"}  # `kpam train <model> ...` parses its own flags
 
 
@@ -31,15 +33,18 @@ def _run_dir(name: str) -> Path:
 def cmd_up(args: argparse.Namespace) -> int:
     from services.supervisor import run_up
 
-    return run_up(args.endpoint, _run_dir("up"), router=not args.no_router, realtime=args.realtime)
+    tls_dir = None if args.insecure else CERTS_DIR
+    endpoint = args.endpoint or (DEFAULT_ROUTER if args.insecure else DEFAULT_SECURE_ROUTER)
+    return run_up(endpoint, _run_dir("up"), router=not args.no_router, realtime=args.realtime, tls_dir=tls_dir)
 
 
 def cmd_router(args: argparse.Namespace) -> int:
     from common.bus import Bus, Shutdown, router_config
 
     shutdown = Shutdown().install()
-    with Bus(router_config(tuple(args.listen or [DEFAULT_ROUTER]))):
-        print(f"kpam router: listening on {', '.join(args.listen or [DEFAULT_ROUTER])}", flush=True)
+    listen = args.listen or [DEFAULT_SECURE_ROUTER if args.tls else DEFAULT_ROUTER]
+    with Bus(router_config(tuple(listen), args.tls)):
+        print(f"kpam router: listening on {', '.join(listen)}{' with mutual TLS and the ACL' if args.tls else ''}", flush=True)
         shutdown.wait()
     return 0
 
@@ -62,7 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("up", help="start every service (and a router) as separate processes; Ctrl-C stops them all")
-    p.add_argument("--endpoint", default=DEFAULT_ROUTER, help=f"router endpoint (default {DEFAULT_ROUTER})")
+    p.add_argument("--endpoint", help=f"router endpoint (default {DEFAULT_SECURE_ROUTER}; --insecure: {DEFAULT_ROUTER})")
+    p.add_argument("--insecure", action="store_true",
+                   help=f"no TLS and no access control (development); by default every process authenticates with {CERTS_DIR}")
     p.add_argument("--no-router", action="store_true", help="connect to a router that is already running")
     p.add_argument("--realtime", action="store_true", help="run the simulator in real time, for watching")
     p.set_defaults(func=cmd_up)
@@ -79,7 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.set_defaults(func=None)
 
     p = sub.add_parser("router", help="run a Zenoh router (Python session in router mode; no REST plugin)")
-    p.add_argument("--listen", action="append", metavar="ENDPOINT", help=f"endpoint to listen on (repeatable; default {DEFAULT_ROUTER})")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help=f"endpoint to listen on (repeatable; default {DEFAULT_ROUTER}, with --tls {DEFAULT_SECURE_ROUTER})")
+    p.add_argument("--tls", metavar="DIR", help="certificates from `kpam certs DIR`: mutual TLS, and the ACL of common/access.py")
     p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("spy", help="print the decoded messages on a key expression, e.g. 'kpam/simulator/**' or 'kpam/alive/**'")
@@ -91,7 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="the main job: start the services and hang a held-out mug on the rack with kPAM, with a video under runs/")
     p.add_argument("--seed", type=int, default=None, help="scene seed (default: random, printed)")
-    p.add_argument("--endpoint", default="tcp/127.0.0.1:7448", help="router endpoint for the demo's own stack")
+    p.add_argument("--endpoint", default="tls/127.0.0.1:7448",
+                   help="router endpoint for the demo's own stack (tls/: mutual TLS and the ACL; tcp/: neither)")
     p.set_defaults(func=cmd_demo)
     return parser
 

@@ -177,7 +177,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--videos", type=int, default=2, help="record the first N trials per method (default 2)")
     p.add_argument("--out", type=Path, help="output folder (default runs/eval-<task>-<time>)")
     p.add_argument("--in-process", action="store_true", help="run the service cores in this process (same cores, no bus): for debugging")
-    p.add_argument("--endpoint", default="tcp/127.0.0.1:7449", help="router endpoint of the evaluation's own stack")
+    p.add_argument("--endpoint", default="tls/127.0.0.1:7449",
+                   help="router endpoint of the evaluation's own stack (tls/: mutual TLS and the ACL, as kpam up; tcp/: neither)")
     return p
 
 

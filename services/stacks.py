@@ -7,9 +7,10 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from common.bus import Bus, BusConfig
+from common.bus import Bus
 from common.local_bus import LocalBus
 from services.episodes.client import Stack
+from common.certs import make_certs
 from services.supervisor import Supervisor
 
 
@@ -34,12 +35,14 @@ def local_stack() -> tuple[Stack, LocalBus]:
 @contextmanager
 def served_stack(endpoint: str, log_dir: Path) -> Iterator[Stack]:
     """A router on ``endpoint`` and every service as its own process (logs in ``log_dir``), a client
-    session on it; everything is stopped on exit."""
-    sup = Supervisor(endpoint, log_dir)
+    session on it; everything is stopped on exit. A ``tls/`` endpoint is secure: mutual TLS and the
+    ACL, with a new CA and certificates in ``log_dir/certs`` (the client is a runner)."""
+    secure = endpoint.startswith("tls/")
+    sup = Supervisor(endpoint, log_dir, make_certs(log_dir / "certs") if secure else None)
     try:
         sup.start_stack()
         sup.wait_ready()
-        with Bus(BusConfig(connect=(endpoint,))) as bus:
+        with Bus(sup.client_config()) as bus:
             yield Stack(bus)
     finally:
         sup.stop()

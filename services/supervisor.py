@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from common import keys
-from common.bus import Bus, BusConfig
+from common.certs import make_certs
+from common.bus import Bus, BusConfig, secure_config
 
 STOP_GRACE = 5.0  # [s] between SIGINT and SIGKILL
 RESTART_BACKOFF = (0.5, 30.0)  # [s] first and longest wait before restarting a dead process (doubling in between)
@@ -49,6 +50,7 @@ class Supervisor:
 
     endpoint: str
     log_dir: Path
+    tls_dir: Path | None = None  # certificates: every process authenticates, the router applies the ACL
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
     args: dict[str, list[str]] = field(default_factory=dict)
     restarts: dict[str, Restarts] = field(default_factory=dict)
@@ -82,18 +84,23 @@ class Supervisor:
                 r.due, r.count = None, r.count + 1
                 self.start(name, self.args[name])
 
+    def client_config(self, subject: str = "runner") -> BusConfig:
+        """How a client joins this supervisor's bus (as ``subject`` when it is secure)."""
+        return BusConfig(connect=(self.endpoint,)) if self.tls_dir is None else secure_config((self.endpoint,), self.tls_dir, subject)
+
     def start_stack(self, router: bool = True, realtime: bool = False) -> None:
+        tls = [] if self.tls_dir is None else ["--tls", str(self.tls_dir)]
         if router:
-            self.start("router", ["router", "--listen", self.endpoint])
+            self.start("router", ["router", "--listen", self.endpoint, *tls])
         for service in INSTANCES:
             extra = ["--realtime"] if realtime and service == "simulator" else []
-            self.start(service, [service, "--connect", self.endpoint, *extra])
+            self.start(service, [service, "--connect", self.endpoint, *tls, *extra])
 
     def wait_ready(self, timeout: float = 60.0, stop: Callable[[], bool] = lambda: False) -> None:
         """Until every service's liveliness token is up (or ``stop()``); a process that dies
         first is an error with its log."""
         wanted = [keys.alive(s, i) for s, i in INSTANCES.items()]
-        with Bus(BusConfig(connect=(self.endpoint,))) as bus:
+        with Bus(self.client_config()) as bus:
             deadline = time.monotonic() + timeout
             while set(wanted) - set(bus.alive()) and not stop():
                 self.check_alive()
@@ -127,8 +134,11 @@ class Supervisor:
                 p.wait()
 
 
-def run_up(endpoint: str, log_dir: Path, router: bool, realtime: bool) -> int:
-    sup = Supervisor(endpoint, log_dir)
+def run_up(endpoint: str, log_dir: Path, router: bool, realtime: bool, tls_dir: Path | None = None) -> int:
+    if tls_dir is not None and not (tls_dir / "ca.pem").exists():
+        make_certs(tls_dir)
+        print(f"kpam up: made a CA and certificates in {tls_dir}", flush=True)
+    sup = Supervisor(endpoint, log_dir, tls_dir)
     stop = {"flag": False}
 
     def on_signal(*_):
@@ -141,7 +151,8 @@ def run_up(endpoint: str, log_dir: Path, router: bool, realtime: bool) -> int:
         sup.wait_ready(stop=lambda: stop["flag"])
         if stop["flag"]:
             return 0
-        print(f"kpam up: all services live on {endpoint}; logs in {log_dir}. Ctrl-C stops them.", flush=True)
+        access = "insecure (no TLS, no ACL)" if tls_dir is None else f"mutual TLS + ACL; clients: export KPAM_TLS={tls_dir}"
+        print(f"kpam up: all services live on {endpoint}, {access}; logs in {log_dir}. Ctrl-C stops them.", flush=True)
         while not stop["flag"]:
             sup.restart_dead(lambda line: print(f"kpam up: {line}", flush=True))
             time.sleep(0.2)

@@ -23,6 +23,8 @@ from common.messages import (
     ExecuteRequest,
     GripperReply,
     GripperRequest,
+    HoldReply,
+    HoldRequest,
     ServoCommand,
     StepReply,
     StepRequest,
@@ -39,6 +41,7 @@ CONTROL_DT = PHYSICS_DT * CONTROL_STEPS  # [s]
 CHUNK = 1000  # setpoints per lockstep request (4 s of motion)
 TRACKING_LIMIT = 0.2  # [rad] |q - q_ref| beyond which execution aborts (a collision, a stuck joint)
 GRIPPER_TICK_STEPS = 10  # physics steps per recorded gripper sample
+HOLD_TICK_STEPS = 10  # physics steps per target of a hold (20 ms)
 GRIPPER_POLL_TARGETS = 10  # samples in the first lockstep request of a gripper move (0.2 s)
 GRIPPER_TOL = 5e-4  # [m] reached when this close to the commanded width
 GRIPPER_STILL = 2e-4  # [m] width change over GRIPPER_STILL_S that counts as stopped
@@ -75,11 +78,24 @@ class ControllerCore:
             raise KpamError(ErrorCode.BUSY, f"controller {self.instance} is {self._status.mode.value} on {self._status.world_id!r}")
 
     # ---- lockstep helpers
-    def _hold(self, sim: str, world: str, q: np.ndarray | None, n_steps: int) -> StepReply:
-        """Hold q for n_steps; with q None, hold the servo's own reference (zero velocity targets)."""
+    def _hold(self, sim: str, world: str, q: np.ndarray | None, n_steps: int, targets: int = 1) -> StepReply:
+        """Hold q for ``targets`` × n_steps; with q None, hold the servo's own reference (zero velocity targets)."""
         if q is None:
-            return self._step(sim, world, StepRequest(ControlMode.VELOCITY, np.zeros((1, 7)), n_steps=n_steps))
-        return self._step(sim, world, StepRequest(ControlMode.POSITION, q[None], n_steps=n_steps))
+            return self._step(sim, world, StepRequest(ControlMode.VELOCITY, np.zeros((targets, 7)), n_steps=n_steps))
+        return self._step(sim, world, StepRequest(ControlMode.POSITION, np.tile(q, (targets, 1)), n_steps=n_steps))
+
+    # ---- hold
+    def hold(self, req: HoldRequest) -> HoldReply:
+        """The world runs ``duration`` with the arm held, in targets of HOLD_TICK_STEPS where the duration
+        divides into them (a recording gets frames throughout)."""
+        with self._command(req.sim, req.world_id):
+            n = max(1, round(req.duration / PHYSICS_DT))  # [physics steps]
+            ticks = n // HOLD_TICK_STEPS if n % HOLD_TICK_STEPS == 0 else 1
+            reply = self._hold(req.sim, req.world_id, req.q, n // ticks, ticks)
+            if reply.status is StepStatus.UNSTABLE:
+                raise KpamError(ErrorCode.UNSTABLE, reply.message)
+            self._set_status(progress=1.0)
+            return HoldReply(reply.state)
 
     # ---- execute
     def execute(self, req: ExecuteRequest) -> ExecuteReply:

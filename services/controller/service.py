@@ -6,7 +6,7 @@ import argparse
 
 from common import keys
 from common.bus import Bus
-from common.messages import ExecuteRequest, GripperRequest, ServoCommand, StepReply, StatusRequest
+from common.messages import ExecuteRequest, GripperRequest, HoldRequest, ServoCommand, StepReply, StatusRequest
 from common.service_shell import add_bus_args, bus_config, run_service
 from services.controller.core import ControllerCore
 
@@ -23,6 +23,7 @@ def declare(bus: Bus, inst: str, watchdog_s: float) -> tuple[ControllerCore, cal
     )
     bus.serve(keys.ctrl_execute(inst), ExecuteRequest, lambda r, _k: core.execute(r))
     bus.serve(keys.ctrl_gripper(inst), GripperRequest, lambda r, _k: core.gripper(r))
+    bus.serve(keys.ctrl_hold(inst), HoldRequest, lambda r, _k: core.hold(r))
     bus.serve(keys.ctrl_status(inst), StatusRequest, lambda _r, _k: core.status())
     bus.subscribe(keys.ctrl_servo(inst), ServoCommand, lambda _k, cmd: core.servo(cmd))
     return core, lambda: {"mode": core.status().mode.value, "world": core.status().world_id}
@@ -41,4 +42,4 @@ def main(argv: list[str] | None = None) -> None:
         cores.append(core)
         return detail
 
-    run_service("controller", args.instance, bus_config(args), setup, tick=lambda _bus: cores[0].tick(), tick_period=0.01)
+    run_service("controller", args.instance, bus_config(args, "controller"), setup, tick=lambda _bus: cores[0].tick(), tick_period=0.01)

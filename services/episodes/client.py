@@ -22,6 +22,8 @@ from common.messages import (
     GraspRequest,
     GripperReply,
     GripperRequest,
+    HoldReply,
+    HoldRequest,
     HealthReply,
     HealthRequest,
     IkReply,
@@ -109,6 +111,10 @@ class Stack:
                 abort_force: float | None = None, force_axis_S: np.ndarray | None = None) -> ExecuteReply:
         req = ExecuteRequest(self.sim, world_id, path, speed, settle_s, abort_force, force_axis_S)
         return self.bus.call(keys.ctrl_execute(self.ctrl), req, ExecuteReply, CALL_TIMEOUT)
+
+    def hold(self, world_id: str, duration: float, q: np.ndarray | None = None) -> HoldReply:
+        """The world runs ``duration`` [s] with the arm held at ``q`` (None: where the servo holds it)."""
+        return self.bus.call(keys.ctrl_hold(self.ctrl), HoldRequest(self.sim, world_id, duration, q), HoldReply, CALL_TIMEOUT)
 
     def gripper(self, world_id: str, width: float, force: float = 40.0) -> GripperReply:
         return self.bus.call(keys.ctrl_gripper(self.ctrl), GripperRequest(self.sim, world_id, width, force), GripperReply, CALL_TIMEOUT)

@@ -12,18 +12,16 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import KpamError
+from common.errors import ErrorCode, KpamError
 from common.geometry import apply, make_X, pose_error
-from common.messages import ControlMode, PathKind, StepRequest, StepStatus
+from common.messages import PathKind
 from common.robot.gripper import GRIP_FORCE, PRE_GRASP_DISTANCE, RIM_DEPTH
 from common.robot.model import Q_HOME
-from common.robot.physics import PHYSICS_DT
 from common.scenes import single_object_scene
 from services.episodes.client import Stack
 from services.episodes.toolkit import LIFT_HEIGHT, Clock, EpisodeFailed, EpisodeResult, Recorder, executed
 
 HOLD_S = 2.0  # [s] simulated hold after the lift
-HOLD_TARGET_S = 0.02  # [s] per hold target
 PRE_GRASP_WIDTH = 0.045  # [m] fingers straddle the rim without touching the far wall
 LIFT_TOL = 0.09  # [m] the mug must rise at least this much
 SLIP_TOL = 0.01  # [m] mug motion relative to the gripper during the hold
@@ -80,14 +78,15 @@ def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Pat
         clock.lap("lift")
         mug_lifted = stack.truth(world_id).objects["mug"]
         X_GO_before = np.linalg.inv(lifted.state.X_WG) @ mug_lifted.X_WO
-        n_hold = round(HOLD_S / HOLD_TARGET_S)  # short targets: the recorder gets frames throughout
-        hold = stack.step(world_id, StepRequest(ControlMode.POSITION, np.tile(lifted.state.q_cmd, (n_hold, 1)),
-                                                n_steps=round(HOLD_TARGET_S / PHYSICS_DT)))
+        try:
+            hold = stack.hold(world_id, HOLD_S, lifted.state.q_cmd)
+        except KpamError as exc:
+            if exc.code is not ErrorCode.UNSTABLE:
+                raise
+            result.failure, result.reason = "execution", exc.message
+            return result
         mug_held = stack.truth(world_id).objects["mug"]
         clock.lap("hold")
-        if hold.status is StepStatus.UNSTABLE:
-            result.failure, result.reason = "execution", hold.message
-            return result
         X_GO_after = np.linalg.inv(hold.state.X_WG) @ mug_held.X_WO
         result.rise = float(mug_held.X_WO[2, 3] - truth0.X_WO[2, 3])
         result.slip = float(np.linalg.norm(X_GO_after[:3, 3] - X_GO_before[:3, 3]))

@@ -32,13 +32,12 @@ import numpy as np
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import apply, inv, make_X, rot_axis_angle
-from common.messages import (ControlMode, DetectReply, DetectRequest, ExecStatus, FitTemplateRequest, FuseRequest, GraspRequest,
-                             KpamRequest, PathKind, StepRequest, StepStatus)
+from common.messages import (DetectReply, DetectRequest, ExecStatus, FitTemplateRequest, FuseRequest, GraspRequest,
+                             KpamRequest, PathKind)
 from common.objects.mug import is_small
 from common.objects.registry import get_category
 from common.robot.gripper import GRIP_FORCE, gripper_corners_G
-from common.robot.model import GRIPPER_WIDTH_MAX, Q_HOME, WRIST_CAMERA
-from common.robot.physics import PHYSICS_DT
+from common.robot.model import GRIPPER_WIDTH_MAX, Q_HOME, Q_MAX, Q_MIN, WRIST_CAMERA
 from common.scenes import SceneSample, look_at, scene_spec
 from services.episodes.belief import Belief, believe_placed
 from services.episodes.client import Stack
@@ -144,10 +143,13 @@ class _Episode:
         self.X_WG = np.eye(4)  # the gripper where the last motion ended (measured)
 
     def hold(self, duration: float):
-        reply = self.stack.step(self.world_id, StepRequest(ControlMode.POSITION, self.q[None], n_steps=round(duration / PHYSICS_DT)))
-        if reply.status is StepStatus.UNSTABLE:
-            raise EpisodeFailed("execution", reply.message)
-        return reply
+        """The world runs ``duration`` [s] with the arm held at the commanded configuration (by the controller)."""
+        try:
+            return self.stack.hold(self.world_id, duration, np.clip(self.q, Q_MIN, Q_MAX))
+        except KpamError as exc:
+            if exc.code is ErrorCode.UNSTABLE:
+                raise EpisodeFailed("execution", exc.message) from None
+            raise
 
     def settle(self):
         """Hold until two wrist-camera frames SETTLE_CHECK_S apart agree (at most SETTLE_MOVING_MAX of the

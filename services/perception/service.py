@@ -26,4 +26,4 @@ def main(argv: list[str] | None = None) -> None:
     add_bus_args(parser)
     args = parser.parse_args(argv)
     core = PerceptionCore(args.weights_dir)
-    run_service("perception", args.instance, bus_config(args), lambda bus: declare(bus, core, args.instance))
+    run_service("perception", args.instance, bus_config(args, "perception"), lambda bus: declare(bus, core, args.instance))

@@ -25,4 +25,4 @@ def main(argv: list[str] | None = None) -> None:
     add_bus_args(parser)
     args = parser.parse_args(argv)
     core = PlannerCore()
-    run_service("planner", args.instance, bus_config(args), lambda bus: declare(bus, core, args.instance))
+    run_service("planner", args.instance, bus_config(args, "planner"), lambda bus: declare(bus, core, args.instance))

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from common import keys
-from common.bus import Bus, BusConfig, free_loopback_endpoint
+from common.bus import Bus, free_loopback_endpoint
 from common.errors import KpamError
 from common.messages import EvaluateRequest
 from common.service_shell import add_bus_args, bus_config, run_service
@@ -87,7 +87,7 @@ def _store_arg(p: argparse.ArgumentParser) -> None:
 
 def cmd_serve(args) -> int:
     store = Store(args.store)
-    run_service("risk", args.instance, bus_config(args), lambda _bus: lambda: {"campaigns": str(len(store.campaigns())), "store": str(args.store)})
+    run_service("risk", args.instance, bus_config(args, "risk"), lambda _bus: lambda: {"campaigns": str(len(store.campaigns())), "store": str(args.store)})
     return 0
 
 
@@ -100,7 +100,7 @@ def cmd_worker(args) -> int:
         bus.serve(keys.risk_worker_evaluate(args.instance), EvaluateRequest, lambda r, _k: core.evaluate(r))
         return lambda: {"scenarios loaded": ",".join(core.loaded())}
 
-    run_service("risk-worker", args.instance, bus_config(args), declare)
+    run_service("risk-worker", args.instance, bus_config(args, "risk-worker"), declare)
     return 0
 
 
@@ -122,7 +122,7 @@ def cmd_run(args) -> int:
         return _print_result(campaign_id, result)
     supervisor = _spawn(config.workers) if args.spawn else None
     try:
-        with Bus(bus_config(args) if supervisor is None else BusConfig(connect=(supervisor.endpoint,))) as bus:
+        with Bus(bus_config(args, "risk") if supervisor is None else supervisor.client_config("risk")) as bus:
             bus.announce(keys.alive("risk-campaign", campaign_id))
             pool = BusPool(bus, config.batch_size)
             pool.wait_for(config.workers, timeout=60.0)

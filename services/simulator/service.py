@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> None:
             bus.put(keys.sim_joint_state(args.instance, w), core.state(w))
 
     try:
-        run_service("simulator", args.instance, bus_config(args), lambda bus: declare(bus, core, args.instance),
+        run_service("simulator", args.instance, bus_config(args, "simulator"), lambda bus: declare(bus, core, args.instance),
                     tick=tick if args.realtime else None, tick_period=REALTIME_TICK)
     finally:
         core.close()
