@@ -25,6 +25,7 @@ from common import access, keys
 from common.errors import ErrorCode, KpamError
 from common.message import Message
 from common.messages import ErrorReply
+from common.schema import to_json
 
 log = logging.getLogger(__name__)
 
@@ -169,8 +170,10 @@ class Bus:
         return self._keep(self.session.declare_subscriber(key, lambda s: callback(str(s.key_expr), s.payload.to_bytes())))
 
     # ---- request / reply
-    def serve(self, key: str, request_type: type[M], handler: Callable[[M, str], Message]):
+    def serve(self, key: str, request_type: type[M], handler: Callable[[M, str], Message], json_if_empty: bool = False):
         """Answer queries on ``key`` with ``handler(request, key)``; errors become ``ErrorReply``.
+        ``json_if_empty``: a query without a payload (a REST GET, `curl`) gets the reply to the default
+        request as JSON (the view of docs/schema.json).
 
         Queries wait in a FIFO and are answered one at a time on a thread of this queryable's
         own, never on Zenoh's runtime threads: a handler may itself make blocking calls (the
@@ -180,6 +183,10 @@ class Bus:
         def answer(query: zenoh.Query):
             reply_key = str(query.key_expr)
             try:
+                if query.payload is None and json_if_empty:
+                    body = json.dumps(to_json(handler(request_type(), reply_key).to_wire()), allow_nan=False)
+                    query.reply(reply_key, body, encoding=zenoh.Encoding.APPLICATION_JSON, express=True)
+                    return
                 if query.payload is None:
                     raise KpamError(ErrorCode.MALFORMED, f"{reply_key} expects a {request_type.__name__} payload")
                 payload = handler(request_type.decode(query.payload.to_bytes()), reply_key).encode()

@@ -7,10 +7,17 @@ carries its instance: clients pick the instance (liveliness tells who is up).
 
 from __future__ import annotations
 
+import re
+
 ROOT = "kpam"
 SERVICES = ("simulator", "planner", "controller", "perception", "risk")
 
 ALIVE_ALL = f"{ROOT}/alive/**"
+
+
+def as_chunk(name: str) -> str:
+    """``name`` made a key chunk (``common.message.KEY_CHUNK``): other characters become '-', at most 64."""
+    return re.sub(r"[^A-Za-z0-9_-]", "-", name)[:64] or "-"
 
 
 def alive(service: str, inst: str) -> str:

@@ -62,7 +62,7 @@ def run_service(service: str, instance: str, config: BusConfig, declare: Callabl
             bus.check_serving()
             return HealthReply(service, instance, VERSION, time.monotonic() - started, detail())
 
-        bus.serve(keys.health(service, instance), HealthRequest, health)
+        bus.serve(keys.health(service, instance), HealthRequest, health, json_if_empty=True)  # `curl` through REST
         bus.announce(keys.alive(service, instance))
         log.info("up: %s", ", ".join(config.connect))
         while not shutdown.wait(tick_period if tick else HEALTH_POLL) and not bus.failed:

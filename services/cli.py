@@ -9,6 +9,7 @@ from pathlib import Path
 
 from common.bus import DEFAULT_ROUTER, DEFAULT_SECURE_ROUTER
 from common.service_shell import add_bus_args, bus_config
+from services.supervisor import INSTANCES
 
 SERVICE_MAINS = {
     "simulator": "services.simulator.service",
@@ -46,6 +47,27 @@ def cmd_router(args: argparse.Namespace) -> int:
     with Bus(router_config(tuple(listen), args.tls)):
         print(f"kpam router: listening on {', '.join(listen)}{' with mutual TLS and the ACL' if args.tls else ''}", flush=True)
         shutdown.wait()
+    return 0
+
+
+def cmd_health(args: argparse.Namespace) -> int:
+    """Ask one service instance for its health: the reply as JSON, exit 0; else the error, exit 1 (a healthcheck)."""
+    import json
+
+    from common import keys
+    from common.bus import Bus
+    from common.errors import KpamError
+    from common.messages import HealthReply, HealthRequest
+    from common.schema import to_json
+
+    inst = args.instance or {"risk-worker": "w0"}.get(args.service) or INSTANCES[args.service]
+    try:
+        with Bus(bus_config(args, args.subject)) as bus:
+            reply = bus.call(keys.health(args.service, inst), HealthRequest(), HealthReply, timeout=args.timeout)
+    except (KpamError, OSError, RuntimeError) as exc:
+        print(f"kpam health: {args.service}/{inst}: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps(to_json(reply.to_wire())))
     return 0
 
 
@@ -90,6 +112,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"endpoint to listen on (repeatable; default {DEFAULT_ROUTER}, with --tls {DEFAULT_SECURE_ROUTER})")
     p.add_argument("--tls", metavar="DIR", help="certificates from `kpam certs DIR`: mutual TLS, and the ACL of common/access.py")
     p.set_defaults(func=cmd_router)
+
+    p = sub.add_parser("health", help="ask a service for its health (JSON; exit 1 when it does not answer): a healthcheck")
+    p.add_argument("service", choices=[*SERVICE_MAINS, "risk-worker"])
+    p.add_argument("--instance", help="instance name (default: the service's default, e.g. sim0)")
+    p.add_argument("--subject", default="runner", help="whose certificate with --tls (default runner; a container: its own service)")
+    p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="seconds to wait for the reply (default 5)")
+    add_bus_args(p)
+    p.set_defaults(func=cmd_health)
 
     p = sub.add_parser("spy", help="print the decoded messages on a key expression, e.g. 'kpam/simulator/**' or 'kpam/alive/**'")
     p.add_argument("keyexpr")

@@ -168,3 +168,11 @@ def test_spy_json_prints_a_line_that_validates_against_the_schema(bus, world, st
     assert line["key"] == keys.sim_joint_state("sim0", world)
     jsonschema.Draft202012Validator({**schema_document(), "$ref": "#/$defs/RobotState"}).validate(line["message"])
     assert line["message"]["q"]["shape"] == [7]
+
+
+def test_health_asked_without_a_payload_answers_json_as_curl_through_rest_would(bus):
+    replies = list(bus.session.get(keys.health("simulator", "sim0"), timeout=5.0))  # what the REST plugin sends for a GET
+    assert replies and replies[0].ok is not None
+    assert str(replies[0].ok.encoding).startswith("application/json")
+    health = json.loads(replies[0].ok.payload.to_bytes())
+    assert health["_type"] == "HealthReply" and health["instance"] == "sim0"

@@ -53,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("worker", help="evaluate risks for campaigns, announced by liveliness")
-    p.add_argument("--instance", default=f"{socket.gethostname()}-{os.getpid()}", help="worker name (default host-pid)")
+    p.add_argument("--instance", default=keys.as_chunk(f"{socket.gethostname()}-{os.getpid()}"), help="worker name (default host-pid)")
     add_bus_args(p)
     p.set_defaults(func=cmd_worker)
 
