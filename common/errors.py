@@ -24,6 +24,10 @@ class ErrorCode(str, enum.Enum):
     INTERNAL = "internal"  # a bug: the message says where
 
 
+INFRASTRUCTURE = frozenset({ErrorCode.TIMEOUT, ErrorCode.UNKNOWN_WORLD})  # the stack failed (a service down or
+# restarted, its world gone), not the robot: an episode stops and its runner retries it (`kpam eval`)
+
+
 class KpamError(Exception):
     """An error with a code; raised locally, and re-raised from an ``ErrorReply`` by bus clients."""
 

@@ -24,6 +24,7 @@ import numpy as np
 from scipy.stats import binomtest
 from tqdm import tqdm
 
+from common.errors import INFRASTRUCTURE, KpamError
 from common.provenance import code_commit, machine
 from common.scenes import draw_scene_sample
 from common.tasks import task_names
@@ -35,6 +36,8 @@ from services import eval_ledger
 from services.stacks import stack_session
 
 STARTS = ("upright", "lying", "mixed")
+MAX_INFRA_RETRIES = 3  # runs of one trial after infrastructure faults
+INFRA_WAIT_S = 120.0  # [s] for the stack to answer again after one
 
 
 def trial_seed(seed: int, index: int) -> int:
@@ -66,6 +69,7 @@ def summarise(results: list[PickPlaceResult]) -> dict:
         "placement_error_m": {name: mean([r.placement_errors[name] for r in results if r.success and name in r.placement_errors])
                               for name in placed},
         "failures": {c: sum(r.failure == c for r in results) for c in FAILURES},
+        "infra_faults": sum(len(r.infra_faults) for r in results),  # retried, never counted as robot failures
         "belief": belief_confusion(results),
         "by_subset": _by_subset(results),
         "perception_latency_p50_s": float(np.median([r.perception_latency_s for r in results if r.perception_latency_s])) if n else None,
@@ -112,6 +116,10 @@ def markdown(task: str, summaries: dict[str, dict], command: str, split: str, co
         lines.append(f"| {method} | {s['successes']}/{s['trials']} ({s['success_rate']:.0%}) | {ci} | {kp} | {pl} | {fails} |")
         for sub, c in s["by_subset"].items():
             lines.append(f"| {method}, {sub} mugs | {c['successes']}/{c['trials']} | | | | |")
+    faults = {m: s.get("infra_faults", 0) for m, s in summaries.items() if s.get("infra_faults")}
+    if faults:
+        lines += ["", "Infrastructure faults (a service down or restarted mid-episode; each such trial was run again from "
+                      "its reset, none counted as a robot failure): " + ", ".join(f"{m} {n}" for m, n in faults.items()) + "."]
     if difference:
         lo, hi = difference["ci95"]
         lines += ["", f"kPAM minus the pose baseline on the same trials: {difference['difference']:+.0%} "
@@ -136,13 +144,31 @@ def run_eval(stack: Stack, args: argparse.Namespace, out: Path) -> dict[str, lis
             for method in methods:
                 video = out / f"trial{i:03d}-{method}.mp4" if i < args.videos else None
                 options = EpisodeOptions(method=method, video=video, retries=args.retries)
-                r = run_pick_place(stack, args.task, scene, seed, options)
+                r = run_trial(stack, args.task, scene, seed, options)
                 results[method].append(r)
                 log.write(json.dumps({"index": i, **r.to_dict()}) + "\n")
                 log.flush()
                 bar.set_postfix({m: f"{sum(x.success for x in rs)}/{len(rs)}" for m, rs in results.items()})
                 bar.update()
     return results
+
+
+def run_trial(stack: Stack, task: str, scene, seed: int, options: EpisodeOptions) -> PickPlaceResult:
+    """One trial; an infrastructure fault (a service down or restarted mid-episode) is no robot failure:
+    wait for the stack and run the trial again from its reset (at most MAX_INFRA_RETRIES times), the
+    faults kept in ``infra_faults``."""
+    faults = []
+    while True:
+        try:
+            result = run_pick_place(stack, task, scene, seed, options)
+            result.infra_faults = faults
+            return result
+        except KpamError as exc:
+            if exc.code not in INFRASTRUCTURE or len(faults) == MAX_INFRA_RETRIES:
+                raise
+            faults.append(f"{exc.code.value}: {exc.message}")
+            tqdm.write(f"kpam eval: infrastructure fault ({faults[-1][:120]}); waiting for the stack, then the trial again")
+            stack.wait_healthy(INFRA_WAIT_S)
 
 
 def _non_negative(text: str) -> int:

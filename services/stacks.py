@@ -42,6 +42,7 @@ def served_stack(endpoint: str, log_dir: Path) -> Iterator[Stack]:
     try:
         sup.start_stack()
         sup.wait_ready()
+        sup.watch()  # a service that dies is restarted; the runner retries the trial it broke
         with Bus(sup.client_config()) as bus:
             yield Stack(bus)
     finally:

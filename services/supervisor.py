@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -19,6 +20,7 @@ from common.bus import Bus, BusConfig, secure_config
 STOP_GRACE = 5.0  # [s] between SIGINT and SIGKILL
 RESTART_BACKOFF = (0.5, 30.0)  # [s] first and longest wait before restarting a dead process (doubling in between)
 STABLE_S = 60.0  # [s] a process up this long restarts after the first wait again
+WATCH_PERIOD = 0.2  # [s] between checks for dead processes
 PR_SET_PDEATHSIG = 1
 INSTANCES = {"simulator": "sim0", "planner": "planner0", "controller": "ctrl0", "perception": "perception0", "risk": "risk0"}
 
@@ -54,6 +56,8 @@ class Supervisor:
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
     args: dict[str, list[str]] = field(default_factory=dict)
     restarts: dict[str, Restarts] = field(default_factory=dict)
+    _watching: threading.Event | None = field(default=None, repr=False)
+    _watcher: threading.Thread | None = field(default=None, repr=False)
 
     def start(self, name: str, args: list[str]) -> None:
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -114,8 +118,23 @@ class Supervisor:
                 tail = (self.log_dir / f"{name}.log").read_text()[-2000:]
                 raise RuntimeError(f"{name} exited with {p.returncode}; last log lines:\n{tail}")
 
+    def watch(self, say: Callable[[str], None] = lambda line: print(f"kpam: {line}", file=sys.stderr, flush=True)) -> None:
+        """Restart the processes that die (``restart_dead``) from a background thread, until ``stop``."""
+        self._watching = threading.Event()
+
+        def loop():
+            while not self._watching.wait(WATCH_PERIOD):
+                self.restart_dead(say)
+
+        self._watcher = threading.Thread(target=loop, name="supervisor watch", daemon=True)
+        self._watcher.start()
+
     def stop(self) -> None:
         """SIGINT to every service, then to the router; SIGKILL what is left after the grace period."""
+        if self._watcher is not None:
+            self._watching.set()
+            self._watcher.join()
+            self._watcher = None
         services = [p for n, p in self.procs.items() if n != "router"]
         for group in (services, [p for n, p in self.procs.items() if n == "router"]):
             for p in group:

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from common import keys
 from common.bus import Bus
+from common.errors import KpamError
 from common.local_bus import LocalBus
 from common.messages import (
     DeleteWorldReply,
@@ -118,6 +121,20 @@ class Stack:
 
     def gripper(self, world_id: str, width: float, force: float = 40.0) -> GripperReply:
         return self.bus.call(keys.ctrl_gripper(self.ctrl), GripperRequest(self.sim, world_id, width, force), GripperReply, CALL_TIMEOUT)
+
+    def wait_healthy(self, timeout: float) -> None:
+        """Until the simulator, planner, controller and perception all answer health (TIMEOUT after ``timeout`` s)."""
+        deadline = time.monotonic() + timeout
+        for service, inst in (("simulator", self.sim), ("planner", self.planner), ("controller", self.ctrl),
+                              ("perception", self.perception)):
+            while True:
+                try:
+                    self.health(service, inst)
+                    break
+                except KpamError:
+                    if time.monotonic() > deadline:
+                        raise
+                    time.sleep(0.5)
 
     def health(self, service: str, inst: str) -> HealthReply:
         return self.bus.call(keys.health(service, inst), HealthRequest(), HealthReply, 5.0)

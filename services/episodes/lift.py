@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import ErrorCode, KpamError
+from common.errors import INFRASTRUCTURE, ErrorCode, KpamError
 from common.geometry import apply, make_X, pose_error
 from common.messages import PathKind
 from common.robot.gripper import GRIP_FORCE, PRE_GRASP_DISTANCE, RIM_DEPTH
@@ -96,6 +96,8 @@ def run_lift_episode(stack: Stack, seed: int, world_id: str = "demo", video: Pat
         result.failure = "" if result.success else "grasp"
         return result
     except KpamError as exc:
+        if exc.code in INFRASTRUCTURE:
+            raise
         result.failure, result.reason = "planning", f"{exc.code.value}: {exc.message}"
         return result
     except EpisodeFailed as exc:

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import ErrorCode, KpamError
+from common.errors import INFRASTRUCTURE, ErrorCode, KpamError
 from common.geometry import apply, inv, make_X, rot_axis_angle
 from common.messages import (DetectReply, DetectRequest, ExecStatus, FitTemplateRequest, FuseRequest, GraspRequest,
                              KpamRequest, PathKind)
@@ -127,6 +127,7 @@ class PickPlaceResult(EpisodeResult):
     place_yaw_deg: float = 0.0  # [deg] the yaw search's turn of the place (0: kPAM's T_action)
     ends_refit: bool = False  # the detected end keypoints were refit to the cloud (a lying object)
     retreat_reopened: bool = False  # a retreat (of any attempt) stopped on contact and went out again with the gripper fully open
+    infra_faults: list[str] = field(default_factory=list)  # infrastructure faults that stopped earlier runs of this trial
 
 
 class _Episode:
@@ -204,7 +205,9 @@ class _Episode:
         for X_WC in views_WC:
             try:
                 return self.stack.plan(self.q, X_WC @ inv(self.X_GC), PathKind.JOINT, seed=self.seed).path
-            except KpamError:
+            except KpamError as exc:
+                if exc.code in INFRASTRUCTURE:
+                    raise
                 continue
         return None
 
@@ -265,7 +268,8 @@ def aimed_views(aim_W: np.ndarray, facing_W: np.ndarray) -> list[list[np.ndarray
 def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
                    options: EpisodeOptions = EpisodeOptions()) -> PickPlaceResult:
     """One physical pick-and-place episode of ``task`` on ``scene``; ``seed`` seeds the world (sensor
-    noise) and the planners. Never raises for a failed episode, only for a broken stack or a wrong call."""
+    noise) and the planners. Never raises for a failed episode, only for a broken stack (a ``KpamError``
+    of ``common.errors.INFRASTRUCTURE``: retry it) or a wrong call."""
     clock = Clock()
     spec = episode_task(task)
     if scene.category != spec.episode.category:
@@ -518,6 +522,8 @@ def _carry_poses(ep: _Episode, X_WG_approach: np.ndarray) -> tuple[np.ndarray, n
             q_up = ep.stack.ik(up, q_seed=ep.q, seed=ep.seed).q
             ep.stack.ik(over, q_seed=q_up, seed=ep.seed)
         except KpamError as exc:
+            if exc.code in INFRASTRUCTURE:
+                raise
             if exc.code is not ErrorCode.UNREACHABLE:
                 raise EpisodeFailed("planning", f"carry height: {exc.code.value}: {exc.message}") from None
             reason = exc.message

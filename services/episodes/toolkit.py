@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import KpamError
+from common.errors import INFRASTRUCTURE, KpamError
 from common.messages import ExecStatus, ExecuteReply
 from services.episodes.client import Stack
 
@@ -32,10 +32,13 @@ class EpisodeFailed(Exception):
 
 
 def phase(category: str, call, *args, **kw):
-    """``call(*args, **kw)``; a typed error from a service becomes an ``EpisodeFailed`` of ``category``."""
+    """``call(*args, **kw)``; a typed error from a service becomes an ``EpisodeFailed`` of ``category``,
+    except an infrastructure fault (``common.errors.INFRASTRUCTURE``), which propagates."""
     try:
         return call(*args, **kw)
     except KpamError as exc:
+        if exc.code in INFRASTRUCTURE:
+            raise
         raise EpisodeFailed(category, f"{exc.code.value}: {exc.message}") from None
 
 

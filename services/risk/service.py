@@ -150,6 +150,7 @@ def _spawn(n_workers: int):
     supervisor.start("router", ["router", "--listen", supervisor.endpoint])
     for i in range(n_workers):
         supervisor.start(f"worker{i}", ["risk", "worker", "--instance", f"w{i}", "--connect", supervisor.endpoint])
+    supervisor.watch()  # a worker that dies is restarted; its batches are re-sent meanwhile
     return supervisor
 
 
