@@ -79,6 +79,7 @@ class Campaign:
         bar = tqdm(total=None if splitting else self.config.budget, desc=f"campaign {self.id}", unit="eval",
                    disable=not self.show_progress, initial=0)
         status = "done"
+        self.store.claim(self.id)
         try:
             while (request := self.algorithm.ask()) is not None:
                 if self.n_evaluations + len(request) > cap:
@@ -92,6 +93,9 @@ class Campaign:
                 bar.update(len(risks))
                 bar.set_postfix_str(f"{stage}, estimate {estimate:.3g}" if estimate is not None else stage)
                 self.publish(CampaignProgress(self.id, "running", self.n_evaluations, self.n_nan, stage, estimate))
+        except BaseException:  # Ctrl-C, a lost stack: the store says so (a SIGKILL shows as `interrupted` by its owner)
+            self.store.set_status(self.id, "interrupted")
+            raise
         finally:
             bar.close()
         result = summary(self.algorithm, status, self.n_evaluations)

@@ -22,7 +22,7 @@ def write_report(store: Store, campaign_id: str, out_dir: Path) -> list[Path]:
     config = parse_config(row.config, f"campaign {campaign_id}")
     scenario = make_scenario(config.scenario)
     ev = store.evaluations(campaign_id)
-    result = row.result or {"status": row.status}
+    result = row.result or {"status": row.state}
     out_dir.mkdir(parents=True, exist_ok=True)
     failing = ~(ev["risk"] < scenario.threshold)  # NaN counts as failing (the NaN policy)
     paths = [_plot_estimate(config, scenario.threshold, scenario.exact_probability, result, ev, failing, out_dir / "estimate.png")]
@@ -31,7 +31,7 @@ def write_report(store: Store, campaign_id: str, out_dir: Path) -> list[Path]:
     if len(ev["idx"]) and ev["x"].shape[1] >= 1:
         paths.append(_plot_failures(ev, failing, out_dir / "failures.png"))
     summary = {
-        "campaign": campaign_id, "status": row.status, "config": row.config, "scenario": scenario.name,
+        "campaign": campaign_id, "status": row.state, "config": row.config, "scenario": scenario.name,
         "exact_probability": scenario.exact_probability, "stored_evaluations": int(len(ev["idx"])),
         "nan_evaluations": int(np.isnan(ev["risk"]).sum()), "failing_evaluations": int(failing.sum()),
         "workers": {str(w): int((ev["worker"] == w).sum()) for w in np.unique(ev["worker"])}, "result": result,

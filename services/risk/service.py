@@ -179,5 +179,5 @@ def cmd_report(args) -> int:
 def cmd_list(args) -> int:
     for row in Store(args.store).campaigns():
         estimate = (row.result or {}).get("probability")
-        print(f"{row.id}  {row.status:<18} {'' if estimate is None else f'{estimate:.4g}'}")
+        print(f"{row.id}  {row.state:<18} {'' if estimate is None else f'{estimate:.4g}'}")
     return 0

@@ -1,8 +1,10 @@
 """Durable campaign storage in SQLite: every evaluation is written before it counts.
 
 Tables
-- campaigns(id, config, created, status, result): the config's TOML text makes a campaign
-  rebuildable; result is the final JSON.
+- campaigns(id, config, created, status, result, owner, heartbeat): the config's TOML text makes a
+  campaign rebuildable; result is the final JSON; owner (host:pid) is the process running it and
+  heartbeat when it last stored an evaluation, so a campaign whose process was killed reads
+  ``interrupted`` (``CampaignRow.state``) instead of ``running``.
 - evaluations(campaign, idx, seed, x, y, risk, nan, worker, time): one row per evaluation
   index, written at most once (primary key; a duplicate reply is ignored). A NaN risk is
   stored as `risk NULL, nan 1` (SQLite has no NaN) and read back as NaN: recorded, never dropped.
@@ -11,6 +13,8 @@ Tables
 from __future__ import annotations
 
 import json
+import os
+import socket
 import sqlite3
 import threading
 import time
@@ -23,12 +27,16 @@ import numpy as np
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS campaigns (
     id TEXT PRIMARY KEY, config TEXT NOT NULL, created REAL NOT NULL,
-    status TEXT NOT NULL, result TEXT);
+    status TEXT NOT NULL, result TEXT, owner TEXT, heartbeat REAL);
 CREATE TABLE IF NOT EXISTS evaluations (
     campaign TEXT NOT NULL, idx INTEGER NOT NULL, seed INTEGER NOT NULL, x BLOB NOT NULL,
     y INTEGER NOT NULL, risk REAL, nan INTEGER NOT NULL, worker TEXT NOT NULL, time REAL NOT NULL,
     PRIMARY KEY (campaign, idx));
 """
+
+
+STALE_S = 600.0  # [s] a running campaign that stored nothing for this long, owned on another host, reads stale
+HOST = socket.gethostname()
 
 
 @dataclass(frozen=True)
@@ -38,6 +46,30 @@ class CampaignRow:
     created: float
     status: str
     result: dict | None
+    owner: str | None = None  # host:pid of the process that runs it
+    heartbeat: float | None = None  # [s] epoch of its last stored evaluation
+
+    @property
+    def state(self) -> str:
+        """The status, except that a ``running`` campaign whose process is gone reads ``interrupted``."""
+        if self.status != "running" or not self.owner:
+            return self.status
+        host, pid = self.owner.rsplit(":", 1)
+        if host == HOST and not _alive(int(pid)):
+            return "interrupted"  # its process died: `kpam risk resume ID` continues it
+        if host != HOST and time.time() - (self.heartbeat or self.created) > STALE_S:
+            return "stale"  # nothing stored for STALE_S by a process on another host
+        return "running"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 class Store:
@@ -49,6 +81,10 @@ class Store:
         self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.executescript(SCHEMA)
+        columns = {r[1] for r in self._db.execute("PRAGMA table_info(campaigns)")}
+        for column, kind in (("owner", "TEXT"), ("heartbeat", "REAL")):  # a store made before they existed
+            if column not in columns:
+                self._db.execute(f"ALTER TABLE campaigns ADD COLUMN {column} {kind}")
         self._lock = threading.Lock()
 
     def close(self) -> None:
@@ -57,20 +93,28 @@ class Store:
     def create_campaign(self, config_text: str) -> str:
         campaign_id = time.strftime("%Y%m%d-%H%M%S-") + uuid.uuid4().hex[:6]
         with self._lock:
-            self._db.execute("INSERT INTO campaigns VALUES (?, ?, ?, 'running', NULL)", (campaign_id, config_text, time.time()))
+            self._db.execute("INSERT INTO campaigns (id, config, created, status) VALUES (?, ?, ?, 'running')",
+                             (campaign_id, config_text, time.time()))
         return campaign_id
 
     def campaign(self, campaign_id: str) -> CampaignRow:
         with self._lock:
-            row = self._db.execute("SELECT id, config, created, status, result FROM campaigns WHERE id = ?", (campaign_id,)).fetchone()
+            row = self._db.execute("SELECT id, config, created, status, result, owner, heartbeat FROM campaigns WHERE id = ?",
+                                   (campaign_id,)).fetchone()
         if row is None:
             raise KeyError(f"no campaign {campaign_id!r} in {self.path}; `kpam risk list` shows the stored ones")
-        return CampaignRow(row[0], row[1], row[2], row[3], None if row[4] is None else json.loads(row[4]))
+        return CampaignRow(row[0], row[1], row[2], row[3], None if row[4] is None else json.loads(row[4]), row[5], row[6])
 
     def campaigns(self) -> list[CampaignRow]:
         with self._lock:
             ids = [r[0] for r in self._db.execute("SELECT id FROM campaigns ORDER BY created")]
         return [self.campaign(i) for i in ids]
+
+    def claim(self, campaign_id: str) -> None:
+        """This process runs the campaign now (a run or a resume)."""
+        with self._lock:
+            self._db.execute("UPDATE campaigns SET status = 'running', owner = ?, heartbeat = ? WHERE id = ?",
+                             (f"{HOST}:{os.getpid()}", time.time(), campaign_id))
 
     def set_status(self, campaign_id: str, status: str, result: dict | None = None) -> None:
         with self._lock:
@@ -87,6 +131,7 @@ class Store:
         with self._lock:
             self._db.execute("BEGIN")
             self._db.executemany("INSERT OR IGNORE INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
+            self._db.execute("UPDATE campaigns SET heartbeat = ? WHERE id = ?", (now, campaign_id))
             self._db.execute("COMMIT")
 
     def risks(self, campaign_id: str, first: int, n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -177,7 +177,9 @@ def test_a_killed_campaign_resumes_to_the_bit_identical_result(tmp_path):
     first.send_signal(signal.SIGKILL)
     first.wait()
     interrupted_at = len(store.evaluations(cid)["idx"])
-    assert 400 <= interrupted_at and store.campaign(cid).status == "running"
+    assert 400 <= interrupted_at and store.campaign(cid).state == "interrupted"  # its process is gone
+    listed = subprocess.run([*cmd, "list", "--store", str(store_path)], capture_output=True, text=True, cwd=tmp_path)
+    assert f"{cid}  interrupted" in listed.stdout
     second = subprocess.run([*cmd, "resume", cid, "--spawn", "--no-progress", "--store", str(store_path)],
                             capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert second.returncode == 0, second.stdout + second.stderr
