@@ -283,25 +283,33 @@ def rss_mb(sup: Supervisor) -> dict[str, float]:
 
 
 def run_fuzz(endpoint: str, sup: Supervisor, cases: int, seed: int, targets: list[Target] = TARGETS,
-             show_progress: bool = True) -> dict:
-    """Fuzz ``targets`` on a stack started by ``sup`` in two passes of ``cases / 2`` per key (seeds
-    ``seed`` and ``seed + 1``); the processes' memory after each pass (flat: the second pass adds
+             show_progress: bool = True, passes: int = 2) -> dict:
+    """Fuzz ``targets`` on a stack started by ``sup`` in ``passes`` passes of ``cases / passes`` per key
+    (seeds ``seed``, ``seed + 1``…); the processes' memory after each pass (flat: later passes add
     little), per-key reports, and who died."""
     with Bus(BusConfig(connect=(endpoint,))) as bus:
         bar = tqdm(total=cases * len(targets), desc="fuzz", unit="case", disable=not show_progress)
-        passes = []
-        for p in range(2):
-            n = cases // 2 if p == 0 else cases - cases // 2
-            passes.append(([fuzz_target(bus, t, n, seed + p, bar.update) for t in targets], rss_mb(sup)))
+        runs, rss = [], []
+        for p in range(passes):
+            n = cases // passes + (1 if p < cases % passes else 0)
+            runs.append([fuzz_target(bus, t, n, seed + p, bar.update) for t in targets])
+            rss.append(rss_mb(sup))
         bar.close()
         healthy_after = {s: healthy(bus, s) for s in INSTANCES}
-    reports = [merge(a, b) for a, b in zip(passes[0][0], passes[1][0])]
+    reports = [merge(per_pass) for per_pass in zip(*runs)]
     dead = [name for name, p in sup.procs.items() if p.poll() is not None]
-    return {"reports": reports, "rss_pass1": passes[0][1], "rss_pass2": passes[1][1], "healthy_after": healthy_after, "dead": dead}
+    return {"reports": reports, "rss": rss, "healthy_after": healthy_after, "dead": dead}
 
 
-def merge(a: KeyReport, b: KeyReport) -> KeyReport:
-    return KeyReport(a.target, a.cases + b.cases, a.outcomes + b.outcomes, a.kinds + b.kinds, a.findings + b.findings, a.wall_s + b.wall_s)
+def merge(reports: tuple[KeyReport, ...]) -> KeyReport:
+    out = KeyReport(reports[0].target)
+    for r in reports:
+        out.cases += r.cases
+        out.outcomes += r.outcomes
+        out.kinds += r.kinds
+        out.findings += r.findings
+        out.wall_s += r.wall_s
+    return out
 
 
 def markdown(result: dict, cases: int, seed: int) -> str:
@@ -311,8 +319,9 @@ def markdown(result: dict, cases: int, seed: int) -> str:
         top = ", ".join(f"{k} {v}" for k, v in Counter(errors).most_common(4))
         answers = r.outcomes["answer"] if r.target.reply else f"{r.outcomes['published']} published"
         rows.append(f"| `{r.target.key}` | {r.target.request.__name__} | {r.cases:,} | {answers} | {top} | {r.n_findings} | {r.wall_s:.0f} |")
-    mem = ["| process | RSS after pass 1 [MB] | after pass 2 [MB] |", "|---|---|---|"]
-    mem += [f"| {n} | {result['rss_pass1'][n]:.0f} | {result['rss_pass2'].get(n, float('nan')):.0f} |" for n in result["rss_pass1"]]
+    mem = ["| process | " + " | ".join(f"RSS after pass {p + 1} [MB]" for p in range(len(result["rss"]))) + " |",
+           "|---|" + "---|" * len(result["rss"])]
+    mem += [f"| {n} | " + " | ".join(f"{r.get(n, float('nan')):.0f}" for r in result["rss"]) + " |" for n in result["rss"][0]]
     findings = [f for r in result["reports"] for f in r.findings[:5]]
     total = sum(r.cases for r in result["reports"])
     return "\n".join([
@@ -326,6 +335,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cases", type=int, default=10_000, help="cases per key (default 10,000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the mutations (default 0)")
     parser.add_argument("--only", metavar="TEXT", help="fuzz only the keys containing TEXT")
+    parser.add_argument("--passes", type=int, default=2, help="passes over the keys, memory sampled after each (default 2)")
     args = parser.parse_args(argv)
     targets = [t for t in TARGETS if args.only is None or args.only in t.key]
     endpoint = free_loopback_endpoint()
@@ -333,7 +343,7 @@ def main(argv: list[str] | None = None) -> int:
     sup.start_stack()
     try:
         sup.wait_ready()
-        result = run_fuzz(endpoint, sup, args.cases, args.seed, targets)
+        result = run_fuzz(endpoint, sup, args.cases, args.seed, targets, passes=args.passes)
     finally:
         sup.stop()
     write("fuzz", "Fuzzing every key of the stack", markdown(result, args.cases, args.seed))
