@@ -41,6 +41,8 @@ from services.supervisor import INSTANCES, Supervisor
 
 WORLD = "fuzz"
 SIM, PLANNER, CTRL, PERCEPTION = (INSTANCES[s] for s in ("simulator", "planner", "controller", "perception"))
+WORKER = "w0"  # the risk worker this run starts beside the stack
+SERVICE_INSTANCES = {**INSTANCES, "risk-worker": WORKER}
 REPLY_TIMEOUT = 30.0  # [s] a valid request may do real work (a reset, a detection, a move)
 HEALTH_EVERY = 250  # cases between health checks of the key's service
 DEEP = 40  # nesting levels of the deep-nesting mutation (the decoder allows 32)
@@ -57,7 +59,7 @@ class Target:
 
 
 TARGETS = [
-    *(Target(s, keys.health(s, i), m.HealthRequest, m.HealthReply) for s, i in INSTANCES.items()),
+    *(Target(s, keys.health(s, i), m.HealthRequest, m.HealthReply) for s, i in SERVICE_INSTANCES.items()),
     Target("simulator", keys.sim_reset(SIM), m.ResetRequest, m.ResetReply),
     Target("simulator", keys.sim_step(SIM, WORLD), m.StepRequest, m.StepReply),
     Target("simulator", keys.sim_render(SIM, WORLD), m.RenderRequest, m.RenderReply),
@@ -76,6 +78,7 @@ TARGETS = [
     Target("perception", keys.perception_detect(PERCEPTION), m.DetectRequest, m.DetectReply),
     Target("perception", keys.perception_fuse(PERCEPTION), m.FuseRequest, m.FuseReply),
     Target("perception", keys.perception_fit_template(PERCEPTION), m.FitTemplateRequest, m.FitTemplateReply),
+    Target("risk-worker", keys.risk_worker_evaluate(WORKER), m.EvaluateRequest, m.EvaluateReply),
     Target("simulator", keys.sim_delete(SIM, WORLD), m.DeleteWorldRequest, m.DeleteWorldReply),  # last: it may delete the world
 ]
 
@@ -247,7 +250,7 @@ def query_outcome(bus: Bus, target: Target, payload: bytes) -> str:
 
 def healthy(bus: Bus, service: str) -> bool:
     try:
-        bus.call(keys.health(service, INSTANCES[service]), m.HealthRequest(), m.HealthReply, timeout=10.0)
+        bus.call(keys.health(service, SERVICE_INSTANCES[service]), m.HealthRequest(), m.HealthReply, timeout=10.0)
         return True
     except KpamError:
         return False
@@ -295,7 +298,7 @@ def run_fuzz(endpoint: str, sup: Supervisor, cases: int, seed: int, targets: lis
             runs.append([fuzz_target(bus, t, n, seed + p, bar.update) for t in targets])
             rss.append(rss_mb(sup))
         bar.close()
-        healthy_after = {s: healthy(bus, s) for s in INSTANCES}
+        healthy_after = {s: healthy(bus, s) for s in SERVICE_INSTANCES}
     reports = [merge(per_pass) for per_pass in zip(*runs)]
     dead = [name for name, p in sup.procs.items() if p.poll() is not None]
     return {"reports": reports, "rss": rss, "healthy_after": healthy_after, "dead": dead}
@@ -330,6 +333,15 @@ def markdown(result: dict, cases: int, seed: int) -> str:
         *rows, "", *mem, "", *(["Findings (first 5 per key):", "", *(f"- {f}" for f in findings)] if findings else []), ""])
 
 
+def start_fuzz_stack(sup: Supervisor) -> None:
+    """The stack as `kpam up --insecure` runs it, and a risk worker."""
+    sup.start_stack()
+    sup.start("risk-worker", ["risk", "worker", "--instance", WORKER, "--connect", sup.endpoint])
+    sup.wait_ready()
+    with Bus(sup.client_config()) as bus:
+        bus.wait_alive([keys.risk_worker_alive(WORKER)])
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.fuzz", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cases", type=int, default=10_000, help="cases per key (default 10,000)")
@@ -340,9 +352,8 @@ def main(argv: list[str] | None = None) -> int:
     targets = [t for t in TARGETS if args.only is None or args.only in t.key]
     endpoint = free_loopback_endpoint()
     sup = Supervisor(endpoint, Path(tempfile.mkdtemp(prefix="kpam-fuzz-")))
-    sup.start_stack()
     try:
-        sup.wait_ready()
+        start_fuzz_stack(sup)
         result = run_fuzz(endpoint, sup, args.cases, args.seed, targets, passes=args.passes)
     finally:
         sup.stop()

@@ -36,6 +36,10 @@ def cmd_up(args: argparse.Namespace) -> int:
 
     tls_dir = None if args.insecure else CERTS_DIR
     endpoint = args.endpoint or (DEFAULT_ROUTER if args.insecure else DEFAULT_SECURE_ROUTER)
+    if tls_dir is not None and not endpoint.startswith("tls/"):
+        print(f"kpam up: {endpoint} is not a tls/ endpoint: with certificates the router speaks TLS only "
+              "(or run --insecure)", file=sys.stderr)
+        return 2
     return run_up(endpoint, _run_dir("up"), router=not args.no_router, realtime=args.realtime, tls_dir=tls_dir)
 
 

@@ -19,9 +19,11 @@ from services.stacks import served_stack
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 
-def kill(service: str) -> None:
-    """SIGKILL this process's ``kpam <service>`` child, and give zenoh a moment to see its link close."""
-    victim = next(p for p in psutil.Process().children(recursive=True) if p.cmdline()[3:4] == [service])
+def kill(service: str, endpoint: str) -> None:
+    """SIGKILL this process's ``kpam <service>`` child on ``endpoint`` (other stacks may run beside it), and
+    give zenoh a moment to see its link close."""
+    victim = next(p for p in psutil.Process().children(recursive=True)
+                  if p.cmdline()[3:4] == [service] and endpoint in p.cmdline())
     victim.send_signal(signal.SIGKILL)
     victim.wait(5)
     time.sleep(0.3)
@@ -30,8 +32,8 @@ def kill(service: str) -> None:
 class KillingStack:
     """The stack, except that its first ``method`` call kills ``service`` first: a fault at a known point."""
 
-    def __init__(self, stack, method: str, service: str):
-        self._stack, self._method, self._service, self.killed = stack, method, service, False
+    def __init__(self, stack, method: str, service: str, endpoint: str):
+        self._stack, self._method, self._service, self._endpoint, self.killed = stack, method, service, endpoint, False
 
     def __getattr__(self, name):
         attr = getattr(self._stack, name)
@@ -40,7 +42,7 @@ class KillingStack:
 
         def call(*args, **kw):
             self.killed = True
-            kill(self._service)
+            kill(self._service, self._endpoint)
             return attr(*args, **kw)
 
         return call
@@ -48,8 +50,9 @@ class KillingStack:
 
 @pytest.mark.parametrize("method,service", [("execute", "simulator"), ("detect", "perception"), ("grasp", "planner")])
 def test_a_service_killed_mid_trial_is_restarted_and_the_trial_run_again(tmp_path, method, service):
-    with served_stack(free_loopback_endpoint(), tmp_path) as stack:
-        faulty = KillingStack(stack, method, service)
+    endpoint = free_loopback_endpoint()
+    with served_stack(endpoint, tmp_path) as stack:
+        faulty = KillingStack(stack, method, service, endpoint)
         result = run_trial(faulty, "mug_on_shelf", draw_scene_sample("mug", "val", 5), 5, EpisodeOptions(world_id="fault"))
         stack.wait_healthy(10.0)  # the restarted service answers
     assert faulty.killed and len(result.infra_faults) == 1, result.infra_faults

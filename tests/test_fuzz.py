@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.fuzz import TARGETS, mutate, run_fuzz, seed_message
+from bench.fuzz import TARGETS, mutate, run_fuzz, seed_message, start_fuzz_stack
 from common.bus import free_loopback_endpoint
 from common.errors import KpamError
 from common.messages import ServoCommand
@@ -37,9 +37,8 @@ def test_mutations_are_seeded_and_mostly_invalid():
 def test_every_key_survives_the_short_fuzz():
     endpoint = free_loopback_endpoint()
     sup = Supervisor(endpoint, Path(tempfile.mkdtemp(prefix="kpam-fuzz-")))
-    sup.start_stack()
     try:
-        sup.wait_ready()
+        start_fuzz_stack(sup)
         result = run_fuzz(endpoint, sup, CASES, seed=1, show_progress=False)
     finally:
         sup.stop()

@@ -13,7 +13,7 @@ import psutil
 import pytest
 
 from common import keys
-from common.bus import Bus, BusConfig, free_loopback_endpoint as free_endpoint
+from common.bus import Bus, free_loopback_endpoint as free_endpoint, secure_config
 from common.errors import KpamError
 from common.messages import HealthReply, HealthRequest
 
@@ -22,7 +22,7 @@ READY = "all services live"
 
 
 def start_up(cwd):
-    up = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--endpoint", free_endpoint()],
+    up = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--endpoint", free_endpoint().replace("tcp/", "tls/")],
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=cwd)
     lines: queue.Queue[str] = queue.Queue()
     threading.Thread(target=lambda: [lines.put(line) for line in up.stdout], daemon=True).start()
@@ -65,7 +65,7 @@ def test_a_service_killed_under_kpam_up_is_restarted_and_answers_again(tmp_path)
         planner = next(p for p in psutil.Process(up.pid).children() if "planner" in p.cmdline())
         endpoint = up.args[up.args.index("--endpoint") + 1]
         planner.kill()
-        with Bus(BusConfig(connect=(endpoint,))) as bus:
+        with Bus(secure_config((endpoint,), tmp_path / "runs" / "certs")) as bus:
             deadline = time.monotonic() + 60
             while True:
                 try:
