@@ -5,7 +5,8 @@ FROM python:3.11-slim-bookworm
 RUN apt-get update \
  && apt-get install -y --no-install-recommends libosmesa6 libgl1 libegl1 \
  && rm -rf /var/lib/apt/lists/*
-ENV MUJOCO_GL=osmesa PYTHONUNBUFFERED=1
+# Two malloc arenas: with one per thread, memory that decoded large payloads stayed (docs/results.md, issue 17).
+ENV MUJOCO_GL=osmesa PYTHONUNBUFFERED=1 MALLOC_ARENA_MAX=2
 
 WORKDIR /opt/kpam
 # Dependencies first, from pyproject.toml alone (empty packages stand in for the code), so a code

@@ -21,6 +21,8 @@ STOP_GRACE = 5.0  # [s] between SIGINT and SIGKILL
 RESTART_BACKOFF = (0.5, 30.0)  # [s] first and longest wait before restarting a dead process (doubling in between)
 STABLE_S = 60.0  # [s] a process up this long restarts after the first wait again
 WATCH_PERIOD = 0.2  # [s] between checks for dead processes
+MALLOC_ARENA_MAX = "2"  # glibc arenas per service process: with one per thread, the arenas that decoded large payloads
+# were kept (the fuzzer's planner grew 258 -> 372 MB over four passes; with 2, 258 / 268 / 268 / 256 MB)
 PR_SET_PDEATHSIG = 1
 INSTANCES = {"simulator": "sim0", "planner": "planner0", "controller": "ctrl0", "perception": "perception0", "risk": "risk0"}
 
@@ -62,9 +64,10 @@ class Supervisor:
     def start(self, name: str, args: list[str]) -> None:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log = open(self.log_dir / f"{name}.log", "a" if name in self.procs else "w")  # a restart appends
+        env = {"MALLOC_ARENA_MAX": MALLOC_ARENA_MAX, **os.environ}  # the user's setting wins
         self.procs[name] = subprocess.Popen(
             [sys.executable, "-m", "services.cli", *args], stdout=log, stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=_die_with(os.getpid()),
+            stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=_die_with(os.getpid()), env=env,
         )
         log.close()
         self.args[name] = args
