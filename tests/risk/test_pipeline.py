@@ -1,0 +1,52 @@
+"""The manipulation pipeline as a risk scenario: X the pose on the table, Y held-out instances with a
+shape embedding, r a full episode with the true keypoints given; deterministic per seed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.objects.splits import split_of
+from services.risk.campaign_config import load_config
+from services.risk.pipeline import RISK_NOT_PLACED, THRESHOLD, instance_seeds, risk_of, scene_of
+from services.episodes.pick_place import PickPlaceResult
+from services.risk.scenarios import make_scenario
+
+
+def test_y_is_500_test_instances_with_a_unit_box_shape_embedding():
+    scenario = make_scenario("pipeline/mug_on_shelf")
+    assert scenario.y_set.size == 500 and {split_of(int(s)) for s in instance_seeds()} == {"test"}
+    z = scenario.y_embedding
+    assert z.shape[0] == 500 and z.min() == 0.0 and z.max() == 1.0
+    assert len(np.unique(z.round(6), axis=0)) == 500  # no two mugs embed alike
+    assert scenario.threshold == THRESHOLD == 0.04
+
+
+def test_the_seam_puts_the_instance_where_x_says_with_a_texture_from_the_seed():
+    a, b = scene_of("mug", np.array([0.5, 0.05, 1.0]), 1_000_007, 3), scene_of("mug", np.array([0.5, 0.05, 1.0]), 1_000_007, 4)
+    assert (a.x, a.y, a.yaw, a.instance_seed) == (0.5, 0.05, 1.0, 1_000_007) and not a.lying
+    assert a.texture_seed != b.texture_seed
+
+
+def test_the_risk_is_the_placement_error_of_a_placed_episode_and_high_otherwise():
+    placed = PickPlaceResult(success=True, placement_errors={"a": 0.01, "b": 0.03})
+    assert risk_of(placed) == 0.03
+    assert risk_of(PickPlaceResult(success=False, placement_errors={"a": 0.01})) == RISK_NOT_PLACED > THRESHOLD
+
+
+@pytest.mark.slow
+def test_a_rollout_is_a_real_episode_and_deterministic_per_seed():
+    scenario = make_scenario("pipeline/mug_on_shelf")
+    risk = scenario.make_risk()
+    rng = np.random.default_rng(5)
+    xs, ys, seeds = scenario.x_prior.sample(rng, 2), scenario.y_set.sample(rng, 2), np.array([21, 22])
+    first = risk(xs, ys, seeds)
+    assert np.array_equal(first, risk(xs, ys, seeds))
+    assert np.all((first > 0) & (first < THRESHOLD))  # these two place their mug, a few cm off at most
+
+
+def test_the_example_campaign_config_loads():
+    config = load_config(Path(__file__).parents[2] / "services" / "risk" / "campaigns" / "pipeline-shelf-naive.toml")
+    assert config.scenario == "pipeline/mug_on_shelf"
