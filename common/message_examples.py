@@ -64,7 +64,7 @@ EXAMPLES: dict[type, Message] = {
     m.ControllerStatus: m.ControllerStatus("ctrl0", m.ControllerMode.HELD, "sim0", "w0", 0.5, "watchdog"),
     m.ServoCommand: m.ServoCommand("sim0", "w0", np.zeros(7)),
     m.EvaluateRequest: m.EvaluateRequest("c1", "analytic/four-branch", np.arange(3), np.array([5, 6, 7]), np.zeros((3, 2)), np.zeros(3, int)),
-    m.EvaluateReply: m.EvaluateReply("w0", np.arange(3), np.array([0.5, np.nan, np.inf]), 0.01),
+    m.EvaluateReply: m.EvaluateReply("w0", np.arange(3), np.array([0.5, np.nan, np.inf]), 0.01, ['{"success": true}', "{}", "{}"]),
     m.CampaignProgress: m.CampaignProgress("c1", "running", 1000, 2, "level 2", 1e-3, ""),
     m.KpamRequest: m.KpamRequest("mug_on_shelf", {"bottom_center": np.zeros(3), "top_center": np.ones(3)},
                                  {"shelf_surface": np.eye(4)}, {"bottom_center": np.eye(4)}),

@@ -23,6 +23,7 @@ MIN_ABORT_FORCE = 0.05  # [N] a guarded move's least force change (below the fil
 MAX_REQUEST_POINTS = 100_000  # cloud points per grasp or template-fit request
 MAX_MESSAGE_TEXT = 16_384  # [characters] an error or status message
 MAX_TASK_TOML = 65_536  # [characters] a task file sent inline
+MAX_DETAIL_TEXT = 4_096  # [characters] one evaluation's details
 JOINT_LIMITS = (Q_MIN, Q_MAX)  # [rad] what a commanded configuration must respect
 MEASURED_JOINT_SLACK = 0.02  # [rad] a measured configuration (a seed, a start) may pass a limit by the servo's deflection
 MEASURED_JOINT_LIMITS = (Q_MIN - MEASURED_JOINT_SLACK, Q_MAX + MEASURED_JOINT_SLACK)  # [rad]
@@ -583,6 +584,12 @@ class EvaluateReply(Message):
     indices: np.ndarray = array((None,), kind="i")
     risks: np.ndarray = array((None,), finite=False)
     elapsed_s: float = number(0.0, default=0.0)  # [s] wall time on the worker
+    details: list[str] = text(MAX_DETAIL_TEXT, default_factory=list)  # per evaluation, JSON (a rollout's outcome), or none
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.details and len(self.details) != len(self.risks):
+            raise _field_error(f"EvaluateReply: {len(self.details)} details for {len(self.risks)} risks")
 
 
 @dataclass(eq=False)

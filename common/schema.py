@@ -130,11 +130,17 @@ def _type_schema(tp, spec) -> dict:
 
 
 def field_comments(cls: type[Message]) -> dict[str, str]:
-    """The comment at the end of each field's line in the class body: units, frames and meaning."""
-    out = {}
-    for line in inspect.getsource(cls).splitlines():
+    """The comment at the end of each field's line in the class body: units, frames and meaning. (The
+    body is found by its ``class`` line, not by ``inspect.getsource``, whose ``ast.parse`` CPython 3.11
+    can fail with "AST constructor recursion depth mismatch" when a finalizer runs during it.)"""
+    lines = Path(inspect.getsourcefile(cls)).read_text().splitlines()
+    start = next(i for i, line in enumerate(lines) if re.match(rf"class {cls.__name__}\b", line))
+    names, out = {f.name for f in dataclasses.fields(cls)}, {}
+    for line in lines[start + 1:]:
+        if line and not line[0].isspace():
+            break  # the class body ended
         match = _FIELD_COMMENT.match(line)
-        if match and match.group(1) in {f.name for f in dataclasses.fields(cls)}:
+        if match and match.group(1) in names:
             out[match.group(1)] = match.group(2).strip()
     return out
 

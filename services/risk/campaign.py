@@ -118,7 +118,7 @@ class Campaign:
         return risks
 
     def _store_reply(self, part: EvaluateRequest, reply: EvaluateReply) -> None:
-        self.store.insert(self.id, part.indices, part.seeds, part.xs, part.ys, reply.risks, reply.worker)
+        self.store.insert(self.id, part.indices, part.seeds, part.xs, part.ys, reply.risks, reply.worker, reply.details)
 
 
 def progress_of(algorithm) -> tuple[str, float | None]:

@@ -1,4 +1,4 @@
-"""`kpam risk report ID`: JSON, Markdown and plots of a stored campaign."""
+"""`kpam risk report ID`: JSON, Markdown and plots of a stored campaign, and every evaluation as JSON lines."""
 
 from __future__ import annotations
 
@@ -38,7 +38,18 @@ def write_report(store: Store, campaign_id: str, out_dir: Path) -> list[Path]:
     }
     (out_dir / "report.json").write_text(json.dumps(summary, indent=2))
     (out_dir / "report.md").write_text(_markdown(summary, paths))
-    return [out_dir / "report.json", out_dir / "report.md", *paths]
+    _write_evaluations(ev, out_dir / "evaluations.jsonl")
+    return [out_dir / "report.json", out_dir / "report.md", out_dir / "evaluations.jsonl", *paths]
+
+
+def _write_evaluations(ev: dict, path: Path) -> None:
+    """One line per evaluation: index, rollout seed, x, y, risk (null: NaN), worker, and the risk's details."""
+    with open(path, "w") as out:
+        for i in range(len(ev["idx"])):
+            risk = float(ev["risk"][i])
+            out.write(json.dumps({"index": int(ev["idx"][i]), "seed": int(ev["seed"][i]), "x": ev["x"][i].tolist(),
+                                  "y": int(ev["y"][i]), "risk": None if np.isnan(risk) else risk,
+                                  "worker": str(ev["worker"][i]), "detail": ev["detail"][i]}) + "\n")
 
 
 def _markdown(s: dict, plots: list[Path]) -> str:

@@ -30,7 +30,7 @@ CREATE TABLE IF NOT EXISTS campaigns (
     status TEXT NOT NULL, result TEXT, owner TEXT, heartbeat REAL);
 CREATE TABLE IF NOT EXISTS evaluations (
     campaign TEXT NOT NULL, idx INTEGER NOT NULL, seed INTEGER NOT NULL, x BLOB NOT NULL,
-    y INTEGER NOT NULL, risk REAL, nan INTEGER NOT NULL, worker TEXT NOT NULL, time REAL NOT NULL,
+    y INTEGER NOT NULL, risk REAL, nan INTEGER NOT NULL, worker TEXT NOT NULL, time REAL NOT NULL, detail TEXT,
     PRIMARY KEY (campaign, idx));
 """
 
@@ -81,10 +81,10 @@ class Store:
         self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.executescript(SCHEMA)
-        columns = {r[1] for r in self._db.execute("PRAGMA table_info(campaigns)")}
-        for column, kind in (("owner", "TEXT"), ("heartbeat", "REAL")):  # a store made before they existed
-            if column not in columns:
-                self._db.execute(f"ALTER TABLE campaigns ADD COLUMN {column} {kind}")
+        for table, column, kind in (("campaigns", "owner", "TEXT"), ("campaigns", "heartbeat", "REAL"),
+                                    ("evaluations", "detail", "TEXT")):  # a store made before they existed
+            if column not in {r[1] for r in self._db.execute(f"PRAGMA table_info({table})")}:
+                self._db.execute(f"ALTER TABLE {table} ADD COLUMN {column} {kind}")
         self._lock = threading.Lock()
 
     def close(self) -> None:
@@ -122,15 +122,17 @@ class Store:
                              (status, None if result is None else json.dumps(result), campaign_id))
 
     def insert(self, campaign_id: str, indices: np.ndarray, seeds: np.ndarray, xs: np.ndarray, ys: np.ndarray,
-               risks: np.ndarray, worker: str) -> None:
-        """Write a batch in one transaction; indices already stored are left as they are."""
+               risks: np.ndarray, worker: str, details: list[str] | None = None) -> None:
+        """Write a batch in one transaction; indices already stored are left as they are. ``details``: per
+        evaluation, JSON of what the risk reports beside the number (a rollout's outcome), or none."""
         now = time.time()
+        details = details or [None] * len(indices)
         rows = [(campaign_id, int(i), int(s), np.ascontiguousarray(x, dtype=np.float64).tobytes(), int(y),
-                 None if np.isnan(r) else float(r), int(np.isnan(r)), worker, now)
-                for i, s, x, y, r in zip(indices, seeds, xs, ys, risks)]
+                 None if np.isnan(r) else float(r), int(np.isnan(r)), worker, now, d or None)
+                for i, s, x, y, r, d in zip(indices, seeds, xs, ys, risks, details)]
         with self._lock:
             self._db.execute("BEGIN")
-            self._db.executemany("INSERT OR IGNORE INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
+            self._db.executemany("INSERT OR IGNORE INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
             self._db.execute("UPDATE campaigns SET heartbeat = ? WHERE id = ?", (now, campaign_id))
             self._db.execute("COMMIT")
 
@@ -148,11 +150,11 @@ class Store:
     def evaluations(self, campaign_id: str) -> dict[str, np.ndarray]:
         """Every stored evaluation of a campaign in index order (for reports and audits)."""
         with self._lock:
-            rows = self._db.execute("SELECT idx, seed, x, y, risk, nan, worker, time FROM evaluations WHERE campaign = ? "
+            rows = self._db.execute("SELECT idx, seed, x, y, risk, nan, worker, time, detail FROM evaluations WHERE campaign = ? "
                                     "ORDER BY idx", (campaign_id,)).fetchall()
         if not rows:
             return {"idx": np.zeros(0, int), "seed": np.zeros(0, int), "x": np.zeros((0, 0)), "y": np.zeros(0, int),
-                    "risk": np.zeros(0), "worker": np.zeros(0, str), "time": np.zeros(0)}
+                    "risk": np.zeros(0), "worker": np.zeros(0, str), "time": np.zeros(0), "detail": []}
         return {
             "idx": np.array([r[0] for r in rows]),
             "seed": np.array([r[1] for r in rows]),
@@ -161,4 +163,5 @@ class Store:
             "risk": np.array([np.nan if r[5] else r[4] for r in rows], dtype=float),
             "worker": np.array([r[6] for r in rows]),
             "time": np.array([r[7] for r in rows]),
+            "detail": [None if r[8] is None else json.loads(r[8]) for r in rows],  # per evaluation, what the risk reported
         }

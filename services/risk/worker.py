@@ -10,13 +10,14 @@ records and counts (see services/risk/evaluation.py). The worker never dies of i
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 
 import numpy as np
 
 from common.errors import ErrorCode, KpamError
-from common.messages import EvaluateReply, EvaluateRequest
+from common.messages import MAX_DETAIL_TEXT, EvaluateReply, EvaluateRequest
 from services.risk.scenarios import Scenario, SeededRisk, make_scenario
 
 log = logging.getLogger(__name__)
@@ -50,22 +51,30 @@ class WorkerCore:
             raise KpamError(ErrorCode.OUT_OF_LIMITS, f"EvaluateRequest.ys: indices must be in [0, {size})")
         t0 = time.perf_counter()
         try:
-            risks = self._call(risk, req.xs, req.ys, req.seeds)
+            risks, details = self._call(risk, req.xs, req.ys, req.seeds)
         except Exception:
             log.exception("risk of %s failed on a batch; retrying one by one", req.scenario)
-            risks = np.array([self._one(risk, req.xs[i:i + 1], req.ys[i:i + 1], req.seeds[i:i + 1]) for i in range(len(req.ys))])
-        return EvaluateReply(self.name, req.indices, risks, time.perf_counter() - t0)
+            ones = [self._one(risk, req.xs[i:i + 1], req.ys[i:i + 1], req.seeds[i:i + 1]) for i in range(len(req.ys))]
+            risks, details = np.array([r for r, _ in ones]), [d for _, d in ones]
+        return EvaluateReply(self.name, req.indices, risks, time.perf_counter() - t0, details if any(details) else [])
 
     @staticmethod
-    def _call(risk: SeededRisk, xs, ys, seeds) -> np.ndarray:
-        out = np.asarray(risk(xs, ys, seeds), dtype=float)
-        if out.shape != (len(ys),):
-            raise ValueError(f"risk returned shape {out.shape} for {len(ys)} evaluations")
-        return out
+    def _call(risk: SeededRisk, xs, ys, seeds) -> tuple[np.ndarray, list[str]]:
+        """The risks, and each evaluation's details as JSON where the risk gives them (``with_details``)."""
+        if hasattr(risk, "with_details"):
+            out, details = risk.with_details(xs, ys, seeds)
+            details = [json.dumps(d, allow_nan=False)[:MAX_DETAIL_TEXT] for d in details]
+        else:
+            out, details = risk(xs, ys, seeds), [""] * len(ys)
+        out = np.asarray(out, dtype=float)
+        if out.shape != (len(ys),) or len(details) != len(ys):
+            raise ValueError(f"risk returned shape {out.shape} and {len(details)} details for {len(ys)} evaluations")
+        return out, details
 
-    def _one(self, risk: SeededRisk, xs, ys, seeds) -> float:
+    def _one(self, risk: SeededRisk, xs, ys, seeds) -> tuple[float, str]:
         try:
-            return float(self._call(risk, xs, ys, seeds)[0])
-        except Exception:
+            risks, details = self._call(risk, xs, ys, seeds)
+            return float(risks[0]), details[0]
+        except Exception as exc:
             log.exception("risk evaluation failed: recorded as NaN")
-            return float("nan")
+            return float("nan"), json.dumps({"error": f"{type(exc).__name__}: {exc}"[:500]})

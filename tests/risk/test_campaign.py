@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import signal
 import subprocess
 import sys
@@ -20,6 +21,7 @@ from services.risk.campaign_config import ConfigError, parse_config
 from services.risk.evaluation import run
 from services.risk.pool import BusPool, LocalPool
 from services.risk.problems import make_problem
+from services.risk.report import write_report
 from services.risk.scenarios import SCENARIOS, make_scenario
 from services.risk.splitting import MultilevelSplitting, SplittingConfig
 from services.risk.store import Store
@@ -188,3 +190,13 @@ def test_a_killed_campaign_resumes_to_the_bit_identical_result(tmp_path):
     resumed = store.campaign(cid).result
     assert resumed["probability"] == uninterrupted["probability"]
     assert resumed["levels"] == uninterrupted["levels"] and resumed["n_evaluations"] == uninterrupted["n_evaluations"]
+
+
+def test_the_report_lists_every_evaluation_as_a_json_line(tmp_path):
+    store = Store(tmp_path / "s.sqlite")
+    cid, _ = run_local(store, 'scenario = "analytic/four-branch"\nalgorithm = "naive"\nseed = 2\nbudget = 40\nworkers = 1\n')
+    write_report(store, cid, tmp_path / "report")
+    lines = [json.loads(line) for line in (tmp_path / "report" / "evaluations.jsonl").read_text().splitlines()]
+    stored = store.evaluations(cid)
+    assert [line["index"] for line in lines] == stored["idx"].tolist() == list(range(40))
+    assert [line["risk"] for line in lines] == stored["risk"].tolist() and all(line["detail"] is None for line in lines)

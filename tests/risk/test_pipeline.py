@@ -9,7 +9,10 @@ import numpy as np
 import pytest
 
 from common.objects.splits import split_of
-from services.risk.campaign_config import load_config
+from services.risk.campaign import Campaign
+from services.risk.campaign_config import load_config, parse_config
+from services.risk.pool import LocalPool
+from services.risk.store import Store
 from services.risk.pipeline import RISK_NOT_PLACED, THRESHOLD, instance_seeds, risk_of, scene_of
 from services.episodes.pick_place import PickPlaceResult
 from services.risk.scenarios import make_scenario
@@ -28,6 +31,9 @@ def test_the_seam_puts_the_instance_where_x_says_with_a_texture_from_the_seed():
     a, b = scene_of("mug", np.array([0.5, 0.05, 1.0]), 1_000_007, 3), scene_of("mug", np.array([0.5, 0.05, 1.0]), 1_000_007, 4)
     assert (a.x, a.y, a.yaw, a.instance_seed) == (0.5, 0.05, 1.0, 1_000_007) and not a.lying
     assert a.texture_seed != b.texture_seed
+    lying = scene_of("mug", np.array([0.5, 0.05, 1.0, -2.0]), 1_000_007, 3)
+    assert lying.lying and lying.roll == -2.0
+    assert make_scenario("pipeline/mug_on_shelf-lying").x_prior.dim == 4
 
 
 def test_the_risk_is_the_placement_error_of_a_placed_episode_and_high_otherwise():
@@ -45,6 +51,20 @@ def test_a_rollout_is_a_real_episode_and_deterministic_per_seed():
     first = risk(xs, ys, seeds)
     assert np.array_equal(first, risk(xs, ys, seeds))
     assert np.all((first > 0) & (first < THRESHOLD))  # these two place their mug, a few cm off at most
+
+
+@pytest.mark.slow
+def test_a_campaign_stores_each_rollouts_outcome_with_its_risk(tmp_path):
+    text = 'scenario = "pipeline/mug_on_shelf"\nalgorithm = "naive"\nseed = 3\nbudget = 2\nworkers = 1\nbatch_size = 2\n'
+    store = Store(tmp_path / "s.sqlite")
+    cid = store.create_campaign(text)
+    Campaign(store, cid, parse_config(text), LocalPool(2), show_progress=False).run()
+    stored = store.evaluations(cid)
+    assert len(stored["detail"]) == 2
+    for risk, detail, y in zip(stored["risk"], stored["detail"], stored["y"]):
+        assert set(detail) >= {"success", "failure", "reason", "placement_errors_m", "sim_time_s", "wall_time_s"}
+        assert detail["instance_seed"] == instance_seeds()[y] and detail["sim_time_s"] > 0
+        assert risk == (max(detail["placement_errors_m"].values()) if detail["success"] else RISK_NOT_PLACED)
 
 
 def test_the_example_campaign_config_loads():
