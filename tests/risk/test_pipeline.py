@@ -64,7 +64,8 @@ def test_a_campaign_stores_each_rollouts_outcome_with_its_risk(tmp_path):
     for risk, detail, y in zip(stored["risk"], stored["detail"], stored["y"]):
         assert set(detail) >= {"success", "failure", "reason", "placement_errors_m", "sim_time_s", "wall_time_s"}
         assert detail["instance_seed"] == instance_seeds()[y] and detail["sim_time_s"] > 0
-        assert risk == (max(detail["placement_errors_m"].values()) if detail["success"] else RISK_NOT_PLACED)
+        expected = max(detail["placement_errors_m"].values()) if detail["success"] else RISK_NOT_PLACED
+        assert risk == pytest.approx(expected, abs=1e-6)  # the details round to a micrometre
 
 
 def test_the_example_campaign_config_loads():
