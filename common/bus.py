@@ -124,8 +124,8 @@ class Bus:
         for d in reversed(self._declared):
             try:
                 d.undeclare()
-            except zenoh.ZError:
-                pass  # already undeclared by the session
+            except (zenoh.ZError, RuntimeError):
+                pass  # already undeclared by the session, or in use by a thread that the closing session ends
         self._declared.clear()
         if not self.session.is_closed():
             self.session.close()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import threading
 
 from common import keys
 from common.bus import Bus
@@ -20,20 +21,23 @@ def world_of(key: str) -> str:
 
 def declare(bus: Bus, core: SimulatorCore, inst: str):
     state_publishers = {}
+    publishers_lock = threading.Lock()  # a zenoh publisher undeclared while another thread puts on it raises
 
     def publish_state(world_id: str, reply):
         """Joint state after a step; encoded only when someone subscribes (matching)."""
-        pub = state_publishers.get(world_id)
-        if pub is None:
-            pub = state_publishers[world_id] = bus.publisher(keys.sim_joint_state(inst, world_id))
-        if pub.has_subscribers():
-            pub.put(reply.state)
+        with publishers_lock:
+            pub = state_publishers.get(world_id)
+            if pub is None:
+                pub = state_publishers[world_id] = bus.publisher(keys.sim_joint_state(inst, world_id))
+            if pub.has_subscribers():
+                pub.put(reply.state)
         return reply
 
     def forget_removed_worlds():
         """Undeclare the joint-state publishers of worlds deleted or expired."""
-        for world_id in set(state_publishers) - set(core.world_ids()):
-            bus.undeclare(state_publishers.pop(world_id))
+        with publishers_lock:
+            for world_id in set(state_publishers) - set(core.world_ids()):
+                bus.undeclare(state_publishers.pop(world_id))
 
     def on_reset(req, _key):
         reply = core.reset(req)
