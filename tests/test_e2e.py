@@ -171,8 +171,12 @@ def test_spy_json_prints_a_line_that_validates_against_the_schema(bus, world, st
 
 
 def test_health_asked_without_a_payload_answers_json_as_curl_through_rest_would(bus):
-    replies = list(bus.session.get(keys.health("simulator", "sim0"), timeout=5.0))  # what the REST plugin sends for a GET
-    assert replies and replies[0].ok is not None
+    def get():  # what the REST plugin sends for a GET; a fresh session may not know the queryable yet (Bus.call retries too)
+        return list(bus.session.get(keys.health("simulator", "sim0"), timeout=5.0))
+
+    assert wait_until(get, timeout=10.0)
+    replies = get()
+    assert replies[0].ok is not None
     assert str(replies[0].ok.encoding).startswith("application/json")
     health = json.loads(replies[0].ok.payload.to_bytes())
     assert health["_type"] == "HealthReply" and health["instance"] == "sim0"
