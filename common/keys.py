@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import re
 
+from common.message import KEY_CHUNK_CHARS, MAX_KEY_CHUNK
+
 ROOT = "kpam"
 SERVICES = ("simulator", "planner", "controller", "perception", "risk")
 
@@ -16,8 +18,8 @@ ALIVE_ALL = f"{ROOT}/alive/**"
 
 
 def as_chunk(name: str) -> str:
-    """``name`` made a key chunk (``common.message.KEY_CHUNK``): other characters become '-', at most 64."""
-    return re.sub(r"[^A-Za-z0-9_-]", "-", name)[:64] or "-"
+    """``name`` made a key chunk (``common.message.KEY_CHUNK``): other characters become '-', at most MAX_KEY_CHUNK."""
+    return re.sub(f"[^{KEY_CHUNK_CHARS}]", "-", name)[:MAX_KEY_CHUNK] or "-"
 
 
 def alive(service: str, inst: str) -> str:

@@ -27,7 +27,8 @@ from common.errors import ErrorCode, KpamError
 MAX_ARRAY_ELEMENTS = 16 * 1024 * 1024  # per array, beyond any image we render
 MAX_TEXT = 256  # [characters] a str field (or map key) without its own ``text(...)`` limit
 MAX_KEY_CHUNK = 64  # [characters] a name that becomes part of a Zenoh key
-KEY_CHUNK = re.compile(r"[A-Za-z0-9_-]+")  # the characters of such a name: no '/', '*', '$', '?', '#' or spaces
+KEY_CHUNK_CHARS = "A-Za-z0-9_-"  # the characters of such a name (a regex class): no '/', '*', '$', '?', '#' or spaces
+KEY_CHUNK = re.compile(f"[{KEY_CHUNK_CHARS}]+")
 _SHORT = reprlib.Repr()  # values quoted in error messages: a 10 MB string or a deep list stays a line
 _SHORT.maxstring, _SHORT.maxother, _SHORT.maxlist, _SHORT.maxlevel = 60, 60, 6, 2
 _short = _SHORT.repr

@@ -25,7 +25,7 @@ import numpy as np
 
 from common import messages  # noqa: F401  (registers every message class)
 from common.codec import ALLOWED_DTYPES
-from common.message import MAX_TEXT, ArraySpec, Message, NumberSpec, TextSpec, _optional_inner
+from common.message import KEY_CHUNK_CHARS, MAX_TEXT, ArraySpec, Message, NumberSpec, TextSpec, _optional_inner
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 SCHEMA_PATH, MESSAGES_DOC = DOCS / "schema.json", DOCS / "messages.md"
@@ -94,7 +94,7 @@ def _array_schema(spec: ArraySpec) -> dict:
 def _text_schema(spec: TextSpec) -> dict:
     out: dict = {"type": "string", "maxLength": spec.max_len}
     if spec.pattern is not None:
-        chunk = f"{spec.pattern.pattern[:-1]}{{1,{spec.max_len}}}"  # "[A-Za-z0-9_-]+" with its length
+        chunk = f"[{KEY_CHUNK_CHARS}]{{1,{spec.max_len}}}"
         out["pattern"] = f"^({chunk})?$" if spec.allow_empty else f"^{chunk}$"
     return out
 
