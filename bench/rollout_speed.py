@@ -111,7 +111,7 @@ def main() -> None:
     stack, _ = local_stack()
     with StepLog() as log:
         full = run(stack, args.trials, args.seed, EpisodeOptions(), "full, in process", log)
-    given_kp = run(stack, args.trials, args.seed, EpisodeOptions(keypoints="given", keypoint_offsets_W={}), "given keypoints, in process")
+    given_kp = run(stack, args.trials, args.seed, EpisodeOptions(keypoints="given", keypoint_offsets_W=({},)), "given keypoints, in process")
     physics = [physics_only(draw_scene_sample("mug", "test", trial_seed(args.seed, i)), trial_seed(args.seed, i), reqs)
                for i, (_, reqs) in enumerate(tqdm(full, desc="physics only", unit="rollout"))]
     with tempfile.TemporaryDirectory(prefix="kpam-bench-") as logs, served_stack(args.endpoint, Path(logs)) as remote:

@@ -39,7 +39,7 @@ class TruthAudit(Stack):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("options", [EpisodeOptions(), EpisodeOptions(keypoints="given", keypoint_offsets_W={})],
+@pytest.mark.parametrize("options", [EpisodeOptions(), EpisodeOptions(keypoints="given", keypoint_offsets_W=({},))],
                          ids=["perception", "given keypoints"])
 def test_only_the_scorer_reads_ground_truth(options):
     audit = TruthAudit(local_stack()[0])

@@ -37,7 +37,7 @@ def test_the_same_scene_and_seed_give_the_same_rollout_in_process_and_over_the_b
 
     seed = 3
     scene = draw_scene_sample("mug", "test", seed)
-    options = EpisodeOptions(keypoints="given", keypoint_offsets_W={"handle_center": np.array([0.0, 0.004, 0.0])})
+    options = EpisodeOptions(keypoints="given", keypoint_offsets_W=({"handle_center": np.array([0.0, 0.004, 0.0])},))
     local = run_pick_place(local_stack()[0], "mug_on_rack", scene, seed, options)
     remote = run_pick_place(Stack(bus), "mug_on_rack", scene, seed, EpisodeOptions(**{**vars(options), "world_id": "seam"}))
     assert (remote.success, remote.reason, remote.belief) == (local.success, local.reason, local.belief)

@@ -13,8 +13,9 @@ as data (``common.scenes.SceneSample``):
    object; place: the gripper goes to T_action X_WG (the object is held rigidly), over a carry height
    to the task's approach pose, then straight to the place pose; release, retreat;
 5. believe: a wrist-camera look at the place checks that the depth shows the object where the
-   episode put it (``belief.py``); a believed failure is retried from step 2 up to ``options.retries``
-   times;
+   episode put it (``belief.py``); an attempt the episode knows failed (a raised failure, or a place it
+   does not believe) is retried from step 2 up to ``options.retries`` times (``retry_on="truth"``: an
+   oracle that retries what the truth says failed, a baseline for risk studies);
 6. score on the ground truth (``scoring.py``, the only reader of truth): the task's success checks,
    keypoint and placement errors.
 
@@ -85,15 +86,19 @@ SUPPORT_CLEARANCE = 0.01  # [m] the gripper's boxes at the place pose stay this 
 PERCEPTION_TOL = 0.02  # [m] a failed episode whose worst keypoint error exceeds this is a perception failure
 METHODS = ("kpam", "pose")
 KEYPOINT_SOURCES = ("perception", "given")
+RETRY_ON = ("belief", "truth")
 
 
 @dataclass(frozen=True)
 class EpisodeOptions:
     method: str = "kpam"  # "kpam", or "pose": the 6-DoF pose baseline
     keypoints: str = "perception"  # where the keypoints come from: "perception", or "given" (``keypoint_offsets_W``)
-    keypoint_offsets_W: dict[str, np.ndarray] | None = None  # [m] "given": added to the settled true keypoints
+    keypoint_offsets_W: tuple[dict[str, np.ndarray], ...] | None = None  # [m] "given": per attempt (the last repeats),
+    # added to the settled true keypoints
     video: Path | None = None  # write the episode's video here (None: no recording)
-    retries: int = 0  # attempts after one that the episode itself believes failed
+    retries: int = 0  # attempts after one that failed
+    retry_on: str = "belief"  # what says an attempt failed: "belief", the episode's own sensing (a raised failure,
+    # or a place it does not believe), or "truth", a ground-truth oracle (a baseline for risk studies only)
     world_id: str = "eval"
 
     def __post_init__(self):
@@ -103,8 +108,16 @@ class EpisodeOptions:
             raise ValueError(f"keypoints {self.keypoints!r}: one of {KEYPOINT_SOURCES}")
         if (self.keypoints == "given") != (self.keypoint_offsets_W is not None):
             raise ValueError("keypoint_offsets_W is given exactly when keypoints = 'given'")
+        if self.keypoint_offsets_W is not None and not self.keypoint_offsets_W:
+            raise ValueError("keypoint_offsets_W: at least the first attempt's offsets")
         if self.retries < 0:
             raise ValueError(f"retries {self.retries}: >= 0")
+        if self.retry_on not in RETRY_ON:
+            raise ValueError(f"retry_on {self.retry_on!r}: one of {RETRY_ON}")
+
+    def offsets_W(self, attempt: int) -> dict[str, np.ndarray]:
+        """The given keypoints' offsets [m] of attempt ``attempt`` (0-based)."""
+        return self.keypoint_offsets_W[min(attempt, len(self.keypoint_offsets_W) - 1)]
 
 
 @dataclass
@@ -128,6 +141,8 @@ class PickPlaceResult(EpisodeResult):
     ends_refit: bool = False  # the detected end keypoints were refit to the cloud (a lying object)
     retreat_reopened: bool = False  # a retreat (of any attempt) stopped on contact and went out again with the gripper fully open
     infra_faults: list[str] = field(default_factory=list)  # infrastructure faults that stopped earlier runs of this trial
+    attempt_outcomes: list[dict] = field(default_factory=list)  # per attempt, scored on the truth after it
+    # (``Scorer.outcome``) with what the episode believed: the outcome had the episode stopped there
 
 
 class _Episode:
@@ -142,6 +157,11 @@ class _Episode:
         self.X_WC_home = np.eye(4)  # the wrist camera at the home configuration
         self.X_GC = np.eye(4)  # the wrist camera in the gripper frame (its calibration)
         self.X_WG = np.eye(4)  # the gripper where the last motion ended (measured)
+
+    def calibrate(self) -> None:
+        """The wrist camera's pose at home and in the gripper frame (the arm starts at home)."""
+        self.X_WC_home = self.stack.render(self.world_id, WRIST_CAMERA, *IMAGE_SIZE, depth=False).X_WC
+        self.X_GC = inv(self.X_WG) @ self.X_WC_home
 
     def hold(self, duration: float):
         """The world runs ``duration`` [s] with the arm held at the commanded configuration (by the controller)."""
@@ -271,35 +291,30 @@ def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
     noise) and the planners. Never raises for a failed episode, only for a broken stack (a ``KpamError``
     of ``common.errors.INFRASTRUCTURE``: retry it) or a wrong call."""
     clock = Clock()
-    spec = episode_task(task)
-    if scene.category != spec.episode.category:
-        raise ValueError(f"task {task!r} is for a {spec.episode.category}, the scene holds a {scene.category}")
     world_id = options.world_id
     result = PickPlaceResult(seed=seed, task=task, method=options.method, keypoint_source=options.keypoints,
                              scene=scene.to_dict(), lying=scene.lying, instance_seed=scene.instance_seed,
                              subset=subset_of(scene.category, scene.instance_seed))
-    reset = stack.reset(world_id, scene_spec(scene), seed)
-    bound = BoundTask(spec, reset.fixture_frames)
-    scorer = Scorer(stack, world_id, bound, scene.category)
+    ep, scorer = _begin(stack, task, scene, seed, world_id)
     recorder = Recorder(stack, world_id) if options.video else None
-    ep = _Episode(stack, bound, world_id, seed)
     try:
-        ep.X_WC_home = stack.render(world_id, WRIST_CAMERA, *IMAGE_SIZE, depth=False).X_WC
-        ep.X_GC = inv(reset.state.X_WG) @ ep.X_WC_home
+        ep.calibrate()
         clock.lap("reset")
         for attempt in range(options.retries + 1):
-            result.attempts = attempt + 1
+            result.attempts, last = attempt + 1, attempt == options.retries
             try:
-                belief = _attempt(ep, options, scorer, result, clock)
+                belief = _attempt(ep, options, scorer, result, clock, attempt)
             except EpisodeFailed as exc:
-                if exc.category != "grasp" or attempt == options.retries:
+                if last:
                     raise
-                result.belief = f"attempt {attempt + 1}: {exc.reason}"
-                _recover(ep)
-                continue
+                belief = Belief(False, f"attempt {attempt + 1}: {exc.category}: {exc.reason}")
             result.believed_success, result.belief = belief.success, belief.reason
-            if belief.success or attempt == options.retries:
+            if last or (options.retry_on == "belief" and belief.success):
                 break
+            outcome = scorer.outcome(belief.success)
+            if options.retry_on == "truth" and outcome["success"]:
+                break
+            result.attempt_outcomes.append(outcome)  # the last attempt's is the final score's
             _recover(ep)
         scorer.score(result)
         result.success = not result.failed_checks
@@ -307,6 +322,7 @@ def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
         if not result.success:
             result.failure = _blame(result, "execution")
     except EpisodeFailed as exc:
+        result.believed_success = False
         scorer.score(result)
         result.failure, result.reason = _blame(result, exc.category), exc.reason
     finally:
@@ -317,19 +333,34 @@ def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
     return result
 
 
-def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock) -> Belief:
+def perceive_scene(stack: Stack, task: str, scene: SceneSample, seed: int,
+                   world_id: str = "eval") -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], float]:
+    """Only an episode's first look (reset, overview, settle, detect, look-around): (the fused keypoints [m] in W,
+    their errors [m] against the truth snapshot, detected minus true, the mean perception latency [s]). The
+    keypoint-error data of the factorised pipeline (thesis 8.2.2). Raises EpisodeFailed where the look fails."""
+    ep, scorer = _begin(stack, task, scene, seed, world_id)
+    ep.calibrate()
+    result = PickPlaceResult()
+    keypoints_W, _ = _perceive(ep, EpisodeOptions(world_id=world_id), scorer, result, 0)
+    return keypoints_W, scorer.offsets_W(keypoints_W), result.perception_latency_s
+
+
+def _begin(stack: Stack, task: str, scene: SceneSample, seed: int, world_id: str) -> tuple[_Episode, Scorer]:
+    """Reset the world to ``scene``: the episode's state and its scorer."""
+    spec = episode_task(task)
+    if scene.category != spec.episode.category:
+        raise ValueError(f"task {task!r} is for a {spec.episode.category}, the scene holds a {scene.category}")
+    reset = stack.reset(world_id, scene_spec(scene), seed)
+    bound = BoundTask(spec, reset.fixture_frames)
+    ep = _Episode(stack, bound, world_id, seed)
+    ep.X_WG = reset.state.X_WG
+    return ep, Scorer(stack, world_id, bound, scene.category)
+
+
+def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock,
+             attempt: int) -> Belief:
     """Perceive, plan, pick and place once; what the episode's own sensing then believes of the place."""
-    # the overview has the whole object region in view: hold there until what was dropped (a lying mug
-    # rolls on after it lands) or bumped is at rest, and take the truth of the keypoints then
-    ep.move(_overview_pose(ep), PathKind.JOINT, "overview", "planning")
-    overview = ep.settle()
-    scorer.snapshot()
-    if options.keypoints == "given":
-        keypoints_W = scorer.given_keypoints(options.keypoint_offsets_W)
-        points_W = _cloud(ep, keypoints_W)
-    else:
-        first = ep.detect(overview)
-        keypoints_W, points_W, result.perception_latency_s, result.ends_refit = ep.look_around(first.keypoints_W)
+    keypoints_W, points_W = _perceive(ep, options, scorer, result, attempt)
     if options.method == "pose":
         fit = phase("perception", ep.stack.fit_template, FitTemplateRequest(ep.category, points_W, keypoints_W, ep.seed))
         keypoints_W = fit.keypoints_W
@@ -352,6 +383,22 @@ def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pick
     belief = believe_placed(ep, X_WG_released @ inv(ep.X_WG_grasp), keypoints_W, points_W)
     clock.lap("belief")
     return belief
+
+
+def _perceive(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult,
+              attempt: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The keypoints [m] in W and the instance's cloud the attempt plans on."""
+    # the overview has the whole object region in view: hold there until what was dropped (a lying mug
+    # rolls on after it lands) or bumped is at rest, and take the truth of the keypoints then
+    ep.move(_overview_pose(ep), PathKind.JOINT, "overview", "planning")
+    overview = ep.settle()
+    scorer.snapshot()
+    if options.keypoints == "given":
+        keypoints_W = scorer.given_keypoints(options.offsets_W(attempt))
+        return keypoints_W, _cloud(ep, keypoints_W)
+    first = ep.detect(overview)
+    keypoints_W, points_W, result.perception_latency_s, result.ends_refit = ep.look_around(first.keypoints_W)
+    return keypoints_W, points_W
 
 
 def _overview_pose(ep: _Episode) -> np.ndarray:

@@ -5,8 +5,9 @@ decision, except the declared keypoint oracle of ``given_keypoints``.
   (the robot does not touch it before the pick), for the keypoint errors;
 - ``given_keypoints(offsets)``: the factorised pipeline's perception (thesis 8.2): the true keypoints
   plus the caller's errors, in place of the keypoint network;
+- ``outcome(believed)``: between attempts, what the episode would score had it stopped there;
 - ``score(result)``: after the episode, the task's success checks and placement errors (also of an
-  episode that failed on the way: where it left the object).
+  episode that failed on the way: where it left the object), and the last attempt's outcome.
 """
 
 from __future__ import annotations
@@ -15,6 +16,16 @@ import numpy as np
 
 from services.episodes.client import Stack
 from services.episodes.task import BoundTask
+
+PLACEMENT_TOL = 0.04  # [m] a placed keypoint farther from its target fails (the thesis's 4 cm, sec. 8.2)
+
+
+def attempt_outcome(placement_errors: dict[str, float], failed_checks: list[str], believed: bool) -> dict:
+    """An attempt scored: ``success`` when the task's checks pass and every placed keypoint is within
+    PLACEMENT_TOL of its target; the largest placement error [m]; what the episode believed."""
+    worst = max(placement_errors.values(), default=float("inf"))
+    return {"success": not failed_checks and worst < PLACEMENT_TOL, "max_error_m": round(float(worst), 6),
+            "failed_checks": list(failed_checks), "believed": bool(believed)}
 
 
 class Scorer:
@@ -25,9 +36,13 @@ class Scorer:
     def snapshot(self) -> None:
         self._keypoints_W = self.stack.truth(self.world_id).objects[self.object_name].keypoints_W
 
+    def offsets_W(self, keypoints_W: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """[m] per keypoint planned on: its position minus the snapshot's truth."""
+        return {k: np.asarray(p, float) - self._keypoints_W[k] for k, p in keypoints_W.items()}
+
     def keypoint_errors(self, keypoints_W: dict[str, np.ndarray]) -> dict[str, float]:
         """[m] per keypoint planned on: its distance to the snapshot's truth."""
-        return {k: float(np.linalg.norm(p - self._keypoints_W[k])) for k, p in keypoints_W.items()}
+        return {k: float(np.linalg.norm(d)) for k, d in self.offsets_W(keypoints_W).items()}
 
     def given_keypoints(self, offsets_W: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The snapshot's true keypoints, each plus its offset [m] in ``offsets_W`` (missing: none)."""
@@ -36,10 +51,17 @@ class Scorer:
             raise ValueError(f"keypoint offsets for {unknown}: the object's keypoints are {sorted(self._keypoints_W)}")
         return {k: p + np.asarray(offsets_W.get(k, np.zeros(3)), float) for k, p in self._keypoints_W.items()}
 
+    def outcome(self, believed: bool) -> dict:
+        """``attempt_outcome`` on the truth now."""
+        keypoints_W = self.stack.truth(self.world_id).objects[self.object_name].keypoints_W
+        return attempt_outcome(self.task.placement_errors(keypoints_W), self.task.failed_checks(keypoints_W), believed)
+
     def score(self, result) -> None:
-        """The final truth into ``result``: sim_time, placement errors and the failed success checks."""
+        """The final truth into ``result``: sim_time, placement errors, the failed success checks, and the last
+        attempt's outcome appended to ``result.attempt_outcomes``."""
         truth = self.stack.truth(self.world_id)
         keypoints_W = truth.objects[self.object_name].keypoints_W
         result.sim_time = truth.time
         result.placement_errors = self.task.placement_errors(keypoints_W)
         result.failed_checks = self.task.failed_checks(keypoints_W)
+        result.attempt_outcomes.append(attempt_outcome(result.placement_errors, result.failed_checks, result.believed_success))

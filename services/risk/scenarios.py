@@ -60,7 +60,7 @@ def _load_plugins() -> None:
         importlib.import_module(module)
 
 
-PLUGIN_MODULES: tuple[str, ...] = ("services.risk.digits.scenario", "services.risk.pipeline")
+PLUGIN_MODULES: tuple[str, ...] = ("services.risk.digits.scenario", "services.risk.pipeline", "services.risk.perception_errors")
 
 
 @dataclass(frozen=True, eq=False)
