@@ -22,9 +22,10 @@ TOOL_MAINS = {  # commands that are not services but parse their own flags too
     "data": ("services.datagen.views", "render self-labelled RGB-D keypoint and mask data (docs/data_format.md)"),
     "eval": ("services.evaluate", "pick-and-place episodes over the services on held-out instances: success rate, errors, videos"),
     "certs": ("common.certs", "make a CA and a certificate per bus subject for mutual TLS (`kpam up` makes runs/certs)"),
+    "reproduce": ("services.risk.reproduce", "the thesis's sec. 8.2 results from risk campaigns: table-8.2, table-8.3, fig-8-4"),
 }
 CERTS_DIR = Path("runs") / "certs"  # what `kpam up` uses (made if missing); clients: KPAM_TLS=runs/certs
-TRAIN_MAINS = {"keypoints": "services.perception.train_keypoints"}  # `kpam train <model> ...` parses its own flags
+TRAIN_MAINS = {"keypoints": "services.perception.train_keypoints", "error-model": "services.risk.error_models"}  # `kpam train <model> ...` parses its own flags
 
 
 def _run_dir(name: str) -> Path:
@@ -104,7 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=f"run the {name} service alone", add_help=False)
         p.set_defaults(func=None, service=name)
 
-    p = sub.add_parser("train", help="train a perception model: `kpam train keypoints --category mug` (see `kpam train keypoints --help`)")
+    p = sub.add_parser("train", help="train a model: `kpam train keypoints --category mug`, `kpam train error-model --data F` "
+                                     "(see `kpam train MODEL --help`)")
     p.add_argument("model", choices=TRAIN_MAINS)
 
     for name, (_, help_text) in TOOL_MAINS.items():

@@ -82,5 +82,18 @@ def test_a_grasp_that_holds_nothing_is_tried_again_from_a_new_look():
     once = run_pick_place(local_stack()[0], "mug_on_shelf", scene, seed)
     assert once.attempts == 1 and once.failure == "grasp" and "closed on nothing" in once.reason
     again = run_pick_place(local_stack()[0], "mug_on_shelf", scene, seed, EpisodeOptions(retries=1))
-    assert again.attempts == 2 and again.belief.startswith("attempt 1: the gripper closed on nothing")
+    assert again.attempts == 2 and again.belief.startswith("attempt 1: grasp: the gripper closed on nothing")
     assert again.sim_time > once.sim_time  # it looked, planned and moved again
+    assert len(again.attempt_outcomes) == 2 and not again.attempt_outcomes[0]["success"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("retry_on", ["belief", "truth"])
+def test_a_planning_failure_is_retried_with_the_next_attempts_keypoints(retry_on):
+    """Given keypoints 30 cm off fail the planning (nothing is moved toward the mug); the retry gets the true ones."""
+    off = {"bottom_center": np.array([0.0, 0.3, 0.0]), "top_center": np.array([0.0, 0.3, 0.0]), "handle_center": np.array([0.0, 0.3, 0.0])}
+    options = EpisodeOptions(keypoints="given", keypoint_offsets_W=(off, {}), retries=2, retry_on=retry_on)
+    result = run_pick_place(local_stack()[0], "mug_on_shelf", draw_scene_sample("mug", "test", SEED), SEED, options)
+    first, second = result.attempt_outcomes
+    assert result.attempts == 2 and result.success and second["success"] and second["believed"]
+    assert not first["success"] and first["failed_checks"] and not first["believed"] and "attempt 1: planning" in first["reason"]

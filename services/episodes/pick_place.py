@@ -311,7 +311,7 @@ def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
             result.believed_success, result.belief = belief.success, belief.reason
             if last or (options.retry_on == "belief" and belief.success):
                 break
-            outcome = scorer.outcome(belief.success)
+            outcome = {**scorer.outcome(belief.success), "reason": belief.reason}
             if options.retry_on == "truth" and outcome["success"]:
                 break
             result.attempt_outcomes.append(outcome)  # the last attempt's is the final score's

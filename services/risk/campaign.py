@@ -40,7 +40,9 @@ def build_algorithm(config: CampaignConfig, scenario: Scenario):
         splitting = SplittingConfig(scenario.threshold, sp.samples_per_level, sp.level_probability, sp.max_levels,
                                     sp.mcmc_steps_per_sample, sp.y_move_probability)
         if config.algorithm is Algorithm.NAIVE:
-            naive = NaiveConfig(scenario.threshold, config.budget, batch_size=max(config.batch_size, 1000), interval=config.naive.interval)
+            na = config.naive
+            naive = NaiveConfig(scenario.threshold, config.budget, na.check_every if na.stops_early else max(config.batch_size, 1000),
+                                na.interval, stop_failures=na.stop_failures, stop_relative_half_width=na.stop_half_width)
             return NaiveMonteCarlo(naive, scenario.x_prior, scenario.y_set, seed=config.seed)
         graph = None if scenario.y_embedding is None else KnnGraph.from_embedding(scenario.y_embedding, config.search.k)
         if config.algorithm is Algorithm.SPLITTING:
@@ -71,13 +73,14 @@ class Campaign:
         self.n_evaluations = 0
         self.n_nan = 0
         self.reused = 0  # evaluations found in the store (a resume)
+        self._bar = tqdm(disable=True)  # run() shows its own
 
     def run(self) -> dict:
         # naive and search keep to the budget themselves; splitting runs until the threshold, capped here
         splitting = self.config.algorithm is Algorithm.SPLITTING
         cap = self.config.budget if splitting else np.inf
-        bar = tqdm(total=None if splitting else self.config.budget, desc=f"campaign {self.id}", unit="eval",
-                   disable=not self.show_progress, initial=0)
+        self._bar = bar = tqdm(total=None if splitting else self.config.budget, desc=f"campaign {self.id}", unit="eval",
+                               disable=not self.show_progress, initial=0)
         status = "done"
         self.store.claim(self.id)
         try:
@@ -90,7 +93,6 @@ class Campaign:
                 self.n_evaluations += len(risks)
                 self.n_nan += int(np.isnan(risks).sum())
                 stage, estimate = progress_of(self.algorithm)
-                bar.update(len(risks))
                 bar.set_postfix_str(f"{stage}, estimate {estimate:.3g}" if estimate is not None else stage)
                 self.publish(CampaignProgress(self.id, "running", self.n_evaluations, self.n_nan, stage, estimate))
         except BaseException:  # Ctrl-C, a lost stack: the store says so (a SIGKILL shows as `interrupted` by its owner)
@@ -107,6 +109,7 @@ class Campaign:
         first, n = self.n_evaluations, len(ys)
         _, stored = self.store.risks(self.id, first, n)
         self.reused += int(stored.sum())
+        self._bar.update(int(stored.sum()))
         if not stored.all():
             indices = np.arange(first, first + n)[~stored]
             seeds = rollout_seeds(self.config.seed, indices)
@@ -119,6 +122,7 @@ class Campaign:
 
     def _store_reply(self, part: EvaluateRequest, reply: EvaluateReply) -> None:
         self.store.insert(self.id, part.indices, part.seeds, part.xs, part.ys, reply.risks, reply.worker, reply.details)
+        self._bar.update(len(part.indices))  # live: a worker's part at a time
 
 
 def progress_of(algorithm) -> tuple[str, float | None]:

@@ -13,6 +13,9 @@
 
     [naive]                             # n_samples = budget
     interval = "wilson"                 # wilson | exact (Clopper-Pearson)
+    stop_failures = 100                 # optional: stop early at this many failures,
+    stop_half_width = 0.2               # or at this half-width of the interval relative to the estimate,
+    check_every = 200                   # checked after every this many evaluations
 
     [search]                            # its inner splitting takes [splitting]
     vertex_risk = "max"                 # max | mean
@@ -54,6 +57,13 @@ class SplittingSection:
 @dataclass(frozen=True)
 class NaiveSection:
     interval: BinomialInterval = BinomialInterval.WILSON
+    stop_failures: int = 0  # 0: run the whole budget
+    stop_half_width: float = 0.0  # relative to the estimate; 0: never
+    check_every: int = 200  # evaluations between the stopping checks (the algorithm's batch when a rule is set)
+
+    @property
+    def stops_early(self) -> bool:
+        return bool(self.stop_failures or self.stop_half_width)
 
 
 @dataclass(frozen=True)

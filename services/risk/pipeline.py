@@ -1,5 +1,4 @@
-"""Scenarios `pipeline/<task>` and `pipeline/<task>-lying`: the manipulation pipeline as a risk
-scenario (thesis sec. 8.2).
+"""Scenarios `pipeline/<task>[-lying][/<model>]`: the manipulation pipeline as a risk scenario (thesis sec. 8.2).
 
 - X, continuous: the object's pose on the table, (x [m], y [m], yaw [rad]) uniform over the
   workcell's object region (``common.scenes.object_region``), upright; the ``-lying`` scenarios add
@@ -7,11 +6,15 @@ scenario (thesis sec. 8.2).
 - Y, empirical: N_INSTANCES held-out instances, the first instance seeds of the ``test`` split,
   embedded for the kNN graph by their shape parameters, each scaled to [0, 1] over Y.
 - r(x, y; seed): one physical pick-and-place episode on the scene the seam builds from (x, y)
-  (``SceneSample``; its texture from the rollout seed), with the true keypoints given (no keypoint
-  network: ``keypoints="given"``, zero offsets until the keypoint-error models exist), on this
-  process's own stack of service cores. The risk is the largest placed-keypoint error [m] of a
-  placed episode, RISK_NOT_PLACED for any other (a planning, grasp or execution failure, a task
-  check that fails after release). Failure: r >= THRESHOLD, the thesis's 4 cm.
+  (``SceneSample``; its texture from the rollout seed), on this process's own stack of service cores,
+  with no keypoint network: the keypoints planned on are the true ones (the thesis's baseline), or,
+  with ``/<model>``, the true ones plus an error that the keypoint-error model
+  (``services.risk.error_models``, weights in ``services/risk/error_models/``) draws at (x, y) from the
+  rollout seed. The episode retries up to RETRIES times on its own failure detection, each attempt with
+  a fresh draw, and every attempt's outcome is stored (fig. 8-4); the risk is the first attempt's:
+  the largest placed-keypoint error [m] where the task's checks pass, RISK_NOT_PLACED otherwise (a
+  planning, grasp or execution failure, a task check that fails after release). Failure: r >=
+  THRESHOLD, the thesis's 4 cm.
 
 Registered when this module is imported (``services.risk.scenarios.PLUGIN_MODULES``).
 """
@@ -20,12 +23,14 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
 from common.objects.registry import get_category
 from common.objects.splits import split_range
 from common.scenes import SceneSample, object_region
+from services.episodes.scoring import PLACEMENT_TOL
 from services.risk.empirical import EmpiricalSet
 from services.risk.priors import BoxUniform
 from services.risk.scenarios import Scenario, register
@@ -33,8 +38,10 @@ from services.risk.scenarios import Scenario, register
 TASKS = {"mug_on_shelf": "mug", "mug_on_rack": "mug", "shoe_on_rack": "shoe"}  # task -> category
 LYING_TASKS = ("mug_on_shelf",)  # tasks that also start lying (thesis fig. 3-8)
 N_INSTANCES = 500
-THRESHOLD = 0.04  # [m] a placed keypoint this far from its target is a failure (thesis 8.2)
-RISK_NOT_PLACED = 1.0  # [m] the risk of an episode that did not place the object
+THRESHOLD = PLACEMENT_TOL  # [m] a placed keypoint this far from its target is a failure (thesis 8.2)
+RISK_NOT_PLACED = 1.0  # [m] the risk of an attempt that did not place the object
+RETRIES = 3  # attempts after a first that the episode believes failed (thesis fig. 8-4: 0 to 3 retries)
+ERROR_MODELS = ("isotropic", "full", "conditional")  # services.risk.error_models.MODELS (imported only where risks run)
 WORLD_ID = "risk"
 
 
@@ -67,31 +74,63 @@ def scene_of(category: str, x: np.ndarray, instance_seed: int, seed: int) -> Sce
                        float(x[3]) if lying else 0.0)
 
 
+def outcome_risk(outcome: dict) -> float:
+    """An attempt's risk (``scoring.attempt_outcome``): its largest placed-keypoint error [m] where the task's
+    checks pass, RISK_NOT_PLACED otherwise."""
+    return RISK_NOT_PLACED if outcome["failed_checks"] else float(outcome["max_error_m"])
+
+
 def risk_of(result) -> float:
-    """The largest placed-keypoint error [m] of a placed episode, RISK_NOT_PLACED otherwise."""
-    if not result.success or not result.placement_errors:
-        return RISK_NOT_PLACED
-    return float(max(result.placement_errors.values()))
+    """The first attempt's risk."""
+    return outcome_risk(result.attempt_outcomes[0])
+
+
+def failed_after(detail: dict, retries: int) -> bool:
+    """Whether a stored rollout (``rollout_details``) fails with at most ``retries`` retries: the outcome of
+    the attempt it stopped at."""
+    outcomes = detail["attempts"]
+    return outcome_risk(outcomes[min(retries, len(outcomes) - 1)]) >= THRESHOLD
+
+
+def error_seed(seed: int, attempt: int) -> int:
+    """The seed of a rollout's keypoint-error draw for one attempt."""
+    return int(np.random.default_rng([int(seed), 2, attempt]).integers(0, 2**62))
 
 
 class PipelineRisk:
     """r(x, y; seed) over full episodes on a stack of this process's own service cores."""
 
-    def __init__(self, task: str, seeds: np.ndarray):
+    def __init__(self, task: str, seeds: np.ndarray, error_model: str | None = None, retry_on: str = "belief"):
         from services.stacks import local_stack  # the service cores: loaded only where risks are evaluated
 
-        self.task, self.category, self.seeds = task, TASKS[task], seeds
+        self.task, self.category, self.seeds, self.retry_on = task, TASKS[task], seeds, retry_on
         self.stack, _ = local_stack()
+        self.errors = None
+        if error_model is not None:
+            from services.risk.error_models import WEIGHTS_DIR, load_error_model
 
-    def rollout(self, x: np.ndarray, y: int, seed: int):
+            self.errors = load_error_model(WEIGHTS_DIR / f"{error_model}.pt")
+
+    def offsets_W(self, x: np.ndarray, y: int, seed: int) -> tuple[dict[str, np.ndarray], ...]:
+        """Per attempt, the errors [m] added to the true keypoints."""
+        if self.errors is None:
+            return ({k: np.zeros(3) for k in get_category(self.category).keypoint_names},)
+        return tuple(self.errors.offsets_W(x, y, 1, error_seed(seed, a))[0] for a in range(RETRIES + 1))
+
+    def rollout(self, x: np.ndarray, y: int, seed: int, video: Path | None = None):
         from services.episodes.pick_place import EpisodeOptions, run_pick_place
 
-        zero = {k: np.zeros(3) for k in get_category(self.category).keypoint_names}  # [m] the true keypoints
-        options = EpisodeOptions(keypoints="given", keypoint_offsets_W=zero, world_id=WORLD_ID)
+        options = EpisodeOptions(keypoints="given", keypoint_offsets_W=self.offsets_W(x, y, seed), retries=RETRIES,
+                                 retry_on=self.retry_on, world_id=WORLD_ID, video=video)
         return run_pick_place(self.stack, self.task, scene_of(self.category, x, self.seeds[y], seed), int(seed), options)
 
     def __call__(self, xs: np.ndarray, ys: np.ndarray, seeds: np.ndarray) -> np.ndarray:
         return self.with_details(xs, ys, seeds)[0]
+
+    def replay(self, x: np.ndarray, y: int, seed: int, video: Path) -> tuple[float, dict]:
+        """One rollout again, recorded: its risk and details."""
+        result = self.rollout(x, y, seed, video)
+        return risk_of(result), rollout_details(result)
 
     def with_details(self, xs: np.ndarray, ys: np.ndarray, seeds: np.ndarray) -> tuple[np.ndarray, list[dict]]:
         """The risks and, per rollout, what the campaign stores with it (``rollout_details``)."""
@@ -100,26 +139,34 @@ class PipelineRisk:
 
 
 def rollout_details(result) -> dict:
-    """A rollout's outcome as stored with its risk: success, failure category and reason, placement errors [m],
-    simulated and wall time [s], the instance."""
+    """A rollout's outcome as stored with its risk: the final success, failure category and reason, placement
+    errors [m], simulated and wall time [s], the instance, and each attempt's outcome."""
+    reasons = [o.get("reason", result.reason) for o in result.attempt_outcomes]  # the last attempt's: the episode's
+    attempts = [{"success": o["success"], "max_error_m": o["max_error_m"], "failed_checks": o["failed_checks"][:4],
+                 "believed": o["believed"], "reason": why[:120]} for o, why in zip(result.attempt_outcomes, reasons)]
     return {"success": result.success, "failure": result.failure, "reason": result.reason[:300],
             "placement_errors_m": {k: round(float(v), 6) for k, v in result.placement_errors.items()},
             "sim_time_s": round(result.sim_time, 3), "wall_time_s": round(result.wall_time, 3),
-            "instance_seed": result.instance_seed}
+            "instance_seed": result.instance_seed, "attempts": attempts}
 
 
-def pipeline_scenario(task: str, lying: bool = False) -> Scenario:
+def scenario_name(task: str, lying: bool = False, error_model: str | None = None) -> str:
+    return f"pipeline/{task}{'-lying' if lying else ''}{'' if error_model is None else '/' + error_model}"
+
+
+def pipeline_scenario(task: str, lying: bool = False, error_model: str | None = None) -> Scenario:
     seeds = instance_seeds()
-    return Scenario(name=f"pipeline/{task}{'-lying' if lying else ''}", x_prior=pose_prior(TASKS[task], lying),
-                    y_set=EmpiricalSet(len(seeds)), y_embedding=shape_embedding(TASKS[task], seeds), threshold=THRESHOLD,
-                    make_risk=lambda: PipelineRisk(task, seeds))
+    return Scenario(name=scenario_name(task, lying, error_model), x_prior=pose_prior(TASKS[task], lying), y_set=EmpiricalSet(len(seeds)),
+                    y_embedding=shape_embedding(TASKS[task], seeds), threshold=THRESHOLD,
+                    make_risk=lambda: PipelineRisk(task, seeds, error_model))
 
 
-def _factory(task: str, lying: bool) -> Callable[[], Scenario]:
-    return lambda: pipeline_scenario(task, lying)
+def _factory(task: str, lying: bool, error_model: str | None) -> Callable[[], Scenario]:
+    return lambda: pipeline_scenario(task, lying, error_model)
 
 
 for _task in TASKS:
-    register(f"pipeline/{_task}", _factory(_task, False))
+    for _model in (None, *ERROR_MODELS):
+        register(scenario_name(_task, False, _model), _factory(_task, False, _model))
 for _task in LYING_TASKS:
-    register(f"pipeline/{_task}-lying", _factory(_task, True))
+    register(scenario_name(_task, True), _factory(_task, True, None))

@@ -5,6 +5,7 @@
     kpam risk run CONFIG.toml       run a campaign over the workers (or --spawn them, or --in-process)
     kpam risk resume ID             continue a stored campaign
     kpam risk report ID             JSON, Markdown and plots of a campaign
+    kpam risk replay ID INDEX       rerun one stored evaluation (its video, where the scenario records one)
     kpam risk list                  stored campaigns
 """
 
@@ -16,9 +17,11 @@ import socket
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from common import keys
 from common.bus import Bus, free_loopback_endpoint
-from common.errors import KpamError
+from common.errors import ErrorCode, KpamError
 from common.messages import EvaluateRequest
 from common.service_shell import add_bus_args, bus_config, run_service
 from services.risk.campaign_config import ConfigError, load_config, parse_config
@@ -75,6 +78,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="output folder (default runs/risk-<ID>/)")
     p.set_defaults(func=cmd_report)
 
+    p = sub.add_parser("replay", help="rerun one stored evaluation from its seed and input, in process: the same outcome, "
+                                      "and a video where the scenario records one")
+    p.add_argument("target", metavar="ID")
+    p.add_argument("index", type=int, help="the evaluation's index in the campaign")
+    _store_arg(p)
+    p.add_argument("--video", type=Path, help="the video's path (default runs/replay-<ID>-<INDEX>.mp4)")
+    p.set_defaults(func=cmd_replay)
+
     p = sub.add_parser("list", help="stored campaigns")
     _store_arg(p)
     p.set_defaults(func=cmd_list)
@@ -105,9 +116,6 @@ def cmd_worker(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from services.risk.campaign import Campaign
-    from services.risk.pool import BusPool, LocalPool
-
     store = Store(args.store)
     if args.command == "run":
         config = load_config(Path(args.target))
@@ -117,17 +125,29 @@ def cmd_run(args) -> int:
         row = store.campaign(campaign_id)
         config = parse_config(row.config, f"campaign {campaign_id}")
     print(f"kpam risk: campaign {campaign_id} ({config.scenario}, {config.algorithm.value}, seed {config.seed}) in {args.store}", flush=True)
-    if args.in_process:
-        result = Campaign(store, campaign_id, config, LocalPool(config.batch_size), show_progress=not args.no_progress).run()
-        return _print_result(campaign_id, result)
-    supervisor = _spawn(config.workers) if args.spawn else None
+    mode = "in-process" if args.in_process else "spawn" if args.spawn else "bus"
+    result = run_campaign(store, campaign_id, config, mode, lambda: bus_config(args, "risk"), args.instance,
+                          show_progress=not args.no_progress)
+    return _print_result(campaign_id, result)
+
+
+def run_campaign(store: Store, campaign_id: str, config, mode: str, bus_config_of=None, instance: str = "risk0",
+                 show_progress: bool = True) -> dict:
+    """Run (or resume) a stored campaign: ``mode`` "in-process" (no bus), "spawn" (a private router and the
+    config's workers) or "bus" (the workers already on the bus of ``bus_config_of()``). Its result."""
+    from services.risk.campaign import Campaign
+    from services.risk.pool import BusPool, LocalPool
+
+    if mode == "in-process":
+        return Campaign(store, campaign_id, config, LocalPool(config.batch_size), show_progress=show_progress).run()
+    supervisor = _spawn(config.workers) if mode == "spawn" else None
     try:
-        with Bus(bus_config(args, "risk") if supervisor is None else supervisor.client_config("risk")) as bus:
+        with Bus(bus_config_of() if supervisor is None else supervisor.client_config("risk")) as bus:
             bus.announce(keys.alive("risk-campaign", campaign_id))
             pool = BusPool(bus, config.batch_size)
             pool.wait_for(config.workers, timeout=60.0)
-            progress = bus.publisher(keys.risk_progress(args.instance, campaign_id), block=True)
-            campaign = Campaign(store, campaign_id, config, pool, progress.put, show_progress=not args.no_progress)
+            progress = bus.publisher(keys.risk_progress(instance, campaign_id), block=True)
+            campaign = Campaign(store, campaign_id, config, pool, progress.put, show_progress=show_progress)
             try:
                 result = campaign.run()
             finally:
@@ -137,7 +157,7 @@ def cmd_run(args) -> int:
     finally:
         if supervisor is not None:
             supervisor.stop()
-    return _print_result(campaign_id, result)
+    return result
 
 
 def _spawn(n_workers: int):
@@ -174,6 +194,36 @@ def cmd_report(args) -> int:
     for path in write_report(Store(args.store), args.target, out):
         print(path)
     return 0
+
+
+def cmd_replay(args) -> int:
+    """Exit 0 when the rerun gives the stored risk (and, where stored, the simulated time), 1 otherwise."""
+    from services.risk.scenarios import make_scenario
+
+    store = Store(args.store)
+    config = parse_config(store.campaign(args.target).config, f"campaign {args.target}")
+    ev = store.evaluations(args.target)
+    at = np.flatnonzero(ev["idx"] == args.index)
+    if not len(at):
+        raise KpamError(ErrorCode.INVALID_FIELD, f"campaign {args.target} has no stored evaluation {args.index}")
+    i = int(at[0])
+    x, y, seed, stored, detail = ev["x"][i], int(ev["y"][i]), int(ev["seed"][i]), float(ev["risk"][i]), ev["detail"][i] or {}
+    risk = make_scenario(config.scenario).make_risk()
+    video = args.video or Path("runs") / f"replay-{args.target}-{args.index}.mp4"
+    if hasattr(risk, "replay"):
+        value, again = risk.replay(x, y, seed, video)
+        print(f"kpam risk: video {video}")
+    else:
+        value, again = float(risk(x[None], np.array([y]), np.array([seed], np.uint64))[0]), {}
+    print(f"kpam risk: evaluation {args.index} of {args.target} ({config.scenario}): x {np.round(x, 4).tolist()}, y {y}, "
+          f"seed {seed}\n  stored risk {stored:.6g}, replayed {value:.6g}")
+    same = np.isclose(value, stored, rtol=0, atol=1e-6)
+    for key in ("sim_time_s", "reason"):
+        if key in detail and key in again:
+            print(f"  stored {key} {detail[key]!r}, replayed {again[key]!r}")
+            same &= detail[key] == again[key]
+    print("kpam risk: replay " + ("matches" if same else "DIFFERS"))
+    return 0 if same else 1
 
 
 def cmd_list(args) -> int:

@@ -76,3 +76,18 @@ def test_search_is_deterministic_given_its_seed():
     b = run(_search(Expansion.GRAPH, 7), _bounded_risk)
     assert [v.y for v in a.visited] == [v.y for v in b.visited]
     np.testing.assert_array_equal(a.failures.xs, b.failures.xs)
+
+
+@pytest.mark.parametrize("rule", [{"stop_failures": 50}, {"stop_relative_half_width": 0.3}])
+def test_naive_stops_at_its_rule_on_a_batch_boundary_and_reports_what_it_ran(rule):
+    problem = linear(2, 2.0)  # p ~ 0.023
+    config = NaiveConfig(problem.threshold, 100_000, batch_size=100, **rule)
+    result = run(NaiveMonteCarlo(config, problem.x_prior, seed=2), problem.risk)
+    assert result.n_evaluations < 100_000 and result.n_evaluations % 100 == 0
+    if "stop_failures" in rule:
+        assert 50 <= result.n_failures < 50 + 100
+    else:
+        assert (result.ci_high - result.ci_low) / 2 <= 0.3 * result.probability
+    assert result.ci_low <= problem.exact_probability <= result.ci_high
+    shorter = NaiveMonteCarlo(config, problem.x_prior, seed=2)
+    assert run(shorter, problem.risk).n_evaluations == result.n_evaluations  # the rule is deterministic

@@ -13,9 +13,11 @@ from services.risk.campaign import Campaign
 from services.risk.campaign_config import load_config, parse_config
 from services.risk.pool import LocalPool
 from services.risk.store import Store
-from services.risk.pipeline import RISK_NOT_PLACED, THRESHOLD, instance_seeds, risk_of, scene_of
+from services.risk.pipeline import (ERROR_MODELS, RISK_NOT_PLACED, THRESHOLD, error_seed, failed_after, instance_seeds, risk_of,
+                                    scene_of)
 from services.episodes.pick_place import PickPlaceResult
-from services.risk.scenarios import make_scenario
+from services.episodes.scoring import attempt_outcome
+from services.risk.scenarios import SCENARIOS, make_scenario
 
 
 def test_y_is_500_test_instances_with_a_unit_box_shape_embedding():
@@ -36,10 +38,27 @@ def test_the_seam_puts_the_instance_where_x_says_with_a_texture_from_the_seed():
     assert make_scenario("pipeline/mug_on_shelf-lying").x_prior.dim == 4
 
 
-def test_the_risk_is_the_placement_error_of_a_placed_episode_and_high_otherwise():
-    placed = PickPlaceResult(success=True, placement_errors={"a": 0.01, "b": 0.03})
-    assert risk_of(placed) == 0.03
-    assert risk_of(PickPlaceResult(success=False, placement_errors={"a": 0.01})) == RISK_NOT_PLACED > THRESHOLD
+def _attempt(worst: float, checks: list[str] | None = None, believed: bool = True) -> dict:
+    return attempt_outcome({"a": worst / 2, "b": worst}, checks or [], believed)
+
+
+def test_the_risk_is_the_first_attempts_placement_error_where_its_checks_pass_and_high_otherwise():
+    assert risk_of(PickPlaceResult(attempt_outcomes=[_attempt(0.03), _attempt(0.01)])) == 0.03
+    not_placed = PickPlaceResult(attempt_outcomes=[_attempt(0.01, ["bottom on the shelf"]), _attempt(0.01)])
+    assert risk_of(not_placed) == RISK_NOT_PLACED > THRESHOLD
+
+
+def test_a_rollout_fails_after_r_retries_by_the_attempt_it_stopped_at():
+    detail = {"attempts": [_attempt(0.0, ["not placed"], False), _attempt(0.05, believed=False), _attempt(0.01)]}
+    assert [failed_after(detail, r) for r in range(4)] == [True, True, False, False]
+    assert [failed_after({"attempts": [_attempt(0.02)]}, r) for r in range(4)] == [False] * 4
+
+
+def test_each_attempt_draws_its_own_keypoint_errors_from_the_rollout_seed():
+    assert error_seed(5, 0) == error_seed(5, 0) != error_seed(5, 1) != error_seed(6, 1)
+    names = {"pipeline/mug_on_shelf", "pipeline/mug_on_shelf-lying",
+             *(f"pipeline/{task}/{model}" for task in ("mug_on_shelf", "mug_on_rack", "shoe_on_rack") for model in ERROR_MODELS)}
+    assert names <= set(SCENARIOS)
 
 
 @pytest.mark.slow
@@ -62,10 +81,13 @@ def test_a_campaign_stores_each_rollouts_outcome_with_its_risk(tmp_path):
     stored = store.evaluations(cid)
     assert len(stored["detail"]) == 2
     for risk, detail, y in zip(stored["risk"], stored["detail"], stored["y"]):
-        assert set(detail) >= {"success", "failure", "reason", "placement_errors_m", "sim_time_s", "wall_time_s"}
+        assert set(detail) >= {"success", "failure", "reason", "placement_errors_m", "sim_time_s", "wall_time_s", "attempts"}
         assert detail["instance_seed"] == instance_seeds()[y] and detail["sim_time_s"] > 0
-        expected = max(detail["placement_errors_m"].values()) if detail["success"] else RISK_NOT_PLACED
+        first = detail["attempts"][0]
+        expected = first["max_error_m"] if not first["failed_checks"] else RISK_NOT_PLACED
         assert risk == pytest.approx(expected, abs=1e-6)  # the details round to a micrometre
+        if len(detail["attempts"]) == 1:
+            assert first["success"] == (detail["success"] and risk < THRESHOLD)
 
 
 def test_the_example_campaign_config_loads():

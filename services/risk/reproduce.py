@@ -1,0 +1,255 @@
+"""`kpam reproduce TARGET`: the thesis's results of sec. 8.2 from risk campaigns of the pipeline.
+
+- ``table-8.2``: the failure rate of planning and execution with keypoints from the conditional error
+  model ("generative") and with the true keypoints ("baseline"), beside P[perception fails] at 4 cm
+  (naive Monte Carlo over the keypoint-error data the model was fitted on);
+- ``table-8.3``: the three error models side by side;
+- ``fig-8-4``: the failure rate against 0–3 retries. The episode's own failure detection decides a
+  retry (each attempt draws fresh keypoint errors); every rollout of the conditional row ran its
+  retries, so the rate after r retries is read from its stored attempts, which is
+  P(first fails) × P(the r retries fail | first failed) with the second factor measured on the first
+  attempt's failures. The ground-truth oracle (retry_on="truth") reruns those failures in process
+  (the first attempt is the same rollout; where it succeeded the oracle stops there too).
+
+Every row is a naive campaign on `pipeline/mug_on_shelf[/<model>]` with the same seed, so row i of
+each campaign has the same pose, instance and rollout seed (common random numbers), run until
+STOP_FAILURES first-attempt failures or a 95 % interval within STOP_HALF_WIDTH of the estimate,
+at most ``--budget`` rollouts. A campaign of the same configuration in the store is reused (resumed
+where it was interrupted). Each target writes Markdown, a PNG and rows.json under runs/, and, unless
+``--quick``, its table into docs/results.md between ``<!-- reproduce:TARGET -->`` markers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from scipy.stats import binomtest  # noqa: E402
+
+from common.provenance import code_commit, machine  # noqa: E402
+from services.risk.campaign_config import parse_config  # noqa: E402
+from services.risk.perception_errors import PERCEPTION_TOL  # noqa: E402
+from services.risk.pipeline import ERROR_MODELS, RETRIES, THRESHOLD, failed_after, scenario_name  # noqa: E402
+from services.risk.service import DEFAULT_STORE, run_campaign  # noqa: E402
+from services.risk.store import Store  # noqa: E402
+
+TARGETS = ("table-8.2", "table-8.3", "fig-8-4")
+TASK = "mug_on_shelf"
+SEED = 1
+STOP_FAILURES = 100  # the thesis's rule
+STOP_HALF_WIDTH = 0.2  # relative to the estimate
+RESULTS = Path("docs/results.md")
+
+
+@dataclass(frozen=True)
+class Budget:
+    cap: int  # rollouts at most per row
+    workers: int
+    batch_size: int
+    check_every: int
+
+
+FULL = Budget(cap=20_000, workers=2, batch_size=5, check_every=200)
+QUICK = Budget(cap=4, workers=1, batch_size=2, check_every=4)
+
+
+def campaign_text(scenario: str, budget: Budget, stop: bool) -> str:
+    """The campaign config of one row."""
+    rules = f"stop_failures = {STOP_FAILURES}\nstop_half_width = {STOP_HALF_WIDTH}\ncheck_every = {budget.check_every}\n" if stop else ""
+    return (f'# kpam reproduce: one row\nscenario = "{scenario}"\nalgorithm = "naive"\nseed = {SEED}\nbudget = {budget.cap}\n'
+            f'workers = {budget.workers}\nbatch_size = {budget.batch_size}\n\n[naive]\ninterval = "wilson"\n{rules}')
+
+
+@dataclass
+class Row:
+    name: str
+    scenario: str
+    campaign: str
+    n: int
+    failures: int  # of the first attempt
+    wall_s: float  # this command's time on it (0: reused)
+    rollout_s: float  # the rollouts' own wall time, summed
+    evaluations: dict  # the store's
+
+    @property
+    def rate(self) -> float:
+        return self.failures / self.n
+
+    def interval(self) -> tuple[float, float]:
+        ci = binomtest(self.failures, self.n).proportion_ci(method="wilson")
+        return float(ci.low), float(ci.high)
+
+
+def run_row(store: Store, name: str, scenario: str, budget: Budget, stop: bool, mode: str) -> Row:
+    """The row's campaign: a stored one of the same config (resumed where unfinished), or a new one."""
+    text = campaign_text(scenario, budget, stop)
+    same = [row for row in store.campaigns() if row.config == text]
+    done = [row for row in same if row.state == "done"]
+    t0 = time.perf_counter()
+    if done:
+        campaign_id = done[-1].id
+    else:
+        campaign_id = same[-1].id if same else store.create_campaign(text)
+        print(f"kpam reproduce: {name}: campaign {campaign_id} ({scenario}){' resumed' if same else ''}", flush=True)
+        result = run_campaign(store, campaign_id, parse_config(text, name), mode)
+        if result["status"] != "done":
+            raise RuntimeError(f"{name}: campaign {campaign_id} ended {result['status']}")
+    ev = store.evaluations(campaign_id)
+    risks = np.where(np.isnan(ev["risk"]), np.inf, ev["risk"])
+    rollout_s = sum(d.get("wall_time_s", 0.0) for d in ev["detail"] if d)
+    return Row(name, scenario, campaign_id, len(risks), int((risks >= THRESHOLD).sum()), time.perf_counter() - t0 if not done else 0.0,
+               rollout_s, ev)
+
+
+def perception_row() -> tuple[int, int, str]:
+    """(looks, perception failures at 4 cm, the data file) of the keypoint-error data the conditional model was fitted on."""
+    from services.risk.error_models import WEIGHTS_DIR
+
+    data = Path(json.loads((WEIGHTS_DIR / "conditional.json").read_text())["data"])
+    risks = np.array([np.inf if r["risk"] is None else r["risk"] for r in map(json.loads, data.read_text().splitlines()) if r])
+    return len(risks), int((risks >= PERCEPTION_TOL).sum()), str(data)
+
+
+def _rate_cell(k: int, n: int) -> str:
+    ci = binomtest(k, n).proportion_ci(method="wilson")
+    return f"{k}/{n} = **{k / n:.3g}** [{ci.low:.2g}, {ci.high:.2g}]"
+
+
+def _rows_table(rows: list[Row]) -> list[str]:
+    lines = ["| row | scenario | first-attempt failures / rollouts = rate [95 % Wilson] | campaign | rollouts' wall |",
+             "|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r.name} | `{r.scenario}` | {_rate_cell(r.failures, r.n)} | {r.campaign} | {r.rollout_s / 60:.0f} min |")
+    return lines
+
+
+def _bar_plot(labels: list[str], ks: list[int], ns: list[int], title: str, path: Path) -> None:
+    rates = np.array([k / n for k, n in zip(ks, ns)])
+    cis = [binomtest(k, n).proportion_ci(method="wilson") for k, n in zip(ks, ns)]
+    err = np.array([[p - c.low for p, c in zip(rates, cis)], [c.high - p for p, c in zip(rates, cis)]])
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.bar(labels, rates, yerr=err, capsize=4, color="tab:blue")
+    ax.set_yscale("log")
+    ax.set_ylabel("failure rate (95 % Wilson)")
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def table_8_2(store: Store, budget: Budget, stop: bool, mode: str, out: Path) -> list[str]:
+    rows = [run_row(store, "generative (conditional model)", scenario_name(TASK, error_model="conditional"), budget, stop, mode),
+            run_row(store, "baseline (true keypoints)", scenario_name(TASK), budget, stop, mode)]
+    n_look, k_look, data = perception_row()
+    lines = _rows_table(rows) + [f"| perception, a keypoint 4 cm or more off | `perception/{TASK}` | {_rate_cell(k_look, n_look)} | "
+                                 f"`{data}` | |"]
+    _bar_plot(["generative", "baseline", "perception"], [r.failures for r in rows] + [k_look], [r.n for r in rows] + [n_look],
+              "table 8.2: planning & execution vs perception", out / "table-8.2.png")
+    return lines
+
+
+def table_8_3(store: Store, budget: Budget, stop: bool, mode: str, out: Path) -> list[str]:
+    rows = [run_row(store, f"{model} error model", scenario_name(TASK, error_model=model), budget, stop, mode)
+            for model in reversed(ERROR_MODELS)]
+    _bar_plot([r.name.split()[0] for r in rows], [r.failures for r in rows], [r.n for r in rows],
+              "table 8.3: planning & execution by keypoint-error model", out / "table-8.3.png")
+    return _rows_table(rows)
+
+
+def fig_8_4(store: Store, budget: Budget, stop: bool, mode: str, out: Path) -> list[str]:
+    from services.risk.pipeline import PipelineRisk, instance_seeds, rollout_details
+
+    row = run_row(store, "conditional", scenario_name(TASK, error_model="conditional"), budget, stop, mode)
+    ev = row.evaluations
+    own = [sum(failed_after(d, r) for d in ev["detail"]) for r in range(RETRIES + 1)]
+    first_failed = np.flatnonzero([failed_after(d, 0) for d in ev["detail"]])
+    oracle_risk = PipelineRisk(TASK, instance_seeds(), "conditional", retry_on="truth")
+    oracle_details = []
+    for i in first_failed:
+        result = oracle_risk.rollout(ev["x"][i], int(ev["y"][i]), int(ev["seed"][i]))
+        oracle_details.append(rollout_details(result))
+    oracle = [sum(failed_after(d, r) for d in oracle_details) for r in range(RETRIES + 1)]
+    lines = ["| retries | own failure detection: failures / rollouts = rate [95 % Wilson] | P(retries fail \\| first failed) | "
+             "ground-truth oracle | P(retries fail \\| first failed) |", "|---|---|---|---|---|"]
+    for r in range(RETRIES + 1):
+        cond_own = f"{own[r]}/{own[0]}" if own[0] else "–"
+        cond_oracle = f"{oracle[r]}/{len(first_failed)}" if len(first_failed) else "–"
+        lines.append(f"| {r} | {_rate_cell(own[r], row.n)} | {cond_own} | {_rate_cell(oracle[r], row.n)} | {cond_oracle} |")
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for counts, label in ((own, "own failure detection"), (oracle, "ground-truth oracle")):
+        rates = np.array(counts) / row.n
+        cis = [binomtest(k, row.n).proportion_ci(method="wilson") for k in counts]
+        ax.errorbar(range(RETRIES + 1), np.maximum(rates, 1e-6), yerr=[np.maximum(rates, 1e-6) - [c.low for c in cis],
+                    np.array([c.high for c in cis]) - rates], marker="o", capsize=3, label=label)
+    ax.set_yscale("log")
+    ax.set_xticks(range(RETRIES + 1))
+    ax.set_xlabel("retries")
+    ax.set_ylabel("failure rate (95 % Wilson; 0 drawn at 1e-6)")
+    ax.set_title(f"fig. 8-4: {row.n} rollouts of {row.scenario}", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "fig-8-4.png", dpi=110)
+    plt.close(fig)
+    (out / "oracle.jsonl").write_text("".join(json.dumps({"index": int(ev["idx"][i]), **d}) + "\n"
+                                              for i, d in zip(first_failed, oracle_details)))
+    return lines
+
+
+def write_results(target: str, text: str, path: Path = RESULTS) -> None:
+    """Put ``text`` between the target's markers in docs/results.md (appended with them where absent)."""
+    begin, end = f"<!-- reproduce:{target} -->", f"<!-- /reproduce:{target} -->"
+    doc = path.read_text()
+    block = f"{begin}\n{text}\n{end}"
+    if begin in doc and end in doc:
+        doc = doc[:doc.index(begin)] + block + doc[doc.index(end) + len(end):]
+    else:
+        doc = doc.rstrip("\n") + f"\n\n{block}\n"
+    path.write_text(doc)
+
+
+BUILDERS = {"table-8.2": table_8_2, "table-8.3": table_8_3, "fig-8-4": fig_8_4}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="kpam reproduce", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("target", choices=TARGETS)
+    p.add_argument("--quick", action="store_true", help=f"a smoke test: {QUICK.cap} rollouts per row, one worker, "
+                   "no stopping rule, nothing written to docs/results.md")
+    p.add_argument("--budget", type=int, help=f"rollouts at most per row (default {FULL.cap}; the stopping rule usually ends sooner)")
+    p.add_argument("--in-process", action="store_true", help="evaluate in this process instead of spawned workers")
+    p.add_argument("--store", type=Path, default=DEFAULT_STORE, help=f"the risk store (default {DEFAULT_STORE})")
+    p.add_argument("--out", type=Path, help="output folder (default runs/reproduce-TARGET-<time>/)")
+    args = p.parse_args(argv)
+    budget = QUICK if args.quick else FULL
+    if args.budget:
+        budget = Budget(args.budget, budget.workers, budget.batch_size, min(budget.check_every, args.budget))
+    out = args.out or Path("runs") / f"reproduce-{args.target}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    lines = BUILDERS[args.target](Store(args.store), budget, not args.quick, "in-process" if args.in_process else "spawn", out)
+    prov = {"commit": code_commit(), "machine": machine()}
+    command = "kpam reproduce " + " ".join(sys.argv[2:] if argv is None else argv)
+    footer = (f"\n`{command}`: at most {budget.cap} rollouts per row, stopping at {STOP_FAILURES} failures or a relative "
+              f"half-width of {STOP_HALF_WIDTH}{' (not applied: --quick)' if args.quick else ''}; {budget.workers} workers; "
+              f"{(time.perf_counter() - t0) / 60:.1f} min; commit {prov['commit']}; {prov['machine']}.")
+    text = "\n".join(lines) + "\n" + footer
+    (out / f"{args.target}.md").write_text(text + "\n")
+    (out / "provenance.json").write_text(json.dumps({**prov, "command": command, "budget": vars(budget)}, indent=1) + "\n")
+    print(text)
+    if not args.quick:
+        write_results(args.target, text)
+    print(f"kpam reproduce: {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,52 @@
+"""`kpam reproduce` and `kpam risk replay` on the pipeline scenarios with the shipped keypoint-error models."""
+
+from __future__ import annotations
+
+import pytest
+
+from services.risk import reproduce
+from services.risk.campaign import Campaign
+from services.risk.campaign_config import parse_config
+from services.risk.pool import LocalPool
+from services.risk.service import main as risk_main
+from services.risk.store import Store
+
+
+def test_results_go_between_the_targets_markers_and_replace_what_was_there(tmp_path):
+    doc = tmp_path / "results.md"
+    doc.write_text("# Results\n\nbefore\n")
+    reproduce.write_results("table-8.2", "| a |", doc)
+    reproduce.write_results("table-8.2", "| b |", doc)
+    text = doc.read_text()
+    assert text.count("<!-- reproduce:table-8.2 -->") == 1 and "| b |" in text and "| a |" not in text and "before" in text
+
+
+def test_a_rows_config_parses_with_its_stopping_rule():
+    config = parse_config(reproduce.campaign_text("pipeline/mug_on_shelf/full", reproduce.FULL, stop=True))
+    assert config.naive.stop_failures == reproduce.STOP_FAILURES and config.naive.stop_half_width == reproduce.STOP_HALF_WIDTH
+    assert config.budget == reproduce.FULL.cap and config.scenario == "pipeline/mug_on_shelf/full"
+
+
+@pytest.mark.slow
+def test_quick_reproductions_share_their_rows_campaigns_and_write_table_and_plot(tmp_path, capsys):
+    store = tmp_path / "risk.sqlite"
+    for target in ("fig-8-4", "table-8.3"):
+        assert reproduce.main([target, "--quick", "--in-process", "--store", str(store), "--out", str(tmp_path / target)]) == 0
+        assert (tmp_path / target / f"{target}.png").stat().st_size > 0
+        assert "rollouts" in (tmp_path / target / f"{target}.md").read_text()
+    campaigns = Store(store).campaigns()
+    assert len(campaigns) == 3  # the conditional row was run once, for the figure, and reused by the table
+    assert all(c.state == "done" for c in campaigns)
+
+
+@pytest.mark.slow
+def test_a_stored_rollout_replays_to_the_same_outcome_with_a_video(tmp_path, capsys):
+    text = 'scenario = "pipeline/mug_on_shelf/conditional"\nalgorithm = "naive"\nseed = 4\nbudget = 1\nworkers = 1\nbatch_size = 1\n'
+    store = Store(tmp_path / "s.sqlite")
+    cid = store.create_campaign(text)
+    Campaign(store, cid, parse_config(text), LocalPool(1), show_progress=False).run()
+    video = tmp_path / "replay.mp4"
+    with pytest.raises(SystemExit) as done:
+        risk_main(["replay", cid, "0", "--store", str(tmp_path / "s.sqlite"), "--video", str(video)])
+    assert done.value.code == 0, capsys.readouterr().out
+    assert "replay matches" in capsys.readouterr().out and video.stat().st_size > 0
