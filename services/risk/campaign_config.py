@@ -5,6 +5,7 @@
     seed = 7
     budget = 20000                      # risk evaluations at most
     workers = 2                         # risk workers the campaign waits for (or spawns)
+    services = "own"                    # where spawned workers run pipeline rollouts (services/risk/rollout_stack.py)
     batch_size = 50                     # evaluations per request to one worker
 
     [splitting]                         # optional; the defaults of SplittingConfig
@@ -83,6 +84,7 @@ class CampaignConfig:
     budget: int
     workers: int = 1
     batch_size: int = 50
+    services: str = "local"  # spawned workers' --services
     splitting: SplittingSection = field(default_factory=SplittingSection)
     naive: NaiveSection = field(default_factory=NaiveSection)
     search: SearchSection = field(default_factory=SearchSection)
@@ -116,7 +118,13 @@ def parse_config(text: str, source: str = "config") -> CampaignConfig:
             raise ConfigError(f"{source}: {name} must be at least 1, got {getattr(config, name)}")
     if not 0 <= config.seed < 2**63:
         raise ConfigError(f"{source}: seed must be in [0, 2**63), got {config.seed}")
+    from services.risk.rollout_stack import parse_services
     from services.risk.scenarios import make_scenario
+
+    try:
+        parse_services(config.services, "w0")
+    except ValueError as exc:
+        raise ConfigError(f"{source}: services: {exc}") from None
 
     try:
         make_scenario(config.scenario)

@@ -34,11 +34,11 @@ class LookRisk:
     """r(x, y; seed): the largest keypoint error [m] of an episode's first look, on this process's own service cores."""
 
     def __init__(self, task: str, seeds: np.ndarray):
-        from services.stacks import local_stack  # the service cores: loaded only where risks are evaluated
+        from services.risk.rollout_stack import rollout_stack
 
         self.task, self.category, self.seeds = task, TASKS[task], seeds
         self.names = get_category(self.category).keypoint_names
-        self.stack, _ = local_stack()
+        self.stack = rollout_stack()
 
     def look(self, x: np.ndarray, y: int, seed: int) -> dict:
         from services.episodes.pick_place import perceive_scene

@@ -101,10 +101,10 @@ class PipelineRisk:
     """r(x, y; seed) over full episodes on a stack of this process's own service cores."""
 
     def __init__(self, task: str, seeds: np.ndarray, error_model: str | None = None, retry_on: str = "belief"):
-        from services.stacks import local_stack  # the service cores: loaded only where risks are evaluated
+        from services.risk.rollout_stack import rollout_stack
 
         self.task, self.category, self.seeds, self.retry_on = task, TASKS[task], seeds, retry_on
-        self.stack, _ = local_stack()
+        self.stack = rollout_stack()
         self.errors = None
         if error_model is not None:
             from services.risk.error_models import WEIGHTS_DIR, load_error_model

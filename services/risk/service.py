@@ -57,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("worker", help="evaluate risks for campaigns, announced by liveliness")
     p.add_argument("--instance", default=keys.as_chunk(f"{socket.gethostname()}-{os.getpid()}"), help="worker name (default host-pid)")
+    p.add_argument("--services", default="local", help="where pipeline rollouts run: local (the service cores in this process, "
+                   "default), own (start this worker's own simulator, planner, controller and perception on its router), or "
+                   "sim=NAME,planner=NAME,ctrl=NAME,perception=NAME (instances already on the bus)")
     add_bus_args(p)
     p.set_defaults(func=cmd_worker)
 
@@ -103,15 +106,32 @@ def cmd_serve(args) -> int:
 
 
 def cmd_worker(args) -> int:
+    from services.risk import rollout_stack
     from services.risk.worker import WorkerCore
 
     core = WorkerCore(args.instance)
+    try:
+        names = rollout_stack.parse_services(args.services, args.instance)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    own = None
+    if args.services == "own":
+        if not args.connect:
+            raise ConfigError("--services own: the worker's services join its router: give --connect")
+        own = rollout_stack.start_own(names, args.connect[0], Path(args.tls) if args.tls else None,
+                                      Path("runs") / f"risk-worker-{args.instance}-services")
 
     def declare(bus: Bus):
+        if names is not None:
+            rollout_stack.use_services(bus, names)
         bus.serve(keys.risk_worker_evaluate(args.instance), EvaluateRequest, lambda r, _k: core.evaluate(r))
-        return lambda: {"scenarios loaded": ",".join(core.loaded())}
+        return lambda: {"scenarios loaded": ",".join(core.loaded()), "services": args.services}
 
-    run_service("risk-worker", args.instance, bus_config(args, "risk-worker"), declare)
+    try:
+        run_service("risk-worker", args.instance, bus_config(args, "risk-worker"), declare)
+    finally:
+        if own is not None:
+            own.stop()
     return 0
 
 
@@ -140,7 +160,7 @@ def run_campaign(store: Store, campaign_id: str, config, mode: str, bus_config_o
 
     if mode == "in-process":
         return Campaign(store, campaign_id, config, LocalPool(config.batch_size), show_progress=show_progress).run()
-    supervisor = _spawn(config.workers) if mode == "spawn" else None
+    supervisor = _spawn(config.workers, config.services) if mode == "spawn" else None
     try:
         with Bus(bus_config_of() if supervisor is None else supervisor.client_config("risk")) as bus:
             bus.announce(keys.alive("risk-campaign", campaign_id))
@@ -160,8 +180,8 @@ def run_campaign(store: Store, campaign_id: str, config, mode: str, bus_config_o
     return result
 
 
-def _spawn(n_workers: int):
-    """A private router and ``n_workers`` worker processes on loopback, logs under runs/."""
+def _spawn(n_workers: int, services: str = "local"):
+    """A private router and ``n_workers`` worker processes on loopback (each with ``--services``), logs under runs/."""
     import time
 
     from services.supervisor import Supervisor
@@ -169,7 +189,7 @@ def _spawn(n_workers: int):
     supervisor = Supervisor(free_loopback_endpoint(), Path("runs") / f"risk-workers-{time.strftime('%Y%m%d-%H%M%S')}")
     supervisor.start("router", ["router", "--listen", supervisor.endpoint])
     for i in range(n_workers):
-        supervisor.start(f"worker{i}", ["risk", "worker", "--instance", f"w{i}", "--connect", supervisor.endpoint])
+        supervisor.start(f"worker{i}", ["risk", "worker", "--instance", f"w{i}", "--connect", supervisor.endpoint, "--services", services])
     supervisor.watch()  # a worker that dies is restarted; its batches are re-sent meanwhile
     return supervisor
 

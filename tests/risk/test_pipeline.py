@@ -93,3 +93,19 @@ def test_a_campaign_stores_each_rollouts_outcome_with_its_risk(tmp_path):
 def test_the_example_campaign_config_loads():
     config = load_config(Path(__file__).parents[2] / "services" / "risk" / "campaigns" / "pipeline-shelf-naive.toml")
     assert config.scenario == "pipeline/mug_on_shelf"
+
+
+@pytest.mark.slow
+def test_a_worker_driving_its_own_services_over_the_bus_gives_the_in_process_rollouts(tmp_path):
+    from services.risk.service import run_campaign
+
+    def details(services: str, mode: str) -> tuple[list, list]:
+        text = (f'scenario = "pipeline/mug_on_shelf/full"\nalgorithm = "naive"\nseed = 8\nbudget = 2\nworkers = 1\n'
+                f'batch_size = 2\nservices = "{services}"\n')
+        store = Store(tmp_path / f"{services}.sqlite")
+        cid = store.create_campaign(text)
+        assert run_campaign(store, cid, parse_config(text), mode)["status"] == "done"
+        ev = store.evaluations(cid)
+        return list(ev["risk"]), [{k: v for k, v in d.items() if k != "wall_time_s"} for d in ev["detail"]]
+
+    assert details("own", "spawn") == details("local", "in-process")
