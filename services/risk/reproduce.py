@@ -22,6 +22,7 @@ where it was interrupted). Each target writes Markdown, a PNG and rows.json unde
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -56,6 +57,7 @@ class Budget:
     workers: int
     batch_size: int
     check_every: int
+    services: str = "local"  # where spawned workers run the rollouts (services/risk/rollout_stack.py)
 
 
 FULL = Budget(cap=20_000, workers=2, batch_size=5, check_every=200)
@@ -66,7 +68,8 @@ def campaign_text(scenario: str, budget: Budget, stop: bool) -> str:
     """The campaign config of one row."""
     rules = f"stop_failures = {STOP_FAILURES}\nstop_half_width = {STOP_HALF_WIDTH}\ncheck_every = {budget.check_every}\n" if stop else ""
     return (f'# kpam reproduce: one row\nscenario = "{scenario}"\nalgorithm = "naive"\nseed = {SEED}\nbudget = {budget.cap}\n'
-            f'workers = {budget.workers}\nbatch_size = {budget.batch_size}\n\n[naive]\ninterval = "wilson"\n{rules}')
+            f'workers = {budget.workers}\nbatch_size = {budget.batch_size}\nservices = "{budget.services}"\n\n'
+            f'[naive]\ninterval = "wilson"\n{rules}')
 
 
 @dataclass
@@ -226,12 +229,15 @@ def main(argv: list[str] | None = None) -> int:
                    "no stopping rule, nothing written to docs/results.md")
     p.add_argument("--budget", type=int, help=f"rollouts at most per row (default {FULL.cap}; the stopping rule usually ends sooner)")
     p.add_argument("--in-process", action="store_true", help="evaluate in this process instead of spawned workers")
+    p.add_argument("--services", default="local", choices=("local", "own"), help="where spawned workers run rollouts: in "
+                   "their own process (default) or on their own service processes over the bus (the same rollouts)")
     p.add_argument("--store", type=Path, default=DEFAULT_STORE, help=f"the risk store (default {DEFAULT_STORE})")
     p.add_argument("--out", type=Path, help="output folder (default runs/reproduce-TARGET-<time>/)")
     args = p.parse_args(argv)
     budget = QUICK if args.quick else FULL
+    budget = dataclasses.replace(budget, services=args.services)
     if args.budget:
-        budget = Budget(args.budget, budget.workers, budget.batch_size, min(budget.check_every, args.budget))
+        budget = dataclasses.replace(budget, cap=args.budget, check_every=min(budget.check_every, args.budget))
     out = args.out or Path("runs") / f"reproduce-{args.target}-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -243,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{(time.perf_counter() - t0) / 60:.1f} min; commit {prov['commit']}; {prov['machine']}.")
     text = "\n".join(lines) + "\n" + footer
     (out / f"{args.target}.md").write_text(text + "\n")
-    (out / "provenance.json").write_text(json.dumps({**prov, "command": command, "budget": vars(budget)}, indent=1) + "\n")
+    (out / "provenance.json").write_text(json.dumps({**prov, "command": command, "budget": dataclasses.asdict(budget)}, indent=1) + "\n")
     print(text)
     if not args.quick:
         write_results(args.target, text)
