@@ -6,15 +6,16 @@
 - Y, empirical: N_INSTANCES held-out instances, the first instance seeds of the ``test`` split,
   embedded for the kNN graph by their shape parameters, each scaled to [0, 1] over Y.
 - r(x, y; seed): one physical pick-and-place episode on the scene the seam builds from (x, y)
-  (``SceneSample``; its texture from the rollout seed), on this process's own stack of service cores,
-  with no keypoint network: the keypoints planned on are the true ones (the thesis's baseline), or,
-  with ``/<model>``, the true ones plus an error that the keypoint-error model
-  (``services.risk.error_models``, weights in ``services/risk/error_models/``) draws at (x, y) from the
-  rollout seed. The episode retries up to RETRIES times on its own failure detection, each attempt with
-  a fresh draw, and every attempt's outcome is stored (fig. 8-4); the risk is the first attempt's:
-  the largest placed-keypoint error [m] where the task's checks pass, RISK_NOT_PLACED otherwise (a
-  planning, grasp or execution failure, a task check that fails after release). Failure: r >=
-  THRESHOLD, the thesis's 4 cm.
+  (``SceneSample``; its texture from the rollout seed), on the worker's stack
+  (``services.risk.rollout_stack``). The keypoints planned on are the true ones (the thesis's
+  baseline); with ``/<model>``, the true ones plus an error that the keypoint-error model
+  (``services.risk.error_models``, weights in ``services/risk/error_models/``) draws at (x, y) from
+  the rollout seed; with ``/perception``, the deployed perception's (the direct Monte Carlo that the
+  factorisation, eqs. 8.6–8.7, is checked against). The episode retries up to RETRIES times on its
+  own failure detection, each attempt with a fresh draw, and every attempt's outcome is stored
+  (fig. 8-4); the risk is the first attempt's: the largest placed-keypoint error [m] where the
+  task's checks pass, RISK_NOT_PLACED otherwise (a planning, grasp or execution failure, a task
+  check that fails after release). Failure: r >= THRESHOLD, the thesis's 4 cm.
 
 Registered when this module is imported (``services.risk.scenarios.PLUGIN_MODULES``).
 """
@@ -42,6 +43,7 @@ THRESHOLD = PLACEMENT_TOL  # [m] a placed keypoint this far from its target is a
 RISK_NOT_PLACED = 1.0  # [m] the risk of an attempt that did not place the object
 RETRIES = 3  # attempts after a first that the episode believes failed (thesis fig. 8-4: 0 to 3 retries)
 ERROR_MODELS = ("isotropic", "full", "conditional")  # services.risk.error_models.MODELS (imported only where risks run)
+PERCEPTION = "perception"  # in place of a model: the deployed perception in the loop (the direct, unfactorised rollout)
 WORLD_ID = "risk"
 
 
@@ -105,8 +107,8 @@ class PipelineRisk:
 
         self.task, self.category, self.seeds, self.retry_on = task, TASKS[task], seeds, retry_on
         self.stack = rollout_stack()
-        self.errors = None
-        if error_model is not None:
+        self.errors, self.perceive = None, error_model == PERCEPTION
+        if error_model is not None and not self.perceive:
             from services.risk.error_models import WEIGHTS_DIR, load_error_model
 
             self.errors = load_error_model(WEIGHTS_DIR / f"{error_model}.pt")
@@ -120,8 +122,8 @@ class PipelineRisk:
     def rollout(self, x: np.ndarray, y: int, seed: int, video: Path | None = None):
         from services.episodes.pick_place import EpisodeOptions, run_pick_place
 
-        options = EpisodeOptions(keypoints="given", keypoint_offsets_W=self.offsets_W(x, y, seed), retries=RETRIES,
-                                 retry_on=self.retry_on, world_id=WORLD_ID, video=video)
+        keypoints = dict(keypoints="perception") if self.perceive else dict(keypoints="given", keypoint_offsets_W=self.offsets_W(x, y, seed))
+        options = EpisodeOptions(**keypoints, retries=RETRIES, retry_on=self.retry_on, world_id=WORLD_ID, video=video)
         return run_pick_place(self.stack, self.task, scene_of(self.category, x, self.seeds[y], seed), int(seed), options)
 
     def __call__(self, xs: np.ndarray, ys: np.ndarray, seeds: np.ndarray) -> np.ndarray:
@@ -166,7 +168,7 @@ def _factory(task: str, lying: bool, error_model: str | None) -> Callable[[], Sc
 
 
 for _task in TASKS:
-    for _model in (None, *ERROR_MODELS):
+    for _model in (None, *ERROR_MODELS, PERCEPTION):
         register(scenario_name(_task, False, _model), _factory(_task, False, _model))
 for _task in LYING_TASKS:
     register(scenario_name(_task, True), _factory(_task, True, None))

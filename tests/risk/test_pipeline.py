@@ -56,7 +56,7 @@ def test_a_rollout_fails_after_r_retries_by_the_attempt_it_stopped_at():
 
 def test_each_attempt_draws_its_own_keypoint_errors_from_the_rollout_seed():
     assert error_seed(5, 0) == error_seed(5, 0) != error_seed(5, 1) != error_seed(6, 1)
-    names = {"pipeline/mug_on_shelf", "pipeline/mug_on_shelf-lying",
+    names = {"pipeline/mug_on_shelf", "pipeline/mug_on_shelf-lying", "pipeline/mug_on_shelf/perception",
              *(f"pipeline/{task}/{model}" for task in ("mug_on_shelf", "mug_on_rack", "shoe_on_rack") for model in ERROR_MODELS)}
     assert names <= set(SCENARIOS)
 
@@ -109,3 +109,8 @@ def test_a_worker_driving_its_own_services_over_the_bus_gives_the_in_process_rol
         return list(ev["risk"]), [{k: v for k, v in d.items() if k != "wall_time_s"} for d in ev["detail"]]
 
     assert details("own", "spawn") == details("local", "in-process")
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (Path(__file__).parents[2] / "services" / "risk" / "campaigns").glob("*.toml")))
+def test_every_shipped_campaign_config_loads(name):
+    assert load_config(Path(__file__).parents[2] / "services" / "risk" / "campaigns" / name).budget >= 1
