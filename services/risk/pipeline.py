@@ -89,8 +89,10 @@ def risk_of(result) -> float:
 
 def failed_after(detail: dict, retries: int) -> bool:
     """Whether a stored rollout (``rollout_details``) fails with at most ``retries`` retries: the outcome of
-    the attempt it stopped at."""
-    outcomes = detail["attempts"]
+    the attempt it stopped at; one whose evaluation failed (no attempts stored) fails at every count (the NaN policy)."""
+    outcomes = (detail or {}).get("attempts")
+    if not outcomes:
+        return True
     return outcome_risk(outcomes[min(retries, len(outcomes) - 1)]) >= THRESHOLD
 
 

@@ -52,6 +52,7 @@ def test_a_rollout_fails_after_r_retries_by_the_attempt_it_stopped_at():
     detail = {"attempts": [_attempt(0.0, ["not placed"], False), _attempt(0.05, believed=False), _attempt(0.01)]}
     assert [failed_after(detail, r) for r in range(4)] == [True, True, False, False]
     assert [failed_after({"attempts": [_attempt(0.02)]}, r) for r in range(4)] == [False] * 4
+    assert failed_after({"error": "RuntimeError: diverged"}, 3) and failed_after(None, 0)  # a NaN evaluation
 
 
 def test_each_attempt_draws_its_own_keypoint_errors_from_the_rollout_seed():
