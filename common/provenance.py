@@ -13,12 +13,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def code_commit() -> str:
-    """The checkout's commit (short), ``+dirty`` when tracked files other than results (``bench/results/``)
-    differ from it; ``unknown`` outside git."""
+    """The checkout's commit (short), ``+dirty`` when tracked files other than results (``bench/results/``,
+    ``docs/results.md``) differ from it; ``unknown`` outside git."""
     try:
         head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True)
         dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no", "--", ".",
-                                ":(exclude)bench/results"],
+                                ":(exclude)bench/results", ":(exclude)docs/results.md"],
                                capture_output=True, text=True, check=True)
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
