@@ -314,8 +314,8 @@ def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
             outcome = {**scorer.outcome(belief.success), "reason": belief.reason}
             if options.retry_on == "truth" and outcome["success"]:
                 break
+            _recover(ep)  # where it fails, the final score is this attempt's outcome
             result.attempt_outcomes.append(outcome)  # the last attempt's is the final score's
-            _recover(ep)
         scorer.score(result)
         result.success = not result.failed_checks
         result.reason = "placed" if result.success else "not placed: " + ", ".join(result.failed_checks)

@@ -14,7 +14,8 @@ successes (``services.risk.perception_errors``). Three models, in torch, all ove
   fitted by maximum likelihood, gives a held-out likelihood to compare with the Gaussians and to stop
   early on, and needs no adversarial balance on 2,000 tuples.
 
-Samples are truncated to perception successes (every keypoint within PERCEPTION_TOL), as Q is.
+Samples are truncated to perception successes (every keypoint within PERCEPTION_TOL), as Q is (the models are
+fitted to the successes untruncated: their tails are slightly narrow, so the failure rates slightly low).
 The tuples are split by instance: FIT_SHARE of the instances fit, VAL_SHARE choose the stopping
 epoch, the rest are held out for ``held_out_check`` (energy distance with a permutation test, the
 energy distance of the fit set itself for scale, and the coverage of error quantiles).
@@ -244,20 +245,21 @@ def energy_distance(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def energy_test(a: np.ndarray, b: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:
-    """(energy distance, permutation p-value) of a against b."""
+    """(energy distance, p-value) of paired samples a[i], b[i] (one observed error and one model draw at the same
+    condition): under the model both members of a pair have the same law, so the permutations swap within pairs."""
     observed = energy_distance(a, b)
-    pooled = np.vstack([a, b])
     beyond = 0
     for _ in range(PERMUTATIONS):
-        order = rng.permutation(len(pooled))
-        beyond += energy_distance(pooled[order[:len(a)]], pooled[order[len(a):]]) >= observed
+        swap = rng.random(len(a)) < 0.5
+        beyond += energy_distance(np.where(swap[:, None], b, a), np.where(swap[:, None], a, b)) >= observed
     return observed, (beyond + 1) / (PERMUTATIONS + 1)
 
 
 def held_out_check(model: ErrorModel, fit: ErrorData, held: ErrorData, seed: int) -> dict:
     """How well the model matches errors it was not fitted on: the held-out likelihood [nats per tuple, e in cm],
-    the energy distance [cm] of held-out errors to model draws at the same conditions (with its permutation
-    p-value; and of the fit set to the held-out set for scale), and per quantile q the coverage: the fraction of
+    the energy distance [cm] of held-out errors to model draws at the same conditions (with its paired
+    permutation p-value; and of as many fit tuples to the held-out ones, for scale: the statistic's size depends
+    on the sample sizes), and per quantile q the coverage: the fraction of
     held-out tuples whose worst keypoint error and whose error per keypoint lie under the model's q-quantile at their
     condition (calibrated: about q)."""
     rng = np.random.default_rng(seed)
@@ -277,7 +279,7 @@ def held_out_check(model: ErrorModel, fit: ErrorData, held: ErrorData, seed: int
         worst = observed_norm.max(1) <= np.quantile(model_norm.max(2), q, axis=1)
         coverage[str(q)] = {"worst": round(float(worst.mean()), 4),
                             **{k: round(float(per_keypoint[:, i].mean()), 4) for i, k in enumerate(model.names)}}
-    fit_e = fit.offsets.reshape(len(fit.ys), -1) * CM
+    fit_e = fit.offsets.reshape(len(fit.ys), -1)[rng.choice(len(fit.ys), len(held.ys), replace=False)] * CM  # as many
     return {"held_out_tuples": len(held.ys), "held_out_instances": int(len(np.unique(held.ys))),
             "nll_nats": round(nll, 4), "energy_distance_cm": round(energy, 5), "energy_p_value": round(p_value, 4),
             "energy_distance_fit_vs_held_out_cm": round(energy_distance(fit_e, e_held), 5), "coverage": coverage}

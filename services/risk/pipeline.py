@@ -43,6 +43,7 @@ THRESHOLD = PLACEMENT_TOL  # [m] a placed keypoint this far from its target is a
 RISK_NOT_PLACED = 1.0  # [m] the risk of an attempt that did not place the object
 RETRIES = 3  # attempts after a first that the episode believes failed (thesis fig. 8-4: 0 to 3 retries)
 ERROR_MODELS = ("isotropic", "full", "conditional")  # services.risk.error_models.MODELS (imported only where risks run)
+MODEL_CATEGORY = "mug"  # the shipped error models' (fitted on perception/mug_on_shelf)
 PERCEPTION = "perception"  # in place of a model: the deployed perception in the loop (the direct, unfactorised rollout)
 WORLD_ID = "risk"
 
@@ -93,7 +94,7 @@ def failed_after(detail: dict, retries: int) -> bool:
     outcomes = (detail or {}).get("attempts")
     if not outcomes:
         return True
-    return outcome_risk(outcomes[min(retries, len(outcomes) - 1)]) >= THRESHOLD
+    return not outcome_risk(outcomes[min(retries, len(outcomes) - 1)]) < THRESHOLD  # NaN fails
 
 
 def error_seed(seed: int, attempt: int) -> int:
@@ -116,7 +117,8 @@ class PipelineRisk:
             self.errors = load_error_model(WEIGHTS_DIR / f"{error_model}.pt")
 
     def offsets_W(self, x: np.ndarray, y: int, seed: int) -> tuple[dict[str, np.ndarray], ...]:
-        """Per attempt, the errors [m] added to the true keypoints."""
+        """Per attempt, the errors [m] added to the true keypoints; every attempt's drawn at the start pose x (a retry
+        after the object moved sees it elsewhere: an approximation of the retries' errors)."""
         if self.errors is None:
             return ({k: np.zeros(3) for k in get_category(self.category).keypoint_names},)
         return tuple(self.errors.offsets_W(x, y, 1, error_seed(seed, a))[0] for a in range(RETRIES + 1))
@@ -169,8 +171,8 @@ def _factory(task: str, lying: bool, error_model: str | None) -> Callable[[], Sc
     return lambda: pipeline_scenario(task, lying, error_model)
 
 
-for _task in TASKS:
-    for _model in (None, *ERROR_MODELS, PERCEPTION):
+for _task, _category in TASKS.items():
+    for _model in (None, PERCEPTION, *(ERROR_MODELS if _category == MODEL_CATEGORY else ())):
         register(scenario_name(_task, False, _model), _factory(_task, False, _model))
 for _task in LYING_TASKS:
     register(scenario_name(_task, True), _factory(_task, True, None))

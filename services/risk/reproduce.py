@@ -6,10 +6,11 @@
 - ``table-8.3``: the three error models side by side;
 - ``fig-8-4``: the failure rate against 0–3 retries. The episode's own failure detection decides a
   retry (each attempt draws fresh keypoint errors); every rollout of the conditional row ran its
-  retries, so the rate after r retries is read from its stored attempts, which is
-  P(first fails) × P(the r retries fail | first failed) with the second factor measured on the first
-  attempt's failures. The ground-truth oracle (retry_on="truth") reruns those failures in process
-  (the first attempt is the same rollout; where it succeeded the oracle stops there too).
+  retries, so the rate after r retries is read from its stored attempts: P(first fails) ×
+  P(r retries fail | first failed), plus the rollouts whose first attempt succeeded but was believed
+  failed and then failed on a retry. The ground-truth oracle (retry_on="truth") retries exactly the
+  first attempt's failures: those are rerun in process (the first attempt is the same rollout), so
+  its rate is P(first fails) × P(r oracle retries fail | first failed).
 
 Every row is a naive campaign on `pipeline/mug_on_shelf[/<model>]` with the same seed, so row i of
 each campaign has the same pose, instance and rollout seed (common random numbers), run until
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import sys
 import time
@@ -65,11 +67,23 @@ QUICK = Budget(cap=4, workers=1, batch_size=2, check_every=4)
 
 
 def campaign_text(scenario: str, budget: Budget, stop: bool) -> str:
-    """The campaign config of one row."""
+    """The campaign config of one row; its first line names the error model's weights (a refit is a new campaign)."""
     rules = f"stop_failures = {STOP_FAILURES}\nstop_half_width = {STOP_HALF_WIDTH}\ncheck_every = {budget.check_every}\n" if stop else ""
-    return (f'# kpam reproduce: one row\nscenario = "{scenario}"\nalgorithm = "naive"\nseed = {SEED}\nbudget = {budget.cap}\n'
+    return (f'# kpam reproduce: one row; {weights_digest(scenario)}\nscenario = "{scenario}"\nalgorithm = "naive"\nseed = {SEED}\n'
+            f'budget = {budget.cap}\n'
             f'workers = {budget.workers}\nbatch_size = {budget.batch_size}\nservices = "{budget.services}"\n\n'
             f'[naive]\ninterval = "wilson"\n{rules}')
+
+
+def weights_digest(scenario: str) -> str:
+    """"error model <sha256 prefix>" of the scenario's error-model weights, or "no error model"."""
+    from services.risk.error_models import WEIGHTS_DIR
+
+    model = scenario.split("/")[2] if scenario.count("/") == 2 else ""
+    path = WEIGHTS_DIR / f"{model}.pt"
+    if not model or not path.exists():
+        return "no error model"
+    return f"error model {model} {hashlib.sha256(path.read_bytes()).hexdigest()[:16]}"
 
 
 @dataclass
@@ -175,6 +189,7 @@ def fig_8_4(store: Store, budget: Budget, stop: bool, mode: str, out: Path) -> l
     ev = row.evaluations
     own = [sum(failed_after(d, r) for d in ev["detail"]) for r in range(RETRIES + 1)]
     first_failed = np.flatnonzero([failed_after(d, 0) for d in ev["detail"]])
+    own_given_first = [sum(failed_after(ev["detail"][i], r) for i in first_failed) for r in range(RETRIES + 1)]
     oracle_risk = PipelineRisk(TASK, instance_seeds(), "conditional", retry_on="truth")
     oracle_details = []
     for i in first_failed:
@@ -184,7 +199,7 @@ def fig_8_4(store: Store, budget: Budget, stop: bool, mode: str, out: Path) -> l
     lines = ["| retries | own failure detection: failures / rollouts = rate [95 % Wilson] | P(retries fail \\| first failed) | "
              "ground-truth oracle | P(retries fail \\| first failed) |", "|---|---|---|---|---|"]
     for r in range(RETRIES + 1):
-        cond_own = f"{own[r]}/{own[0]}" if own[0] else "–"
+        cond_own = f"{own_given_first[r]}/{len(first_failed)}" if len(first_failed) else "–"
         cond_oracle = f"{oracle[r]}/{len(first_failed)}" if len(first_failed) else "–"
         lines.append(f"| {r} | {_rate_cell(own[r], row.n)} | {cond_own} | {_rate_cell(oracle[r], row.n)} | {cond_oracle} |")
     fig, ax = plt.subplots(figsize=(5, 3.5))

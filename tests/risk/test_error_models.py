@@ -62,7 +62,7 @@ def test_draws_are_perception_successes_seeded_and_survive_a_save(fitted, tmp_pa
 def test_the_energy_test_tells_a_shifted_sample_from_a_fresh_one():
     rng = np.random.default_rng(0)
     a, same, shifted = (synthetic(150, s).offsets.reshape(150, -1) for s in (1, 2, 3))
-    shifted = shifted + 0.004
+    shifted = shifted + 0.002
     assert em.energy_test(a, same, rng)[1] > 0.05
     assert em.energy_test(a, shifted, rng)[1] < 0.01
 

@@ -58,8 +58,8 @@ def test_a_rollout_fails_after_r_retries_by_the_attempt_it_stopped_at():
 def test_each_attempt_draws_its_own_keypoint_errors_from_the_rollout_seed():
     assert error_seed(5, 0) == error_seed(5, 0) != error_seed(5, 1) != error_seed(6, 1)
     names = {"pipeline/mug_on_shelf", "pipeline/mug_on_shelf-lying", "pipeline/mug_on_shelf/perception",
-             *(f"pipeline/{task}/{model}" for task in ("mug_on_shelf", "mug_on_rack", "shoe_on_rack") for model in ERROR_MODELS)}
-    assert names <= set(SCENARIOS)
+             *(f"pipeline/{task}/{model}" for task in ("mug_on_shelf", "mug_on_rack") for model in ERROR_MODELS)}
+    assert names <= set(SCENARIOS) and "pipeline/shoe_on_rack/full" not in SCENARIOS  # the models are of mug keypoints
 
 
 @pytest.mark.slow
