@@ -16,7 +16,7 @@ Every row is a naive campaign on `pipeline/mug_on_shelf[/<model>]` with the same
 each campaign has the same pose, instance and rollout seed (common random numbers), run until
 STOP_FAILURES first-attempt failures or a 95 % interval within STOP_HALF_WIDTH of the estimate,
 at most ``--budget`` rollouts. A campaign of the same configuration in the store is reused (resumed
-where it was interrupted). Each target writes Markdown, a PNG and rows.json under runs/, and, unless
+where it was interrupted). Each target writes Markdown, a PNG and provenance.json under runs/, and, unless
 ``--quick``, its table into docs/results.md between ``<!-- reproduce:TARGET -->`` markers.
 """
 
