@@ -149,11 +149,11 @@ class ConditionalMixture(nn.Module):
         for epoch in (bar := tqdm(range(EPOCHS), desc=f"conditional error model, {self.mixtures} components", unit="epoch",
                                    disable=None)):  # no bar off a terminal
             optimiser.zero_grad()
-            loss = -self.distribution(c).log_prob(e).mean()
+            loss = mean_nll(self, e, c)
             loss.backward()
             optimiser.step()
             with torch.no_grad():
-                val = float(-self.distribution(c_val).log_prob(e_val).mean())
+                val = float(mean_nll(self, e_val, c_val))
             history.append({"epoch": epoch, "fit_nll": float(loss.detach()), "val_nll": val})
             bar.set_postfix(fit=f"{float(loss.detach()):.3f}", val=f"{val:.3f}")
             if val < best:
@@ -162,6 +162,11 @@ class ConditionalMixture(nn.Module):
                 break
         self.load_state_dict(best_state)
         return {"best_epoch": best_epoch, "epochs_run": len(history), "history": history}
+
+
+def mean_nll(module: nn.Module, e: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+    """The mean negative log-likelihood [nats] of errors e [cm] at conditions c."""
+    return -module.distribution(c).log_prob(e).mean()
 
 
 def make_model(name: str, dim: int, condition_dim: int, mixtures: int = 1) -> nn.Module:
@@ -201,11 +206,10 @@ class ErrorModel:
                     return out
         raise RuntimeError(f"error model {self.name}: {len(todo)} conditions without a sample under {PERCEPTION_TOL} m")
 
-    def offsets_W(self, x: np.ndarray, y: int, n: int, seed: int) -> tuple[dict[str, np.ndarray], ...]:
-        """``n`` independent draws of the offsets [m] at (x, y), one per attempt, from the rollout seed."""
-        generator = torch.Generator().manual_seed(int(seed) % 2**63)
-        draws = self.sample(np.repeat(x[None], n, axis=0), np.full(n, y), generator)
-        return tuple({k: d[i] for i, k in enumerate(self.names)} for d in draws)
+    def offsets_W(self, x: np.ndarray, y: int, seed: int) -> dict[str, np.ndarray]:
+        """One draw of the keypoints' offsets [m] at (x, y) from ``seed``."""
+        draw = self.sample(x[None], np.array([y]), torch.Generator().manual_seed(int(seed) % 2**63))[0]
+        return {k: draw[i] for i, k in enumerate(self.names)}
 
     def save(self, path: Path, metrics: dict) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -266,7 +270,7 @@ def held_out_check(model: ErrorModel, fit: ErrorData, held: ErrorData, seed: int
     generator = torch.Generator().manual_seed(seed)
     e_held = held.offsets.reshape(len(held.ys), -1) * CM
     with torch.no_grad():
-        nll = float(-model.module.distribution(model.conditioner(held.xs, held.ys)).log_prob(torch.as_tensor(e_held, dtype=torch.float32)).mean())
+        nll = float(mean_nll(model.module, torch.as_tensor(e_held, dtype=torch.float32), model.conditioner(held.xs, held.ys)))
     drawn = model.sample(held.xs, held.ys, generator).reshape(len(held.ys), -1) * CM
     energy, p_value = energy_test(e_held, drawn, rng)
     repeats = model.sample(np.repeat(held.xs, CHECK_SAMPLES, axis=0), np.repeat(held.ys, CHECK_SAMPLES), generator)
@@ -295,15 +299,13 @@ def fit_model(name: str, data: ErrorData, scenario: str, seed: int) -> tuple[Err
     def tensors(d: ErrorData):
         return torch.as_tensor(d.offsets.reshape(len(d.ys), -1) * CM, dtype=torch.float32), conditioner(d.xs, d.ys)
 
-    def val_nll(module: nn.Module) -> float:
-        with torch.no_grad():
-            return float(-module.distribution(tensors(val)[1]).log_prob(tensors(val)[0]).mean())
-
+    fit_t, val_t = tensors(fit), tensors(val)
     candidates = []
     for mixtures in MIXTURE_CHOICES if name == "conditional" else (1,):
         module = make_model(name, 3 * len(data.names), conditioner.dim, mixtures)
-        training = module.fit(*tensors(fit), *tensors(val))
-        candidates.append((val_nll(module), mixtures, module, training))
+        training = module.fit(*fit_t, *val_t)
+        with torch.no_grad():
+            candidates.append((float(mean_nll(module, *val_t)), mixtures, module, training))
     best_nll, mixtures, module, training = min(candidates, key=lambda t: t[0])
     if name == "conditional":
         training = {**training, "mixtures": mixtures, "val_nll_by_mixtures": {m: round(v, 4) for v, m, _, _ in candidates}}

@@ -103,7 +103,7 @@ def error_seed(seed: int, attempt: int) -> int:
 
 
 class PipelineRisk:
-    """r(x, y; seed) over full episodes on a stack of this process's own service cores."""
+    """r(x, y; seed) over full episodes on the worker's stack (``rollout_stack``)."""
 
     def __init__(self, task: str, seeds: np.ndarray, error_model: str | None = None, retry_on: str = "belief"):
         from services.risk.rollout_stack import rollout_stack
@@ -121,7 +121,7 @@ class PipelineRisk:
         after the object moved sees it elsewhere: an approximation of the retries' errors)."""
         if self.errors is None:
             return ({k: np.zeros(3) for k in get_category(self.category).keypoint_names},)
-        return tuple(self.errors.offsets_W(x, y, 1, error_seed(seed, a))[0] for a in range(RETRIES + 1))
+        return tuple(self.errors.offsets_W(x, y, error_seed(seed, a)) for a in range(RETRIES + 1))
 
     def rollout(self, x: np.ndarray, y: int, seed: int, video: Path | None = None):
         from services.episodes.pick_place import EpisodeOptions, run_pick_place

@@ -93,17 +93,14 @@ class Row:
     campaign: str
     n: int
     failures: int  # of the first attempt
-    wall_s: float  # this command's time on it (0: reused)
     rollout_s: float  # the rollouts' own wall time, summed
     evaluations: dict  # the store's
 
-    @property
-    def rate(self) -> float:
-        return self.failures / self.n
 
-    def interval(self) -> tuple[float, float]:
-        ci = binomtest(self.failures, self.n).proportion_ci(method="wilson")
-        return float(ci.low), float(ci.high)
+def wilson(k: int, n: int) -> tuple[float, float]:
+    """The 95 % Wilson interval of k failures in n."""
+    ci = binomtest(k, n).proportion_ci(method="wilson")
+    return float(ci.low), float(ci.high)
 
 
 def run_row(store: Store, name: str, scenario: str, budget: Budget, stop: bool, mode: str) -> Row:
@@ -111,7 +108,6 @@ def run_row(store: Store, name: str, scenario: str, budget: Budget, stop: bool, 
     text = campaign_text(scenario, budget, stop)
     same = [row for row in store.campaigns() if row.config == text]
     done = [row for row in same if row.state == "done"]
-    t0 = time.perf_counter()
     if done:
         campaign_id = done[-1].id
     else:
@@ -123,8 +119,7 @@ def run_row(store: Store, name: str, scenario: str, budget: Budget, stop: bool, 
     ev = store.evaluations(campaign_id)
     risks = np.where(np.isnan(ev["risk"]), np.inf, ev["risk"])
     rollout_s = sum(d.get("wall_time_s", 0.0) for d in ev["detail"] if d)
-    return Row(name, scenario, campaign_id, len(risks), int((risks >= THRESHOLD).sum()), time.perf_counter() - t0 if not done else 0.0,
-               rollout_s, ev)
+    return Row(name, scenario, campaign_id, len(risks), int((risks >= THRESHOLD).sum()), rollout_s, ev)
 
 
 def perception_row() -> tuple[int, int, str]:
@@ -137,8 +132,8 @@ def perception_row() -> tuple[int, int, str]:
 
 
 def _rate_cell(k: int, n: int) -> str:
-    ci = binomtest(k, n).proportion_ci(method="wilson")
-    return f"{k}/{n} = **{k / n:.3g}** [{ci.low:.2g}, {ci.high:.2g}]"
+    low, high = wilson(k, n)
+    return f"{k}/{n} = **{k / n:.3g}** [{low:.2g}, {high:.2g}]"
 
 
 def _rows_table(rows: list[Row]) -> list[str]:
@@ -149,12 +144,16 @@ def _rows_table(rows: list[Row]) -> list[str]:
     return lines
 
 
+def _error_bars(rates: np.ndarray, ks: list[int], ns: list[int]) -> np.ndarray:
+    """(2, n): the distances from each plotted rate down and up to its Wilson interval's ends."""
+    intervals = np.array([wilson(k, n) for k, n in zip(ks, ns)])
+    return np.array([rates - intervals[:, 0], intervals[:, 1] - rates])
+
+
 def _bar_plot(labels: list[str], ks: list[int], ns: list[int], title: str, path: Path) -> None:
-    rates = np.array([k / n for k, n in zip(ks, ns)])
-    cis = [binomtest(k, n).proportion_ci(method="wilson") for k, n in zip(ks, ns)]
-    err = np.array([[p - c.low for p, c in zip(rates, cis)], [c.high - p for p, c in zip(rates, cis)]])
+    rates = np.array(ks) / np.array(ns)
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.bar(labels, rates, yerr=err, capsize=4, color="tab:blue")
+    ax.bar(labels, rates, yerr=_error_bars(rates, ks, ns), capsize=4, color="tab:blue")
     ax.set_yscale("log")
     ax.set_ylabel("failure rate (95 % Wilson)")
     ax.set_title(title, fontsize=10)
@@ -204,10 +203,9 @@ def fig_8_4(store: Store, budget: Budget, stop: bool, mode: str, out: Path) -> l
         lines.append(f"| {r} | {_rate_cell(own[r], row.n)} | {cond_own} | {_rate_cell(oracle[r], row.n)} | {cond_oracle} |")
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for counts, label in ((own, "own failure detection"), (oracle, "ground-truth oracle")):
-        rates = np.array(counts) / row.n
-        cis = [binomtest(k, row.n).proportion_ci(method="wilson") for k in counts]
-        ax.errorbar(range(RETRIES + 1), np.maximum(rates, 1e-6), yerr=[np.maximum(rates, 1e-6) - [c.low for c in cis],
-                    np.array([c.high for c in cis]) - rates], marker="o", capsize=3, label=label)
+        rates = np.maximum(np.array(counts) / row.n, 1e-6)
+        ax.errorbar(range(RETRIES + 1), rates, yerr=_error_bars(rates, counts, [row.n] * len(counts)), marker="o", capsize=3,
+                    label=label)
     ax.set_yscale("log")
     ax.set_xticks(range(RETRIES + 1))
     ax.set_xlabel("retries")

@@ -157,6 +157,7 @@ def run_campaign(store: Store, campaign_id: str, config, mode: str, bus_config_o
     config's workers) or "bus" (the workers already on the bus of ``bus_config_of()``). Its result."""
     from services.risk.campaign import Campaign
     from services.risk.pool import BusPool, LocalPool
+    from services.risk.rollout_stack import READY_TIMEOUT
 
     if mode == "in-process":
         return Campaign(store, campaign_id, config, LocalPool(config.batch_size), show_progress=show_progress).run()
@@ -165,8 +166,6 @@ def run_campaign(store: Store, campaign_id: str, config, mode: str, bus_config_o
         with Bus(bus_config_of() if supervisor is None else supervisor.client_config("risk")) as bus:
             bus.announce(keys.alive("risk-campaign", campaign_id))
             pool = BusPool(bus, config.batch_size)
-            from services.risk.rollout_stack import READY_TIMEOUT
-
             pool.wait_for(config.workers, timeout=60.0 + (READY_TIMEOUT if config.services == "own" else 0.0))  # a worker
             # announces itself once its own services are up
             progress = bus.publisher(keys.risk_progress(instance, campaign_id), block=True)

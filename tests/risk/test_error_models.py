@@ -49,14 +49,14 @@ def test_draws_are_perception_successes_seeded_and_survive_a_save(fitted, tmp_pa
     data, models = fitted
     model = models["conditional"][0]
     x, y = data.xs[0], int(data.ys[0])
-    a, b = model.offsets_W(x, y, 3, seed=7), model.offsets_W(x, y, 3, seed=7)
-    assert all(np.array_equal(a[i][k], b[i][k]) for i in range(3) for k in "abc")
-    assert not np.array_equal(a[0]["a"], a[1]["a"])  # attempts draw independently
+    a, b, other = model.offsets_W(x, y, seed=7), model.offsets_W(x, y, seed=7), model.offsets_W(x, y, seed=8)
+    assert all(np.array_equal(a[k], b[k]) for k in "abc")
+    assert not np.array_equal(a["a"], other["a"])  # another seed (another attempt's) draws anew
     draws = model.sample(np.repeat(data.xs[:50], 40, axis=0), np.repeat(data.ys[:50], 40), torch.Generator().manual_seed(1))
     assert np.linalg.norm(draws, axis=2).max() < PERCEPTION_TOL
     model.save(tmp_path / "conditional.pt", {"x": 1})
     loaded = em.load_error_model(tmp_path / "conditional.pt")
-    assert all(np.array_equal(loaded.offsets_W(x, y, 3, seed=7)[i][k], a[i][k]) for i in range(3) for k in "abc")
+    assert all(np.array_equal(loaded.offsets_W(x, y, seed=7)[k], a[k]) for k in "abc")
 
 
 def test_the_energy_test_tells_a_shifted_sample_from_a_fresh_one():
