@@ -408,14 +408,16 @@ def _overview_pose(ep: _Episode) -> np.ndarray:
 
 
 def _cloud(ep: _Episode, keypoints_W: dict[str, np.ndarray]) -> np.ndarray:
-    """The instance's cloud from one aimed view at ``keypoints_W``, segmented by perception without its
-    keypoint network: what the grasp planner needs when the keypoints are given."""
-    path = next(ep.aimed_paths(keypoints_W, 1), None)
-    if path is None:
+    """The instance's cloud from the N_VIEWS aimed views at ``keypoints_W`` that perception would take,
+    segmented without its keypoint network: what the grasp planner needs when the keypoints are given."""
+    clouds = []
+    for i, path in enumerate(ep.aimed_paths(keypoints_W, N_VIEWS)):
+        frame = ep.view(path, f"view {i + 1}")
+        req = DetectRequest(ep.category, frame.rgb, frame.depth, frame.K, frame.X_WC, keypoints=False)
+        clouds.append(phase("perception", ep.stack.detect, req).points_W)
+    if not clouds:
         raise EpisodeFailed("planning", "no aimed wrist-camera view of the object is reachable")
-    frame = ep.view(path, "view 1")
-    req = DetectRequest(ep.category, frame.rgb, frame.depth, frame.K, frame.X_WC, keypoints=False)
-    return phase("perception", ep.stack.detect, req).points_W
+    return np.vstack(clouds)
 
 
 def _weight_felt(state) -> float:
