@@ -60,16 +60,18 @@ class NumberSpec:
     hi: float = math.inf
 
 
-def array(shape, kind: str = "f", finite: bool = True, default=dataclasses.MISSING, bounds=None, **kw):
+def array(shape, kind: str = "f", finite: bool = True, default=dataclasses.MISSING, bounds=None,
+          max_elements: int = MAX_ARRAY_ELEMENTS, **kw):
     """A numpy-array field of the given shape, e.g. ``array((7,))`` or ``array((None, 3))``; ``bounds``
-    = (lo, hi), each one value per element of the last axis (OUT_OF_LIMITS outside)."""
+    = (lo, hi), each one value per element of the last axis (OUT_OF_LIMITS outside); more than
+    ``max_elements`` is OVERSIZE."""
     if default is None:
         kw["default"] = None
     elif default is not dataclasses.MISSING:
         kw["default_factory"] = lambda: np.array(default)
     if bounds is not None:
         bounds = tuple(tuple(float(x) for x in b) for b in bounds)
-    return field(metadata={"spec": ArraySpec(shape, kind, finite, bounds=bounds)}, **kw)
+    return field(metadata={"spec": ArraySpec(shape, kind, finite, max_elements, bounds)}, **kw)
 
 
 def text(max_len: int, **kw):

@@ -13,6 +13,9 @@ STATE = m.RobotState(time=1.5, q=np.linspace(-1, 1, 7), dq=np.full(7, 0.1), q_cm
                      wrench_S=np.arange(6.0), gripper_width=0.05, X_WG=np.eye(4))
 SCENE = single_object_scene("mug", 3)
 RNG = np.random.default_rng(0)
+TETRAHEDRON = m.TriangleMesh(np.array([[0.0, 0, 0], [0.05, 0, 0], [0, 0.05, 0], [0, 0, 0.05]]),
+                             np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]))
+COLLISION = m.CollisionScene(SCENE.fixtures, [TETRAHEDRON], TETRAHEDRON, 0.04)
 
 EXAMPLES: dict[type, Message] = {
     m.ErrorReply: m.ErrorReply(m.ErrorCode.UNKNOWN_WORLD, "no world 'x'"),
@@ -43,7 +46,9 @@ EXAMPLES: dict[type, Message] = {
     m.SegmentationReply: m.SegmentationReply("wrist_camera", np.zeros((48, 64), np.int32), {"1": "mug"}),
     m.IkRequest: m.IkRequest(np.eye(4), np.zeros(7), 4, 9, 1e-3, 1e-2),
     m.IkReply: m.IkReply(np.zeros(7), 1e-4, 1e-3, 2),
-    m.PlanRequest: m.PlanRequest(np.zeros(7), np.eye(4), m.PathKind.CARTESIAN, 3, 0.02),
+    m.TriangleMesh: TETRAHEDRON,
+    m.CollisionScene: COLLISION,
+    m.PlanRequest: m.PlanRequest(np.zeros(7), np.eye(4), m.PathKind.CARTESIAN, 3, 0.02, COLLISION),
     m.PlanReply: m.PlanReply(np.zeros((5, 7)), 1e-4, 1e-3),
     m.FitTemplateRequest: m.FitTemplateRequest("mug", np.zeros((50, 3)), {"top_center": np.ones(3)}, seed=2),
     m.FitTemplateReply: m.FitTemplateReply(np.eye(4), {"top_center": np.ones(3)}, 0.002, 0.97),

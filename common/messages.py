@@ -20,6 +20,9 @@ MAX_CHUNK = 10_000  # [targets] per step request
 MAX_STEPS_PER_REQUEST = 100_000  # physics steps per step request (about 4 s of wall time)
 MAX_IMAGE_SIDE = 1024  # [px]
 MIN_ABORT_FORCE = 0.05  # [N] a guarded move's least force change (below the filtered F/T's noise it would stop at once)
+MAX_MESH_VERTICES = 20_000  # per TriangleMesh
+MAX_MESH_FACES = 40_000
+MAX_OBSTACLES = 16  # meshes per CollisionScene
 MAX_REQUEST_POINTS = 100_000  # cloud points per grasp or template-fit request
 MAX_MESSAGE_TEXT = 16_384  # [characters] an error or status message
 MAX_TASK_TOML = 65_536  # [characters] a task file sent inline
@@ -396,19 +399,60 @@ class IkReply(Message):
 class PathKind(str, enum.Enum):
     JOINT = "joint"  # straight line in joint space
     CARTESIAN = "cartesian"  # straight line of the gripper in task space
+    FREE = "free"  # a joint-space path around what PlanRequest.collision names (OMPL RRTConnect, simplified)
+
+
+@dataclass(eq=False)
+class TriangleMesh(Message):
+    """A triangle mesh: vertices [m] in the frame that the field holding it names, faces as indices into them."""
+
+    vertices: np.ndarray = array((None, 3), max_elements=3 * MAX_MESH_VERTICES)  # [m]
+    faces: np.ndarray = array((None, 3), kind="i", max_elements=3 * MAX_MESH_FACES)
+
+    def __post_init__(self):
+        super().__post_init__()
+        if len(self.vertices) < 4 or len(self.faces) < 4:
+            raise _field_error(f"TriangleMesh: {len(self.vertices)} vertices and {len(self.faces)} faces; a solid needs at least 4 of each")
+        if self.faces.min() < 0 or self.faces.max() >= len(self.vertices):
+            raise _field_error(f"TriangleMesh.faces: indices span [{self.faces.min()}, {self.faces.max()}], "
+                               f"outside the {len(self.vertices)} vertices")
+
+
+@dataclass(eq=False)
+class CollisionScene(Message):
+    """What a path must keep clear of: the workcell's fixtures (its calibration), meshes in W (the object
+    about to be grasped, say), and the object held in the gripper (a mesh in G) at the fingers' width."""
+
+    fixtures: list[FixtureSpec]
+    obstacles_W: list[TriangleMesh] = field(default_factory=list)
+    held_G: TriangleMesh | None = None
+    gripper_width: float = number(0.0, GRIPPER_WIDTH_MAX, default=GRIPPER_WIDTH_MAX)  # [m] between the pads
+
+    def __post_init__(self):
+        super().__post_init__()
+        if len(self.obstacles_W) > MAX_OBSTACLES:
+            raise KpamError(ErrorCode.OVERSIZE, f"CollisionScene.obstacles_W: {len(self.obstacles_W)} meshes exceed {MAX_OBSTACLES}")
 
 
 @dataclass(eq=False)
 class PlanRequest(Message):
+    """A joint path from q_start to the gripper pose X_WG_goal. With ``collision``, the path is checked densely
+    against it (as the controller will execute it) and a colliding one is UNREACHABLE naming the contact
+    pair; a FREE path needs it and plans around it."""
+
+    VERSION = 2
     q_start: np.ndarray = array((N_ARM,), bounds=MEASURED_JOINT_LIMITS)  # [rad]
     X_WG_goal: np.ndarray = array((4, 4))
     kind: PathKind = PathKind.JOINT
     seed: int = number(0, 2**63 - 1, default=0)
     max_step: float = number(1e-3, 0.5, default=0.01)  # [m] cartesian waypoint spacing
+    collision: CollisionScene | None = None
 
     def __post_init__(self):
         super().__post_init__()
         _rigid(self.X_WG_goal, "PlanRequest.X_WG_goal")
+        if self.kind is PathKind.FREE and self.collision is None:
+            raise _field_error("PlanRequest.collision: a FREE path plans around a CollisionScene; none given")
 
 
 @dataclass(eq=False)

@@ -10,6 +10,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from common.errors import ErrorCode, KpamError
+from common.messages import FixtureKind, FixtureSpec
 from common.objects.contact import FIXTURE_SOLREF
 
 PEG_RADIUS = 0.006  # [m] below half the smallest mug handle opening (mug.OPENING[0] = 1.5 cm)
@@ -123,3 +125,23 @@ def add_container(
     body.add_site(name=f"{name}_floor", pos=[0.0, 0.0, wall], size=_SITE_SIZE, group=5)
     body.add_site(name=f"{name}_opening", pos=[0.0, 0.0, height], size=_SITE_SIZE, group=5)
     return body
+
+
+PLACED_FIXTURES = {FixtureKind.SHELF: add_shelf, FixtureKind.MUG_RACK: add_mug_rack, FixtureKind.CONTAINER: add_container}
+
+
+def add_fixture(world: mujoco.MjsBody, f: FixtureSpec) -> mujoco.MjsBody:
+    """The fixture ``f`` under ``world``. Fixtures stand on the table: X_WF may only translate and turn about z
+    (the table defines z = 0); a pose or size that breaks this is an INVALID_FIELD error naming the fixture."""
+    R = f.X_WF[:3, :3]
+    if abs(R[2, 2] - 1.0) > 1e-9:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"fixture {f.name!r}: X_WF may only rotate about world z")
+    try:
+        if f.kind is FixtureKind.TABLE:
+            if np.abs(f.X_WF - np.eye(4)).max() > 1e-9:
+                raise KpamError(ErrorCode.INVALID_FIELD, f"table {f.name!r}: X_WF must be identity (its top is z = 0); "
+                                "size it with x_min, x_max, y_min, y_max, thickness")
+            return add_table(world, f.name, **f.size)
+        return PLACED_FIXTURES[f.kind](world, f.name, pos=f.X_WF[:3, 3], yaw=float(np.arctan2(R[1, 0], R[0, 0])), **f.size)
+    except TypeError as exc:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"fixture {f.name!r} size: {exc}") from exc

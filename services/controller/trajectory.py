@@ -10,10 +10,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 from ruckig import InputParameter, Result, Ruckig, Trajectory
 
 from common.errors import ErrorCode, KpamError
+from common.robot.joint_path import joint_curve
 from common.robot.model import DDDQ_MAX, DDQ_MAX, DQ_MAX
 
 
@@ -49,19 +49,17 @@ def _point_to_point(q0: np.ndarray, q1: np.ndarray, dt: float, speed: float) -> 
 
 
 def _along_path(path: np.ndarray, dt: float, speed: float) -> Samples:
-    """A dense path (e.g. a Cartesian line): a cubic spline q(s) over joint-space arc length s,
-    timed by a 1-DoF ruckig profile s(t) whose limits keep every joint within its own
-    (the curvature term q''(s) s'^2 is neglected: dense paths from IK are nearly straight)."""
-    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    keep = np.concatenate([[True], seg > 1e-9])
-    path, s_knots = path[keep], np.concatenate([[0.0], np.cumsum(seg[seg > 1e-9])])
-    if len(path) == 2:
-        return _point_to_point(path[0], path[1], dt, speed)
-    spline = CubicSpline(s_knots, path, bc_type="clamped")
-    s_fine = np.linspace(0.0, s_knots[-1], 20 * len(path))
+    """A dense path (e.g. a Cartesian line): its curve q(s) (``common.robot.joint_path``), timed by a 1-DoF
+    ruckig profile s(t) whose limits keep every joint within its own (the curvature term q''(s) s'^2 is
+    neglected: dense paths from IK are nearly straight)."""
+    curve = joint_curve(path)
+    if curve.spline is None:
+        return _point_to_point(curve.knots[0], curve.knots[-1], dt, speed)
+    spline = curve.spline
+    s_fine = np.linspace(0.0, curve.length, 20 * len(curve.knots))
     dq_ds = np.abs(spline(s_fine, 1)).max(axis=0) + 1e-9  # [rad per unit s], per joint
     v, a, j = (float(np.min(lim / dq_ds)) for lim in _limits(speed))
-    traj = _ruckig(np.zeros(1), np.array([s_knots[-1]]), np.array([v]), np.array([a]), np.array([j]))
+    traj = _ruckig(np.zeros(1), np.array([curve.length]), np.array([v]), np.array([a]), np.array([j]))
     ts = _times(traj.duration, dt)
     sva = np.array([[x[0] for x in traj.at_time(t)[:3]] for t in ts])
     s, sd, sdd = sva[:, 0], sva[:, 1:2], sva[:, 2:3]

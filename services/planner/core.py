@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import threading
 
 import numpy as np
@@ -9,26 +10,31 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import make_X, pose_error
-from common.messages import GraspReply, GraspRequest, IkReply, IkRequest, KpamReply, KpamRequest, PathKind, PlanReply, PlanRequest
+from common.messages import CollisionScene, GraspReply, GraspRequest, IkReply, IkRequest, KpamReply, KpamRequest, PathKind, PlanReply, PlanRequest
 from common.objects.registry import get_category
 from common.tasks import load_task, parse_task
+from services.planner.collision import CollisionWorld
 from services.planner.grasp import plan_mug_grasp
 from services.planner.ik import IkSolver
+from services.planner.motion import check_path, densify, free_path
 from services.planner.shoe_grasp import plan_shoe_heel_grasp
 from services.planner.kpam.build import build_terms
 from services.planner.kpam.solver import solve
 
 MAX_JOINT_JUMP = 0.35  # [rad] between consecutive Cartesian waypoints: more means a branch switch
 ROT_STEP = np.radians(5.0)  # [rad] max rotation between Cartesian waypoints
+GOAL_TRIES = 4  # IK goals a FREE path tries, the first seeded by q_start, until one is collision-free
+WORLD_CACHE = 4  # collision worlds kept (one per distinct CollisionScene)
 GRASP_PLANNERS = {"mug": plan_mug_grasp, "shoe": plan_shoe_heel_grasp}  # category -> keypoint-guided grasp search
 
 
 class PlannerCore:
-    """Thread-safe: one IK solver behind a lock; the kPAM solve needs none."""
+    """Thread-safe: one IK solver and the collision worlds behind a lock; the kPAM solve needs none."""
 
     def __init__(self):
         self.ik = IkSolver()
         self._lock = threading.Lock()
+        self._worlds: dict[bytes, CollisionWorld] = {}
 
     def solve_ik(self, req: IkRequest) -> IkReply:
         with self._lock:
@@ -36,11 +42,42 @@ class PlannerCore:
         return IkReply(sol.q, sol.pos_err, sol.rot_err, sol.restarts_used)
 
     def plan(self, req: PlanRequest) -> PlanReply:
+        """A JOINT or CARTESIAN path, checked densely where the request names a collision scene, or a FREE
+        path around it to the first of up to GOAL_TRIES IK goals that is collision-free."""
         with self._lock:
+            world = None if req.collision is None else self._world(req.collision)
+            if req.kind is PathKind.FREE:
+                return self._free(req, world)
             if req.kind is PathKind.JOINT:
                 sol = self.ik.solve(req.X_WG_goal, req.q_start, seed=req.seed)
-                return PlanReply(np.stack([req.q_start, sol.q]), sol.pos_err, sol.rot_err)
-            return self._cartesian(req)
+                reply = PlanReply(np.stack([req.q_start, sol.q]), sol.pos_err, sol.rot_err)
+            else:
+                reply = self._cartesian(req)
+            if world is None:
+                return reply
+            path = densify(reply.path) if req.kind is PathKind.JOINT else reply.path
+            check_path(world, path, f"the {req.kind.value} path")
+            return PlanReply(path, reply.pos_err, reply.rot_err)
+
+    def _world(self, scene: CollisionScene) -> CollisionWorld:
+        """The collision world of ``scene``, built once per distinct scene (the last WORLD_CACHE kept)."""
+        key = hashlib.sha256(scene.encode()).digest()
+        if key not in self._worlds:
+            if len(self._worlds) >= WORLD_CACHE:
+                self._worlds.pop(next(iter(self._worlds)))
+            self._worlds[key] = CollisionWorld(scene)
+        return self._worlds[key]
+
+    def _free(self, req: PlanRequest, world: CollisionWorld) -> PlanReply:
+        contacts = []
+        for k in range(GOAL_TRIES):
+            sol = self.ik.solve(req.X_WG_goal, req.q_start, seed=req.seed + k) if k == 0 else \
+                self.ik.solve(req.X_WG_goal, None, restarts=8, seed=req.seed + k)
+            contact = world.contact(sol.q)
+            if contact is None:
+                return PlanReply(free_path(world, req.q_start, sol.q, req.seed), sol.pos_err, sol.rot_err)
+            contacts.append(str(contact))
+        raise KpamError(ErrorCode.UNREACHABLE, f"every IK goal of {GOAL_TRIES} collides: {'; '.join(sorted(set(contacts)))}")
 
     def plan_grasp(self, req: GraspRequest) -> GraspReply:
         planner = GRASP_PLANNERS.get(req.category)

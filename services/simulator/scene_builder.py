@@ -9,7 +9,7 @@ import numpy as np
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import quat_wxyz
-from common.messages import FixtureKind, FixtureSpec, LightingSpec, SceneSpec
+from common.messages import LightingSpec, SceneSpec
 from common.objects import fixtures
 from common.objects.registry import get_category
 from common.robot.model import ARM_JOINTS, KD_ARM, KP_ARM, MJCF_PATH, TAU_MAX
@@ -22,13 +22,6 @@ R_CV_TO_MJ = np.diag([1.0, -1.0, -1.0])
 WRENCH_HISTORY = 512
 WRIST_SENSORS = ("wrist_force", "wrist_torque")
 ARM_BODY = "iiwa_link_1"  # the first moving link: it and everything below it are gravity-compensated
-
-PLACED_FIXTURES = {
-    FixtureKind.SHELF: fixtures.add_shelf,
-    FixtureKind.MUG_RACK: fixtures.add_mug_rack,
-    FixtureKind.CONTAINER: fixtures.add_container,
-}
-
 
 @dataclass(frozen=True)
 class SceneObject:
@@ -53,7 +46,7 @@ def build_model(scene: SceneSpec) -> tuple[mujoco.MjModel, list[SceneObject]]:
         if not name or name in taken:
             raise KpamError(ErrorCode.INVALID_FIELD, f"SceneSpec: name {name!r} is empty or taken by the robot model")
     for f in scene.fixtures:
-        _add_fixture(world, f)
+        fixtures.add_fixture(world, f)
     objects = []
     for o in scene.objects:
         category = get_category(o.category)
@@ -105,23 +98,6 @@ def add_joint_impedance_servo(spec: mujoco.MjSpec) -> None:
 def _robot_names(spec: mujoco.MjSpec) -> set[str]:
     """Names of the robot's bodies, geoms, sites and cameras, which a scene may not reuse."""
     return {e.name for kind in (spec.bodies, spec.geoms, spec.sites, spec.cameras) for e in kind if e.name}
-
-
-def _add_fixture(world: mujoco.MjsBody, f: FixtureSpec) -> None:
-    """Fixtures stand on the table: X_WF may only translate and turn about z (the table defines z = 0)."""
-    R = f.X_WF[:3, :3]
-    if abs(R[2, 2] - 1.0) > 1e-9:
-        raise KpamError(ErrorCode.INVALID_FIELD, f"fixture {f.name!r}: X_WF may only rotate about world z")
-    try:
-        if f.kind is FixtureKind.TABLE:
-            if np.abs(f.X_WF - np.eye(4)).max() > 1e-9:
-                raise KpamError(ErrorCode.INVALID_FIELD, f"table {f.name!r}: X_WF must be identity (its top is z = 0); "
-                                "size it with x_min, x_max, y_min, y_max, thickness")
-            fixtures.add_table(world, f.name, **f.size)
-        else:
-            PLACED_FIXTURES[f.kind](world, f.name, pos=f.X_WF[:3, 3], yaw=float(np.arctan2(R[1, 0], R[0, 0])), **f.size)
-    except TypeError as exc:
-        raise KpamError(ErrorCode.INVALID_FIELD, f"fixture {f.name!r} size: {exc}") from exc
 
 
 def _add_lights(spec: mujoco.MjSpec, lighting: LightingSpec) -> None:

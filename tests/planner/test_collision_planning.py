@@ -1,0 +1,112 @@
+"""Collision-aware planning (kPAM-SC, thesis ch. 4): the planner's FCL world, OMPL paths around the
+fixtures, and the held object's mesh."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from common.errors import ErrorCode, KpamError
+from common.geometry import make_X
+from common.messages import CollisionScene, PathKind, PlanRequest, TriangleMesh
+from common.objects.mug import mug_trimesh, sample_mug_params
+from common.robot.gripper import RIM_DEPTH
+from common.robot.model import Q_HOME
+from common.scenes import tabletop_fixtures
+from services.planner.collision import HELD, CollisionWorld
+from services.planner.core import PlannerCore
+from services.planner.motion import densify, first_collision
+
+R_DOWN = np.diag([1.0, -1.0, -1.0])  # G's approach (+z) straight down, its opening axis along -y_W
+SHELF_TOP = 0.10  # [m] tabletop_fixtures' shelf board, upper surface
+SHELF_XY = (0.45, -0.42)  # [m]
+
+
+def held_mug_G() -> tuple[TriangleMesh, float]:
+    """A procedural mug held by its rim, hanging below the pads (its rim RIM_DEPTH above them); its height [m]."""
+    params = sample_mug_params(np.random.default_rng(3))
+    mesh = mug_trimesh(params)
+    X_GO = make_X(np.diag([1.0, -1.0, -1.0]), [params.outer_radius(params.height), 0.0, params.height - RIM_DEPTH])
+    mesh.apply_transform(X_GO)
+    return TriangleMesh(mesh.vertices, mesh.faces), params.height
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return PlannerCore()
+
+
+@pytest.fixture(scope="module")
+def world():
+    return CollisionWorld(CollisionScene(tabletop_fixtures()))
+
+
+def test_home_is_free_and_kinematics_match_the_planners(world, planner):
+    assert world.contact(Q_HOME) is None
+    rng = np.random.default_rng(0)
+    for q in rng.uniform(-1.0, 1.0, (5, 7)):
+        np.testing.assert_allclose(world.X_WG(q), planner.ik.fk(q), atol=1e-6)
+
+
+def test_a_straight_line_through_the_racks_post_collides_and_a_free_path_goes_around(planner, world):
+    q_a = planner.ik.solve(make_X(R_DOWN, [0.5, 0.22, 0.10]), Q_HOME).q
+    X_b = make_X(R_DOWN, [0.5, 0.58, 0.10])  # the post stands at (0.5, 0.38) between them, 24 cm tall
+    joint = PlanRequest(q_a, X_b, PathKind.JOINT, seed=1, collision=CollisionScene(tabletop_fixtures()))
+    with pytest.raises(KpamError) as exc:
+        planner.plan(joint)
+    assert exc.value.code is ErrorCode.UNREACHABLE and "rack_post" in exc.value.message
+    free = planner.plan(PlanRequest(q_a, X_b, PathKind.FREE, seed=1, collision=CollisionScene(tabletop_fixtures())))
+    path = free.path
+    np.testing.assert_allclose(path[0], q_a)
+    np.testing.assert_allclose(world.X_WG(path[-1])[:3, 3], X_b[:3, 3], atol=1e-3)
+    assert np.abs(np.diff(path, axis=0)).max() <= 0.0101  # dense: the controller follows what was checked
+    assert first_collision(world, path) is None
+    again = planner.plan(PlanRequest(q_a, X_b, PathKind.FREE, seed=1, collision=CollisionScene(tabletop_fixtures())))
+    np.testing.assert_array_equal(again.path, path)  # deterministic in its seed
+
+
+def test_the_planner_refuses_to_put_a_held_mug_into_the_shelf_board(planner):
+    mesh, height = held_mug_G()
+    scene = CollisionScene(tabletop_fixtures(), held_G=mesh, gripper_width=0.02)
+    q_up = planner.ik.solve(make_X(R_DOWN, [SHELF_XY[0], SHELF_XY[1] + 0.15, 0.35]), Q_HOME).q
+    tcp_z_resting = SHELF_TOP + height - RIM_DEPTH  # [m] the mug's bottom on the board
+    into = make_X(R_DOWN, [*SHELF_XY, tcp_z_resting - 0.03])
+    with pytest.raises(KpamError) as exc:
+        planner.plan(PlanRequest(q_up, into, PathKind.FREE, seed=0, collision=scene))
+    assert exc.value.code is ErrorCode.UNREACHABLE and f"{HELD} <-> shelf_board" in exc.value.message
+    above = make_X(R_DOWN, [*SHELF_XY, tcp_z_resting + 0.03])
+    reply = planner.plan(PlanRequest(q_up, above, PathKind.FREE, seed=0, collision=scene))
+    assert first_collision(CollisionWorld(scene), reply.path) is None
+    # without the mesh, the same goal is free for the gripper alone: the refusal is the held object's
+    planner.plan(PlanRequest(q_up, into, PathKind.FREE, seed=0, collision=CollisionScene(tabletop_fixtures())))
+
+
+def test_an_obstacle_mesh_in_the_world_blocks_the_gripper(planner):
+    box = trimesh.creation.box([0.1, 0.1, 0.1], make_X(p=[0.5, 0.0, 0.05]))
+    scene = CollisionScene(tabletop_fixtures(), obstacles_W=[TriangleMesh(box.vertices, box.faces)])
+    world = CollisionWorld(scene)
+    q = planner.ik.solve(make_X(R_DOWN, [0.5, 0.0, 0.08]), Q_HOME).q
+    assert str(world.contact(q)).endswith("obstacle 0")
+    assert CollisionWorld(CollisionScene(tabletop_fixtures())).contact(q) is None
+    assert first_collision(world, densify(np.stack([Q_HOME, q]))) is not None
+
+
+def test_collision_messages_are_validated_and_round_trip():
+    mesh, _ = held_mug_G()
+    scene = CollisionScene(tabletop_fixtures(), [mesh], mesh, 0.03)
+    back = PlanRequest.decode(PlanRequest(Q_HOME, np.eye(4), PathKind.FREE, collision=scene).encode())
+    np.testing.assert_array_equal(back.collision.held_G.faces, mesh.faces)
+    np.testing.assert_array_equal(back.collision.obstacles_W[0].vertices, mesh.vertices)
+    bad = mesh.vertices.copy()
+    bad[5, 1] = np.nan
+    with pytest.raises(KpamError) as exc:
+        TriangleMesh(bad, mesh.faces)
+    assert exc.value.code is ErrorCode.NOT_FINITE
+    with pytest.raises(KpamError) as exc:
+        TriangleMesh(np.zeros((30_000, 3)), mesh.faces)
+    assert exc.value.code is ErrorCode.OVERSIZE
+    with pytest.raises(KpamError) as exc:
+        TriangleMesh(mesh.vertices, mesh.faces + len(mesh.vertices))
+    assert exc.value.code is ErrorCode.INVALID_FIELD and "outside" in exc.value.message
+    with pytest.raises(KpamError) as exc:
+        PlanRequest(Q_HOME, np.eye(4), PathKind.FREE)
+    assert exc.value.code is ErrorCode.INVALID_FIELD and "CollisionScene" in exc.value.message
