@@ -151,6 +151,11 @@ def perception_fuse(inst: str) -> str:
     return f"{ROOT}/perception/{inst}/fuse"
 
 
+def perception_complete(inst: str) -> str:
+    """CompleteRequest -> ObjectModel (query): an instance's keypoints and its completed mesh in W (kPAM-SC)."""
+    return f"{ROOT}/perception/{inst}/complete"
+
+
 def perception_fit_template(inst: str) -> str:
     """FitTemplateRequest -> FitTemplateReply (query): the pose baseline's template fit."""
     return f"{ROOT}/perception/{inst}/fit_template"

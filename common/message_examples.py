@@ -15,6 +15,7 @@ SCENE = single_object_scene("mug", 3)
 RNG = np.random.default_rng(0)
 TETRAHEDRON = m.TriangleMesh(np.array([[0.0, 0, 0], [0.05, 0, 0], [0, 0.05, 0], [0, 0, 0.05]]),
                              np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]))
+KEYPOINTS = {"bottom_center": np.zeros(3), "top_center": np.array([0.0, 0.0, 0.1]), "handle_center": np.array([0.06, 0.0, 0.05])}
 COLLISION = m.CollisionScene(SCENE.fixtures, [TETRAHEDRON], TETRAHEDRON, 0.04)
 
 EXAMPLES: dict[type, Message] = {
@@ -47,6 +48,8 @@ EXAMPLES: dict[type, Message] = {
     m.IkRequest: m.IkRequest(np.eye(4), np.zeros(7), 4, 9, 1e-3, 1e-2),
     m.IkReply: m.IkReply(np.zeros(7), 1e-4, 1e-3, 2),
     m.TriangleMesh: TETRAHEDRON,
+    m.CompleteRequest: m.CompleteRequest("mug", "target", RNG.normal(size=(50, 3)) * 0.03, KEYPOINTS),
+    m.ObjectModel: m.ObjectModel("mug", "target", TETRAHEDRON, KEYPOINTS, 0.01),
     m.CollisionScene: COLLISION,
     m.PlanRequest: m.PlanRequest(np.zeros(7), np.eye(4), m.PathKind.CARTESIAN, 3, 0.02, COLLISION),
     m.PlanReply: m.PlanReply(np.zeros((5, 7)), 1e-4, 1e-3),

@@ -755,6 +755,35 @@ class FuseReply(Message):
 
 
 @dataclass(eq=False)
+class CompleteRequest(Message):
+    """Shape completion of one instance: its cloud (every view's, fused) and its keypoints, both in W."""
+
+    category: str
+    instance: str = key_chunk()  # the caller's name for the instance, carried into the reply
+    points_W: np.ndarray = array((None, 3))  # [m]
+    keypoints_W: dict[str, np.ndarray] = array_map((3,))  # [m] detected (or fused)
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check_cloud(self.points_W, "CompleteRequest.points_W")
+        names = _category_keypoints(self.category)
+        if sorted(self.keypoints_W) != sorted(names):
+            raise _field_error(f"CompleteRequest.keypoints_W: the {self.category} keypoints are {sorted(names)}, got {sorted(self.keypoints_W)}")
+
+
+@dataclass(eq=False)
+class ObjectModel(Message):
+    """The hybrid object representation of kPAM-SC (thesis 4.2): an instance's keypoints and its completed
+    geometry, a closed mesh in W."""
+
+    category: str
+    instance: str = key_chunk()
+    mesh_W: TriangleMesh  # closed, in W [m]
+    keypoints_W: dict[str, np.ndarray] = array_map((3,))  # [m]
+    latency_s: float = number(0.0, default=0.0)  # [s] wall time of the completion
+
+
+@dataclass(eq=False)
 class FitTemplateRequest(Message):
     """The 6-DoF pose baseline (thesis 3.4): fit the category's template to a cloud, initialised by keypoints."""
 

@@ -25,7 +25,8 @@ TOOL_MAINS = {  # commands that are not services but parse their own flags too
     "reproduce": ("services.risk.reproduce", "the thesis's sec. 8.2 results from risk campaigns: table-8.2, table-8.3, fig-8-4"),
 }
 CERTS_DIR = Path("runs") / "certs"  # what `kpam up` uses (made if missing); clients: KPAM_TLS=runs/certs
-TRAIN_MAINS = {"keypoints": "services.perception.train_keypoints", "error-model": "services.risk.error_models"}  # `kpam train <model> ...` parses its own flags
+TRAIN_MAINS = {"keypoints": "services.perception.train_keypoints", "shape": "services.perception.train_shape",
+               "error-model": "services.risk.error_models"}  # `kpam train <model> ...` parses its own flags
 
 
 def _run_dir(name: str) -> Path:

@@ -15,13 +15,16 @@ from pathlib import Path
 import numpy as np
 
 from common.errors import ErrorCode, KpamError
-from common.messages import DetectReply, DetectRequest, FitTemplateReply, FitTemplateRequest, FuseReply, FuseRequest
+from common.messages import (
+    CompleteRequest, DetectReply, DetectRequest, FitTemplateReply, FitTemplateRequest, FuseReply, FuseRequest, ObjectModel,
+)
 from common.camera import depth_points_W
 from common.objects.registry import get_category
 from services.perception.keypoint_net import KeypointDetector
 from services.perception.lying_axis import refit_lying_ends
 from services.perception.pose_baseline import fit_template
 from services.perception.segmentation import segment_target
+from services.perception.shape_completion import GRIDS, ShapeCompleter
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 MAX_CLOUD_POINTS = 20_000  # in a DetectReply
@@ -33,11 +36,12 @@ class PerceptionCore:
     def __init__(self, weights_dir: Path = WEIGHTS_DIR):
         self.weights_dir = Path(weights_dir)
         self._detectors: dict[str, KeypointDetector] = {}
+        self._completers: dict[str, ShapeCompleter] = {}
         self._lock = threading.Lock()
 
     def loaded(self) -> list[str]:
-        """The categories whose weights are in memory."""
-        return sorted(self._detectors)
+        """The weights in memory: keypoint networks by category, completion networks as ``<category>_shape``."""
+        return sorted([*self._detectors, *(f"{c}_shape" for c in self._completers)])
 
     def detect(self, req: DetectRequest) -> DetectReply:
         started = time.perf_counter()
@@ -62,6 +66,17 @@ class PerceptionCore:
         median_W = {k: np.median(v, axis=0) for k, v in req.keypoints_W.items()}
         keypoints_W, refit = refit_lying_ends(req.category, median_W, req.points_W)
         return FuseReply(keypoints_W, refit)
+
+    def complete(self, req: CompleteRequest) -> ObjectModel:
+        """The instance's keypoints and its completed mesh in W (``kpam train shape`` weights)."""
+        started = time.perf_counter()
+        completer = self._completer(req.category)
+        try:
+            mesh_W = completer.complete(req.points_W, req.keypoints_W)
+        except ValueError as exc:
+            raise KpamError(ErrorCode.INVALID_FIELD, f"CompleteRequest.points_W: {exc}: is the cloud this instance's, "
+                                                     "and the keypoints its?") from None
+        return ObjectModel(req.category, req.instance, mesh_W, req.keypoints_W, time.perf_counter() - started)
 
     @staticmethod
     def fit_template(req: FitTemplateRequest) -> FitTemplateReply:
@@ -97,6 +112,16 @@ class PerceptionCore:
             if category not in self._detectors:
                 self._detectors[category] = self._load(category)
             return self._detectors[category]
+
+    def _completer(self, category: str) -> ShapeCompleter:
+        with self._lock:
+            if category not in self._completers:
+                path = self.weights_dir / f"{category}_shape.pt"
+                if category not in GRIDS or not path.exists():
+                    raise KpamError(ErrorCode.INVALID_FIELD, f"no shape-completion weights for {category!r} at {path} "
+                                                             f"(categories with a grid: {sorted(GRIDS)}): `kpam train shape`")
+                self._completers[category] = ShapeCompleter(category, path)
+            return self._completers[category]
 
     def _load(self, category: str) -> KeypointDetector:
         keypoint_names = list(get_category(category).keypoint_names)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from common import keys
 from common.bus import Bus
-from common.messages import DetectRequest, FitTemplateRequest, FuseRequest
+from common.messages import CompleteRequest, DetectRequest, FitTemplateRequest, FuseRequest
 from common.service_shell import add_bus_args, bus_config, run_service
 from services.perception.core import WEIGHTS_DIR, PerceptionCore
 
@@ -16,6 +16,7 @@ def declare(bus: Bus, core: PerceptionCore, inst: str):
     bus.serve(keys.perception_detect(inst), DetectRequest, lambda r, _k: core.detect(r))
     bus.serve(keys.perception_fuse(inst), FuseRequest, lambda r, _k: core.fuse(r))
     bus.serve(keys.perception_fit_template(inst), FitTemplateRequest, lambda r, _k: core.fit_template(r))
+    bus.serve(keys.perception_complete(inst), CompleteRequest, lambda r, _k: core.complete(r))
     return lambda: {"weights_dir": str(core.weights_dir), "loaded": ",".join(core.loaded())}
 
 
