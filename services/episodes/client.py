@@ -11,6 +11,7 @@ from common.bus import Bus
 from common.errors import KpamError
 from common.local_bus import LocalBus
 from common.messages import (
+    CompleteRequest,
     DeleteWorldReply,
     DeleteWorldRequest,
     DetectReply,
@@ -23,6 +24,7 @@ from common.messages import (
     FuseRequest,
     GraspReply,
     GraspRequest,
+    ObjectModel,
     GripperReply,
     GripperRequest,
     HoldReply,
@@ -108,6 +110,9 @@ class Stack:
 
     def fit_template(self, req: FitTemplateRequest) -> FitTemplateReply:
         return self.bus.call(keys.perception_fit_template(self.perception), req, FitTemplateReply, CALL_TIMEOUT)
+
+    def complete(self, req: CompleteRequest) -> ObjectModel:
+        return self.bus.call(keys.perception_complete(self.perception), req, ObjectModel, CALL_TIMEOUT)
 
     # controller
     def execute(self, world_id: str, path: np.ndarray, speed: float = 0.5, settle_s: float = 0.2,

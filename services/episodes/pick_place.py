@@ -7,7 +7,7 @@ as data (``common.scenes.SceneSample``):
    move there: a dropped lying mug rolls on after it lands) and finds the object there, then three views aimed at it give
    keypoints and the local cloud, fused by perception (a lying object's end keypoints refit to the
    cloud); perception sees only RGB-D and calibration. With ``options.keypoints = "given"`` the
-   keypoints come from the caller instead (``scoring.given_keypoints``) and one view gives the cloud;
+   keypoints come from the caller instead (``scoring.given_keypoints``) and the same aimed views give the cloud;
 3. plan: T_action from the kPAM optimisation on the keypoints (planner), keypoint-guided grasps (planner);
 4. pick: pre-grasp, grasp, close, lift; the wrist F/T and the gripper width say whether it holds the
    object; place: the gripper goes to T_action X_WG (the object is held rigidly), over a carry height
@@ -333,16 +333,25 @@ def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
     return result
 
 
-def perceive_scene(stack: Stack, task: str, scene: SceneSample, seed: int,
-                   world_id: str = "eval") -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], float]:
-    """Only an episode's first look (reset, overview, settle, detect, look-around): (the fused keypoints [m] in W,
-    their errors [m] against the truth snapshot, detected minus true, the mean perception latency [s]). The
-    keypoint-error data of the factorised pipeline (thesis 8.2.2). Raises EpisodeFailed where the look fails."""
+@dataclass(frozen=True)
+class Look:
+    """An episode's first look at its object."""
+
+    keypoints_W: dict[str, np.ndarray]  # [m] fused
+    offsets_W: dict[str, np.ndarray]  # [m] detected minus the truth snapshot's, per keypoint
+    latency_s: float  # [s] mean perception latency per view
+    points_W: np.ndarray  # [m] the instance's cloud, every aimed view's
+
+
+def perceive_scene(stack: Stack, task: str, scene: SceneSample, seed: int, world_id: str = "eval") -> Look:
+    """Only an episode's first look (reset, overview, settle, detect, look-around): the keypoint-error data of the
+    factorised pipeline (thesis 8.2.2) and shape completion's held-out input. Raises EpisodeFailed where the look
+    fails."""
     ep, scorer = _begin(stack, task, scene, seed, world_id)
     ep.calibrate()
     result = PickPlaceResult()
-    keypoints_W, _ = _perceive(ep, EpisodeOptions(world_id=world_id), scorer, result, 0)
-    return keypoints_W, scorer.offsets_W(keypoints_W), result.perception_latency_s
+    keypoints_W, points_W = _perceive(ep, EpisodeOptions(world_id=world_id), scorer, result, 0)
+    return Look(keypoints_W, scorer.offsets_W(keypoints_W), result.perception_latency_s, points_W)
 
 
 def _begin(stack: Stack, task: str, scene: SceneSample, seed: int, world_id: str) -> tuple[_Episode, Scorer]:

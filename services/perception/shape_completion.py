@@ -19,18 +19,22 @@ from pathlib import Path
 
 import numpy as np
 import scipy.ndimage
+from scipy.spatial import cKDTree
 import torch
 import trimesh
 from skimage.measure import marching_cubes
 from torch import nn
 
-from common.geometry import make_X
+from common.geometry import inv, make_X
 from common.messages import TriangleMesh
+from common.objects.mug import mug_trimesh
+from common.objects.registry import get_category
 
 PITCH = 0.005  # [m] voxel side
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 SMOOTHING_ITERATIONS = 5  # Taubin passes over the marching-cubes mesh (removes the voxel steps, keeps the volume)
 SURFACE_SAMPLES = 40_000  # points on a true mesh that mark its shell's voxels (a target)
+CHAMFER_SAMPLES = 10_000  # surface points per mesh for the Chamfer distance
 
 
 @dataclass(frozen=True)
@@ -59,6 +63,21 @@ class Grid:
 GRIDS = {"mug": Grid((-0.075, -0.07, -0.015), (44, 28, 30))}
 # how K is made from the keypoints: (origin, the keypoint +z points to, the keypoint +x points towards)
 FRAME_KEYPOINTS = {"mug": ("bottom_center", "top_center", "handle_center")}
+
+
+TRUE_MESHES = {"mug": mug_trimesh}  # category -> its parameters -> the instance's closed mesh in O (the labels)
+
+
+def instance_mesh_O(category: str, instance_seed: int) -> trimesh.Trimesh:
+    """An instance's true mesh in its object frame O."""
+    return TRUE_MESHES[category](get_category(category).sample_params(np.random.default_rng(instance_seed)))
+
+
+def instance_mesh_K(category: str, instance_seed: int) -> trimesh.Trimesh:
+    """An instance's true mesh in its keypoint frame."""
+    cat = get_category(category)
+    X_OK = keypoint_frame(category, cat.keypoints(cat.sample_params(np.random.default_rng(instance_seed))))
+    return instance_mesh_O(category, instance_seed).apply_transform(inv(X_OK))
 
 
 def keypoint_frame(category: str, keypoints: dict[str, np.ndarray]) -> np.ndarray:
@@ -157,3 +176,14 @@ def occupancy_mesh(grid: Grid, probability: np.ndarray, X_WK: np.ndarray) -> Tri
     trimesh.smoothing.filter_taubin(mesh, iterations=SMOOTHING_ITERATIONS)
     mesh.apply_transform(X_WK)
     return TriangleMesh(np.asarray(mesh.vertices), np.asarray(mesh.faces, np.int64))
+
+
+def chamfer_mm(a: trimesh.Trimesh, b: trimesh.Trimesh, seed: int = 0) -> float:
+    """[mm] the symmetric Chamfer distance: the mean of both directions' mean nearest-surface distance."""
+    pa, _ = trimesh.sample.sample_surface_even(a, CHAMFER_SAMPLES, seed=seed)
+    pb, _ = trimesh.sample.sample_surface_even(b, CHAMFER_SAMPLES, seed=seed + 1)
+    return 500.0 * (cKDTree(pb).query(pa)[0].mean() + cKDTree(pa).query(pb)[0].mean())
+
+
+def iou(pred: np.ndarray, truth: np.ndarray) -> float:
+    return float((pred & truth).sum() / max((pred | truth).sum(), 1))

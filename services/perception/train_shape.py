@@ -26,17 +26,15 @@ from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from common.camera import depth_points_W
-from common.geometry import inv
-from common.objects.registry import get_category
 from services.perception.shape_completion import (
-    GRIDS, WEIGHTS_DIR, ShapeNet, keypoint_frame, network_input, occupancy_mesh, target_occupancy,
+    CHAMFER_SAMPLES, GRIDS, WEIGHTS_DIR, ShapeNet, chamfer_mm, instance_mesh_K, iou, keypoint_frame, network_input,
+    occupancy_mesh, target_occupancy,
 )
 
 KEYPOINT_NOISE = 0.005  # [m] per coordinate, added to the true keypoints (the detector's median error is ~6 mm)
 MIN_VIEWS = 2  # the fewest views an example fuses
 EVAL_VIEWS = 3  # views per held-out scene: as many as an episode's look-around
 MAX_VIEW_POINTS = 4000  # per view, subsampled
-CHAMFER_SAMPLES = 10_000  # surface points per mesh for the Chamfer distance
 
 
 @dataclass
@@ -73,17 +71,7 @@ def load_scenes(folders: list[Path], rng: np.random.Generator) -> tuple[str, lis
 
 def true_occupancy(category: str, instance_seed: int) -> np.ndarray:
     """The instance's occupancy in its keypoint frame."""
-    cat = get_category(category)
-    params = cat.sample_params(np.random.default_rng(instance_seed))
-    return target_occupancy(category, instance_mesh_K(category, params))
-
-
-def instance_mesh_K(category: str, params) -> trimesh.Trimesh:
-    """The instance's true mesh in its keypoint frame."""
-    from common.objects.mug import mug_trimesh  # the categories with a completion grid
-
-    X_OK = keypoint_frame(category, get_category(category).keypoints(params))
-    return mug_trimesh(params).apply_transform(inv(X_OK))
+    return target_occupancy(category, instance_mesh_K(category, instance_seed))
 
 
 def example(category: str, scene: Scene, rng: np.random.Generator | None, n_views: int) -> np.ndarray:
@@ -98,17 +86,6 @@ def example(category: str, scene: Scene, rng: np.random.Generator | None, n_view
     points_K = (np.vstack(views) - X_WK[:3, 3]) @ X_WK[:3, :3]
     grid = GRIDS[category]
     return network_input(grid, grid.occupancy(points_K))
-
-
-def chamfer_mm(a: trimesh.Trimesh, b: trimesh.Trimesh, seed: int = 0) -> float:
-    """[mm] the symmetric Chamfer distance: the mean of both directions' mean nearest-surface distance."""
-    pa, _ = trimesh.sample.sample_surface_even(a, CHAMFER_SAMPLES, seed=seed)
-    pb, _ = trimesh.sample.sample_surface_even(b, CHAMFER_SAMPLES, seed=seed + 1)
-    return 500.0 * (cKDTree(pb).query(pa)[0].mean() + cKDTree(pa).query(pb)[0].mean())
-
-
-def iou(pred: np.ndarray, truth: np.ndarray) -> float:
-    return float((pred & truth).sum() / max((pred | truth).sum(), 1))
 
 
 def evaluate(net: ShapeNet, category: str, scenes: list[Scene], targets: dict[int, np.ndarray], chamfer: bool = False) -> dict:
@@ -126,8 +103,7 @@ def evaluate(net: ShapeNet, category: str, scenes: list[Scene], targets: dict[in
             ious.append(iou(p > 0.5, truth))
             raw_ious.append(iou(x[:nx, :ny, :nz] > 0.5, truth))
             if chamfer:
-                params = get_category(category).sample_params(np.random.default_rng(scene.instance_seed))
-                mesh_K = instance_mesh_K(category, params)
+                mesh_K = instance_mesh_K(category, scene.instance_seed)
                 try:
                     done = occupancy_mesh(grid, p, np.eye(4))
                     chamfers.append(chamfer_mm(trimesh.Trimesh(done.vertices, done.faces), mesh_K))

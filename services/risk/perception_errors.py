@@ -45,12 +45,11 @@ class LookRisk:
         from services.episodes.toolkit import EpisodeFailed
 
         try:
-            _, offsets_W, latency = perceive_scene(self.stack, self.task, scene_of(self.category, x, self.seeds[y], seed),
-                                                   seed, WORLD_ID)
+            look = perceive_scene(self.stack, self.task, scene_of(self.category, x, self.seeds[y], seed), seed, WORLD_ID)
         except EpisodeFailed as exc:
             return {"looked": False, "reason": f"{exc.category}: {exc.reason}"[:300]}
-        return {"looked": True, "offsets_m": {k: [round(float(v), 6) for v in offsets_W[k]] for k in self.names},
-                "latency_s": round(latency, 4)}
+        return {"looked": True, "offsets_m": {k: [round(float(v), 6) for v in look.offsets_W[k]] for k in self.names},
+                "latency_s": round(look.latency_s, 4)}
 
     def __call__(self, xs: np.ndarray, ys: np.ndarray, seeds: np.ndarray) -> np.ndarray:
         return self.with_details(xs, ys, seeds)[0]

@@ -1,0 +1,112 @@
+"""Shape completion on held-out instances from the views an episode takes (kPAM-SC, thesis 4.2): per scene,
+an episode's first look (overview, settle, three aimed views, fused keypoints: ``perceive_scene``) on the
+in-process stack, then the perception's completion of that cloud; scored against the instance's true
+mesh at its true pose: the symmetric Chamfer distance [mm] of the completed mesh, and the volume IoU in
+the detected keypoint frame; beside them, the raw cloud's accuracy (cloud to surface) and completeness
+(surface to cloud) [mm] and IoU. Writes a trial-level JSONL, a PNG and bench/results/shape_completion.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+from tqdm import tqdm
+
+from bench.report import RESULTS, write
+from common.geometry import inv
+from common.messages import CompleteRequest
+from common.provenance import code_commit
+from common.scenes import draw_scene_sample
+from services.episodes.pick_place import perceive_scene
+from services.episodes.toolkit import EpisodeFailed
+from services.perception.shape_completion import (
+    CHAMFER_SAMPLES, GRIDS, chamfer_mm, instance_mesh_O, iou, keypoint_frame, target_occupancy,
+)
+from services.stacks import local_stack
+
+TASK = {"mug": "mug_on_shelf"}  # the episode whose first look is taken
+WORLD_ID = "shape"
+
+
+def trial(stack, category: str, split: str, seed: int) -> dict:
+    scene = draw_scene_sample(category, split, seed, lying=bool(seed % 2))
+    row = {"seed": seed, "instance_seed": scene.instance_seed, "lying": scene.lying}
+    try:
+        look = perceive_scene(stack, TASK[category], scene, seed, WORLD_ID)
+    except EpisodeFailed as exc:
+        return {**row, "looked": False, "reason": exc.reason[:200]}
+    model = stack.complete(CompleteRequest(category, "target", look.points_W, look.keypoints_W))
+    truth = stack.truth(WORLD_ID).objects[category]
+    mesh_W = instance_mesh_O(category, scene.instance_seed).apply_transform(truth.X_WO)
+    completed = trimesh.Trimesh(model.mesh_W.vertices, model.mesh_W.faces)
+    X_WK = keypoint_frame(category, look.keypoints_W)
+    grid = GRIDS[category]
+    truth_K = mesh_W.copy().apply_transform(inv(X_WK))
+    true_occ = target_occupancy(category, truth_K) > 0.5
+    completed_occ = target_occupancy(category, completed.copy().apply_transform(inv(X_WK))) > 0.5
+    partial_K = (look.points_W - X_WK[:3, 3]) @ X_WK[:3, :3]
+    surface, _ = trimesh.sample.sample_surface_even(mesh_W, CHAMFER_SAMPLES, seed=0)
+    return {**row, "looked": True, "chamfer_mm": chamfer_mm(completed, mesh_W), "iou": iou(completed_occ, true_occ),
+            "raw_iou": iou(grid.occupancy(partial_K) > 0.5, true_occ),
+            "raw_accuracy_mm": 1e3 * float(cKDTree(surface).query(look.points_W)[0].mean()),
+            "raw_completeness_mm": 1e3 * float(cKDTree(look.points_W).query(surface)[0].mean()),
+            "watertight": bool(completed.is_watertight), "faces": len(completed.faces),
+            "keypoint_error_cm": 100 * max(float(np.linalg.norm(v)) for v in look.offsets_W.values()),
+            "latency_s": model.latency_s}
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
+    ax[0].hist([r["chamfer_mm"] for r in rows], 20, color="tab:blue")
+    ax[0].axvline(5.0, color="k", ls="--", label="target 5 mm")
+    ax[0].set(xlabel="Chamfer distance of the completed mesh [mm]", ylabel="scenes")
+    ax[0].legend()
+    ax[1].scatter([r["raw_iou"] for r in rows], [r["iou"] for r in rows], s=10)
+    ax[1].plot([0, 1], [0, 1], "k:", lw=1)
+    ax[1].set(xlabel="IoU of the raw cloud's voxels", ylabel="IoU of the completion", xlim=(0, 1), ylim=(0, 1))
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--category", default="mug", choices=sorted(TASK))
+    parser.add_argument("--split", default="val", choices=("val", "test"), help="val for choices; test once, on fresh seeds")
+    parser.add_argument("--n", type=int, default=50, help="scenes (odd seeds start lying)")
+    parser.add_argument("--seed", type=int, default=0, help="scene i is seed + i")
+    args = parser.parse_args()
+    stack, _ = local_stack()
+    rows = [trial(stack, args.category, args.split, args.seed + i) for i in tqdm(range(args.n), "scenes")]
+    out = RESULTS / "shape" / f"{args.category}-{args.split}-seed{args.seed}"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "trials.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    done = [r for r in rows if r["looked"]]
+    plot(done, out / "shape_completion.png")
+
+    def stat(key: str) -> str:
+        v = np.array([r[key] for r in done])
+        return f"{v.mean():.2f} (median {np.median(v):.2f}, p90 {np.quantile(v, 0.9):.2f})"
+
+    body = (f"{args.category}, `{args.split}` split, {args.n} scenes from seed {args.seed} (odd seeds start lying); "
+            f"{len(done)} looked, {args.n - len(done)} looks failed; commit {code_commit()}.\n\n"
+            f"| | completed | raw cloud |\n|---|---|---|\n"
+            f"| Chamfer [mm] (raw: accuracy / completeness) | {stat('chamfer_mm')} | {stat('raw_accuracy_mm')} / {stat('raw_completeness_mm')} |\n"
+            f"| volume IoU | {stat('iou')} | {stat('raw_iou')} |\n\n"
+            f"Watertight meshes {sum(r['watertight'] for r in done)}/{len(done)}, faces {stat('faces')}, "
+            f"completion latency [s] {stat('latency_s')}; worst keypoint error of the look [cm] {stat('keypoint_error_cm')}.\n"
+            f"Trials: `{out / 'trials.jsonl'}`; plot: `{out / 'shape_completion.png'}`.\n")
+    write(f"shape_completion-{args.category}-{args.split}", f"Shape completion from an episode's views ({args.category})", body)
+
+
+if __name__ == "__main__":
+    main()
