@@ -29,7 +29,7 @@ from common.provenance import code_commit, machine
 from common.scenes import draw_scene_sample
 from common.tasks import task_names
 from services.episodes.client import Stack
-from services.episodes.pick_place import METHODS, EpisodeOptions, PickPlaceResult, run_pick_place
+from services.episodes.pick_place import GEOMETRIES, METHODS, EpisodeOptions, PickPlaceResult, run_pick_place
 from services.episodes.task import episode_task
 from services.episodes.toolkit import FAILURES
 from services import eval_ledger
@@ -143,7 +143,7 @@ def run_eval(stack: Stack, args: argparse.Namespace, out: Path) -> dict[str, lis
             scene = draw_scene_sample(category, args.split, seed, trial_lying(args.start, i))
             for method in methods:
                 video = out / f"trial{i:03d}-{method}.mp4" if i < args.videos else None
-                options = EpisodeOptions(method=method, video=video, retries=args.retries)
+                options = EpisodeOptions(method=method, geometry=args.geometry, video=video, retries=args.retries)
                 r = run_trial(stack, args.task, scene, seed, options)
                 results[method].append(r)
                 log.write(json.dumps({"index": i, **r.to_dict()}) + "\n")
@@ -197,6 +197,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="run seed: trial i uses scene seed trial_seed(seed, i) (default: 0 on val; "
                    "on test a fresh random seed, as a test seed may be run only once)")
     p.add_argument("--method", choices=(*METHODS, "both"), default="kpam", help="kpam, the pose baseline, or both on the same trials")
+    p.add_argument("--geometry", choices=GEOMETRIES, default="none",
+                   help="what the planner knows of the object: none (hand-set carry heights and straight lines, default), "
+                        "keypoints (collision-aware paths around the fixtures, the object unknown) or completed "
+                        "(kPAM-SC: perception's completed mesh, thesis ch. 4)")
     p.add_argument("--start", choices=STARTS, default="upright", help="object start pose: upright, lying on its side, or alternating")
     p.add_argument("--retries", type=_non_negative, default=0, help="attempts after one the episode itself believes failed, "
                    "or whose grasp did not hold (default 0)")

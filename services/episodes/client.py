@@ -11,6 +11,7 @@ from common.bus import Bus
 from common.errors import KpamError
 from common.local_bus import LocalBus
 from common.messages import (
+    CollisionScene,
     CompleteRequest,
     DeleteWorldReply,
     DeleteWorldRequest,
@@ -92,8 +93,10 @@ class Stack:
     def ik(self, X_WG: np.ndarray, q_seed: np.ndarray | None = None, seed: int = 0) -> IkReply:
         return self.bus.call(keys.planner_ik(self.planner), IkRequest(X_WG, q_seed, seed=seed), IkReply, CALL_TIMEOUT)
 
-    def plan(self, q_start: np.ndarray, X_WG_goal: np.ndarray, kind: PathKind = PathKind.JOINT, seed: int = 0) -> PlanReply:
-        return self.bus.call(keys.planner_plan(self.planner), PlanRequest(q_start, X_WG_goal, kind, seed), PlanReply, CALL_TIMEOUT)
+    def plan(self, q_start: np.ndarray, X_WG_goal: np.ndarray, kind: PathKind = PathKind.JOINT, seed: int = 0,
+             collision: CollisionScene | None = None) -> PlanReply:
+        req = PlanRequest(q_start, X_WG_goal, kind, seed, collision=collision)
+        return self.bus.call(keys.planner_plan(self.planner), req, PlanReply, CALL_TIMEOUT)
 
     def grasp(self, req: GraspRequest) -> GraspReply:
         return self.bus.call(keys.planner_grasp(self.planner), req, GraspReply, CALL_TIMEOUT)

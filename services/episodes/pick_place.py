@@ -33,8 +33,8 @@ import numpy as np
 
 from common.errors import INFRASTRUCTURE, ErrorCode, KpamError
 from common.geometry import apply, inv, make_X, rot_axis_angle
-from common.messages import (DetectReply, DetectRequest, ExecStatus, FitTemplateRequest, FuseRequest, GraspRequest,
-                             KpamRequest, PathKind)
+from common.messages import (CollisionScene, CompleteRequest, DetectReply, DetectRequest, ExecStatus, FitTemplateRequest,
+                             FixtureSpec, FuseRequest, GraspRequest, KpamRequest, PathKind, TriangleMesh)
 from common.objects.mug import is_small
 from common.objects.registry import get_category
 from common.robot.gripper import GRIP_FORCE, gripper_corners_G
@@ -85,6 +85,7 @@ HELD_WIDTH_MIN = 0.002  # [m] pads closer than this hold nothing
 SUPPORT_CLEARANCE = 0.01  # [m] the gripper's boxes at the place pose stay this far above the task's support surface
 PERCEPTION_TOL = 0.02  # [m] a failed episode whose worst keypoint error exceeds this is a perception failure
 METHODS = ("kpam", "pose")
+GEOMETRIES = ("none", "keypoints", "completed")
 KEYPOINT_SOURCES = ("perception", "given")
 RETRY_ON = ("belief", "truth")
 
@@ -92,6 +93,9 @@ RETRY_ON = ("belief", "truth")
 @dataclass(frozen=True)
 class EpisodeOptions:
     method: str = "kpam"  # "kpam", or "pose": the 6-DoF pose baseline
+    geometry: str = "none"  # what the planner knows of the object: "none", no collision-aware planning (hand-set
+    # carry heights and straight lines, thesis ch. 3); "keypoints", collision-aware planning around the fixtures, the
+    # object unknown; "completed", kPAM-SC: the perception's completed mesh (thesis ch. 4)
     keypoints: str = "perception"  # where the keypoints come from: "perception", or "given" (``keypoint_offsets_W``)
     keypoint_offsets_W: tuple[dict[str, np.ndarray], ...] | None = None  # [m] "given": per attempt (the last repeats),
     # added to the settled true keypoints
@@ -104,6 +108,8 @@ class EpisodeOptions:
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"method {self.method!r}: one of {METHODS}")
+        if self.geometry not in GEOMETRIES:
+            raise ValueError(f"geometry {self.geometry!r}: one of {GEOMETRIES}")
         if self.keypoints not in KEYPOINT_SOURCES:
             raise ValueError(f"keypoints {self.keypoints!r}: one of {KEYPOINT_SOURCES}")
         if (self.keypoints == "given") != (self.keypoint_offsets_W is not None):
@@ -124,6 +130,7 @@ class EpisodeOptions:
 class PickPlaceResult(EpisodeResult):
     task: str = ""
     method: str = "kpam"
+    geometry: str = "none"
     keypoint_source: str = "perception"
     scene: dict = field(default_factory=dict)  # the SceneSample
     lying: bool = False
@@ -137,6 +144,7 @@ class PickPlaceResult(EpisodeResult):
     attempts: int = 0
     perception_latency_s: float = 0.0  # [s]
     kpam_solve_s: float = 0.0  # [s]
+    completion_latency_s: float = 0.0  # [s] of the shape completion (geometry "completed")
     place_yaw_deg: float = 0.0  # [deg] the yaw search's turn of the place (0: kPAM's T_action)
     ends_refit: bool = False  # the detected end keypoints were refit to the cloud (a lying object)
     retreat_reopened: bool = False  # a retreat (of any attempt) stopped on contact and went out again with the gripper fully open
@@ -157,6 +165,8 @@ class _Episode:
         self.X_WC_home = np.eye(4)  # the wrist camera at the home configuration
         self.X_GC = np.eye(4)  # the wrist camera in the gripper frame (its calibration)
         self.X_WG = np.eye(4)  # the gripper where the last motion ended (measured)
+        self.width_held = 0.0  # [m] the pads' width once closed on the object (measured)
+        self.fixtures: list[FixtureSpec] = []  # the workcell's calibration: what collision-aware moves keep clear of
 
     def calibrate(self) -> None:
         """The wrist camera's pose at home and in the gripper frame (the arm starts at home)."""
@@ -186,15 +196,25 @@ class _Episode:
             previous = frame
         return frame
 
-    def plan(self, X_WG: np.ndarray, kind: PathKind, what: str) -> np.ndarray:
-        """A path from the commanded configuration to X_WG; a planning failure names ``what``."""
+    def plan(self, X_WG: np.ndarray, kind: PathKind, what: str, collision: CollisionScene | None = None) -> np.ndarray:
+        """A path from the commanded configuration to X_WG (checked against, or with FREE around, ``collision``); a
+        planning failure names ``what``."""
         try:
-            return phase("planning", self.stack.plan, self.q, X_WG, kind, seed=self.seed).path
+            return phase("planning", self.stack.plan, self.q, X_WG, kind, seed=self.seed, collision=collision).path
         except EpisodeFailed as exc:
             raise EpisodeFailed(exc.category, f"{what}: {exc.reason}") from None
 
-    def move(self, X_WG: np.ndarray, kind: PathKind, what: str, category: str, speed: float = FREE_SPEED):
-        return self.follow(self.plan(X_WG, kind, what), what, category, speed)
+    def move(self, X_WG: np.ndarray, kind: PathKind, what: str, category: str, speed: float = FREE_SPEED,
+             collision: CollisionScene | None = None):
+        return self.follow(self.plan(X_WG, kind, what, collision), what, category, speed)
+
+    def collision_scene(self, obstacles_W: list[TriangleMesh] = (), held_W: TriangleMesh | None = None) -> CollisionScene:
+        """The fixtures and ``obstacles_W``; with ``held_W`` (the held object's mesh in W at the grasp), that mesh
+        carried in the gripper as it was measured at the grasp, at the measured width."""
+        if held_W is None:
+            return CollisionScene(self.fixtures, list(obstacles_W))
+        held_G = TriangleMesh(apply(inv(self.X_WG_grasp), held_W.vertices), held_W.faces)
+        return CollisionScene(self.fixtures, list(obstacles_W), held_G, self.width_held)
 
     def follow(self, path: np.ndarray, what: str, category: str, speed: float = FREE_SPEED):
         reply = phase(category, self.stack.execute, self.world_id, path, speed=speed)
@@ -292,7 +312,7 @@ def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
     of ``common.errors.INFRASTRUCTURE``: retry it) or a wrong call."""
     clock = Clock()
     world_id = options.world_id
-    result = PickPlaceResult(seed=seed, task=task, method=options.method, keypoint_source=options.keypoints,
+    result = PickPlaceResult(seed=seed, task=task, method=options.method, geometry=options.geometry, keypoint_source=options.keypoints,
                              scene=scene.to_dict(), lying=scene.lying, instance_seed=scene.instance_seed,
                              subset=subset_of(scene.category, scene.instance_seed))
     ep, scorer = _begin(stack, task, scene, seed, world_id)
@@ -359,10 +379,12 @@ def _begin(stack: Stack, task: str, scene: SceneSample, seed: int, world_id: str
     spec = episode_task(task)
     if scene.category != spec.episode.category:
         raise ValueError(f"task {task!r} is for a {spec.episode.category}, the scene holds a {scene.category}")
-    reset = stack.reset(world_id, scene_spec(scene), seed)
+    spec_of_scene = scene_spec(scene)
+    reset = stack.reset(world_id, spec_of_scene, seed)
     bound = BoundTask(spec, reset.fixture_frames)
     ep = _Episode(stack, bound, world_id, seed)
     ep.X_WG = reset.state.X_WG
+    ep.fixtures = spec_of_scene.fixtures
     return ep, Scorer(stack, world_id, bound, scene.category)
 
 
@@ -374,6 +396,10 @@ def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pick
         fit = phase("perception", ep.stack.fit_template, FitTemplateRequest(ep.category, points_W, keypoints_W, ep.seed))
         keypoints_W = fit.keypoints_W
     result.keypoint_errors = scorer.keypoint_errors(keypoints_W)
+    mesh_W = None
+    if options.geometry == "completed":
+        model = phase("perception", ep.stack.complete, CompleteRequest(ep.category, "target", points_W, keypoints_W))
+        mesh_W, result.completion_latency_s = model.mesh_W, model.latency_s
     clock.lap("perception")
     kpam = ep.task.task.kpam
     sol = phase("planning", ep.stack.kpam, KpamRequest(ep.task.name, keypoints_W={k: keypoints_W[k] for k in kpam.keypoints},
@@ -385,9 +411,10 @@ def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pick
     chosen, T_action, turn = _placeable(ep, grasps, sol.T_action, keypoints_W)
     result.place_yaw_deg = float(np.degrees(turn))
     clock.lap("plan")
-    _pick(ep, grasps, chosen)
+    aware = options.geometry != "none"
+    _pick(ep, grasps, chosen, ep.collision_scene([mesh_W] if mesh_W is not None else []) if aware else None)
     clock.lap("pick")
-    X_WG_released = _place(ep, T_action, grasps.width_open[chosen], result)
+    X_WG_released = _place(ep, T_action, grasps.width_open[chosen], result, aware, mesh_W)
     clock.lap("place")
     belief = believe_placed(ep, X_WG_released @ inv(ep.X_WG_grasp), keypoints_W, points_W)
     clock.lap("belief")
@@ -501,17 +528,22 @@ def _retreat(X_WG_place: np.ndarray, distance: float) -> np.ndarray:
     return X_WG_place @ make_X(p=[0.0, 0.0, -distance])
 
 
-def _pick(ep: _Episode, grasps, i: int) -> None:
-    """Grasp candidate i: open, pre-grasp, straight to the grasp, close, lift LIFT_HEIGHT; the wrist must then
-    feel the object's weight (HELD_LOAD_MIN more than before closing) and the pads be apart."""
+def _pick(ep: _Episode, grasps, i: int, collision: CollisionScene | None) -> None:
+    """Grasp candidate i: open, pre-grasp (a joint move; with ``collision``, a FREE path around it), straight to the
+    grasp, close, lift LIFT_HEIGHT; the wrist must then feel the object's weight (HELD_LOAD_MIN more than before
+    closing) and the pads be apart."""
     X_WG, X_WG_pre, width = grasps.X_WG[i], grasps.X_WG_pre[i], float(grasps.width_open[i])
     phase("grasp", ep.stack.gripper, ep.world_id, width)
-    ep.move(X_WG_pre, PathKind.JOINT, "pre-grasp", "execution")
+    if collision is None:
+        ep.move(X_WG_pre, PathKind.JOINT, "pre-grasp", "execution")
+    else:
+        ep.move(X_WG_pre, PathKind.FREE, "pre-grasp", "execution", collision=collision)
     at_grasp = ep.move(X_WG, PathKind.CARTESIAN, "grasp approach", "grasp", speed=0.2).state
     grip = phase("grasp", ep.stack.gripper, ep.world_id, 0.0, GRIP_FORCE)
     if not grip.stalled:
         raise EpisodeFailed("grasp", "the gripper closed on nothing")
     ep.X_WG_grasp = grip.state.X_WG  # measured: the object is held rigidly from here
+    ep.width_held = grip.state.gripper_width
     ep.X_WG_lifted = make_X(X_WG[:3, :3], X_WG[:3, 3] + [0.0, 0.0, LIFT_HEIGHT])
     lifted = ep.move(ep.X_WG_lifted, PathKind.CARTESIAN, "lift", "grasp", speed=0.2).state
     load = _weight_felt(lifted) - _weight_felt(at_grasp)  # [N] what the object adds
@@ -521,18 +553,23 @@ def _pick(ep: _Episode, grasps, i: int) -> None:
                                      f"the wrist feels {load:.2f} N more than at the grasp (at least {HELD_LOAD_MIN})")
 
 
-def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, result: PickPlaceResult) -> np.ndarray:
-    """Up to the carry height, over to above the approach pose, down to it; a droop correction; place,
-    release, retreat (10 cm, else 5 cm, else 5 cm by a joint move; where it stops on contact, again with
-    the gripper fully open: ``result.retreat_reopened``); returns the gripper's measured pose at
-    release. No planner sees the fixtures before kPAM-SC: the carry height and straight lines keep
-    the load clear of them."""
+def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, result: PickPlaceResult, aware: bool,
+           mesh_W: TriangleMesh | None) -> np.ndarray:
+    """To the approach pose: ``aware``, by a FREE path around the fixtures carrying ``mesh_W`` (None: the object's
+    geometry unknown); else up to the carry height, over to above the approach pose, down to it (no planner sees
+    the fixtures: the carry height and straight lines keep the load clear of them). Then a droop correction;
+    place, release, retreat (10 cm, else 5 cm, else 5 cm by a joint move; where it stops on contact, again with
+    the gripper fully open: ``result.retreat_reopened``); returns the gripper's measured pose at release."""
     X_WG_place = T_action @ ep.X_WG_grasp
     X_WG_approach = _shifted(X_WG_place, ep.task.approach_shift_W())
-    up, over = _carry_poses(ep, X_WG_approach)
-    ep.carry(up, "carry up")
-    ep.carry(over, "transport")
-    arrived = ep.carry(X_WG_approach, "approach")
+    if aware:
+        arrived = ep.move(X_WG_approach, PathKind.FREE, "transfer", "execution", speed=CARRY_SPEED,
+                          collision=ep.collision_scene(held_W=mesh_W))
+    else:
+        up, over = _carry_poses(ep, X_WG_approach)
+        ep.carry(up, "carry up")
+        ep.carry(over, "transport")
+        arrived = ep.carry(X_WG_approach, "approach")
     # The servos hold the load a few mm low (no payload in the gravity model): a correction move, and
     # the place line, commanded shifted by the tcp's measured static error at the approach pose.
     droop_W = arrived.state.X_WG[:3, 3] - X_WG_approach[:3, 3]
