@@ -447,6 +447,8 @@ class PlanRequest(Message):
     seed: int = number(0, 2**63 - 1, default=0)
     max_step: float = number(1e-3, 0.5, default=0.01)  # [m] cartesian waypoint spacing
     collision: CollisionScene | None = None
+    q_seed_goal: np.ndarray | None = array((N_ARM,), default=None, bounds=MEASURED_JOINT_LIMITS)  # [rad] FREE: the goal's
+    # first IK seed (a configuration known to reach it), before q_start and random restarts
 
     def __post_init__(self):
         super().__post_init__()

@@ -94,8 +94,8 @@ class Stack:
         return self.bus.call(keys.planner_ik(self.planner), IkRequest(X_WG, q_seed, seed=seed), IkReply, CALL_TIMEOUT)
 
     def plan(self, q_start: np.ndarray, X_WG_goal: np.ndarray, kind: PathKind = PathKind.JOINT, seed: int = 0,
-             collision: CollisionScene | None = None) -> PlanReply:
-        req = PlanRequest(q_start, X_WG_goal, kind, seed, collision=collision)
+             collision: CollisionScene | None = None, q_seed_goal: np.ndarray | None = None) -> PlanReply:
+        req = PlanRequest(q_start, X_WG_goal, kind, seed, collision=collision, q_seed_goal=q_seed_goal)
         return self.bus.call(keys.planner_plan(self.planner), req, PlanReply, CALL_TIMEOUT)
 
     def grasp(self, req: GraspRequest) -> GraspReply:

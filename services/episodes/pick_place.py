@@ -196,17 +196,19 @@ class _Episode:
             previous = frame
         return frame
 
-    def plan(self, X_WG: np.ndarray, kind: PathKind, what: str, collision: CollisionScene | None = None) -> np.ndarray:
+    def plan(self, X_WG: np.ndarray, kind: PathKind, what: str, collision: CollisionScene | None = None,
+             q_seed_goal: np.ndarray | None = None) -> np.ndarray:
         """A path from the commanded configuration to X_WG (checked against, or with FREE around, ``collision``); a
         planning failure names ``what``."""
         try:
-            return phase("planning", self.stack.plan, self.q, X_WG, kind, seed=self.seed, collision=collision).path
+            return phase("planning", self.stack.plan, self.q, X_WG, kind, seed=self.seed, collision=collision,
+                         q_seed_goal=q_seed_goal).path
         except EpisodeFailed as exc:
             raise EpisodeFailed(exc.category, f"{what}: {exc.reason}") from None
 
     def move(self, X_WG: np.ndarray, kind: PathKind, what: str, category: str, speed: float = FREE_SPEED,
-             collision: CollisionScene | None = None):
-        return self.follow(self.plan(X_WG, kind, what, collision), what, category, speed)
+             collision: CollisionScene | None = None, q_seed_goal: np.ndarray | None = None):
+        return self.follow(self.plan(X_WG, kind, what, collision, q_seed_goal), what, category, speed)
 
     def collision_scene(self, obstacles_W: list[TriangleMesh] = (), held_W: TriangleMesh | None = None) -> CollisionScene:
         """The fixtures and ``obstacles_W``; with ``held_W`` (the held object's mesh in W at the grasp), that mesh
@@ -414,7 +416,7 @@ def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pick
     aware = options.geometry != "none"
     _pick(ep, grasps, chosen, ep.collision_scene([mesh_W] if mesh_W is not None else []) if aware else None)
     clock.lap("pick")
-    X_WG_released = _place(ep, T_action, grasps.width_open[chosen], result, aware, mesh_W)
+    X_WG_released = _place(ep, T_action, grasps.width_open[chosen], grasps.q[chosen], result, aware, mesh_W)
     clock.lap("place")
     belief = believe_placed(ep, X_WG_released @ inv(ep.X_WG_grasp), keypoints_W, points_W)
     clock.lap("belief")
@@ -553,18 +555,19 @@ def _pick(ep: _Episode, grasps, i: int, collision: CollisionScene | None) -> Non
                                      f"the wrist feels {load:.2f} N more than at the grasp (at least {HELD_LOAD_MIN})")
 
 
-def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, result: PickPlaceResult, aware: bool,
-           mesh_W: TriangleMesh | None) -> np.ndarray:
+def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, q_grasp: np.ndarray, result: PickPlaceResult,
+           aware: bool, mesh_W: TriangleMesh | None) -> np.ndarray:
     """To the approach pose: ``aware``, by a FREE path around the fixtures carrying ``mesh_W`` (None: the object's
     geometry unknown); else up to the carry height, over to above the approach pose, down to it (no planner sees
     the fixtures: the carry height and straight lines keep the load clear of them). Then a droop correction;
     place, release, retreat (10 cm, else 5 cm, else 5 cm by a joint move; where it stops on contact, again with
-    the gripper fully open: ``result.retreat_reopened``); returns the gripper's measured pose at release."""
+    the gripper fully open: ``result.retreat_reopened``); returns the gripper's measured pose at release. The
+    transfer's goal IK is seeded by the grasp's configuration ``q_grasp``, as ``_placeable`` checked it."""
     X_WG_place = T_action @ ep.X_WG_grasp
     X_WG_approach = _shifted(X_WG_place, ep.task.approach_shift_W())
     if aware:
         arrived = ep.move(X_WG_approach, PathKind.FREE, "transfer", "execution", speed=CARRY_SPEED,
-                          collision=ep.collision_scene(held_W=mesh_W))
+                          collision=ep.collision_scene(held_W=mesh_W), q_seed_goal=q_grasp)
     else:
         up, over = _carry_poses(ep, X_WG_approach)
         ep.carry(up, "carry up")

@@ -23,7 +23,7 @@ from services.planner.kpam.solver import solve
 
 MAX_JOINT_JUMP = 0.35  # [rad] between consecutive Cartesian waypoints: more means a branch switch
 ROT_STEP = np.radians(5.0)  # [rad] max rotation between Cartesian waypoints
-GOAL_TRIES = 4  # IK goals a FREE path tries, the first seeded by q_start, until one is collision-free
+GOAL_TRIES = 4  # IK goals a FREE path tries (seeded by q_seed_goal, q_start, then random) until one is collision-free
 WORLD_CACHE = 4  # collision worlds kept (one per distinct CollisionScene)
 GRASP_PLANNERS = {"mug": plan_mug_grasp, "shoe": plan_shoe_heel_grasp}  # category -> keypoint-guided grasp search
 
@@ -69,15 +69,21 @@ class PlannerCore:
         return self._worlds[key]
 
     def _free(self, req: PlanRequest, world: CollisionWorld) -> PlanReply:
-        contacts = []
+        misses = []
+        seeds = [req.q_start, *([] if req.q_seed_goal is None else [req.q_seed_goal])][::-1]
         for k in range(GOAL_TRIES):
-            sol = self.ik.solve(req.X_WG_goal, req.q_start, seed=req.seed + k) if k == 0 else \
-                self.ik.solve(req.X_WG_goal, None, restarts=8, seed=req.seed + k)
+            try:
+                sol = self.ik.solve(req.X_WG_goal, seeds[k] if k < len(seeds) else None, seed=req.seed + k)
+            except KpamError as exc:
+                if exc.code is not ErrorCode.UNREACHABLE:
+                    raise
+                misses.append(f"no IK ({exc.message})")
+                continue
             contact = world.contact(sol.q)
             if contact is None:
                 return PlanReply(free_path(world, req.q_start, sol.q, req.seed), sol.pos_err, sol.rot_err)
-            contacts.append(str(contact))
-        raise KpamError(ErrorCode.UNREACHABLE, f"every IK goal of {GOAL_TRIES} collides: {'; '.join(sorted(set(contacts)))}")
+            misses.append(f"collides: {contact}")
+        raise KpamError(ErrorCode.UNREACHABLE, f"no collision-free IK goal in {GOAL_TRIES} tries: {'; '.join(dict.fromkeys(misses))}")
 
     def plan_grasp(self, req: GraspRequest) -> GraspReply:
         planner = GRASP_PLANNERS.get(req.category)
