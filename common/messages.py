@@ -23,6 +23,7 @@ MIN_ABORT_FORCE = 0.05  # [N] a guarded move's least force change (below the fil
 MAX_MESH_VERTICES = 20_000  # per TriangleMesh
 MAX_MESH_FACES = 40_000
 MAX_OBSTACLES = 16  # meshes per CollisionScene
+MAX_GEOMETRY_POINTS = 1024  # an object's convex-hull vertices in a KpamRequest
 MAX_REQUEST_POINTS = 100_000  # cloud points per grasp or template-fit request
 MAX_MESSAGE_TEXT = 16_384  # [characters] an error or status message
 MAX_TASK_TOML = 65_536  # [characters] a task file sent inline
@@ -657,12 +658,15 @@ class KpamRequest(Message):
     """T_action for a task on detected keypoints. ``task`` names ``common/tasks/<task>.toml``, or
     ``spec_toml`` carries a spec; fixture frames X_WF are the sites the spec's targets are in."""
 
+    VERSION = 2
     task: str = key_chunk(default="")  # a file name in common/tasks, without .toml
     keypoints_W: dict[str, np.ndarray] = array_map((3,))  # [m]
     fixture_frames: dict[str, np.ndarray] = array_map((4, 4))  # X_WF per site name
     oriented_keypoints_W: dict[str, np.ndarray] = array_map((4, 4))  # X_WK per oriented keypoint
     spec_toml: str = text(MAX_TASK_TOML, default="")
     allow_infeasible: bool = False  # reply with the violated flags instead of failing `unreachable`
+    geometry_W: np.ndarray | None = array((None, 3), default=None, max_elements=3 * MAX_GEOMETRY_POINTS)  # [m] the
+    # object's convex hull's vertices (its completed mesh's): what the task's geometry_half_space terms constrain
 
     def __post_init__(self):
         super().__post_init__()

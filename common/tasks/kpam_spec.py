@@ -38,6 +38,7 @@ class TermKind(str, enum.Enum):
     HALF_SPACE = "half_space"  # (3.6)
     POINT_TO_PLANE = "point_to_plane"  # (3.7)
     ORIENTED_TARGET = "oriented_target"  # (5.4-5.6)
+    GEOMETRY_HALF_SPACE = "geometry_half_space"  # (4.3) <n, T p> <= b for every point of the object's convex hull
 
 
 @dataclass(frozen=True)
@@ -87,7 +88,8 @@ class KeypointL2Spec(TermSpec):
 
 @dataclass(frozen=True)
 class PlaneSpec(TermSpec):
-    """A half-space <n, p_F> <= offset (``tolerance`` [m]) or a plane <n, p_F> = offset as a cost (``weight``)."""
+    """A half-space <n, p_F> <= offset (``tolerance`` [m]) or a plane <n, p_F> = offset as a cost (``weight``),
+    on listed keypoints or (GEOMETRY_HALF_SPACE, no keypoints) on the object's geometry."""
 
     keypoint_names: tuple[str, ...]
     normal_F: np.ndarray  # unit
@@ -123,11 +125,12 @@ def _term(t: TomlTable, name: str, kind: TermKind, frame: str) -> TermSpec:
         if spec.keypoint_from == spec.keypoint_to:
             raise invalid(f"{t.path}.to", f"the axis needs two different keypoints, got {spec.keypoint_to!r} twice")
         return spec
-    if kind in (TermKind.HALF_SPACE, TermKind.POINT_TO_PLANE):
+    if kind in (TermKind.HALF_SPACE, TermKind.POINT_TO_PLANE, TermKind.GEOMETRY_HALF_SPACE):
         normal = t.vectors("normal", (3,), nonzero=True)
         size = np.linalg.norm(normal)
-        last = t.number("tolerance", 1e-6) if kind is TermKind.HALF_SPACE else t.number("weight", 1.0)
-        return PlaneSpec(**common, keypoint_names=t.names("keypoints"), normal_F=normal / size,
+        last = t.number("weight", 1.0) if kind is TermKind.POINT_TO_PLANE else t.number("tolerance", 1e-6)
+        names = () if kind is TermKind.GEOMETRY_HALF_SPACE else t.names("keypoints")
+        return PlaneSpec(**common, keypoint_names=names, normal_F=normal / size,
                          offset=t.number("offset", 0.0, lo=-np.inf) / size, tolerance_or_weight=last)
     if kind is TermKind.KEYPOINT_L2:
         names = t.names("keypoints")

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
 from common.errors import INFRASTRUCTURE, ErrorCode, KpamError
 from common.geometry import apply, inv, make_X, rot_axis_angle
@@ -404,8 +405,9 @@ def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pick
         mesh_W, result.completion_latency_s = model.mesh_W, model.latency_s
     clock.lap("perception")
     kpam = ep.task.task.kpam
+    hull_W = None if mesh_W is None else np.asarray(trimesh.Trimesh(mesh_W.vertices, mesh_W.faces).convex_hull.vertices)
     sol = phase("planning", ep.stack.kpam, KpamRequest(ep.task.name, keypoints_W={k: keypoints_W[k] for k in kpam.keypoints},
-                                                       fixture_frames=ep.task.X_WF))
+                                                       fixture_frames=ep.task.X_WF, geometry_W=hull_W))
     result.kpam_solve_s = sol.solve_time_s
     grasps = phase("planning", ep.stack.grasp, GraspRequest(ep.category, points_W, keypoints_W, q_seed=ep.q, seed=ep.seed,
                                                             max_candidates=MAX_GRASPS,

@@ -102,7 +102,7 @@ class PlannerCore:
 
     def solve_kpam(self, req: KpamRequest) -> KpamReply:
         task = load_task(req.task) if req.task else parse_task(req.spec_toml, "spec_toml")
-        terms, p_W = build_terms(task.kpam, req.keypoints_W, req.oriented_keypoints_W, req.fixture_frames)
+        terms, p_W = build_terms(task.kpam, req.keypoints_W, req.oriented_keypoints_W, req.fixture_frames, req.geometry_W)
         sol = solve(terms, p_W, req.allow_infeasible)
         return KpamReply(sol.T_action, sol.residuals, sol.satisfied, sol.cost, sol.iterations, sol.solve_time_s)
 

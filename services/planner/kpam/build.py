@@ -29,6 +29,7 @@ class Frames:
     X_WF: dict[str, np.ndarray]
     index: dict[str, int]
     R_WK: dict[str, np.ndarray]
+    geometry: np.ndarray  # stack indices of the object's geometry points
 
 def _term(spec: TermSpec, frames: Frames) -> Term:
     X_WF = fixture_frame(frames.X_WF, spec.frame, spec.path)
@@ -42,8 +43,9 @@ def _term(spec: TermSpec, frames: Frames) -> Term:
                           spec.weight)
     if isinstance(spec, PlaneSpec):
         n_W = X_WF[:3, :3] @ spec.normal_F
-        indices = np.array([frames.index[k] for k in spec.keypoint_names])
-        term = HalfSpace if spec.kind is TermKind.HALF_SPACE else PointToPlane
+        geometry = spec.kind is TermKind.GEOMETRY_HALF_SPACE
+        indices = frames.geometry if geometry else np.array([frames.index[k] for k in spec.keypoint_names])
+        term = PointToPlane if spec.kind is TermKind.POINT_TO_PLANE else HalfSpace
         return term(spec.name, indices, n_W, spec.offset + float(n_W @ X_WF[:3, 3]), spec.tolerance_or_weight)
     assert isinstance(spec, OrientedTargetSpec)
     return OrientedTarget(spec.name, frames.index[spec.keypoint], frames.R_WK[spec.keypoint], X_WF @ spec.X_FT,
@@ -51,23 +53,29 @@ def _term(spec: TermSpec, frames: Frames) -> Term:
 
 
 def build_terms(task: TaskSpec, keypoints_W: dict[str, np.ndarray], X_WK: dict[str, np.ndarray],
-                X_WF: dict[str, np.ndarray]) -> tuple[list[Term], np.ndarray]:
-    """The terms for one request and the keypoint stack (N, 3) [m] they index (oriented origins last)."""
+                X_WF: dict[str, np.ndarray], geometry_W: np.ndarray | None = None) -> tuple[list[Term], np.ndarray]:
+    """The terms for one request and the point stack (N, 3) [m] they index: the keypoints, the oriented origins,
+    then the object's geometry points (its convex hull's vertices). Without ``geometry_W`` the task's geometry terms
+    are left out (a pipeline that knows no geometry cannot state them)."""
     for names, given, field in ((task.keypoints, keypoints_W, "keypoints_W"), (task.oriented_keypoints, X_WK, "oriented_keypoints_W")):
         missing = [k for k in names if k not in given]
         if missing:
             raise invalid(field, f"task {task.name!r} needs keypoints {missing}, got {sorted(given)}")
     p_W = np.array([keypoints_W[k] for k in task.keypoints] + [X_WK[k][:3, 3] for k in task.oriented_keypoints], dtype=float)
+    n_kp = len(p_W)
+    if geometry_W is not None:
+        p_W = np.vstack([p_W, geometry_W])
     frames = Frames(X_WF, {k: i for i, k in enumerate(task.keypoints + task.oriented_keypoints)},
-                    {k: X_WK[k][:3, :3] for k in task.oriented_keypoints})
+                    {k: X_WK[k][:3, :3] for k in task.oriented_keypoints}, np.arange(n_kp, len(p_W)))
     for spec in task.terms:
         if isinstance(spec, AxisAlignmentSpec):
             gap = np.linalg.norm(p_W[frames.index[spec.keypoint_to]] - p_W[frames.index[spec.keypoint_from]])
             if gap < MIN_NORM:
                 raise invalid("keypoints_W", f"{spec.keypoint_from!r} and {spec.keypoint_to!r} coincide, so the axis of "
                               f"{spec.name!r} is undefined; check the keypoint detections")
-    terms = [_term(spec, frames) for spec in task.terms]
-    _check_point_targets(terms, task.terms)
+    specs = tuple(s for s in task.terms if geometry_W is not None or s.kind is not TermKind.GEOMETRY_HALF_SPACE)
+    terms = [_term(spec, frames) for spec in specs]
+    _check_point_targets(terms, specs)
     return terms, p_W
 
 
