@@ -1,0 +1,73 @@
+"""Shape completion (kPAM-SC, thesis 4.2): the keypoint frame, the labels, the mesh, the service's boundary,
+and the shipped network on a mug it never saw, from the views an episode takes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from common.errors import ErrorCode, KpamError
+from common.geometry import apply, inv, make_X, rot_axis_angle
+from common.messages import CompleteRequest
+from common.objects.mug import mug_keypoints, sample_mug_params
+from common.scenes import draw_scene_sample
+from services.perception.core import PerceptionCore
+from services.perception.shape_completion import (
+    GRIDS, chamfer_mm, instance_mesh_K, instance_mesh_O, keypoint_frame, occupancy_mesh, target_occupancy,
+)
+
+
+def test_the_keypoint_frame_follows_the_object():
+    keypoints_O = mug_keypoints(sample_mug_params(np.random.default_rng(4)))
+    X_WO = make_X(rot_axis_angle([1, 2, 3], 1.1), [0.4, -0.1, 0.2])
+    X_OK = keypoint_frame("mug", keypoints_O)
+    np.testing.assert_allclose(keypoint_frame("mug", {k: apply(X_WO, p) for k, p in keypoints_O.items()}), X_WO @ X_OK, atol=1e-12)
+    np.testing.assert_allclose(X_OK[:3, 3], keypoints_O["bottom_center"])
+    assert apply(inv(X_OK), keypoints_O["handle_center"])[0] > 0.03  # the handle lies along +x
+
+
+@pytest.mark.parametrize("seed", [0, 7])
+def test_the_true_occupancy_meshes_to_a_closed_surface_near_the_truth(seed):
+    """The representation's floor: meshing the labels is within 4 mm (symmetric Chamfer) of the true surface."""
+    mesh_K = instance_mesh_K("mug", seed)
+    occupancy = target_occupancy("mug", mesh_K)
+    assert 0 < occupancy.mean() < 0.2 and occupancy[0].sum() == occupancy[-1].sum() == 0  # the grid holds the mug
+    mesh = occupancy_mesh(GRIDS["mug"], occupancy, np.eye(4))
+    done = trimesh.Trimesh(mesh.vertices, mesh.faces)
+    assert done.is_watertight
+    assert chamfer_mm(done, mesh_K) < 4.0
+    with pytest.raises(ValueError):
+        occupancy_mesh(GRIDS["mug"], np.zeros_like(occupancy), np.eye(4))
+
+
+def test_bad_completion_requests_are_typed_errors(tmp_path):
+    points = np.random.default_rng(0).normal(size=(100, 3)) * 0.03
+    with pytest.raises(KpamError) as exc:
+        CompleteRequest("mug", "target", points, {"bottom_center": np.zeros(3)})
+    assert exc.value.code is ErrorCode.INVALID_FIELD and "handle_center" in exc.value.message
+    keypoints = {"bottom_center": np.zeros(3), "top_center": np.array([0, 0, 0.1]), "handle_center": np.array([0.06, 0, 0.05])}
+    with pytest.raises(KpamError) as exc:
+        PerceptionCore(tmp_path).complete(CompleteRequest("mug", "target", points, keypoints))
+    assert exc.value.code is ErrorCode.INVALID_FIELD and "kpam train shape" in exc.value.message
+    with pytest.raises(KpamError) as exc:
+        PerceptionCore().complete(CompleteRequest("shoe", "target", points, {k: np.zeros(3) for k in
+                                  ("toe", "sole_center", "heel_bottom", "heel_top", "opening_center", "toe_top")}))
+    assert exc.value.code is ErrorCode.INVALID_FIELD and "grid" in exc.value.message
+
+
+@pytest.mark.slow
+def test_a_val_mug_is_completed_from_an_episodes_views():
+    from services.episodes.pick_place import perceive_scene
+    from services.stacks import local_stack
+
+    stack, _ = local_stack()
+    scene = draw_scene_sample("mug", "val", 3)
+    look = perceive_scene(stack, "mug_on_shelf", scene, 3, "shape")
+    model = stack.complete(CompleteRequest("mug", "target", look.points_W, look.keypoints_W))
+    done = trimesh.Trimesh(model.mesh_W.vertices, model.mesh_W.faces)
+    truth = instance_mesh_O("mug", scene.instance_seed).apply_transform(stack.truth("shape").objects["mug"].X_WO)
+    assert done.is_watertight and model.instance == "target"
+    assert chamfer_mm(done, truth) < 6.0
+    # the back the views did not see is there: the completed volume is near the truth's
+    assert done.volume == pytest.approx(truth.volume, rel=0.5)
