@@ -46,6 +46,8 @@ ERROR_MODELS = ("isotropic", "full", "conditional")  # services.risk.error_model
 MODEL_CATEGORY = "mug"  # the shipped error models' (fitted on perception/mug_on_shelf)
 PERCEPTION = "perception"  # in place of a model: the deployed perception in the loop (the direct, unfactorised rollout)
 WORLD_ID = "risk"
+ROLLOUT_VERSION = 2  # raised whenever a rollout of the same (x, y, seed) would change: 2, the given keypoints' grasp
+# cloud from the N_VIEWS aimed views (1: from one view); ``kpam reproduce`` reuses stored rows of this version only
 
 
 def instance_seeds(n: int = N_INSTANCES) -> np.ndarray:

@@ -41,7 +41,7 @@ from scipy.stats import binomtest  # noqa: E402
 from common.provenance import code_commit, machine  # noqa: E402
 from services.risk.campaign_config import parse_config  # noqa: E402
 from services.risk.perception_errors import PERCEPTION_TOL  # noqa: E402
-from services.risk.pipeline import ERROR_MODELS, RETRIES, THRESHOLD, failed_after, scenario_name  # noqa: E402
+from services.risk.pipeline import ERROR_MODELS, RETRIES, ROLLOUT_VERSION, THRESHOLD, failed_after, scenario_name  # noqa: E402
 from services.risk.service import DEFAULT_STORE, run_campaign  # noqa: E402
 from services.risk.store import Store  # noqa: E402
 
@@ -67,9 +67,11 @@ QUICK = Budget(cap=4, workers=1, batch_size=2, check_every=4)
 
 
 def campaign_text(scenario: str, budget: Budget, stop: bool) -> str:
-    """The campaign config of one row; its first line names the error model's weights (a refit is a new campaign)."""
+    """The campaign config of one row; its first line names the rollout version and the error model's weights (a
+    change of either is a new campaign)."""
     rules = f"stop_failures = {STOP_FAILURES}\nstop_half_width = {STOP_HALF_WIDTH}\ncheck_every = {budget.check_every}\n" if stop else ""
-    return (f'# kpam reproduce: one row; {weights_digest(scenario)}\nscenario = "{scenario}"\nalgorithm = "naive"\nseed = {SEED}\n'
+    return (f'# kpam reproduce: one row; rollout version {ROLLOUT_VERSION}; {weights_digest(scenario)}\n'
+            f'scenario = "{scenario}"\nalgorithm = "naive"\nseed = {SEED}\n'
             f'budget = {budget.cap}\n'
             f'workers = {budget.workers}\nbatch_size = {budget.batch_size}\nservices = "{budget.services}"\n\n'
             f'[naive]\ninterval = "wilson"\n{rules}')
