@@ -33,7 +33,7 @@ from common.objects.registry import get_category
 PITCH = 0.005  # [m] voxel side
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 SMOOTHING_ITERATIONS = 5  # Taubin passes over the marching-cubes mesh (removes the voxel steps, keeps the volume)
-SURFACE_SAMPLES = 40_000  # points on a true mesh that mark its shell's voxels (a target)
+SURFACE_SAMPLES = 80_000  # random points on a true mesh that mark its shell's voxels (a target; 40 ms a mug)
 CHAMFER_SAMPLES = 10_000  # surface points per mesh for the Chamfer distance
 
 
@@ -94,7 +94,7 @@ def keypoint_frame(category: str, keypoints: dict[str, np.ndarray]) -> np.ndarra
 def target_occupancy(category: str, mesh_K: trimesh.Trimesh, seed: int = 0) -> np.ndarray:
     """The true occupancy of a closed mesh given in K: every voxel its surface passes through, and every voxel
     its surface encloses."""
-    points, _ = trimesh.sample.sample_surface_even(mesh_K, SURFACE_SAMPLES, seed=seed)
+    points, _ = trimesh.sample.sample_surface(mesh_K, SURFACE_SAMPLES, seed=seed)
     shell = GRIDS[category].occupancy(np.asarray(points)) > 0
     return scipy.ndimage.binary_fill_holes(shell).astype(np.float32)
 

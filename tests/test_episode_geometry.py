@@ -1,0 +1,44 @@
+"""Episodes with collision-aware planning (kPAM-SC, thesis ch. 4): the pre-grasp and the transfer are FREE
+paths around the fixtures, the object and, once held, its completed mesh."""
+
+from __future__ import annotations
+
+import pytest
+
+from common.messages import PathKind
+from common.scenes import draw_scene_sample
+from services.episodes.pick_place import EpisodeOptions, run_pick_place
+from services.stacks import local_stack
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def stack():
+    return local_stack()[0]
+
+
+class Spy:
+    """The stack, recording every plan request's kind and collision scene."""
+
+    def __init__(self, stack):
+        self.stack, self.plans = stack, []
+
+    def plan(self, q_start, X_WG_goal, kind=PathKind.JOINT, seed=0, collision=None, q_seed_goal=None):
+        self.plans.append((kind, collision))
+        return self.stack.plan(q_start, X_WG_goal, kind, seed, collision, q_seed_goal)
+
+    def __getattr__(self, name):
+        return getattr(self.stack, name)
+
+
+@pytest.mark.parametrize("task, seed", [("mug_in_container", 1), ("mug_on_rack", 1)])
+def test_a_kpam_sc_episode_places_a_val_mug_with_free_paths_and_its_completed_mesh(stack, task, seed):
+    spy = Spy(stack)
+    result = run_pick_place(spy, task, draw_scene_sample("mug", "val", seed), seed, EpisodeOptions(geometry="completed"))
+    assert result.success, result.reason
+    assert result.geometry == "completed" and result.completion_latency_s > 0
+    free = [scene for kind, scene in spy.plans if kind is PathKind.FREE]
+    assert len(free) == 2  # the pre-grasp around the object's mesh, the transfer carrying it
+    assert len(free[0].obstacles_W) == 1 and free[0].held_G is None
+    assert free[1].held_G is not None and not free[1].obstacles_W
