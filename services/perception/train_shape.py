@@ -57,7 +57,8 @@ def load_scenes(folders: list[Path], rng: np.random.Generator) -> tuple[str, lis
             raise ValueError(f"{folder}: category {meta['category']!r}, not {category!r}")
         names = meta["keypoint_names"]
         for shard in sorted(folder.glob("shard_*.npz")):
-            z = np.load(shard)
+            with np.load(shard) as npz:  # each key decompresses its whole array: read each once
+                z = {k: npz[k] for k in ("depth", "mask", "K", "X_WC", "scene_seed", "keypoints_W", "instance_seed")}
             for b in range(len(z["depth"])):
                 points_W, _ = depth_points_W(np.where(z["mask"][b] > 0, z["depth"][b], 0.0), z["K"][b], z["X_WC"][b])
                 if len(points_W) > MAX_VIEW_POINTS:
@@ -147,7 +148,7 @@ def train(category: str, scenes: list[Scene], val: list[Scene], epochs: int, bat
             opt.zero_grad()
             loss.backward()
             opt.step()
-            losses.append(float(loss))
+            losses.append(loss.item())
         metrics = evaluate(net, category, val, targets)
         history.append({"epoch": epoch, "train_loss": float(np.mean(losses)), "val_iou": metrics["iou"], "epoch_s": time.time() - t0})
         if progress:
