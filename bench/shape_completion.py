@@ -3,7 +3,8 @@ an episode's first look (overview, settle, three aimed views, fused keypoints: `
 in-process stack, then the perception's completion of that cloud; scored against the instance's true
 mesh at its true pose: the symmetric Chamfer distance [mm] of the completed mesh, and the volume IoU in
 the detected keypoint frame; beside them, the raw cloud's accuracy (cloud to surface) and completeness
-(surface to cloud) [mm] and IoU. Writes a trial-level JSONL, a PNG and bench/results/shape_completion.md.
+(surface to cloud) [mm] and IoU; over the looks whose keypoints are within the perception tolerance (4 cm:
+completion is in their frame) and over all. Writes a trial-level JSONL, a PNG and bench/results/shape_completion.md.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from common.provenance import code_commit
 from common.scenes import draw_scene_sample
 from services.episodes.pick_place import perceive_scene
 from services.episodes.toolkit import EpisodeFailed
+from services.risk.perception_errors import PERCEPTION_TOL
 from services.perception.shape_completion import (
     CHAMFER_SAMPLES, GRIDS, chamfer_mm, instance_mesh_O, iou, keypoint_frame, target_occupancy,
 )
@@ -91,19 +93,24 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "trials.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     done = [r for r in rows if r["looked"]]
-    plot(done, out / "shape_completion.png")
+    plot([r for r in done if r["keypoint_error_cm"] < 100 * PERCEPTION_TOL], out / "shape_completion.png")
 
-    def stat(key: str) -> str:
-        v = np.array([r[key] for r in done])
+    good = [r for r in done if r["keypoint_error_cm"] < 100 * PERCEPTION_TOL]
+
+    def stat(key: str, rows: list[dict]) -> str:
+        v = np.array([r[key] for r in rows])
         return f"{v.mean():.2f} (median {np.median(v):.2f}, p90 {np.quantile(v, 0.9):.2f})"
 
+    table = ["| looks | n | Chamfer of the completed mesh [mm] | raw cloud: accuracy / completeness [mm] | volume IoU: completed / raw |",
+             "|---|---|---|---|---|"]
+    for label, rows_of in ((f"keypoints within {100 * PERCEPTION_TOL:.0f} cm", good), ("all", done)):
+        table.append(f"| {label} | {len(rows_of)} | {stat('chamfer_mm', rows_of)} | {stat('raw_accuracy_mm', rows_of)} / "
+                     f"{stat('raw_completeness_mm', rows_of)} | {stat('iou', rows_of)} / {stat('raw_iou', rows_of)} |")
     body = (f"{args.category}, `{args.split}` split, {args.n} scenes from seed {args.seed} (odd seeds start lying); "
-            f"{len(done)} looked, {args.n - len(done)} looks failed; commit {code_commit()}.\n\n"
-            f"| | completed | raw cloud |\n|---|---|---|\n"
-            f"| Chamfer [mm] (raw: accuracy / completeness) | {stat('chamfer_mm')} | {stat('raw_accuracy_mm')} / {stat('raw_completeness_mm')} |\n"
-            f"| volume IoU | {stat('iou')} | {stat('raw_iou')} |\n\n"
-            f"Watertight meshes {sum(r['watertight'] for r in done)}/{len(done)}, faces {stat('faces')}, "
-            f"completion latency [s] {stat('latency_s')}; worst keypoint error of the look [cm] {stat('keypoint_error_cm')}.\n"
+            f"{len(done)} looked, {args.n - len(done)} looks failed; commit {code_commit()}.\n\n" + "\n".join(table) + "\n\n"
+            f"IoU is of both meshes voxelised alike (shell and fill, 5 mm, in the detected keypoint frame). Watertight meshes "
+            f"{sum(r['watertight'] for r in done)}/{len(done)}, faces {stat('faces', done)}, completion latency [s] "
+            f"{stat('latency_s', done)}; worst keypoint error of the look [cm] {stat('keypoint_error_cm', done)}.\n"
             f"Trials: `{out / 'trials.jsonl'}`; plot: `{out / 'shape_completion.png'}`.\n")
     write(f"shape_completion-{args.category}-{args.split}", f"Shape completion from an episode's views ({args.category})", body)
 
