@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial import cKDTree
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import apply, inv, make_X, rot_axis_angle
@@ -62,12 +63,15 @@ def test_a_val_mug_is_completed_from_an_episodes_views():
     from services.stacks import local_stack
 
     stack, _ = local_stack()
-    scene = draw_scene_sample("mug", "val", 3)
-    look = perceive_scene(stack, "mug_on_shelf", scene, 3, "shape")
+    scene = draw_scene_sample("mug", "val", 1, lying=True)  # on its side: the views see one flank and the rim
+    look = perceive_scene(stack, "mug_on_shelf", scene, 1, "shape")
     model = stack.complete(CompleteRequest("mug", "target", look.points_W, look.keypoints_W))
     done = trimesh.Trimesh(model.mesh_W.vertices, model.mesh_W.faces)
     truth = instance_mesh_O("mug", scene.instance_seed).apply_transform(stack.truth("shape").objects["mug"].X_WO)
     assert done.is_watertight and model.instance == "target"
     assert chamfer_mm(done, truth) < 6.0
-    # the back the views did not see is there: the completed volume is near the truth's
-    assert done.volume == pytest.approx(truth.volume, rel=0.5)
+    # the back the views did not see is there: the true surface is nearer the completion than the cloud
+    surface, _ = trimesh.sample.sample_surface(truth, 5000, seed=0)
+    to_completion = cKDTree(trimesh.sample.sample_surface(done, 20000, seed=1)[0]).query(surface)[0].mean()
+    to_cloud = cKDTree(look.points_W).query(surface)[0].mean()
+    assert to_completion < 0.005 < to_cloud
