@@ -1,7 +1,10 @@
-"""Val check of the given-keypoints grasp cloud: the true-keypoint pipeline rollout on val instances."""
+"""Val check of the given-keypoints grasp cloud: the true-keypoint pipeline rollout on val instances.
+
+Run from a checkout of the code to check: `PYTHONPATH=<checkout> python valcloud.py N OUT.json` (here at 17f0d79, one
+view, and dd9e0a9, three views)."""
 import json, sys, numpy as np
 from common.objects.splits import split_range
-from services.risk.pipeline import PipelineRisk, pose_prior, TASKS
+from services.risk.pipeline import PipelineRisk, pose_prior
 n = int(sys.argv[1]); out = sys.argv[2]
 seeds = np.arange(split_range("val").start, split_range("val").start + 200)
 risk = PipelineRisk("mug_on_shelf", seeds)
