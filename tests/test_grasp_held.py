@@ -36,7 +36,7 @@ GRASPS = SimpleNamespace(X_WG=[make_X(R_WG, [0.5, 0.0, 0.1])], X_WG_pre=[make_X(
 
 
 def test_a_lifted_mug_is_held():
-    _pick(ScriptedEpisode(state(GRIPPER_WEIGHT + 1.5, 0.004)), GRASPS, 0)  # a 0.15 kg mug pinched by its 4 mm rim
+    _pick(ScriptedEpisode(state(GRIPPER_WEIGHT + 1.5, 0.004)), GRASPS, 0, None)  # a 0.15 kg mug pinched by its 4 mm rim
 
 
 @pytest.mark.parametrize("lifted, says", [
@@ -45,5 +45,5 @@ def test_a_lifted_mug_is_held():
 ])
 def test_an_object_left_behind_or_caught_is_not_held(lifted, says):
     with pytest.raises(EpisodeFailed) as exc:
-        _pick(ScriptedEpisode(lifted), GRASPS, 0)
+        _pick(ScriptedEpisode(lifted), GRASPS, 0, None)
     assert exc.value.category == "grasp" and says in exc.value.reason
