@@ -15,11 +15,10 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from bench.report import RESULTS, write
-from common.geometry import inv
+from common.geometry import apply, inv
 from common.messages import CompleteRequest
 from common.provenance import code_commit
 from common.scenes import draw_scene_sample
@@ -27,7 +26,7 @@ from services.episodes.pick_place import perceive_scene
 from services.episodes.toolkit import EpisodeFailed
 from services.risk.perception_errors import PERCEPTION_TOL
 from services.perception.shape_completion import (
-    CHAMFER_SAMPLES, GRIDS, chamfer_mm, instance_mesh_O, iou, keypoint_frame, target_occupancy,
+    GRIDS, chamfer_mm, cloud_to_surface_mm, instance_mesh_O, iou, keypoint_frame, target_occupancy,
 )
 from services.stacks import local_stack
 
@@ -46,17 +45,15 @@ def trial(stack, category: str, split: str, seed: int) -> dict:
     truth = stack.truth(WORLD_ID).objects[category]
     mesh_W = instance_mesh_O(category, scene.instance_seed).apply_transform(truth.X_WO)
     completed = trimesh.Trimesh(model.mesh_W.vertices, model.mesh_W.faces)
-    X_WK = keypoint_frame(category, look.keypoints_W)
+    X_KW = inv(keypoint_frame(category, look.keypoints_W))
     grid = GRIDS[category]
-    truth_K = mesh_W.copy().apply_transform(inv(X_WK))
-    true_occ = target_occupancy(category, truth_K) > 0.5
-    completed_occ = target_occupancy(category, completed.copy().apply_transform(inv(X_WK))) > 0.5
-    partial_K = (look.points_W - X_WK[:3, 3]) @ X_WK[:3, :3]
-    surface, _ = trimesh.sample.sample_surface_even(mesh_W, CHAMFER_SAMPLES, seed=0)
+    true_occ = target_occupancy(category, mesh_W.copy().apply_transform(X_KW)) > 0.5
+    completed_occ = target_occupancy(category, completed.copy().apply_transform(X_KW)) > 0.5
+    partial_K = apply(X_KW, look.points_W)
+    accuracy, completeness = cloud_to_surface_mm(look.points_W, mesh_W)
     return {**row, "looked": True, "chamfer_mm": chamfer_mm(completed, mesh_W), "iou": iou(completed_occ, true_occ),
             "raw_iou": iou(grid.occupancy(partial_K) > 0.5, true_occ),
-            "raw_accuracy_mm": 1e3 * float(cKDTree(surface).query(look.points_W)[0].mean()),
-            "raw_completeness_mm": 1e3 * float(cKDTree(look.points_W).query(surface)[0].mean()),
+            "raw_accuracy_mm": accuracy, "raw_completeness_mm": completeness,
             "watertight": bool(completed.is_watertight), "faces": len(completed.faces),
             "keypoint_error_cm": 100 * max(float(np.linalg.norm(v)) for v in look.offsets_W.values()),
             "latency_s": model.latency_s}

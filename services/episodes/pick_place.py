@@ -259,13 +259,18 @@ class _Episode:
         self.follow(path, what, "planning")
         return self.stack.render(self.world_id, WRIST_CAMERA, *IMAGE_SIZE)
 
-    def look(self, path: np.ndarray, what: str) -> DetectReply:
-        """Move the wrist camera along a joint path, render and detect."""
-        return self.detect(self.view(path, what))
+    def detect(self, frame, keypoints: bool = True) -> DetectReply:
+        """The perception's instance and keypoints (or, ``keypoints=False``, its cloud alone) in a wrist-camera frame."""
+        req = DetectRequest(self.category, frame.rgb, frame.depth, frame.K, frame.X_WC, keypoints=keypoints)
+        return phase("perception", self.stack.detect, req)
 
-    def detect(self, frame) -> DetectReply:
-        """The perception's instance and keypoints in a wrist-camera frame."""
-        return phase("perception", self.stack.detect, DetectRequest(self.category, frame.rgb, frame.depth, frame.K, frame.X_WC))
+    def aimed_looks(self, coarse_W: dict[str, np.ndarray], keypoints: bool = True) -> list[DetectReply]:
+        """Perception's replies at the N_VIEWS aimed views of ``aimed_paths``; a planning failure where none is reachable."""
+        replies = [self.detect(self.view(path, f"view {i + 1}"), keypoints)
+                   for i, path in enumerate(self.aimed_paths(coarse_W, N_VIEWS))]
+        if not replies:
+            raise EpisodeFailed("planning", "no aimed wrist-camera view of the object is reachable")
+        return replies
 
     def aimed_paths(self, coarse_W: dict[str, np.ndarray], n: int):
         """Joint paths to up to ``n`` aimed views at the coarse keypoints' centroid (the first reachable
@@ -284,9 +289,7 @@ class _Episode:
 
     def look_around(self, coarse_W: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray, float, bool]:
         """N_VIEWS aimed views, fused by perception: (keypoints, the clouds together, mean latency [s], ends refit)."""
-        replies = [self.look(path, f"view {i + 1}") for i, path in enumerate(self.aimed_paths(coarse_W, N_VIEWS))]
-        if not replies:
-            raise EpisodeFailed("planning", "no aimed wrist-camera view of the object is reachable")
+        replies = self.aimed_looks(coarse_W)
         points_W = np.vstack([r.points_W for r in replies])
         fused = phase("perception", self.stack.fuse, FuseRequest(
             self.category, {k: np.stack([r.keypoints_W[k] for r in replies]) for k in replies[0].keypoints_W}, points_W))
@@ -450,14 +453,7 @@ def _overview_pose(ep: _Episode) -> np.ndarray:
 def _cloud(ep: _Episode, keypoints_W: dict[str, np.ndarray]) -> np.ndarray:
     """The instance's cloud from the N_VIEWS aimed views at ``keypoints_W`` that perception would take,
     segmented without its keypoint network: what the grasp planner needs when the keypoints are given."""
-    clouds = []
-    for i, path in enumerate(ep.aimed_paths(keypoints_W, N_VIEWS)):
-        frame = ep.view(path, f"view {i + 1}")
-        req = DetectRequest(ep.category, frame.rgb, frame.depth, frame.K, frame.X_WC, keypoints=False)
-        clouds.append(phase("perception", ep.stack.detect, req).points_W)
-    if not clouds:
-        raise EpisodeFailed("planning", "no aimed wrist-camera view of the object is reachable")
-    return np.vstack(clouds)
+    return np.vstack([r.points_W for r in ep.aimed_looks(keypoints_W, keypoints=False)])
 
 
 def _weight_felt(state) -> float:
@@ -538,10 +534,7 @@ def _pick(ep: _Episode, grasps, i: int, collision: CollisionScene | None) -> Non
     closing) and the pads be apart."""
     X_WG, X_WG_pre, width = grasps.X_WG[i], grasps.X_WG_pre[i], float(grasps.width_open[i])
     phase("grasp", ep.stack.gripper, ep.world_id, width)
-    if collision is None:
-        ep.move(X_WG_pre, PathKind.JOINT, "pre-grasp", "execution")
-    else:
-        ep.move(X_WG_pre, PathKind.FREE, "pre-grasp", "execution", collision=collision)
+    ep.move(X_WG_pre, PathKind.JOINT if collision is None else PathKind.FREE, "pre-grasp", "execution", collision=collision)
     at_grasp = ep.move(X_WG, PathKind.CARTESIAN, "grasp approach", "grasp", speed=0.2).state
     grip = phase("grasp", ep.stack.gripper, ep.world_id, 0.0, GRIP_FORCE)
     if not grip.stalled:

@@ -25,7 +25,7 @@ import trimesh
 from skimage.measure import marching_cubes
 from torch import nn
 
-from common.geometry import inv, make_X
+from common.geometry import apply, inv, make_X
 from common.messages import TriangleMesh
 from common.objects.mug import mug_trimesh
 from common.objects.registry import get_category
@@ -150,8 +150,7 @@ class ShapeCompleter:
     def occupancy(self, points_W: np.ndarray, keypoints_W: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """(probability of occupancy per voxel (X, Y, Z), X_WK)."""
         X_WK = keypoint_frame(self.category, keypoints_W)
-        points_K = (points_W - X_WK[:3, 3]) @ X_WK[:3, :3]
-        x = torch.from_numpy(network_input(self.grid, self.grid.occupancy(points_K)))[None, None]
+        x = torch.from_numpy(network_input(self.grid, self.grid.occupancy(apply(inv(X_WK), points_W))))[None, None]
         with torch.no_grad():
             p = torch.sigmoid(self.net(x))[0, 0].numpy()
         nx, ny, nz = self.grid.shape
@@ -187,3 +186,10 @@ def chamfer_mm(a: trimesh.Trimesh, b: trimesh.Trimesh, seed: int = 0) -> float:
 
 def iou(pred: np.ndarray, truth: np.ndarray) -> float:
     return float((pred & truth).sum() / max((pred | truth).sum(), 1))
+
+
+def cloud_to_surface_mm(points: np.ndarray, mesh: trimesh.Trimesh) -> tuple[float, float]:
+    """[mm] a cloud's accuracy (its points' mean distance to the mesh's surface) and completeness (the surface's mean
+    distance to the cloud), on CHAMFER_SAMPLES even surface samples."""
+    surface, _ = trimesh.sample.sample_surface_even(mesh, CHAMFER_SAMPLES, seed=0)
+    return 1e3 * float(cKDTree(surface).query(points)[0].mean()), 1e3 * float(cKDTree(points).query(surface)[0].mean())

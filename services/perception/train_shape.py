@@ -22,12 +22,12 @@ from pathlib import Path
 import numpy as np
 import torch
 import trimesh
-from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from common.camera import depth_points_W
+from common.geometry import apply, inv
 from services.perception.shape_completion import (
-    CHAMFER_SAMPLES, GRIDS, WEIGHTS_DIR, ShapeNet, chamfer_mm, instance_mesh_K, iou, keypoint_frame, network_input,
+    GRIDS, WEIGHTS_DIR, ShapeNet, chamfer_mm, cloud_to_surface_mm, instance_mesh_K, iou, keypoint_frame, network_input,
     occupancy_mesh, target_occupancy,
 )
 
@@ -84,9 +84,8 @@ def example(category: str, scene: Scene, rng: np.random.Generator | None, n_view
         views, noise_rng = [scene.views_W[i] for i in rng.permutation(len(scene.views_W))[:n_views]], rng
     keypoints = {k: v + noise_rng.normal(0.0, KEYPOINT_NOISE, 3) for k, v in scene.keypoints_W.items()}
     X_WK = keypoint_frame(category, keypoints)
-    points_K = (np.vstack(views) - X_WK[:3, 3]) @ X_WK[:3, :3]
     grid = GRIDS[category]
-    return network_input(grid, grid.occupancy(points_K))
+    return network_input(grid, grid.occupancy(apply(inv(X_WK), np.vstack(views))))
 
 
 def evaluate(net: ShapeNet, category: str, scenes: list[Scene], targets: dict[int, np.ndarray], chamfer: bool = False) -> dict:
@@ -110,11 +109,10 @@ def evaluate(net: ShapeNet, category: str, scenes: list[Scene], targets: dict[in
                     chamfers.append(chamfer_mm(trimesh.Trimesh(done.vertices, done.faces), mesh_K))
                 except ValueError:  # nothing predicted: no mesh
                     chamfers.append(float("inf"))
-                truth_points, _ = trimesh.sample.sample_surface_even(mesh_K, CHAMFER_SAMPLES, seed=0)
-                X_WK = keypoint_frame(category, scene.keypoints_W)
-                partial_K = (np.vstack(scene.views_W[:EVAL_VIEWS]) - X_WK[:3, 3]) @ X_WK[:3, :3]
-                raw_accuracy.append(1e3 * cKDTree(truth_points).query(partial_K)[0].mean())
-                raw_completeness.append(1e3 * cKDTree(partial_K).query(truth_points)[0].mean())
+                X_KW = inv(keypoint_frame(category, scene.keypoints_W))
+                accuracy, completeness = cloud_to_surface_mm(apply(X_KW, np.vstack(scene.views_W[:EVAL_VIEWS])), mesh_K)
+                raw_accuracy.append(accuracy)
+                raw_completeness.append(completeness)
     out = {"iou": float(np.mean(ious)), "raw_iou": float(np.mean(raw_ious)), "n": len(scenes)}
     if chamfer:
         out.update(chamfer_mm=float(np.mean(chamfers)), chamfer_p90_mm=float(np.quantile(chamfers, 0.9, method="higher")),

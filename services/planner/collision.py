@@ -15,6 +15,7 @@ import fcl
 import mujoco
 import numpy as np
 
+from common.geometry import make_X
 from common.messages import CollisionScene, TriangleMesh
 from common.objects.fixtures import add_fixture
 from common.robot.model import ARM_JOINTS, FINGER_JOINTS, MJCF_PATH, TCP_SITE
@@ -118,10 +119,7 @@ class CollisionWorld:
         return self._X_WG()
 
     def _X_WG(self) -> np.ndarray:
-        X = np.eye(4)
-        X[:3, :3] = self.data.site_xmat[self._tcp].reshape(3, 3)
-        X[:3, 3] = self.data.site_xpos[self._tcp]
-        return X
+        return make_X(self.data.site_xmat[self._tcp].reshape(3, 3), self.data.site_xpos[self._tcp])
 
     def _pose(self, q: np.ndarray) -> None:
         self.data.qpos[self._q_adr] = q

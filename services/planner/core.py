@@ -70,7 +70,7 @@ class PlannerCore:
 
     def _free(self, req: PlanRequest, world: CollisionWorld) -> PlanReply:
         misses = []
-        seeds = [req.q_start, *([] if req.q_seed_goal is None else [req.q_seed_goal])][::-1]
+        seeds = [req.q_start] if req.q_seed_goal is None else [req.q_seed_goal, req.q_start]
         for k in range(GOAL_TRIES):
             try:
                 sol = self.ik.solve(req.X_WG_goal, seeds[k] if k < len(seeds) else None, seed=req.seed + k)
