@@ -31,7 +31,7 @@ def write_report(store: Store, campaign_id: str, out_dir: Path) -> list[Path]:
     if len(ev["idx"]) and ev["x"].shape[1] >= 1:
         paths.append(_plot_failures(ev, failing, out_dir / "failures.png"))
     summary = {
-        "campaign": campaign_id, "status": row.state, "config": row.config, "scenario": scenario.name,
+        "campaign": campaign_id, "status": row.state, "created": row.created, "config": row.config, "scenario": scenario.name,
         "exact_probability": scenario.exact_probability, "stored_evaluations": int(len(ev["idx"])),
         "nan_evaluations": int(np.isnan(ev["risk"]).sum()), "failing_evaluations": int(failing.sum()),
         "workers": {str(w): int((ev["worker"] == w).sum()) for w in np.unique(ev["worker"])}, "result": result,
@@ -43,13 +43,34 @@ def write_report(store: Store, campaign_id: str, out_dir: Path) -> list[Path]:
 
 
 def _write_evaluations(ev: dict, path: Path) -> None:
-    """One line per evaluation: index, rollout seed, x, y, risk (null: NaN), worker, and the risk's details."""
+    """One line per evaluation: index, rollout seed, x, y, risk (null: NaN), worker, when it was stored [s epoch],
+    and the risk's details."""
     with open(path, "w") as out:
         for i in range(len(ev["idx"])):
             risk = float(ev["risk"][i])
             out.write(json.dumps({"index": int(ev["idx"][i]), "seed": int(ev["seed"][i]), "x": ev["x"][i].tolist(),
                                   "y": int(ev["y"][i]), "risk": None if np.isnan(risk) else risk,
-                                  "worker": str(ev["worker"][i]), "detail": ev["detail"][i]}) + "\n")
+                                  "worker": str(ev["worker"][i]), "time": float(ev["time"][i]),
+                                  "detail": ev["detail"][i]}) + "\n")
+
+
+def import_report(store: Store, folder: Path) -> tuple[str, int]:
+    """Put a campaign's report folder (``write_report``: report.json and evaluations.jsonl) back into ``store``
+    under its id, so that ``kpam risk resume`` continues it on another machine or checkout: what it stored
+    before counts, and its seeds follow from its config and indices as they did. (campaign id, evaluations)."""
+    summary = json.loads((folder / "report.json").read_text())
+    campaign_id = summary["campaign"]
+    parse_config(summary["config"], f"campaign {campaign_id}")  # a config this checkout can run
+    with open(folder / "evaluations.jsonl") as lines:
+        rows = [json.loads(line) for line in lines if line.strip()]
+    store.restore_campaign(campaign_id, summary["config"], float(summary.get("created", rows[0]["time"] if rows else 0.0)))
+    if rows:
+        store.insert(campaign_id, np.array([r["index"] for r in rows]), [r["seed"] for r in rows],
+                     np.array([r["x"] for r in rows], float), np.array([r["y"] for r in rows]),
+                     np.array([np.nan if r["risk"] is None else r["risk"] for r in rows], float),
+                     [r["worker"] for r in rows], [None if r["detail"] is None else json.dumps(r["detail"]) for r in rows],
+                     np.array([r.get("time", 0.0) for r in rows], float))
+    return campaign_id, len(rows)
 
 
 def _markdown(s: dict, plots: list[Path]) -> str:

@@ -6,6 +6,7 @@
     kpam risk resume ID             continue a stored campaign
     kpam risk report ID             JSON, Markdown and plots of a campaign
     kpam risk replay ID INDEX       rerun one stored evaluation (its video, where the scenario records one)
+    kpam risk import DIR            put a campaign's report folder back into the store (then resume it)
     kpam risk list                  stored campaigns
 """
 
@@ -88,6 +89,12 @@ def build_parser() -> argparse.ArgumentParser:
     _store_arg(p)
     p.add_argument("--video", type=Path, help="the video's path (default runs/replay-<ID>-<INDEX>.mp4)")
     p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("import", help="put a campaign's report folder (kpam risk report --out DIR) back into the store "
+                                      "under its id, to resume it in another checkout or on another host")
+    p.add_argument("target", metavar="DIR", type=Path)
+    _store_arg(p)
+    p.set_defaults(func=cmd_import)
 
     p = sub.add_parser("list", help="stored campaigns")
     _store_arg(p)
@@ -246,6 +253,14 @@ def cmd_replay(args) -> int:
             same &= detail[key] == again[key]
     print("kpam risk: replay " + ("matches" if same else "DIFFERS"))
     return 0 if same else 1
+
+
+def cmd_import(args) -> int:
+    from services.risk.report import import_report
+
+    campaign_id, n = import_report(Store(args.store), args.target)
+    print(f"kpam risk: campaign {campaign_id}: {n:,} evaluations in {args.store}; continue it with `kpam risk resume {campaign_id}`")
+    return 0
 
 
 def cmd_list(args) -> int:

@@ -110,6 +110,17 @@ class Store:
             ids = [r[0] for r in self._db.execute("SELECT id FROM campaigns ORDER BY created")]
         return [self.campaign(i) for i in ids]
 
+    def restore_campaign(self, campaign_id: str, config_text: str, created: float) -> None:
+        """Add a campaign under its own id (``kpam risk import``), ``interrupted`` until resumed; one already
+        stored must have the same config."""
+        with self._lock:
+            row = self._db.execute("SELECT config FROM campaigns WHERE id = ?", (campaign_id,)).fetchone()
+            if row is None:
+                self._db.execute("INSERT INTO campaigns (id, config, created, status) VALUES (?, ?, ?, 'interrupted')",
+                                 (campaign_id, config_text, created))
+        if row is not None and row[0] != config_text:
+            raise KeyError(f"campaign {campaign_id!r} is in {self.path} with another config: not merged")
+
     def claim(self, campaign_id: str) -> None:
         """This process runs the campaign now (a run or a resume)."""
         with self._lock:
@@ -122,14 +133,18 @@ class Store:
                              (status, None if result is None else json.dumps(result), campaign_id))
 
     def insert(self, campaign_id: str, indices: np.ndarray, seeds: np.ndarray, xs: np.ndarray, ys: np.ndarray,
-               risks: np.ndarray, worker: str, details: list[str] | None = None) -> None:
+               risks: np.ndarray, worker: str | list[str], details: list[str] | None = None,
+               times: np.ndarray | None = None) -> None:
         """Write a batch in one transaction; indices already stored are left as they are. ``details``: per
-        evaluation, JSON of what the risk reports beside the number (a rollout's outcome), or none."""
+        evaluation, JSON of what the risk reports beside the number (a rollout's outcome), or none; ``worker``
+        one name for the batch or one per evaluation; ``times`` [s] epoch when each was stored (default now)."""
         now = time.time()
         details = details or [None] * len(indices)
+        workers = [worker] * len(indices) if isinstance(worker, str) else worker
+        stamps = np.full(len(indices), now) if times is None else times
         rows = [(campaign_id, int(i), int(s), np.ascontiguousarray(x, dtype=np.float64).tobytes(), int(y),
-                 None if np.isnan(r) else float(r), int(np.isnan(r)), worker, now, d or None)
-                for i, s, x, y, r, d in zip(indices, seeds, xs, ys, risks, details)]
+                 None if np.isnan(r) else float(r), int(np.isnan(r)), w, float(t), d or None)
+                for i, s, x, y, r, w, t, d in zip(indices, seeds, xs, ys, risks, workers, stamps, details)]
         with self._lock:
             self._db.execute("BEGIN")
             self._db.executemany("INSERT OR IGNORE INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)

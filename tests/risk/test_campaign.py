@@ -21,7 +21,7 @@ from services.risk.campaign_config import ConfigError, parse_config
 from services.risk.evaluation import run
 from services.risk.pool import BusPool, LocalPool
 from services.risk.problems import make_problem
-from services.risk.report import write_report
+from services.risk.report import import_report, write_report
 from services.risk.scenarios import SCENARIOS, make_scenario
 from services.risk.splitting import MultilevelSplitting, SplittingConfig
 from services.risk.store import Store
@@ -200,3 +200,24 @@ def test_the_report_lists_every_evaluation_as_a_json_line(tmp_path):
     stored = store.evaluations(cid)
     assert [line["index"] for line in lines] == stored["idx"].tolist() == list(range(40))
     assert [line["risk"] for line in lines] == stored["risk"].tolist() and all(line["detail"] is None for line in lines)
+
+
+def test_an_imported_report_resumes_in_another_store_to_the_same_result(tmp_path):
+    text = 'scenario = "analytic/four-branch"\nalgorithm = "naive"\nseed = 3\nbudget = 60\nworkers = 1\nbatch_size = 7\n'
+    here = Store(tmp_path / "here.sqlite")
+    cid, reference = run_local(here, text)
+    write_report(here, cid, tmp_path / "report")
+    jsonl = tmp_path / "report" / "evaluations.jsonl"
+    jsonl.write_text("".join(jsonl.read_text().splitlines(keepends=True)[:25]))  # as if it stopped after 25
+    there = Store(tmp_path / "there.sqlite")
+    assert import_report(there, tmp_path / "report") == (cid, 25)
+    assert there.campaign(cid).state == "interrupted" and there.campaign(cid).config == text
+    campaign = Campaign(there, cid, parse_config(text), LocalPool(7), show_progress=False)
+    assert campaign.run()["probability"] == reference["probability"] and campaign.reused == 25
+    a, b = here.evaluations(cid), there.evaluations(cid)
+    assert np.array_equal(a["idx"], b["idx"]) and np.array_equal(a["seed"], b["seed"]) and np.array_equal(a["risk"], b["risk"])
+    assert np.array_equal(a["time"][:25], b["time"][:25])  # when each was first stored travels with it
+    other = Store(tmp_path / "other.sqlite")
+    other.restore_campaign(cid, text + "# edited\n", 0.0)
+    with pytest.raises(KeyError, match="another config"):  # never merged into a campaign of another config
+        import_report(other, tmp_path / "report")
