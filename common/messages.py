@@ -23,6 +23,8 @@ MIN_ABORT_FORCE = 0.05  # [N] a guarded move's least force change (below the fil
 MAX_MESH_VERTICES = 20_000  # per TriangleMesh
 MAX_MESH_FACES = 40_000
 MAX_OBSTACLES = 16  # meshes per CollisionScene
+MAX_CONTACT_SPANS = 4096  # contacts a world logs for its truth
+ROBOT_BODY_PREFIX = "robot/"  # a robot link's name in a ContactSpan
 MAX_GEOMETRY_POINTS = 1024  # an object's convex-hull vertices in a KpamRequest
 MAX_REQUEST_POINTS = 100_000  # cloud points per grasp or template-fit request
 MAX_MESSAGE_TEXT = 16_384  # [characters] an error or status message
@@ -348,10 +350,33 @@ class ObjectTruth(Message):
 
 
 @dataclass(eq=False)
+class ContactSpan(Message):
+    """A contact that lasted from t_start to t_end [s] (sim time, checked after every control target): bodies
+    ``a`` and ``b``, a robot link named ``robot/<body>``, an object or fixture by its name, "world" for the floor."""
+
+    a: str
+    b: str
+    t_start: float  # [s]
+    t_end: float  # [s]
+    depth_max: float = number(0.0, default=0.0)  # [m] deepest penetration seen
+
+
+@dataclass(eq=False)
 class WorldTruth(Message):
+    """The world's truth: objects, and every contact of a robot link or an object since the reset (robot self
+    contacts aside), the first MAX_CONTACT_SPANS of them (``contacts_dropped`` counts the rest)."""
+
+    VERSION = 2
     world_id: str = key_chunk()
     time: float
     objects: dict[str, ObjectTruth]
+    contacts: list[ContactSpan] = field(default_factory=list)
+    contacts_dropped: int = number(0, default=0)
+
+    def __post_init__(self):
+        super().__post_init__()
+        if len(self.contacts) > MAX_CONTACT_SPANS:
+            raise KpamError(ErrorCode.OVERSIZE, f"WorldTruth.contacts: {len(self.contacts)} spans exceed {MAX_CONTACT_SPANS}")
 
 
 @dataclass(eq=False)
@@ -805,9 +830,11 @@ class FitTemplateRequest(Message):
 
 @dataclass(eq=False)
 class FitTemplateReply(Message):
-    """The template's pose X_WT and its keypoints there (what the baseline plans on)."""
+    """The template's pose X_WT, its keypoints and its mesh there (what the baseline plans on)."""
 
+    VERSION = 2
     X_WT: np.ndarray = array((4, 4))
     keypoints_W: dict[str, np.ndarray] = array_map((3,))  # [m]
     rmse: float = number(0.0, default=0.0)  # [m] over the points kept
     fitness: float = number(0.0, 1.0, default=0.0)  # fraction of the points kept
+    mesh_W: TriangleMesh | None = None  # the template's surface at X_WT [m]

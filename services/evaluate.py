@@ -74,7 +74,25 @@ def summarise(results: list[PickPlaceResult]) -> dict:
         "by_subset": _by_subset(results),
         "perception_latency_p50_s": float(np.median([r.perception_latency_s for r in results if r.perception_latency_s])) if n else None,
         "kpam_solve_p50_s": float(np.median([r.kpam_solve_s for r in results if r.kpam_solve_s])) if n else None,
+        **collision_summary(results),
     }
+
+
+def collision_summary(results: list[PickPlaceResult]) -> dict:
+    """Thesis table 4.3: of the trials that executed a move the planner called collision-free, those in which
+    one collided (the truth's contacts, ``Scorer.collisions``): the false negatives; and the wall time of the
+    collision-aware plans, p50 and p95 per move."""
+    checked = [r for r in results if r.checked_moves]
+    colliding = [r for r in checked if r.collisions]
+    times: dict[str, list[float]] = {}
+    for r in results:
+        for plan in r.planning_s:
+            times.setdefault(plan["what"], []).append(plan["s"])
+    return {"checked_trials": len(checked), "false_negatives": len(colliding),
+            "false_negative_ci95": list(binomtest(len(colliding), len(checked)).proportion_ci(0.95, method="wilson")) if checked else None,
+            "collided_pairs": sorted({f"{c['what']}: {c['a']}–{c['b']}" for r in colliding for c in r.collisions}),
+            "planning_s": {what: {"p50": float(np.percentile(v, 50)), "p95": float(np.percentile(v, 95)), "plans": len(v)}
+                           for what, v in times.items()}}
 
 
 def paired_difference(a: list[PickPlaceResult], b: list[PickPlaceResult], resamples: int = 10_000) -> dict:
@@ -124,6 +142,17 @@ def markdown(task: str, summaries: dict[str, dict], command: str, split: str, co
         lo, hi = difference["ci95"]
         lines += ["", f"kPAM minus the pose baseline on the same trials: {difference['difference']:+.0%} "
                       f"(95% paired bootstrap interval {lo:+.0%} to {hi:+.0%})."]
+    aware = {m: s for m, s in summaries.items() if s.get("checked_trials")}
+    if aware:
+        lines += ["", "Moves the planner called collision-free (pre-grasp, transfer) that collided when executed (the "
+                      "simulator's contact log, ground truth; thesis table 4.3's false negatives), and the collision-aware "
+                      "plans' wall time:", "", "| pipeline | trials with such a move | collided | 95% CI | plan p50 / p95 [s] |",
+                  "|---|---|---|---|---|"]
+        for method, s in aware.items():
+            ci = s["false_negative_ci95"]
+            times = ", ".join(f"{w} {t['p50']:.2f} / {t['p95']:.2f}" for w, t in s["planning_s"].items())
+            lines.append(f"| {method} | {s['checked_trials']} | {s['false_negatives']} ({s['false_negatives'] / s['checked_trials']:.0%}) "
+                         f"| {ci[0]:.0%}–{ci[1]:.0%} | {times} |")
     lines += ["", "The episode's own success detector (a wrist-camera look at the place, no ground truth) against the "
               "ground-truth check:", "", "| method | believed success, succeeded | believed success, failed | "
               "believed failure, succeeded | believed failure, failed |", "|---|---|---|---|---|"]
@@ -132,21 +161,42 @@ def markdown(task: str, summaries: dict[str, dict], command: str, split: str, co
     return "\n".join(lines) + "\n"
 
 
+def pipelines_of(args: argparse.Namespace) -> dict[str, tuple[str, str]]:
+    """Label -> (method, geometry) of each pipeline run on every trial: ``--pipelines``, else the ``--method``s
+    with ``--geometry`` (labelled by method)."""
+    if args.pipelines:
+        return {p: tuple(p.split("/")) for p in args.pipelines}
+    return {m: (m, args.geometry) for m in (METHODS if args.method == "both" else (args.method,))}
+
+
+def _pipeline_list(text: str) -> list[str]:
+    names = [p.strip() for p in text.split(",") if p.strip()]
+    for name in names:
+        method, _, geometry = name.partition("/")
+        try:
+            EpisodeOptions(method=method, geometry=geometry)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"{name!r}: METHOD/GEOMETRY: {exc}") from None
+    if not names or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"{text!r}: distinct METHOD/GEOMETRY pairs, comma-separated")
+    return names
+
+
 def run_eval(stack: Stack, args: argparse.Namespace, out: Path) -> dict[str, list[PickPlaceResult]]:
-    methods = METHODS if args.method == "both" else (args.method,)
-    results: dict[str, list[PickPlaceResult]] = {m: [] for m in methods}
+    pipelines = pipelines_of(args)
+    results: dict[str, list[PickPlaceResult]] = {label: [] for label in pipelines}
     out.mkdir(parents=True, exist_ok=True)
     category = episode_task(args.task).episode.category
-    with open(out / "trials.jsonl", "w") as log, tqdm(total=args.trials * len(methods), desc=f"eval {args.task}", unit="episode") as bar:
+    with open(out / "trials.jsonl", "w") as log, tqdm(total=args.trials * len(pipelines), desc=f"eval {args.task}", unit="episode") as bar:
         for i in range(args.trials):
             seed = trial_seed(args.seed, i)
             scene = draw_scene_sample(category, args.split, seed, trial_lying(args.start, i))
-            for method in methods:
-                video = out / f"trial{i:03d}-{method}.mp4" if i < args.videos else None
-                options = EpisodeOptions(method=method, geometry=args.geometry, video=video, retries=args.retries)
+            for label, (method, geometry) in pipelines.items():
+                video = out / f"trial{i:03d}-{label.replace('/', '-')}.mp4" if i < args.videos else None
+                options = EpisodeOptions(method=method, geometry=geometry, video=video, retries=args.retries)
                 r = run_trial(stack, args.task, scene, seed, options)
-                results[method].append(r)
-                log.write(json.dumps({"index": i, **r.to_dict()}) + "\n")
+                results[label].append(r)
+                log.write(json.dumps({"index": i, "pipeline": label, **r.to_dict()}) + "\n")
                 log.flush()
                 bar.set_postfix({m: f"{sum(x.success for x in rs)}/{len(rs)}" for m, rs in results.items()})
                 bar.update()
@@ -199,8 +249,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=(*METHODS, "both"), default="kpam", help="kpam, the pose baseline, or both on the same trials")
     p.add_argument("--geometry", choices=GEOMETRIES, default="none",
                    help="what the planner knows of the object: none (hand-set carry heights and straight lines, default), "
-                        "keypoints (collision-aware paths around the fixtures, the object unknown) or completed "
-                        "(kPAM-SC: perception's completed mesh, thesis ch. 4)")
+                        "keypoints (collision-aware paths around the fixtures, the object unknown), completed "
+                        "(kPAM-SC: perception's completed mesh, thesis ch. 4) or template (the pose baseline's fitted "
+                        "template mesh: --method pose)")
+    p.add_argument("--pipelines", type=_pipeline_list, help="instead of --method and --geometry: comma-separated METHOD/GEOMETRY "
+                   "pairs run on the same trials, e.g. pose/template,kpam/keypoints,kpam/completed (thesis table 4.3)")
     p.add_argument("--start", choices=STARTS, default="upright", help="object start pose: upright, lying on its side, or alternating")
     p.add_argument("--retries", type=_non_negative, default=0, help="attempts after one the episode itself believes failed, "
                    "or whose grasp did not hold (default 0)")
@@ -213,7 +266,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    for method, geometry in pipelines_of(args).values():
+        try:
+            EpisodeOptions(method=method, geometry=geometry)
+        except ValueError as exc:
+            parser.error(str(exc))
     out = args.out or Path("runs") / f"eval-{args.task}-{time.strftime('%Y%m%d-%H%M%S')}"
     command = "kpam eval " + shlex.join(sys.argv[1:] if argv is None else argv)
     report, commit = None, code_commit()
@@ -232,9 +291,10 @@ def main(argv: list[str] | None = None) -> int:
         with stack_session(None if args.in_process else args.endpoint, out / "logs") as stack:
             results = run_eval(stack, args, out)
         summaries = {m: summarise(rs) for m, rs in results.items()}
-        difference = paired_difference(results["kpam"], results["pose"]) if len(results) == 2 else None
+        difference = paired_difference(results["kpam"], results["pose"]) if {"kpam", "pose"} <= set(results) else None
         (out / "summary.json").write_text(json.dumps({"command": command, "commit": commit, "machine": machine(), "task": args.task,
                                                       "split": args.split, "seed": args.seed, "start": args.start,
+                                                      "pipelines": {k: list(v) for k, v in pipelines_of(args).items()},
                                                       "methods": summaries, "kpam_minus_pose": difference}, indent=2))
         table = markdown(args.task, summaries, command, args.split, commit, difference)
         (out / "summary.md").write_text(table)

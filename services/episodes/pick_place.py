@@ -26,6 +26,7 @@ Failures are categorised: perception, planning, grasp, execution.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -86,7 +87,7 @@ HELD_WIDTH_MIN = 0.002  # [m] pads closer than this hold nothing
 SUPPORT_CLEARANCE = 0.01  # [m] the gripper's boxes at the place pose stay this far above the task's support surface
 PERCEPTION_TOL = 0.02  # [m] a failed episode whose worst keypoint error exceeds this is a perception failure
 METHODS = ("kpam", "pose")
-GEOMETRIES = ("none", "keypoints", "completed")
+GEOMETRIES = ("none", "keypoints", "completed", "template")
 KEYPOINT_SOURCES = ("perception", "given")
 RETRY_ON = ("belief", "truth")
 
@@ -96,7 +97,8 @@ class EpisodeOptions:
     method: str = "kpam"  # "kpam", or "pose": the 6-DoF pose baseline
     geometry: str = "none"  # what the planner knows of the object: "none", no collision-aware planning (hand-set
     # carry heights and straight lines, thesis ch. 3); "keypoints", collision-aware planning around the fixtures, the
-    # object unknown; "completed", kPAM-SC: the perception's completed mesh (thesis ch. 4)
+    # object unknown; "completed", kPAM-SC: the perception's completed mesh (thesis ch. 4); "template", the pose
+    # baseline's template mesh at its fitted pose (method "pose" only)
     keypoints: str = "perception"  # where the keypoints come from: "perception", or "given" (``keypoint_offsets_W``)
     keypoint_offsets_W: tuple[dict[str, np.ndarray], ...] | None = None  # [m] "given": per attempt (the last repeats),
     # added to the settled true keypoints
@@ -111,6 +113,8 @@ class EpisodeOptions:
             raise ValueError(f"method {self.method!r}: one of {METHODS}")
         if self.geometry not in GEOMETRIES:
             raise ValueError(f"geometry {self.geometry!r}: one of {GEOMETRIES}")
+        if self.geometry == "template" and self.method != "pose":
+            raise ValueError("geometry 'template' is the pose baseline's fitted template mesh: method 'pose' only")
         if self.keypoints not in KEYPOINT_SOURCES:
             raise ValueError(f"keypoints {self.keypoints!r}: one of {KEYPOINT_SOURCES}")
         if (self.keypoints == "given") != (self.keypoint_offsets_W is not None):
@@ -146,6 +150,10 @@ class PickPlaceResult(EpisodeResult):
     perception_latency_s: float = 0.0  # [s]
     kpam_solve_s: float = 0.0  # [s]
     completion_latency_s: float = 0.0  # [s] of the shape completion (geometry "completed")
+    planning_s: list[dict] = field(default_factory=list)  # per collision-aware plan: what, wall time [s]
+    checked_moves: list[dict] = field(default_factory=list)  # per executed move the planner called collision-free:
+    # what, t_start, t_end [s sim]
+    collisions: list[dict] = field(default_factory=list)  # contacts in those moves (the truth's, Scorer.collisions)
     place_yaw_deg: float = 0.0  # [deg] the yaw search's turn of the place (0: kPAM's T_action)
     ends_refit: bool = False  # the detected end keypoints were refit to the cloud (a lying object)
     retreat_reopened: bool = False  # a retreat (of any attempt) stopped on contact and went out again with the gripper fully open
@@ -168,6 +176,8 @@ class _Episode:
         self.X_WG = np.eye(4)  # the gripper where the last motion ended (measured)
         self.width_held = 0.0  # [m] the pads' width once closed on the object (measured)
         self.fixtures: list[FixtureSpec] = []  # the workcell's calibration: what collision-aware moves keep clear of
+        self.planning_s: list[dict] = []  # per collision-aware plan: what, wall time [s]
+        self.checked_moves: list[dict] = []  # per executed move planned collision-free: what, t_start, t_end [s sim]
 
     def calibrate(self) -> None:
         """The wrist camera's pose at home and in the gripper frame (the arm starts at home)."""
@@ -201,15 +211,19 @@ class _Episode:
              q_seed_goal: np.ndarray | None = None) -> np.ndarray:
         """A path from the commanded configuration to X_WG (checked against, or with FREE around, ``collision``); a
         planning failure names ``what``."""
+        started = time.perf_counter()
         try:
             return phase("planning", self.stack.plan, self.q, X_WG, kind, seed=self.seed, collision=collision,
                          q_seed_goal=q_seed_goal).path
         except EpisodeFailed as exc:
             raise EpisodeFailed(exc.category, f"{what}: {exc.reason}") from None
+        finally:
+            if collision is not None:
+                self.planning_s.append({"what": what, "s": round(time.perf_counter() - started, 4)})
 
     def move(self, X_WG: np.ndarray, kind: PathKind, what: str, category: str, speed: float = FREE_SPEED,
              collision: CollisionScene | None = None, q_seed_goal: np.ndarray | None = None):
-        return self.follow(self.plan(X_WG, kind, what, collision, q_seed_goal), what, category, speed)
+        return self.follow(self.plan(X_WG, kind, what, collision, q_seed_goal), what, category, speed, checked=collision is not None)
 
     def collision_scene(self, obstacles_W: list[TriangleMesh] = (), held_W: TriangleMesh | None = None) -> CollisionScene:
         """The fixtures and ``obstacles_W``; with ``held_W`` (the held object's mesh in W at the grasp), that mesh
@@ -219,9 +233,13 @@ class _Episode:
         held_G = TriangleMesh(apply(inv(self.X_WG_grasp), held_W.vertices), held_W.faces)
         return CollisionScene(self.fixtures, list(obstacles_W), held_G, self.width_held)
 
-    def follow(self, path: np.ndarray, what: str, category: str, speed: float = FREE_SPEED):
+    def follow(self, path: np.ndarray, what: str, category: str, speed: float = FREE_SPEED, checked: bool = False):
+        """Execute ``path``; ``checked``: the planner called it collision-free (the scorer looks for contacts in it)."""
         reply = phase(category, self.stack.execute, self.world_id, path, speed=speed)
         self.q, self.X_WG = reply.state.q_cmd, reply.state.X_WG  # a motion that stopped holds the arm where it stopped
+        if checked:
+            self.checked_moves.append({"what": what, "t_start": round(reply.state.time - reply.duration, 6),
+                                       "t_end": round(reply.state.time, 6)})
         return executed(reply, what, category)
 
     def guarded(self, X_WG: np.ndarray, axis_W: np.ndarray, force: float, what: str):
@@ -322,6 +340,7 @@ def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
                              scene=scene.to_dict(), lying=scene.lying, instance_seed=scene.instance_seed,
                              subset=subset_of(scene.category, scene.instance_seed))
     ep, scorer = _begin(stack, task, scene, seed, world_id)
+    result.planning_s, result.checked_moves = ep.planning_s, ep.checked_moves  # filled as the episode goes
     recorder = Recorder(stack, world_id) if options.video else None
     try:
         ep.calibrate()
@@ -398,11 +417,13 @@ def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pick
              attempt: int) -> Belief:
     """Perceive, plan, pick and place once; what the episode's own sensing then believes of the place."""
     keypoints_W, points_W = _perceive(ep, options, scorer, result, attempt)
+    mesh_W = None
     if options.method == "pose":
         fit = phase("perception", ep.stack.fit_template, FitTemplateRequest(ep.category, points_W, keypoints_W, ep.seed))
         keypoints_W = fit.keypoints_W
+        if options.geometry == "template":
+            mesh_W = fit.mesh_W
     result.keypoint_errors = scorer.keypoint_errors(keypoints_W)
-    mesh_W = None
     if options.geometry == "completed":
         model = phase("perception", ep.stack.complete, CompleteRequest(ep.category, "target", points_W, keypoints_W))
         mesh_W, result.completion_latency_s = model.mesh_W, model.latency_s

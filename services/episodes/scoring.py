@@ -7,17 +7,22 @@ decision, except the declared keypoint oracle of ``given_keypoints``.
   plus the caller's errors, in place of the keypoint network;
 - ``outcome(believed)``: between attempts, what the episode would score had it stopped there;
 - ``score(result)``: after the episode, the task's success checks and placement errors (also of an
-  episode that failed on the way: where it left the object), and the last attempt's outcome.
+  episode that failed on the way: where it left the object), the last attempt's outcome, and the
+  contacts in the moves the planner called collision-free (``collisions``: thesis table 4.3's false
+  negatives).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from common.messages import ROBOT_BODY_PREFIX
+
 from services.episodes.client import Stack
 from services.episodes.task import BoundTask
 
 PLACEMENT_TOL = 0.04  # [m] a placed keypoint farther from its target fails (the thesis's 4 cm, sec. 8.2)
+GRIPPER_BODIES = tuple(ROBOT_BODY_PREFIX + b for b in ("wsg_base", "wsg_finger_left", "wsg_finger_right"))  # what holds the object
 
 
 def attempt_outcome(placement_errors: dict[str, float], failed_checks: list[str], believed: bool) -> dict:
@@ -64,4 +69,29 @@ class Scorer:
         result.sim_time = truth.time
         result.placement_errors = self.task.placement_errors(keypoints_W)
         result.failed_checks = self.task.failed_checks(keypoints_W)
+        result.collisions = self.collisions(truth, result.checked_moves)
         result.attempt_outcomes.append(attempt_outcome(result.placement_errors, result.failed_checks, result.believed_success))
+
+    def collisions(self, truth, moves: list[dict]) -> list[dict]:
+        """The truth's contacts during ``moves`` (what, t_start, t_end [s]) that a collision-free path must not
+        make: one that began during the move, or a robot link's that goes on into it; never the gripper on the
+        object in a move that starts holding it (the grasp it carries). One entry per move and pair: the first."""
+        found = []
+        for move in moves:
+            t0, t1 = move["t_start"], move["t_end"]
+            during = [c for c in truth.contacts if c.t_end >= t0 and c.t_start <= t1]
+            holding = any(self._grasp(c) and c.t_start < t0 for c in during)
+            seen = set()
+            for c in during:
+                robot = c.a.startswith(ROBOT_BODY_PREFIX) or c.b.startswith(ROBOT_BODY_PREFIX)
+                if (c.a, c.b) in seen or (holding and self._grasp(c)) or not (c.t_start >= t0 or robot):
+                    continue
+                seen.add((c.a, c.b))
+                found.append({"what": move["what"], "a": c.a, "b": c.b, "t": round(max(c.t_start, t0), 4),
+                              "depth_mm": round(c.depth_max * 1000, 2)})
+        return found
+
+    def _grasp(self, contact) -> bool:
+        """A contact of the gripper with the object."""
+        pair = {contact.a, contact.b}
+        return self.object_name in pair and bool(pair & set(GRIPPER_BODIES))

@@ -17,12 +17,14 @@ import numpy as np
 from common.errors import ErrorCode, KpamError
 from common.messages import (
     CompleteRequest, DetectReply, DetectRequest, FitTemplateReply, FitTemplateRequest, FuseReply, FuseRequest, ObjectModel,
+    TriangleMesh,
 )
 from common.camera import depth_points_W
+from common.geometry import apply
 from common.objects.registry import get_category
 from services.perception.keypoint_net import KeypointDetector
 from services.perception.lying_axis import refit_lying_ends
-from services.perception.pose_baseline import fit_template
+from services.perception.pose_baseline import fit_template, template
 from services.perception.segmentation import segment_target
 from services.perception.shape_completion import GRIDS, ShapeCompleter
 
@@ -81,7 +83,9 @@ class PerceptionCore:
     @staticmethod
     def fit_template(req: FitTemplateRequest) -> FitTemplateReply:
         fit = fit_template(req.category, req.points_W, req.keypoints_W, req.seed)
-        return FitTemplateReply(fit.X_WT, fit.keypoints_W, fit.rmse, fit.fitness)
+        mesh_T = template(req.category).mesh_T
+        return FitTemplateReply(fit.X_WT, fit.keypoints_W, fit.rmse, fit.fitness,
+                                TriangleMesh(apply(fit.X_WT, np.asarray(mesh_T.vertices)), np.asarray(mesh_T.faces, np.int64)))
 
     @staticmethod
     def _cloud(req: DetectRequest, mask: np.ndarray) -> np.ndarray:

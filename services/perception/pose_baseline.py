@@ -57,6 +57,7 @@ class Template:
     keypoints_T: dict[str, np.ndarray]  # [m]
     points_T: np.ndarray  # (TEMPLATE_POINTS, 3) [m] on the surface
     tree_T: cKDTree  # over points_T
+    mesh_T: trimesh.Trimesh  # its surface
 
 
 @dataclass(frozen=True)
@@ -75,8 +76,9 @@ def template(category: str) -> Template:
     """The cached template of ``category`` (an unknown one is INVALID_FIELD)."""
     cat = get_category(category)
     params = cat.sample_params(_MidRange())
-    points_T, _ = trimesh.sample.sample_surface(SURFACES[category](params), TEMPLATE_POINTS, seed=TEMPLATE_SEED)
-    return Template(category, params, cat.keypoints(params), points_T, cKDTree(points_T))
+    mesh_T = SURFACES[category](params)
+    points_T, _ = trimesh.sample.sample_surface(mesh_T, TEMPLATE_POINTS, seed=TEMPLATE_SEED)
+    return Template(category, params, cat.keypoints(params), points_T, cKDTree(points_T), mesh_T)
 
 
 def keypoint_pose(tmpl: Template, keypoints_W: dict[str, np.ndarray]) -> np.ndarray:

@@ -44,13 +44,13 @@ from services.risk.perception_errors import PERCEPTION_TOL  # noqa: E402
 from services.risk.pipeline import ERROR_MODELS, RETRIES, ROLLOUT_VERSION, THRESHOLD, failed_after, scenario_name  # noqa: E402
 from services.risk.service import DEFAULT_STORE, run_campaign  # noqa: E402
 from services.risk.store import Store  # noqa: E402
+from services.results_doc import write_results  # noqa: E402
 
 TARGETS = ("table-8.2", "table-8.3", "fig-8-4")
 TASK = "mug_on_shelf"
 SEED = 1
 STOP_FAILURES = 100  # the thesis's rule
 STOP_HALF_WIDTH = 0.2  # relative to the estimate
-RESULTS = Path("docs/results.md")
 
 
 @dataclass(frozen=True)
@@ -220,18 +220,6 @@ def fig_8_4(store: Store, budget: Budget, stop: bool, mode: str, out: Path) -> l
     (out / "oracle.jsonl").write_text("".join(json.dumps({"index": int(ev["idx"][i]), **d}) + "\n"
                                               for i, d in zip(first_failed, oracle_details)))
     return lines
-
-
-def write_results(target: str, text: str, path: Path = RESULTS) -> None:
-    """Put ``text`` between the target's markers in docs/results.md (appended with them where absent)."""
-    begin, end = f"<!-- reproduce:{target} -->", f"<!-- /reproduce:{target} -->"
-    doc = path.read_text()
-    block = f"{begin}\n{text}\n{end}"
-    if begin in doc and end in doc:
-        doc = doc[:doc.index(begin)] + block + doc[doc.index(end) + len(end):]
-    else:
-        doc = doc.rstrip("\n") + f"\n\n{block}\n"
-    path.write_text(doc)
 
 
 BUILDERS = {"table-8.2": table_8_2, "table-8.3": table_8_3, "fig-8-4": fig_8_4}

@@ -31,7 +31,8 @@ from common.robot.model import (
     TCP_SITE,
     ArmIndices,
 )
-from services.simulator.scene_builder import WRIST_SENSORS, build_model
+from services.simulator.contact_log import ContactLog
+from services.simulator.scene_builder import ARM_BODY, WRIST_SENSORS, build_model
 
 UNSTABLE_WARNINGS = slice(mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQACC + 1)  # bad qpos, qvel, qacc
 EXPECT_TOL = 1e-6  # [rad] StepRequest.expect_q_cmd match
@@ -79,6 +80,7 @@ class World:
         fixture_bodies = {m.body(f.name).id for f in scene.fixtures}
         self._fixture_sites = [i for i in range(m.nsite) if m.site_bodyid[i] in fixture_bodies]
         self._limit_rows = mujoco.mjtConstraint.mjCNSTR_LIMIT_JOINT
+        self.contacts = ContactLog(m, ARM_BODY, {o.name for o in self.objects})
 
         self._q_arm[:] = scene.q_init
         half = scene.gripper_width_init / 2.0
@@ -152,6 +154,7 @@ class World:
                 mujoco.mj_step(m, d, req.n_steps)
             if torque:
                 self.q_ref = self._q_arm.copy()
+            self.contacts.update(d)
             if after_target is not None:
                 after_target()
             if req.record:
@@ -266,7 +269,8 @@ class World:
                 params={k: float(v) for k, v in vars(o.params).items() if isinstance(v, (int, float))},
                 segmentation_id=i,
             )
-        return WorldTruth(world_id=self.world_id, time=float(self.data.time), objects=objects)
+        return WorldTruth(world_id=self.world_id, time=float(self.data.time), objects=objects, contacts=self.contacts.spans(),
+                          contacts_dropped=self.contacts.dropped)
 
     def reset_reply(self) -> ResetReply:
         cams = [self.model.camera(i).name for i in range(self.model.ncam)]
