@@ -4,7 +4,9 @@ The robot and the fixtures are the very primitives the simulator collides (the r
 ``common.objects.fixtures``, compiled by MuJoCo), posed by MuJoCo's kinematics at a configuration;
 meshes are FCL BVH models, so a mug's handle is not collided as its convex hull (MuJoCo would).
 Every primitive is padded by PADDING: between two primitives a path keeps 2 PADDING, between a
-mesh and a primitive PADDING.
+mesh and a primitive PADDING. The robot against itself is checked unpadded: the simulator does not
+collide its links with each other, so a joint move that is not collision-checked (to a camera view, say)
+may end with two links a few mm apart, and a padded self check would refuse every path from there.
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ class CollisionWorld:
         is_robot = m.body_rootid[m.geom_bodyid] == m.body("iiwa_link_0").id
         self._robot_geoms = np.flatnonzero(is_robot)
         self._robot = [fcl.CollisionObject(_primitive(m, g)) for g in self._robot_geoms]
+        self._robot_exact = [fcl.CollisionObject(_primitive(m, g, 0.0)) for g in self._robot_geoms]  # for self checks
         self._robot_names = [m.geom(g).name for g in self._robot_geoms]
         self._robot_half = np.array([_local_half(m, g) for g in self._robot_geoms])
         chain = np.array([_chain_index(m.body(m.geom_bodyid[g]).name) for g in self._robot_geoms])
@@ -95,7 +98,7 @@ class CollisionWorld:
         i, j = self._self_pairs
         near = np.all(np.abs(centre[i] - centre[j]) < half[i] + half[j], axis=1)
         for a, b in zip(i[near], j[near]):
-            if self._hit(self._robot_part(a), self._robot_part(b)):
+            if self._hit(self._robot_part(a, exact=True), self._robot_part(b, exact=True)):
                 return Contact(self._robot_names[a], self._robot_names[b])
         if self._held is None:
             return None
@@ -126,14 +129,14 @@ class CollisionWorld:
         mujoco.mj_kinematics(self.model, self.data)
         self._posed.clear()
 
-    def _robot_part(self, a: int) -> fcl.CollisionObject:
-        """Robot geom a's FCL object, posed at the current configuration."""
-        obj = self._robot[a]
-        if a not in self._posed:
+    def _robot_part(self, a: int, exact: bool = False) -> fcl.CollisionObject:
+        """Robot geom a's FCL object (padded, or ``exact``), posed at the current configuration."""
+        obj = (self._robot_exact if exact else self._robot)[a]
+        if (a, exact) not in self._posed:
             g = self._robot_geoms[a]
             obj.setRotation(self.data.geom_xmat[g].reshape(3, 3))
             obj.setTranslation(self.data.geom_xpos[g])
-            self._posed.add(a)
+            self._posed.add((a, exact))
         return obj
 
     def _hit(self, a: fcl.CollisionObject, b: fcl.CollisionObject) -> bool:
@@ -150,18 +153,18 @@ def _chain_index(body: str) -> int:
     return int(body.rsplit("_", 1)[1]) if body.startswith("iiwa_link_") else GRIPPER_LINK
 
 
-def _primitive(m: mujoco.MjModel, g: int) -> fcl.CollisionGeometry:
-    """The FCL shape of MuJoCo geom g, padded by PADDING (MuJoCo's capsules and cylinders run along local z,
+def _primitive(m: mujoco.MjModel, g: int, pad: float = PADDING) -> fcl.CollisionGeometry:
+    """The FCL shape of MuJoCo geom g, padded by ``pad`` [m] (MuJoCo's capsules and cylinders run along local z,
     as FCL's do; its sizes are half-lengths)."""
     size, kind = m.geom_size[g], m.geom_type[g]
     if kind == mujoco.mjtGeom.mjGEOM_BOX:
-        return fcl.Box(*(2.0 * (size + PADDING)))
+        return fcl.Box(*(2.0 * (size + pad)))
     if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
-        return fcl.Capsule(size[0] + PADDING, 2.0 * size[1])
+        return fcl.Capsule(size[0] + pad, 2.0 * size[1])
     if kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
-        return fcl.Cylinder(size[0] + PADDING, 2.0 * (size[1] + PADDING))
+        return fcl.Cylinder(size[0] + pad, 2.0 * (size[1] + pad))
     if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
-        return fcl.Sphere(size[0] + PADDING)
+        return fcl.Sphere(size[0] + pad)
     raise ValueError(f"geom {m.geom(g).name!r}: type {mujoco.mjtGeom(kind).name} has no collision primitive here")
 
 
