@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from services.evaluate import build_parser, markdown, paired_difference, summarise, trial_lying, trial_seed
+from services.evaluate import (build_parser, collision_summary, markdown, paired_difference, pipelines_of, summarise,
+                               trial_lying, trial_seed)
 from services.episodes.pick_place import PickPlaceResult
 
 
@@ -64,3 +65,28 @@ def test_the_paired_difference_of_two_methods_on_the_same_trials():
         paired_difference(kpam, pose[:5])
     assert "kPAM minus the pose baseline on the same trials: +30%" in markdown(
         "mug_on_rack", {"kpam": summarise(kpam), "pose": summarise(pose)}, "cmd", "val", "abc1234", d)
+
+
+def test_pipelines_are_method_geometry_pairs_on_the_same_trials():
+    args = build_parser().parse_args(["mug_on_rack", "--pipelines", "pose/template,kpam/keypoints,kpam/completed"])
+    assert pipelines_of(args) == {"pose/template": ("pose", "template"), "kpam/keypoints": ("kpam", "keypoints"),
+                                  "kpam/completed": ("kpam", "completed")}
+    assert pipelines_of(build_parser().parse_args(["mug_on_rack", "--method", "both"])) == {"kpam": ("kpam", "none"),
+                                                                                            "pose": ("pose", "none")}
+    for bad in ("kpam/template", "kpam/nothing", "kpam", "kpam/none,kpam/none", ","):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(["mug_on_rack", "--pipelines", bad])
+
+
+def test_the_false_negative_rate_counts_trials_whose_checked_moves_collided():
+    moved = {"what": "transfer", "t_start": 1.0, "t_end": 2.0}
+    rs = [result(True) for _ in range(5)]
+    for r in rs[:4]:
+        r.checked_moves, r.planning_s = [moved], [{"what": "transfer", "s": 0.5}, {"what": "pre-grasp", "s": 0.1}]
+    rs[0].collisions = [{"what": "transfer", "a": "mug", "b": "shelf", "t": 1.5, "depth_mm": 1.0}]
+    s = collision_summary(rs)
+    assert (s["checked_trials"], s["false_negatives"], s["collided_pairs"]) == (4, 1, ["transfer: mug–shelf"])
+    assert s["planning_s"]["transfer"] == {"p50": 0.5, "p95": 0.5, "plans": 4}
+    assert s["false_negative_ci95"][0] < 0.25 < s["false_negative_ci95"][1]
+    table = markdown("mug_on_rack", {"kpam/completed": summarise(rs)}, "cmd", "val", "abc1234")
+    assert "| kpam/completed | 4 | 1 (25%) |" in table and collision_summary(rs[4:])["false_negative_ci95"] is None

@@ -26,6 +26,7 @@ Failures are categorised: perception, planning, grasp, execution.
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -550,12 +551,16 @@ def _retreat(X_WG_place: np.ndarray, distance: float) -> np.ndarray:
 
 
 def _pick(ep: _Episode, grasps, i: int, collision: CollisionScene | None) -> None:
-    """Grasp candidate i: open, pre-grasp (a joint move; with ``collision``, a FREE path around it), straight to the
-    grasp, close, lift LIFT_HEIGHT; the wrist must then feel the object's weight (HELD_LOAD_MIN more than before
-    closing) and the pads be apart."""
+    """Grasp candidate i: open, pre-grasp (a joint move; with ``collision``, a FREE path around it to an IK goal seeded
+    by the grasp's own configuration, so that the approach line starts near it), straight to the grasp, close, lift
+    LIFT_HEIGHT; the wrist must then feel the object's weight (HELD_LOAD_MIN more than before closing) and the pads
+    be apart."""
     X_WG, X_WG_pre, width = grasps.X_WG[i], grasps.X_WG_pre[i], float(grasps.width_open[i])
     phase("grasp", ep.stack.gripper, ep.world_id, width)
-    ep.move(X_WG_pre, PathKind.JOINT if collision is None else PathKind.FREE, "pre-grasp", "execution", collision=collision)
+    if collision is None:
+        ep.move(X_WG_pre, PathKind.JOINT, "pre-grasp", "execution")
+    else:
+        ep.move(X_WG_pre, PathKind.FREE, "pre-grasp", "execution", collision=collision, q_seed_goal=grasps.q[i])
     at_grasp = ep.move(X_WG, PathKind.CARTESIAN, "grasp approach", "grasp", speed=0.2).state
     grip = phase("grasp", ep.stack.gripper, ep.world_id, 0.0, GRIP_FORCE)
     if not grip.stalled:
@@ -590,11 +595,14 @@ def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, q_grasp: np.n
         ep.carry(over, "transport")
         arrived = ep.carry(X_WG_approach, "approach")
     # The servos hold the load a few mm low (no payload in the gravity model): a correction move, and
-    # the place line, commanded shifted by the tcp's measured static error at the approach pose.
+    # the place line, commanded shifted by the tcp's measured static error at the approach pose. Collision-aware
+    # (``aware``), a correction the arm cannot reach (at the edge of its workspace) is left out instead of failing.
     droop_W = arrived.state.X_WG[:3, 3] - X_WG_approach[:3, 3]
     if np.linalg.norm(droop_W) < DROOP_MAX:
+        move = functools.partial(unless_unreachable, ep.move) if aware else ep.move
+        if move(_shifted(X_WG_approach, -droop_W), PathKind.CARTESIAN, "approach correction", "execution", speed=PLACE_SPEED) is None:
+            droop_W = np.zeros(3)
         X_WG_approach, X_WG_place = _shifted(X_WG_approach, -droop_W), _shifted(X_WG_place, -droop_W)
-        ep.move(X_WG_approach, PathKind.CARTESIAN, "approach correction", "execution", speed=PLACE_SPEED)
     if ep.task.episode.insertion is not None:
         X_WG_place = _insert(ep, X_WG_place, X_WG_approach[:3, 3] - X_WG_place[:3, 3], ep.task.insertion_offsets_W(),
                              ep.task.insertion_probe_W())

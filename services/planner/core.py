@@ -23,7 +23,7 @@ from services.planner.kpam.solver import solve
 
 MAX_JOINT_JUMP = 0.35  # [rad] between consecutive Cartesian waypoints: more means a branch switch
 ROT_STEP = np.radians(5.0)  # [rad] max rotation between Cartesian waypoints
-GOAL_TRIES = 4  # IK goals a FREE path tries (seeded by q_seed_goal, q_start, then random) until one is collision-free
+GOAL_TRIES = 8  # IK goals a FREE path tries (seeded by q_seed_goal, q_start, then random) until one is collision-free
 WORLD_CACHE = 4  # collision worlds kept (one per distinct CollisionScene)
 GRASP_PLANNERS = {"mug": plan_mug_grasp, "shoe": plan_shoe_heel_grasp}  # category -> keypoint-guided grasp search
 

@@ -82,3 +82,15 @@ def test_missing_keypoints_are_invalid_and_a_cloud_away_from_them_is_unreachable
     with pytest.raises(KpamError, match="observed points within") as err:
         fit_template("mug", points_W + 1.0, _perturbed_keypoints("mug", X_WT, np.random.default_rng(5), 0.0))
     assert err.value.code is ErrorCode.UNREACHABLE
+
+
+def test_the_perception_core_serves_the_template_mesh_at_the_fitted_pose():
+    from common.messages import FitTemplateRequest
+    from services.perception.core import PerceptionCore
+
+    rng = np.random.default_rng(7)
+    X_WT, points_W = _template_view("mug", rng)
+    reply = PerceptionCore.fit_template(FitTemplateRequest("mug", points_W, _perturbed_keypoints("mug", X_WT, rng, 0.005)))
+    mesh_T = template("mug").mesh_T
+    assert np.allclose(reply.mesh_W.vertices, apply(reply.X_WT, np.asarray(mesh_T.vertices)))
+    assert np.array_equal(reply.mesh_W.faces, mesh_T.faces) and trimesh.Trimesh(reply.mesh_W.vertices, reply.mesh_W.faces).is_watertight
