@@ -79,16 +79,16 @@ def summarise(results: list[PickPlaceResult]) -> dict:
 
 
 def collision_summary(results: list[PickPlaceResult]) -> dict:
-    """Thesis table 4.3: of the trials that executed a move the planner called collision-free, those in which
-    one collided (the truth's contacts, ``Scorer.collisions``): the false negatives; and the wall time of the
+    """Thesis table 4.3: of the trials that executed a move the pipeline claims collision-free (thesis 4.4.5: it
+    claims perception and planning succeeded), those in which one collided (the truth's contacts, ``Scorer.collisions``): the false negatives; and the wall time of the
     collision-aware plans, p50 and p95 per move."""
-    checked = [r for r in results if r.checked_moves]
+    checked = [r for r in results if r.claimed_moves]
     colliding = [r for r in checked if r.collisions]
     times: dict[str, list[float]] = {}
     for r in results:
         for plan in r.planning_s:
             times.setdefault(plan["what"], []).append(plan["s"])
-    return {"checked_trials": len(checked), "false_negatives": len(colliding),
+    return {"claimed_trials": len(checked), "false_negatives": len(colliding),
             "false_negative_ci95": list(binomtest(len(colliding), len(checked)).proportion_ci(0.95, method="wilson")) if checked else None,
             "collided_pairs": sorted({f"{c['what']}: {c['a']}–{c['b']}" for r in colliding for c in r.collisions}),
             "planning_s": {what: {"p50": float(np.percentile(v, 50)), "p95": float(np.percentile(v, 95)), "plans": len(v)}
@@ -142,16 +142,17 @@ def markdown(task: str, summaries: dict[str, dict], command: str, split: str, co
         lo, hi = difference["ci95"]
         lines += ["", f"kPAM minus the pose baseline on the same trials: {difference['difference']:+.0%} "
                       f"(95% paired bootstrap interval {lo:+.0%} to {hi:+.0%})."]
-    aware = {m: s for m, s in summaries.items() if s.get("checked_trials")}
+    aware = {m: s for m, s in summaries.items() if s.get("claimed_trials")}
     if aware:
-        lines += ["", "Moves the planner called collision-free (pre-grasp, transfer) that collided when executed (the "
+        lines += ["", "Moves the pipeline claims collision-free (collision-aware: pre-grasp, transfer, approach correction, place "
+                      "until the release) that collided when executed (the "
                       "simulator's contact log, ground truth; thesis table 4.3's false negatives), and the collision-aware "
                       "plans' wall time:", "", "| pipeline | trials with such a move | collided | 95% CI | plan p50 / p95 [s] |",
                   "|---|---|---|---|---|"]
         for method, s in aware.items():
             ci = s["false_negative_ci95"]
             times = ", ".join(f"{w} {t['p50']:.2f} / {t['p95']:.2f}" for w, t in s["planning_s"].items())
-            lines.append(f"| {method} | {s['checked_trials']} | {s['false_negatives']} ({s['false_negatives'] / s['checked_trials']:.0%}) "
+            lines.append(f"| {method} | {s['claimed_trials']} | {s['false_negatives']} ({s['false_negatives'] / s['claimed_trials']:.0%}) "
                          f"| {ci[0]:.0%}–{ci[1]:.0%} | {times} |")
     lines += ["", "The episode's own success detector (a wrist-camera look at the place, no ground truth) against the "
               "ground-truth check:", "", "| method | believed success, succeeded | believed success, failed | "

@@ -10,8 +10,8 @@ kept in bench/results/eval/; ``--jobs`` tasks side by side), each trial run by t
 - ``kpam/completed``: kPAM-SC, planning around the completed mesh (OURS).
 
 Table 4.2: OURS's trials, failures, failures by category, and the collision-aware plans' wall time (p50 and
-p95 of the pre-grasp and the transfer). Table 4.3: per pipeline, the trials whose moves the planner called
-collision-free and the share of them that collided when executed (the simulator's contact log: ground
+p95 of the pre-grasp and the transfer). Table 4.3: per pipeline, the trials whose moves the pipeline claims
+collision-free (pre-grasp to release) and the share of them that collided when executed (the simulator's contact log: ground
 truth, read by the scorer only). Markdown and a PNG under runs/, both tables into docs/results.md
 (not with ``--quick``: two val trials of one task, nothing claimed or written to docs).
 """
@@ -69,25 +69,35 @@ def _p(values: dict, what: str) -> str:
     return f"{t['p50']:.2f} / {t['p95']:.2f}" if t else "–"
 
 
-def table_4_2(summaries: dict[str, dict]) -> list[str]:
-    lines = ["| task | trials | failures | " + " | ".join(FAILURES) + " | pre-grasp plan p50 / p95 [s] | transfer plan p50 / p95 [s] |",
-             "|---|---|---|" + "---|" * len(FAILURES) + "---|---|"]
+def failures_by_start(trials_jsonl: Path, pipeline: str) -> dict[str, str]:
+    """"failed/trials" of ``pipeline``'s trials in a `kpam eval` trials.jsonl, by start (upright, lying)."""
+    rows = [json.loads(line) for line in trials_jsonl.read_text().splitlines() if line.strip()]
+    rows = [r for r in rows if r["pipeline"] == pipeline]
+    return {start: f"{sum(not r['success'] for r in rows if r['lying'] == lying)}/{sum(r['lying'] == lying for r in rows)}"
+            for start, lying in (("upright", False), ("lying", True))}
+
+
+def table_4_2(summaries: dict[str, dict], out: Path) -> list[str]:
+    lines = ["| task | trials | failures | upright / lying starts failed | " + " | ".join(FAILURES)
+             + " | pre-grasp plan p50 / p95 [s] | transfer plan p50 / p95 [s] |",
+             "|---|---|---|---|" + "---|" * len(FAILURES) + "---|---|"]
     for task, s in summaries.items():
         o = s["methods"][OURS]
         fails = o["trials"] - o["successes"]
-        lines.append(f"| {task} | {o['trials']} | {fails} ({fails / o['trials']:.0%}) | "
+        by_start = failures_by_start(out / task / "trials.jsonl", OURS)
+        lines.append(f"| {task} | {o['trials']} | {fails} ({fails / o['trials']:.0%}) | {by_start['upright']} / {by_start['lying']} | "
                      + " | ".join(str(o["failures"][c]) for c in FAILURES)
                      + f" | {_p(o['planning_s'], 'pre-grasp')} | {_p(o['planning_s'], 'transfer')} |")
     return lines
 
 
 def table_4_3(summaries: dict[str, dict]) -> list[str]:
-    lines = ["| task | pipeline | success | trials with a move planned collision-free | collided (false negatives) | 95% CI | "
+    lines = ["| task | pipeline | success | trials with a move claimed collision-free | collided (false negatives) | 95% CI | "
              "thesis | pairs |", "|---|---|---|---|---|---|---|---|"]
     for task, s in summaries.items():
         for label in PIPELINES:
             o = s["methods"][label]
-            n, k, ci = o["checked_trials"], o["false_negatives"], o["false_negative_ci95"]
+            n, k, ci = o["claimed_trials"], o["false_negatives"], o["false_negative_ci95"]
             rate = f"{k} ({k / n:.0%})" if n else "–"
             pairs = "; ".join(o["collided_pairs"][:4]) + (" …" if len(o["collided_pairs"]) > 4 else "")
             lines.append(f"| {task} | `{label}` | {o['successes']}/{o['trials']} | {n} | {rate} | "
@@ -101,13 +111,13 @@ def plot(summaries: dict[str, dict], path: Path) -> None:
     x = np.arange(len(PIPELINES))
     for i, (task, s) in enumerate(summaries.items()):
         rows = [s["methods"][p] for p in PIPELINES]
-        rates = np.array([o["false_negatives"] / o["checked_trials"] if o["checked_trials"] else 0.0 for o in rows])
+        rates = np.array([o["false_negatives"] / o["claimed_trials"] if o["claimed_trials"] else 0.0 for o in rows])
         cis = np.array([o["false_negative_ci95"] or [0.0, 0.0] for o in rows])
         ax.bar(x + i * width, rates, width, label=task, yerr=np.abs(cis.T - rates), capsize=3)
     ax.scatter(x + 0.4 - width / 2, [THESIS_FALSE_NEGATIVES[p] for p in PIPELINES], marker="_", s=400, c="k", label="thesis")
     ax.set_xticks(x + 0.4 - width / 2, PIPELINES)
     ax.set_ylabel("false-negative rate")
-    ax.set_title("planned collision-free, collided when executed (thesis table 4.3)")
+    ax.set_title("claimed collision-free, collided when executed (thesis table 4.3)")
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -134,7 +144,7 @@ def main(argv: list[str]) -> int:
     runs = "; ".join(f"`{s['command']}`" for s in summaries.values())
     footer = (f"\n`{command}` ({(time.perf_counter() - t0) / 60:.0f} min; commit {code_commit()}; {machine()}): {runs}. "
               f"Starts alternate upright and lying.")
-    texts = {"table-4.2": "\n".join(table_4_2(summaries)) + "\n" + footer,
+    texts = {"table-4.2": "\n".join(table_4_2(summaries, out)) + "\n" + footer,
              "table-4.3": "\n".join(table_4_3(summaries)) + "\n\n![table 4.3](" + str(out / "table-4.3.png") + ")\n" + footer}
     for target, text in texts.items():
         (out / f"{target}.md").write_text(text + "\n")

@@ -1,5 +1,5 @@
 """The simulator's contact log (truth for scoring) and the scorer's reading of it: which contacts in a move the
-planner called collision-free are collisions."""
+pipeline claims collision-free are collisions."""
 
 from __future__ import annotations
 
@@ -73,7 +73,7 @@ def _collisions(spans: list[tuple], moves: list[dict]) -> list[tuple]:
     return [(c["what"], c["a"], c["b"]) for c in scorer.collisions(truth, moves)]
 
 
-def test_the_scorer_counts_new_contacts_and_robot_contacts_in_checked_moves_and_not_the_carried_grasp():
+def test_the_scorer_counts_new_contacts_and_robot_contacts_in_claimed_moves_and_not_the_carried_grasp():
     pre, transfer = {"what": "pre-grasp", "t_start": 5.0, "t_end": 7.0}, {"what": "transfer", "t_start": 10.0, "t_end": 14.0}
     spans = [("table", "mug", 0.1, 9.0),  # resting before the pick: not a collision
              ("robot/wsg_finger_left", "mug", 8.0, 15.0),  # the grasp, carried through the transfer

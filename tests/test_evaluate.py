@@ -78,14 +78,14 @@ def test_pipelines_are_method_geometry_pairs_on_the_same_trials():
             build_parser().parse_args(["mug_on_rack", "--pipelines", bad])
 
 
-def test_the_false_negative_rate_counts_trials_whose_checked_moves_collided():
+def test_the_false_negative_rate_counts_trials_whose_claimed_moves_collided():
     moved = {"what": "transfer", "t_start": 1.0, "t_end": 2.0}
     rs = [result(True) for _ in range(5)]
     for r in rs[:4]:
-        r.checked_moves, r.planning_s = [moved], [{"what": "transfer", "s": 0.5}, {"what": "pre-grasp", "s": 0.1}]
+        r.claimed_moves, r.planning_s = [moved], [{"what": "transfer", "s": 0.5}, {"what": "pre-grasp", "s": 0.1}]
     rs[0].collisions = [{"what": "transfer", "a": "mug", "b": "shelf", "t": 1.5, "depth_mm": 1.0}]
     s = collision_summary(rs)
-    assert (s["checked_trials"], s["false_negatives"], s["collided_pairs"]) == (4, 1, ["transfer: mug–shelf"])
+    assert (s["claimed_trials"], s["false_negatives"], s["collided_pairs"]) == (4, 1, ["transfer: mug–shelf"])
     assert s["planning_s"]["transfer"] == {"p50": 0.5, "p95": 0.5, "plans": 4}
     assert s["false_negative_ci95"][0] < 0.25 < s["false_negative_ci95"][1]
     table = markdown("mug_on_rack", {"kpam/completed": summarise(rs)}, "cmd", "val", "abc1234")

@@ -152,8 +152,9 @@ class PickPlaceResult(EpisodeResult):
     kpam_solve_s: float = 0.0  # [s]
     completion_latency_s: float = 0.0  # [s] of the shape completion (geometry "completed")
     planning_s: list[dict] = field(default_factory=list)  # per collision-aware plan: what, wall time [s]
-    checked_moves: list[dict] = field(default_factory=list)  # per executed move the planner called collision-free:
-    # what, t_start, t_end [s sim]
+    claimed_moves: list[dict] = field(default_factory=list)  # per executed move the pipeline claims collision-free
+    # (collision-aware: pre-grasp to release, the grasp approach, lift and an insertion search aside): what, t_start,
+    # t_end [s sim]
     collisions: list[dict] = field(default_factory=list)  # contacts in those moves (the truth's, Scorer.collisions)
     place_yaw_deg: float = 0.0  # [deg] the yaw search's turn of the place (0: kPAM's T_action)
     ends_refit: bool = False  # the detected end keypoints were refit to the cloud (a lying object)
@@ -178,7 +179,7 @@ class _Episode:
         self.width_held = 0.0  # [m] the pads' width once closed on the object (measured)
         self.fixtures: list[FixtureSpec] = []  # the workcell's calibration: what collision-aware moves keep clear of
         self.planning_s: list[dict] = []  # per collision-aware plan: what, wall time [s]
-        self.checked_moves: list[dict] = []  # per executed move planned collision-free: what, t_start, t_end [s sim]
+        self.claimed_moves: list[dict] = []  # per executed move claimed collision-free: what, t_start, t_end [s sim]
 
     def calibrate(self) -> None:
         """The wrist camera's pose at home and in the gripper frame (the arm starts at home)."""
@@ -223,8 +224,10 @@ class _Episode:
                 self.planning_s.append({"what": what, "s": round(time.perf_counter() - started, 4)})
 
     def move(self, X_WG: np.ndarray, kind: PathKind, what: str, category: str, speed: float = FREE_SPEED,
-             collision: CollisionScene | None = None, q_seed_goal: np.ndarray | None = None):
-        return self.follow(self.plan(X_WG, kind, what, collision, q_seed_goal), what, category, speed, checked=collision is not None)
+             collision: CollisionScene | None = None, q_seed_goal: np.ndarray | None = None, claim: bool | None = None):
+        """Plan and follow; ``claim`` (default: planned with ``collision``) that the move is collision-free."""
+        claim = collision is not None if claim is None else claim
+        return self.follow(self.plan(X_WG, kind, what, collision, q_seed_goal), what, category, speed, claim=claim)
 
     def collision_scene(self, obstacles_W: list[TriangleMesh] = (), held_W: TriangleMesh | None = None) -> CollisionScene:
         """The fixtures and ``obstacles_W``; with ``held_W`` (the held object's mesh in W at the grasp), that mesh
@@ -234,12 +237,12 @@ class _Episode:
         held_G = TriangleMesh(apply(inv(self.X_WG_grasp), held_W.vertices), held_W.faces)
         return CollisionScene(self.fixtures, list(obstacles_W), held_G, self.width_held)
 
-    def follow(self, path: np.ndarray, what: str, category: str, speed: float = FREE_SPEED, checked: bool = False):
-        """Execute ``path``; ``checked``: the planner called it collision-free (the scorer looks for contacts in it)."""
+    def follow(self, path: np.ndarray, what: str, category: str, speed: float = FREE_SPEED, claim: bool = False):
+        """Execute ``path``; ``claim``: the pipeline calls it collision-free (the scorer looks for contacts in it)."""
         reply = phase(category, self.stack.execute, self.world_id, path, speed=speed)
         self.q, self.X_WG = reply.state.q_cmd, reply.state.X_WG  # a motion that stopped holds the arm where it stopped
-        if checked:
-            self.checked_moves.append({"what": what, "t_start": round(reply.state.time - reply.duration, 6),
+        if claim:
+            self.claimed_moves.append({"what": what, "t_start": round(reply.state.time - reply.duration, 6),
                                        "t_end": round(reply.state.time, 6)})
         return executed(reply, what, category)
 
@@ -341,7 +344,7 @@ def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
                              scene=scene.to_dict(), lying=scene.lying, instance_seed=scene.instance_seed,
                              subset=subset_of(scene.category, scene.instance_seed))
     ep, scorer = _begin(stack, task, scene, seed, world_id)
-    result.planning_s, result.checked_moves = ep.planning_s, ep.checked_moves  # filled as the episode goes
+    result.planning_s, result.claimed_moves = ep.planning_s, ep.claimed_moves  # filled as the episode goes
     recorder = Recorder(stack, world_id) if options.video else None
     try:
         ep.calibrate()
@@ -600,14 +603,15 @@ def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, q_grasp: np.n
     droop_W = arrived.state.X_WG[:3, 3] - X_WG_approach[:3, 3]
     if np.linalg.norm(droop_W) < DROOP_MAX:
         move = functools.partial(unless_unreachable, ep.move) if aware else ep.move
-        if move(_shifted(X_WG_approach, -droop_W), PathKind.CARTESIAN, "approach correction", "execution", speed=PLACE_SPEED) is None:
+        if move(_shifted(X_WG_approach, -droop_W), PathKind.CARTESIAN, "approach correction", "execution", speed=PLACE_SPEED,
+                claim=aware) is None:
             droop_W = np.zeros(3)
         X_WG_approach, X_WG_place = _shifted(X_WG_approach, -droop_W), _shifted(X_WG_place, -droop_W)
     if ep.task.episode.insertion is not None:
         X_WG_place = _insert(ep, X_WG_place, X_WG_approach[:3, 3] - X_WG_place[:3, 3], ep.task.insertion_offsets_W(),
                              ep.task.insertion_probe_W())
-    else:
-        ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED)
+    else:  # kPAM's place (with geometry, its no-penetration and containment terms) is claimed free until the release
+        ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED, claim=aware)
     released = phase("execution", ep.stack.gripper, ep.world_id, min(width_grasp + RELEASE_MARGIN, GRIPPER_WIDTH_MAX))
     try:
         _retreat_lines(ep, X_WG_place)

@@ -8,7 +8,7 @@ decision, except the declared keypoint oracle of ``given_keypoints``.
 - ``outcome(believed)``: between attempts, what the episode would score had it stopped there;
 - ``score(result)``: after the episode, the task's success checks and placement errors (also of an
   episode that failed on the way: where it left the object), the last attempt's outcome, and the
-  contacts in the moves the planner called collision-free (``collisions``: thesis table 4.3's false
+  contacts in the moves the pipeline claims collision-free (``collisions``: thesis table 4.3's false
   negatives).
 """
 
@@ -69,7 +69,7 @@ class Scorer:
         result.sim_time = truth.time
         result.placement_errors = self.task.placement_errors(keypoints_W)
         result.failed_checks = self.task.failed_checks(keypoints_W)
-        result.collisions = self.collisions(truth, result.checked_moves)
+        result.collisions = self.collisions(truth, result.claimed_moves)
         result.attempt_outcomes.append(attempt_outcome(result.placement_errors, result.failed_checks, result.believed_success))
 
     def collisions(self, truth, moves: list[dict]) -> list[dict]:

@@ -82,8 +82,16 @@ def free_path(world: CollisionWorld, q_start: np.ndarray, q_goal: np.ndarray, se
                                                f"(the straight one collides {blocked})")
     setup.simplifySolution()
     solution = setup.getSolutionPath()
+    simplified = _waypoints(solution)
     setup.getPathSimplifier().smoothBSpline(solution)
-    path = densify(np.array([[state[i] for i in range(N_ARM)] for state in solution.getStates()]))
+    smoothed = densify(_waypoints(solution))
+    if first_collision(world, smoothed) is None:
+        return smoothed
+    path = densify(simplified)  # the B-spline cut a corner OMPL's coarser check passed: the simplified path's corners
     check_path(world, path, "the planned path")
     return path
+
+
+def _waypoints(solution) -> np.ndarray:
+    return np.array([[state[i] for i in range(N_ARM)] for state in solution.getStates()])
 

@@ -1,4 +1,4 @@
-"""The world's log of contacts, for the truth only (scoring: did a motion the planner called free collide?).
+"""The world's log of contacts, for the truth only (scoring: did a motion the pipeline claimed free collide?).
 
 After every control target, each contact of a robot link with something not the robot, and of an object
 with anything, extends its open span or opens one: (a, b, t_start, t_end, deepest penetration). A robot
