@@ -11,6 +11,8 @@ table says what the executor needs besides (the category, the approach) and what
     precise_keypoint = "handle_center"  # optional: the keypoint placed most precisely (grasps keep it near the pads)
     support_frame = "shelf_surface"     # optional: the surface the object is set on (its +z up); at the place
                                         # pose the gripper must stay clear above it
+    place_contacts = ["shelf_board"]    # optional: fixture parts (geoms) the object may touch on the place line
+                                        # (it is set down there); any other contact there is a collision (scoring)
 
     [episode.insertion]            # optional: the place line is a guarded insertion
     force = 1.0                    # [N] a change of the wrist force along the line beyond this stops it (a contact)
@@ -114,6 +116,7 @@ class EpisodeSpec:
     insertion: InsertionSpec | None = None  # the place line is a guarded insertion (None: a plain line)
     yaw_search: YawSearchSpec | None = None  # other yaws of the place, where none of the grasps reaches kPAM's
     support_frame: str = ""  # the frame whose z = 0 plane (+z up) the object is set on ("" for none)
+    place_contacts: tuple[str, ...] = ()  # fixture geoms the object may touch on the place line (where it is set down)
 
 
 def _check(t: TomlTable, i: int, keypoints: tuple[str, ...]) -> InBox | AxisWithin:
@@ -225,7 +228,8 @@ def parse_episode(table: TomlTable, kpam: TaskSpec) -> EpisodeSpec:
     yaw_search = _yaw_search(TomlTable(table.get("yaw_search"), f"{source}.yaw_search"), kpam, checks) \
         if "yaw_search" in table.data else None
     support = table.text("support_frame") if "support_frame" in table.data else ""
+    place_contacts = table.names("place_contacts") if "place_contacts" in table.data else ()
     spec = EpisodeSpec(category, table.text("approach_frame"), approach_offset_F, checks, precise, insertion, yaw_search,
-                       support)
+                       support, place_contacts)
     table.done()
     return spec

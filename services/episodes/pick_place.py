@@ -224,10 +224,9 @@ class _Episode:
                 self.planning_s.append({"what": what, "s": round(time.perf_counter() - started, 4)})
 
     def move(self, X_WG: np.ndarray, kind: PathKind, what: str, category: str, speed: float = FREE_SPEED,
-             collision: CollisionScene | None = None, q_seed_goal: np.ndarray | None = None, claim: bool | None = None):
-        """Plan and follow; ``claim`` (default: planned with ``collision``) that the move is collision-free."""
-        claim = collision is not None if claim is None else claim
-        return self.follow(self.plan(X_WG, kind, what, collision, q_seed_goal), what, category, speed, claim=claim)
+             collision: CollisionScene | None = None, q_seed_goal: np.ndarray | None = None):
+        """Plan and follow; a move planned with ``collision`` is claimed collision-free."""
+        return self.follow(self.plan(X_WG, kind, what, collision, q_seed_goal), what, category, speed, claim=collision is not None)
 
     def collision_scene(self, obstacles_W: list[TriangleMesh] = (), held_W: TriangleMesh | None = None) -> CollisionScene:
         """The fixtures and ``obstacles_W``; with ``held_W`` (the held object's mesh in W at the grasp), that mesh
@@ -236,6 +235,10 @@ class _Episode:
             return CollisionScene(self.fixtures, list(obstacles_W))
         held_G = TriangleMesh(apply(inv(self.X_WG_grasp), held_W.vertices), held_W.faces)
         return CollisionScene(self.fixtures, list(obstacles_W), held_G, self.width_held)
+
+    def robot_scene(self, gripper_width: float) -> CollisionScene:
+        """The fixtures alone, the fingers at ``gripper_width`` [m]: what the robot's own moves keep clear of."""
+        return CollisionScene(self.fixtures, [], None, gripper_width)
 
     def follow(self, path: np.ndarray, what: str, category: str, speed: float = FREE_SPEED, claim: bool = False):
         """Execute ``path``; ``claim``: the pipeline calls it collision-free (the scorer looks for contacts in it)."""
@@ -440,10 +443,10 @@ def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pick
     grasps = phase("planning", ep.stack.grasp, GraspRequest(ep.category, points_W, keypoints_W, q_seed=ep.q, seed=ep.seed,
                                                             max_candidates=MAX_GRASPS,
                                                             precise_keypoint=ep.task.episode.precise_keypoint))
-    chosen, T_action, turn = _placeable(ep, grasps, sol.T_action, keypoints_W)
+    aware = options.geometry != "none"
+    chosen, T_action, turn = _placeable(ep, grasps, sol.T_action, keypoints_W, aware)
     result.place_yaw_deg = float(np.degrees(turn))
     clock.lap("plan")
-    aware = options.geometry != "none"
     _pick(ep, grasps, chosen, ep.collision_scene([mesh_W] if mesh_W is not None else []) if aware else None)
     clock.lap("pick")
     X_WG_released = _place(ep, T_action, grasps.width_open[chosen], grasps.q[chosen], result, aware, mesh_W)
@@ -507,12 +510,13 @@ def _blame(result: PickPlaceResult, category: str) -> str:
     return "perception" if errors and max(errors.values()) > PERCEPTION_TOL else category
 
 
-def _placeable(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray]) -> tuple[int, np.ndarray, float]:
+def _placeable(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray],
+               aware: bool = False) -> tuple[int, np.ndarray, float]:
     """The first grasp candidate whose gripper, at the place pose T_action X_WG, stays SUPPORT_CLEARANCE
     above the task's support surface (a mug held low on its body would set the hand on the shelf), whose
     approach pose (the place pose shifted) has IK and whose place and retreat lines have Cartesian paths
-    from there; where none has at kPAM's T_action, the same at the turns of the task's yaw search, in
-    turn. Returns (the candidate, its T_action, the turn [rad]). Approximations: the fingers are taken
+    from there (``aware``: that keep the robot clear of the fixtures); where none has at kPAM's T_action,
+    the same at the turns of the task's yaw search, in turn. Returns (the candidate, its T_action, the turn [rad]). Approximations: the fingers are taken
     at the candidate's opening width (conservative: they close on the object), the carry may reach the
     approach in another arm configuration, and the droop shift is not known yet."""
     turns = [(T_action, 0.0), *ep.task.yaw_turns(T_action, keypoints_W)]
@@ -527,9 +531,10 @@ def _placeable(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str
                 continue
             X_WG_approach = _shifted(X_WG_place, ep.task.approach_shift_W())
             try:
+                fixtures = ep.robot_scene(float(grasps.width_open[i])) if aware else None
                 q = ep.stack.ik(X_WG_approach, q_seed=grasps.q[i], seed=ep.seed).q
-                q = ep.stack.plan(q, X_WG_place, PathKind.CARTESIAN, seed=ep.seed).path[-1]
-                ep.stack.plan(q, _retreat(X_WG_place, RETREATS[-1]), PathKind.CARTESIAN, seed=ep.seed)
+                q = ep.stack.plan(q, X_WG_place, PathKind.CARTESIAN, seed=ep.seed, collision=fixtures).path[-1]
+                ep.stack.plan(q, _retreat(X_WG_place, RETREATS[-1]), PathKind.CARTESIAN, seed=ep.seed, collision=fixtures)
             except KpamError as exc:
                 if exc.code is not ErrorCode.UNREACHABLE:
                     raise
@@ -599,19 +604,22 @@ def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, q_grasp: np.n
         arrived = ep.carry(X_WG_approach, "approach")
     # The servos hold the load a few mm low (no payload in the gravity model): a correction move, and
     # the place line, commanded shifted by the tcp's measured static error at the approach pose. Collision-aware
-    # (``aware``), a correction the arm cannot reach (at the edge of its workspace) is left out instead of failing.
+    # (``aware``), both keep the robot clear of the fixtures (the object's own clearance is kPAM's: its
+    # no-penetration and containment terms, with geometry), and a correction the arm cannot reach (at the
+    # edge of its workspace) is left out instead of failing.
+    fixtures = ep.robot_scene(ep.width_held) if aware else None
     droop_W = arrived.state.X_WG[:3, 3] - X_WG_approach[:3, 3]
     if np.linalg.norm(droop_W) < DROOP_MAX:
         move = functools.partial(unless_unreachable, ep.move) if aware else ep.move
         if move(_shifted(X_WG_approach, -droop_W), PathKind.CARTESIAN, "approach correction", "execution", speed=PLACE_SPEED,
-                claim=aware) is None:
+                collision=fixtures) is None:
             droop_W = np.zeros(3)
         X_WG_approach, X_WG_place = _shifted(X_WG_approach, -droop_W), _shifted(X_WG_place, -droop_W)
     if ep.task.episode.insertion is not None:
         X_WG_place = _insert(ep, X_WG_place, X_WG_approach[:3, 3] - X_WG_place[:3, 3], ep.task.insertion_offsets_W(),
                              ep.task.insertion_probe_W())
-    else:  # kPAM's place (with geometry, its no-penetration and containment terms) is claimed free until the release
-        ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED, claim=aware)
+    else:
+        ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED, collision=fixtures)
     released = phase("execution", ep.stack.gripper, ep.world_id, min(width_grasp + RELEASE_MARGIN, GRIPPER_WIDTH_MAX))
     try:
         _retreat_lines(ep, X_WG_place)

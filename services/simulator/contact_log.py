@@ -2,8 +2,8 @@
 
 After every control target, each contact of a robot link with something not the robot, and of an object
 with anything, extends its open span or opens one: (a, b, t_start, t_end, deepest penetration). A robot
-link is named ``robot/<body>``, an object or fixture by its own name (its top body's), the world body's own
-geoms "world". The first MAX_CONTACT_SPANS spans are kept; the later ones are counted in ``dropped``.
+link is named ``robot/<body>``, an object by its own name (its top body's), a fixture part by its geom's name
+(``bin_floor``, ``rack_post``; an unnamed geom by its fixture's name), the world body's own geoms "world". The first MAX_CONTACT_SPANS spans are kept; the later ones are counted in ``dropped``.
 """
 
 from __future__ import annotations
@@ -22,8 +22,13 @@ class ContactLog:
         for g in range(model.ngeom):
             body = int(model.geom_bodyid[g])
             root = int(model.body_rootid[body])
-            name = ("world" if body == 0 else ROBOT_BODY_PREFIX + model.body(body).name if root == robot_root
-                    else model.body(root).name)
+            top = model.body(root).name
+            if body == 0:
+                name = "world"
+            elif root == robot_root:
+                name = ROBOT_BODY_PREFIX + model.body(body).name
+            else:
+                name = top if top in object_names or not model.geom(g).name else model.geom(g).name
             if name not in names:
                 names.append(name)
             owner_of_geom[g] = names.index(name)
