@@ -144,8 +144,8 @@ def markdown(task: str, summaries: dict[str, dict], command: str, split: str, co
                       f"(95% paired bootstrap interval {lo:+.0%} to {hi:+.0%})."]
     aware = {m: s for m, s in summaries.items() if s.get("claimed_trials")}
     if aware:
-        lines += ["", "Moves the pipeline claims collision-free (collision-aware: pre-grasp, transfer, approach correction, place "
-                      "until the release) that collided when executed (the "
+        lines += ["", "Moves the pipeline claims collision-free (from the pre-grasp to the release: the carry or transfer, "
+                      "the approach correction and the place line) that collided when executed (the "
                       "simulator's contact log, ground truth; thesis table 4.3's false negatives), and the collision-aware "
                       "plans' wall time:", "", "| pipeline | trials with such a move | collided | 95% CI | plan p50 / p95 [s] |",
                   "|---|---|---|---|---|"]

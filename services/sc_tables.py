@@ -5,8 +5,12 @@ trials): per task of TASKS, one `kpam eval --split test --start mixed --pipeline
 trials (upright and lying starts alternating; a fresh test seed claimed in the ledger, the trial-level JSON
 kept in bench/results/eval/; ``--jobs`` tasks side by side), each trial run by the PIPELINES:
 
-- ``pose/template``: the 6-DoF pose baseline, planning around its template mesh at the fitted pose;
-- ``kpam/keypoints``: kPAM with keypoints only, planning around the fixtures, the object's geometry unknown;
+- ``pose/template``: the 6-DoF pose baseline, planning around its template mesh at the fitted pose (the thesis's
+  "6-DoF Pose");
+- ``kpam/none``: kPAM of ch. 3, hand-set carry heights and straight lines, nothing collision-checked (the thesis's
+  "kPAM");
+- ``kpam/keypoints``: kPAM with keypoints only, planning around the fixtures, the object's geometry unknown (between
+  the two: not in the thesis);
 - ``kpam/completed``: kPAM-SC, planning around the completed mesh (OURS).
 
 Table 4.2: OURS's trials, failures, failures by category, and the collision-aware plans' wall time (p50 and
@@ -38,10 +42,10 @@ from services.results_doc import write_results  # noqa: E402
 
 TARGETS = ("table-4.2", "table-4.3")
 TASKS = ("mug_on_rack", "mug_in_container")  # shoe_on_rack: no shoe completion network yet
-PIPELINES = ("pose/template", "kpam/keypoints", "kpam/completed")
+PIPELINES = ("pose/template", "kpam/none", "kpam/keypoints", "kpam/completed")
 OURS = "kpam/completed"
 TRIALS = 50
-THESIS_FALSE_NEGATIVES = {"pose/template": 0.38, "kpam/keypoints": 0.18, "kpam/completed": 0.02}  # thesis table 4.3
+THESIS_FALSE_NEGATIVES = {"pose/template": 0.38, "kpam/none": 0.18, "kpam/completed": 0.02}  # thesis table 4.3 (mug2container)
 
 
 def run_tasks(tasks: list[str], trials: int, quick: bool, out: Path, jobs: int) -> dict[str, dict]:
@@ -99,9 +103,10 @@ def table_4_3(summaries: dict[str, dict]) -> list[str]:
             o = s["methods"][label]
             n, k, ci = o["claimed_trials"], o["false_negatives"], o["false_negative_ci95"]
             rate = f"{k} ({k / n:.0%})" if n else "–"
+            thesis = f"{THESIS_FALSE_NEGATIVES[label]:.0%}" if label in THESIS_FALSE_NEGATIVES else "–"
             pairs = "; ".join(o["collided_pairs"][:4]) + (" …" if len(o["collided_pairs"]) > 4 else "")
             lines.append(f"| {task} | `{label}` | {o['successes']}/{o['trials']} | {n} | {rate} | "
-                         f"{f'{ci[0]:.0%}–{ci[1]:.0%}' if ci else '–'} | {THESIS_FALSE_NEGATIVES[label]:.0%} | {pairs or '–'} |")
+                         f"{f'{ci[0]:.0%}–{ci[1]:.0%}' if ci else '–'} | {thesis} | {pairs or '–'} |")
     return lines
 
 
@@ -114,7 +119,8 @@ def plot(summaries: dict[str, dict], path: Path) -> None:
         rates = np.array([o["false_negatives"] / o["claimed_trials"] if o["claimed_trials"] else 0.0 for o in rows])
         cis = np.array([o["false_negative_ci95"] or [0.0, 0.0] for o in rows])
         ax.bar(x + i * width, rates, width, label=task, yerr=np.abs(cis.T - rates), capsize=3)
-    ax.scatter(x + 0.4 - width / 2, [THESIS_FALSE_NEGATIVES[p] for p in PIPELINES], marker="_", s=400, c="k", label="thesis")
+    ax.scatter(x + 0.4 - width / 2, [THESIS_FALSE_NEGATIVES.get(p, np.nan) for p in PIPELINES], marker="_", s=400, c="k",
+               label="thesis (mug2container)")
     ax.set_xticks(x + 0.4 - width / 2, PIPELINES)
     ax.set_ylabel("false-negative rate")
     ax.set_title("claimed collision-free, collided when executed (thesis table 4.3)")

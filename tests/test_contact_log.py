@@ -67,10 +67,10 @@ def test_a_full_log_counts_what_it_drops_and_the_truth_refuses_more_spans_than_i
     assert err.value.code is ErrorCode.OVERSIZE
 
 
-def _collisions(spans: list[tuple], moves: list[dict]) -> list[tuple]:
+def _collisions(spans: list[tuple], moves: list[dict], place_contacts: tuple[str, ...] = ()) -> list[tuple]:
     truth = WorldTruth("w", 20.0, {}, [ContactSpan(a, b, t0, t1, 0.001) for a, b, t0, t1 in spans])
     scorer = Scorer(None, "w", None, "mug")
-    return [(c["what"], c["a"], c["b"]) for c in scorer.collisions(truth, moves)]
+    return [(c["what"], c["a"], c["b"]) for c in scorer.collisions(truth, moves, place_contacts)]
 
 
 def test_the_scorer_counts_new_contacts_and_robot_contacts_in_claimed_moves_and_not_the_carried_grasp():
@@ -83,3 +83,12 @@ def test_the_scorer_counts_new_contacts_and_robot_contacts_in_claimed_moves_and_
     nudged = [("table", "mug", 0.1, 9.0), ("robot/wsg_finger_right", "mug", 6.5, 6.6)]  # fingers hit the mug on the way
     assert _collisions(nudged, [pre]) == [("pre-grasp", "robot/wsg_finger_right", "mug")]
     assert _collisions(spans, []) == [] and _collisions([("mug", "shelf", 15.0, 16.0)], [transfer]) == []
+
+
+def test_on_the_place_line_the_object_may_touch_only_where_the_task_sets_it_down():
+    place = {"what": "place", "t_start": 20.0, "t_end": 21.0}
+    spans = [("robot/wsg_finger_left", "mug", 8.0, 22.0), ("bin_floor", "mug", 20.9, 22.0), ("bin_wall_px", "mug", 20.5, 20.6),
+             ("bin_wall_ny", "robot/wsg_base", 20.7, 20.8)]
+    assert _collisions(spans, [place], ("bin_floor",)) == [("place", "bin_wall_px", "mug"), ("place", "bin_wall_ny", "robot/wsg_base")]
+    assert ("place", "bin_floor", "mug") in _collisions(spans, [place])  # a task without place_contacts
+    assert ("transfer", "bin_floor", "mug") in _collisions(spans, [{**place, "what": "transfer"}], ("bin_floor",))

@@ -153,8 +153,7 @@ class PickPlaceResult(EpisodeResult):
     completion_latency_s: float = 0.0  # [s] of the shape completion (geometry "completed")
     planning_s: list[dict] = field(default_factory=list)  # per collision-aware plan: what, wall time [s]
     claimed_moves: list[dict] = field(default_factory=list)  # per executed move the pipeline claims collision-free
-    # (collision-aware: pre-grasp to release, the grasp approach, lift and an insertion search aside): what, t_start,
-    # t_end [s sim]
+    # (pre-grasp to release, the grasp approach, lift and an insertion search aside): what, t_start, t_end [s sim]
     collisions: list[dict] = field(default_factory=list)  # contacts in those moves (the truth's, Scorer.collisions)
     place_yaw_deg: float = 0.0  # [deg] the yaw search's turn of the place (0: kPAM's T_action)
     ends_refit: bool = False  # the detected end keypoints were refit to the cloud (a lying object)
@@ -224,9 +223,9 @@ class _Episode:
                 self.planning_s.append({"what": what, "s": round(time.perf_counter() - started, 4)})
 
     def move(self, X_WG: np.ndarray, kind: PathKind, what: str, category: str, speed: float = FREE_SPEED,
-             collision: CollisionScene | None = None, q_seed_goal: np.ndarray | None = None):
-        """Plan and follow; a move planned with ``collision`` is claimed collision-free."""
-        return self.follow(self.plan(X_WG, kind, what, collision, q_seed_goal), what, category, speed, claim=collision is not None)
+             collision: CollisionScene | None = None, q_seed_goal: np.ndarray | None = None, claim: bool = False):
+        """Plan (against ``collision``, where given) and follow; ``claim``: see ``follow``."""
+        return self.follow(self.plan(X_WG, kind, what, collision, q_seed_goal), what, category, speed, claim=claim)
 
     def collision_scene(self, obstacles_W: list[TriangleMesh] = (), held_W: TriangleMesh | None = None) -> CollisionScene:
         """The fixtures and ``obstacles_W``; with ``held_W`` (the held object's mesh in W at the grasp), that mesh
@@ -241,7 +240,9 @@ class _Episode:
         return CollisionScene(self.fixtures, [], None, gripper_width)
 
     def follow(self, path: np.ndarray, what: str, category: str, speed: float = FREE_SPEED, claim: bool = False):
-        """Execute ``path``; ``claim``: the pipeline calls it collision-free (the scorer looks for contacts in it)."""
+        """Execute ``path``; ``claim``: the pipeline sends it as collision-free, whatever it checked (thesis 4.4.5: the
+        moves from the pre-grasp to the release, the grasp approach, lift and an insertion search aside, which touch
+        by design); the scorer looks for contacts in it."""
         reply = phase(category, self.stack.execute, self.world_id, path, speed=speed)
         self.q, self.X_WG = reply.state.q_cmd, reply.state.X_WG  # a motion that stopped holds the arm where it stopped
         if claim:
@@ -264,9 +265,9 @@ class _Episode:
 
     def carry(self, X_WG: np.ndarray, what: str):
         """A straight line to X_WG at CARRY_SPEED, or a joint move where the line has no IK: a joint
-        move may swing the load low, into the fixtures."""
-        line = unless_unreachable(self.move, X_WG, PathKind.CARTESIAN, what, "execution", speed=CARRY_SPEED)
-        return line if line is not None else self.move(X_WG, PathKind.JOINT, what, "execution", speed=CARRY_SPEED)
+        move may swing the load low, into the fixtures. Claimed collision-free (``follow``)."""
+        line = unless_unreachable(self.move, X_WG, PathKind.CARTESIAN, what, "execution", speed=CARRY_SPEED, claim=True)
+        return line if line is not None else self.move(X_WG, PathKind.JOINT, what, "execution", speed=CARRY_SPEED, claim=True)
 
     def reachable(self, views_WC: list[np.ndarray]) -> np.ndarray | None:
         """A joint path to the first of ``views_WC`` the planner reaches, or None."""
@@ -566,9 +567,9 @@ def _pick(ep: _Episode, grasps, i: int, collision: CollisionScene | None) -> Non
     X_WG, X_WG_pre, width = grasps.X_WG[i], grasps.X_WG_pre[i], float(grasps.width_open[i])
     phase("grasp", ep.stack.gripper, ep.world_id, width)
     if collision is None:
-        ep.move(X_WG_pre, PathKind.JOINT, "pre-grasp", "execution")
+        ep.move(X_WG_pre, PathKind.JOINT, "pre-grasp", "execution", claim=True)
     else:
-        ep.move(X_WG_pre, PathKind.FREE, "pre-grasp", "execution", collision=collision, q_seed_goal=grasps.q[i])
+        ep.move(X_WG_pre, PathKind.FREE, "pre-grasp", "execution", collision=collision, q_seed_goal=grasps.q[i], claim=True)
     at_grasp = ep.move(X_WG, PathKind.CARTESIAN, "grasp approach", "grasp", speed=0.2).state
     grip = phase("grasp", ep.stack.gripper, ep.world_id, 0.0, GRIP_FORCE)
     if not grip.stalled:
@@ -596,7 +597,7 @@ def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, q_grasp: np.n
     X_WG_approach = _shifted(X_WG_place, ep.task.approach_shift_W())
     if aware:
         arrived = ep.move(X_WG_approach, PathKind.FREE, "transfer", "execution", speed=CARRY_SPEED,
-                          collision=ep.collision_scene(held_W=mesh_W), q_seed_goal=q_grasp)
+                          collision=ep.collision_scene(held_W=mesh_W), q_seed_goal=q_grasp, claim=True)
     else:
         up, over = _carry_poses(ep, X_WG_approach)
         ep.carry(up, "carry up")
@@ -612,14 +613,14 @@ def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, q_grasp: np.n
     if np.linalg.norm(droop_W) < DROOP_MAX:
         move = functools.partial(unless_unreachable, ep.move) if aware else ep.move
         if move(_shifted(X_WG_approach, -droop_W), PathKind.CARTESIAN, "approach correction", "execution", speed=PLACE_SPEED,
-                collision=fixtures) is None:
+                collision=fixtures, claim=True) is None:
             droop_W = np.zeros(3)
         X_WG_approach, X_WG_place = _shifted(X_WG_approach, -droop_W), _shifted(X_WG_place, -droop_W)
     if ep.task.episode.insertion is not None:
         X_WG_place = _insert(ep, X_WG_place, X_WG_approach[:3, 3] - X_WG_place[:3, 3], ep.task.insertion_offsets_W(),
                              ep.task.insertion_probe_W())
     else:
-        ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED, collision=fixtures)
+        ep.move(X_WG_place, PathKind.CARTESIAN, "place", "execution", speed=PLACE_SPEED, collision=fixtures, claim=True)
     released = phase("execution", ep.stack.gripper, ep.world_id, min(width_grasp + RELEASE_MARGIN, GRIPPER_WIDTH_MAX))
     try:
         _retreat_lines(ep, X_WG_place)
