@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -38,13 +39,15 @@ import numpy as np  # noqa: E402
 from common.bus import free_loopback_endpoint  # noqa: E402
 from common.provenance import code_commit, machine  # noqa: E402
 from services.episodes.toolkit import FAILURES  # noqa: E402
-from services.results_doc import write_results  # noqa: E402
+from services.eval_ledger import REPORTS  # noqa: E402
+from services.results_doc import RESULTS, write_results  # noqa: E402
 
 TARGETS = ("table-4.2", "table-4.3")
 TASKS = ("mug_on_rack", "mug_in_container")  # shoe_on_rack: no shoe completion network yet
 PIPELINES = ("pose/template", "kpam/none", "kpam/keypoints", "kpam/completed")
 OURS = "kpam/completed"
 TRIALS = 50
+KEPT = REPORTS / "sc-tables-test"  # the last report's plot and tables, beside the ledger's trials
 THESIS_FALSE_NEGATIVES = {"pose/template": 0.38, "kpam/none": 0.18, "kpam/completed": 0.02}  # thesis table 4.3 (mug2container)
 
 
@@ -145,15 +148,19 @@ def main(argv: list[str]) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     summaries = run_tasks(tasks, trials, args.quick, out, args.jobs)
-    plot(summaries, out / "table-4.3.png")
+    png = out / "table-4.3.png" if args.quick else KEPT / "table-4.3.png"  # beside the trials kept for a report
+    png.parent.mkdir(parents=True, exist_ok=True)
+    plot(summaries, png)
     command = "kpam reproduce " + " ".join(argv)
     runs = "; ".join(f"`{s['command']}`" for s in summaries.values())
     footer = (f"\n`{command}` ({(time.perf_counter() - t0) / 60:.0f} min; commit {code_commit()}; {machine()}): {runs}. "
               f"Starts alternate upright and lying.")
     texts = {"table-4.2": "\n".join(table_4_2(summaries, out)) + "\n" + footer,
-             "table-4.3": "\n".join(table_4_3(summaries)) + "\n\n![table 4.3](" + str(out / "table-4.3.png") + ")\n" + footer}
+             "table-4.3": "\n".join(table_4_3(summaries)) + "\n\n![table 4.3](" + (str(png) if args.quick else os.path.relpath(png, RESULTS.parent)) + ")\n" + footer}
     for target, text in texts.items():
         (out / f"{target}.md").write_text(text + "\n")
+        if not args.quick:
+            (KEPT / f"{target}.md").write_text(text + "\n")
         print(text + "\n")
         if not args.quick:
             write_results(target, text)

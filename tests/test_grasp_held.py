@@ -28,7 +28,7 @@ class ScriptedEpisode:
         self.lifted = lifted
         self.stack = SimpleNamespace(gripper=lambda world_id, width, force=40.0: SimpleNamespace(stalled=True, state=lifted))
 
-    def move(self, X_WG, kind, what, category, speed=1.0, collision=None):
+    def move(self, X_WG, kind, what, category, speed=1.0, collision=None, q_seed_goal=None, claim=False):
         return SimpleNamespace(state=self.lifted if what == "lift" else state(GRIPPER_WEIGHT, 0.05))
 
 

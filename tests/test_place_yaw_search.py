@@ -40,7 +40,7 @@ class ScriptedPlanner:
             raise KpamError(ErrorCode.UNREACHABLE, "scripted")
         return SimpleNamespace(q=np.zeros(7))
 
-    def plan(self, q, X_WG, kind, seed=0):
+    def plan(self, q, X_WG, kind, seed=0, collision=None):
         return SimpleNamespace(path=np.zeros((2, 7)))
 
 
