@@ -26,7 +26,7 @@ TOOL_MAINS = {  # commands that are not services but parse their own flags too
 }
 CERTS_DIR = Path("runs") / "certs"  # what `kpam up` uses (made if missing); clients: KPAM_TLS=runs/certs
 TRAIN_MAINS = {"keypoints": "services.perception.train_keypoints", "shape": "services.perception.train_shape",
-               "error-model": "services.risk.error_models"}  # `kpam train <model> ...` parses its own flags
+               "error-model": "services.risk.error_models", "texture-vae": "services.risk.textures.texture_set"}  # `kpam train <model> ...` parses its own flags
 
 
 def _run_dir(name: str) -> Path:

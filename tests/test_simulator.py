@@ -290,3 +290,33 @@ def test_worlds_can_be_deleted_and_idle_ones_expire_when_room_is_needed(monkeypa
     core.reset(ResetRequest("d", scene, 0))
     assert core.world_ids() == ["c", "d"]
     core.close()
+
+
+def test_one_render_gives_the_renderers_own_rgb_and_depth():
+    import mujoco
+
+    from services.simulator.scene_builder import build_model
+
+    model, _ = build_model(single_object_scene("mug", 5))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, WRIST_CAMERA)
+
+    def frames():
+        r = mujoco.Renderer(model, 120, 160)
+        r.update_scene(data, camera=cam)
+        rgb = r.render().copy()
+        r.enable_depth_rendering()
+        r.update_scene(data, camera=cam)
+        depth = r.render().copy()
+        r.disable_depth_rendering()
+        r.update_scene(data, camera=cam)
+        one_pass = render.render_rgbd(r)
+        r.close()
+        return rgb, depth, one_pass
+
+    rgb, depth, (rgb_1, depth_1) = render._GL_THREAD.submit(frames).result()
+    np.testing.assert_array_equal(rgb_1, rgb)
+    hit = depth < 0.99 * model.vis.map.zfar * model.stat.extent
+    assert hit.sum() > 1000 and np.all(depth_1[~hit] == 0.0)
+    np.testing.assert_allclose(depth_1[hit], depth[hit], rtol=1e-6)

@@ -42,10 +42,17 @@ def _random_rgb(rng: np.random.Generator) -> tuple[float, float, float]:
     return tuple(float(c) for c in rng.uniform(0.05, 0.95, size=3))
 
 
+N_DIGITS = 1797  # images in scikit-learn's digits
+
+
 def digit_image(rng: np.random.Generator) -> np.ndarray:
     """A random digit, upscaled to IMAGE_SIZE and painted in two random colours: (H, W, 3) uint8."""
-    digits = _digit_images()
-    grey = np.kron(digits[rng.integers(len(digits))], np.ones((IMAGE_SIZE // 8, IMAGE_SIZE // 8)))
+    return digit_texture(int(rng.integers(N_DIGITS)), rng)
+
+
+def digit_texture(digit: int, rng: np.random.Generator) -> np.ndarray:
+    """Digit image ``digit`` (of N_DIGITS), upscaled to IMAGE_SIZE and painted in two colours from ``rng``: (H, W, 3) uint8."""
+    grey = np.kron(_digit_images()[digit], np.ones((IMAGE_SIZE // 8, IMAGE_SIZE // 8)))
     fg, bg = np.array(_random_rgb(rng)), np.array(_random_rgb(rng))
     return np.round(255.0 * (grey[..., None] * fg + (1.0 - grey[..., None]) * bg)).astype(np.uint8)
 

@@ -186,13 +186,22 @@ def camera_in_gripper(world: World) -> np.ndarray:
 
 def draw_camera_pose(rng: np.random.Generator, aim_W: np.ndarray) -> np.ndarray:
     """X_WC of a camera looking at ``aim_W`` (+ jitter) from VIEW_DISTANCE, elevation and azimuth ranges, rolled."""
-    target = aim_W + rng.uniform(-AIM_JITTER, AIM_JITTER, 3)
-    towards_base = np.arctan2(-aim_W[1], -aim_W[0])
-    azimuth = towards_base + np.radians(rng.uniform(-VIEW_AZIMUTH_DEG, VIEW_AZIMUTH_DEG))
-    elevation = np.radians(rng.uniform(*VIEW_ELEVATION_DEG))
+    jitter = rng.uniform(-AIM_JITTER, AIM_JITTER, 3)
+    azimuth_deg = rng.uniform(-VIEW_AZIMUTH_DEG, VIEW_AZIMUTH_DEG)
+    elevation_deg = rng.uniform(*VIEW_ELEVATION_DEG)
+    return camera_pose(aim_W, jitter, rng.uniform(*VIEW_DISTANCE), elevation_deg, azimuth_deg,
+                       rng.uniform(-VIEW_ROLL_DEG, VIEW_ROLL_DEG))
+
+
+def camera_pose(aim_W: np.ndarray, jitter: np.ndarray, distance: float, elevation_deg: float, azimuth_deg: float,
+                roll_deg: float) -> np.ndarray:
+    """X_WC of a camera ``distance`` [m] from ``aim_W`` + ``jitter`` [m] and looking at it, ``elevation_deg`` above its
+    horizontal, ``azimuth_deg`` from the direction towards the robot base, rolled ``roll_deg`` about its optical axis."""
+    target = aim_W + jitter
+    azimuth = np.arctan2(-aim_W[1], -aim_W[0]) + np.radians(azimuth_deg)
+    elevation = np.radians(elevation_deg)
     direction = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
-    X_WC = look_at(target + rng.uniform(*VIEW_DISTANCE) * direction, target)
-    return X_WC @ make_X(rot_axis_angle([0, 0, 1], np.radians(rng.uniform(-VIEW_ROLL_DEG, VIEW_ROLL_DEG))))
+    return look_at(target + distance * direction, target) @ make_X(rot_axis_angle([0, 0, 1], np.radians(roll_deg)))
 
 
 class SceneRenderer:

@@ -52,7 +52,7 @@ class PerceptionCore:
         area = int((mask > 0).sum())  # [px]
         if not req.keypoints:
             return DetectReply({}, {}, time.perf_counter() - started, area, self._cloud(req, mask))
-        detector = self._detector(req.category)
+        detector = self.detector(req.category)
         found = detector.detect(req.rgb, req.depth, mask, req.K, req.X_WC)
         if found is None:
             raise KpamError(ErrorCode.INVALID_FIELD, f"DetectRequest.depth: none of the mask's {area} px has depth: "
@@ -111,7 +111,8 @@ class PerceptionCore:
                                                      "support plane: aim the camera at it, or pass the instance's mask")
         return mask
 
-    def _detector(self, category: str) -> KeypointDetector:
+    def detector(self, category: str) -> KeypointDetector:
+        """The category's keypoint network, loaded on first use."""
         with self._lock:
             if category not in self._detectors:
                 self._detectors[category] = self._load(category)

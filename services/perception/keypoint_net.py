@@ -199,17 +199,31 @@ class KeypointDetector:
     def __init__(self, category: str, keypoint_names: list[str], net: KeypointNet):
         self.category, self.keypoint_names, self.net = category, list(keypoint_names), net.eval()
 
-    @torch.no_grad()
     def detect(self, rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray,
                X_WC: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """(k, 3) pixels and camera depth (u, v, z [m]) and (k, 3) points in W [m]; None when the mask
         is empty or has no valid depth."""
-        inst = prepare(rgb, depth, mask, self.net.config.crop_size)
-        if inst is None:
-            return None
-        ab, z_rel = self.net.predict(torch.from_numpy(inst.x[None]))
-        uvz = image_uvz(ab[0].double().numpy(), z_rel[0].double().numpy(), inst.box, inst.z_ref)
-        return uvz, back_project(K, X_WC, uvz)
+        return self.detect_many([(rgb, depth, mask, K, X_WC)])[0]
+
+    @torch.no_grad()
+    def detect_many(self, views: list[tuple[np.ndarray, ...]], chunk: int | None = None) -> list[tuple[np.ndarray, np.ndarray] | None]:
+        """``detect`` of each (rgb, depth, mask, K, X_WC), the network run on all of them at once, or on ``chunk``
+        of them at a time, the last chunk padded with zeros: then a view's result does not depend on the others
+        (torch's CPU kernels round differently at different batch sizes, not for different contents)."""
+        instances = [prepare(rgb, depth, mask, self.net.config.crop_size) for rgb, depth, mask, _, _ in views]
+        ready = [i for i, inst in enumerate(instances) if inst is not None]
+        out: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(views)
+        if not ready:
+            return out
+        x = np.stack([instances[i].x for i in ready])
+        if chunk is not None:
+            x = np.concatenate([x, np.zeros((-len(x) % chunk, *x.shape[1:]), x.dtype)])
+        parts = [self.net.predict(torch.from_numpy(part)) for part in np.split(x, len(x) // (chunk or len(x)))]
+        ab, z_rel = (torch.cat(p) for p in zip(*parts))
+        for row, i in enumerate(ready):
+            uvz = image_uvz(ab[row].double().numpy(), z_rel[row].double().numpy(), instances[i].box, instances[i].z_ref)
+            out[i] = (uvz, back_project(views[i][3], views[i][4], uvz))
+        return out
 
     def save(self, path: Path, **extra) -> None:
         """Write the weights atomically (a crash mid-write leaves the previous file); ``extra`` is stored beside them."""

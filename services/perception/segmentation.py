@@ -91,7 +91,9 @@ def fit_support_plane(p_W: np.ndarray, camera_W: np.ndarray, params: Segmentatio
     if not level.any():
         raise ValueError("no near-horizontal plane in view: point the camera at the table")
     normals, offsets = normals[level], offsets[level]
-    inliers = np.abs(sample @ normals.T + offsets) < params.plane_tol  # (points, candidates)
+    distances = sample @ normals.T  # (points, candidates), in place from here on
+    distances += offsets
+    inliers = np.abs(distances, out=distances) < params.plane_tol
     best = int(np.argmax(inliers.sum(axis=0)))
     on_plane = sample[inliers[:, best]]
     centroid = on_plane.mean(axis=0)
@@ -213,11 +215,22 @@ def dbscan(points: np.ndarray, eps: float, min_samples: int, weight: np.ndarray 
 
 
 def complete_mask(mask: np.ndarray, missing: np.ndarray, radius_px: int) -> np.ndarray:
-    """The mask with the missing-depth pixels within radius_px of it, closed, holes filled."""
+    """The mask with the missing-depth pixels within radius_px of it, closed, holes filled.
+
+    Computed on the mask's bounding box grown by 3 radius_px + 1 (clipped to the image): the dilation and the
+    closing reach 2 radius_px beyond the mask, so the box's rim stays background unless it is the image's border,
+    and the result is the whole image's."""
+    out = np.zeros(mask.shape, np.uint8)
+    rows, cols = np.nonzero(mask)
+    if not len(rows):
+        return out
+    margin = 3 * radius_px + 1
+    box = (slice(max(rows.min() - margin, 0), rows.max() + margin + 1), slice(max(cols.min() - margin, 0), cols.max() + margin + 1))
     disk = _disk(radius_px)
-    grown = mask.astype(bool) | (missing & ndimage.binary_dilation(mask, disk))
+    grown = mask[box].astype(bool) | (missing[box] & ndimage.binary_dilation(mask[box], disk))
     closed = ndimage.binary_closing(grown, disk, border_value=0) | grown
-    return ndimage.binary_fill_holes(closed).astype(np.uint8)
+    out[box] = ndimage.binary_fill_holes(closed)
+    return out
 
 
 def _disk(radius_px: int) -> np.ndarray:

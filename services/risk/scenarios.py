@@ -60,7 +60,8 @@ def _load_plugins() -> None:
         importlib.import_module(module)
 
 
-PLUGIN_MODULES: tuple[str, ...] = ("services.risk.digits.scenario", "services.risk.pipeline", "services.risk.perception_errors")
+PLUGIN_MODULES: tuple[str, ...] = ("services.risk.digits.scenario", "services.risk.pipeline", "services.risk.perception_errors",
+                                   "services.risk.textures.scenario")
 
 
 @dataclass(frozen=True, eq=False)

@@ -114,8 +114,9 @@ def cmd_serve(args) -> int:
 
 def cmd_worker(args) -> int:
     from services.risk import rollout_stack
-    from services.risk.worker import WorkerCore
+    from services.risk.worker import WorkerCore, use_one_core
 
+    use_one_core()
     core = WorkerCore(args.instance)
     try:
         names = rollout_stack.parse_services(args.services, args.instance)

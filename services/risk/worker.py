@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import time
 
 import numpy as np
@@ -21,6 +22,16 @@ from common.messages import MAX_DETAIL_TEXT, EvaluateReply, EvaluateRequest
 from services.risk.scenarios import Scenario, SeededRisk, make_scenario
 
 log = logging.getLogger(__name__)
+
+
+def use_one_core() -> None:
+    """A worker is one core (adding a core adds a worker): BLAS and OpenMP pools of one thread, and one for Mesa's
+    software rasteriser (llvmpipe) where no GL context exists yet; a user's LP_NUM_THREADS wins. Measured on 2 cores:
+    two `textures/mug` workers reach 89 evaluations/s single-threaded, 48 with the default pools."""
+    from threadpoolctl import threadpool_limits
+
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    threadpool_limits(1)
 
 
 class WorkerCore:

@@ -37,7 +37,8 @@ def _rebind(renderer: mujoco.Renderer, model: mujoco.MjModel) -> None:
     renderer._model = model
 
 
-def _on_gl_thread(method):
+def on_gl_thread(method):
+    """Run the decorated function on the GL thread, blocking for its result."""
     def run(*args, **kw):
         return _GL_THREAD.submit(method, *args, **kw).result()
 
@@ -87,23 +88,15 @@ class Cameras:
         X_WC = make_X(data.cam_xmat[cam].reshape(3, 3) @ R_CV_TO_MJ, data.cam_xpos[cam])
         return K, X_WC
 
-    @_on_gl_thread
+    @on_gl_thread
     def rgbd(self, data: mujoco.MjData, cam: int, width: int, height: int, depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
         r = self._renderer(width, height)
         r.update_scene(data, camera=cam, scene_option=self._option)
-        rgb = r.render().copy()
         if not depth:
-            return rgb, None
-        r.enable_depth_rendering()
-        try:
-            r.update_scene(data, camera=cam, scene_option=self._option)
-            z = r.render().astype(np.float32)
-        finally:
-            r.disable_depth_rendering()
-        z[z >= 0.99 * self.model.vis.map.zfar * self.model.stat.extent] = 0.0  # nothing hit
-        return rgb, z
+            return r.render().copy(), None
+        return render_rgbd(r)
 
-    @_on_gl_thread
+    @on_gl_thread
     def segmentation(self, data: mujoco.MjData, cam: int, width: int, height: int) -> np.ndarray:
         """(H, W) geom ids, -1 for background."""
         r = self._renderer(width, height)
@@ -117,7 +110,7 @@ class Cameras:
         geom[seg[..., 1] != mujoco.mjtObj.mjOBJ_GEOM] = -1
         return geom
 
-    @_on_gl_thread
+    @on_gl_thread
     def release(self) -> None:
         """This world's renderers are spare for the next world (up to MAX_SPARE per size), the rest closed."""
         for key, r in self._renderers.items():
@@ -130,8 +123,31 @@ class Cameras:
                 r.close()
         self._renderers.clear()
 
-    @_on_gl_thread
+    @on_gl_thread
     def close(self) -> None:
         for r in self._renderers.values():
             r.close()
         self._renderers.clear()
+
+
+def render_rgbd(renderer: mujoco.Renderer) -> tuple[np.ndarray, np.ndarray]:
+    """RGB (H, W, 3) uint8 and depth (H, W) float32 [m] (0 where nothing was hit) of the renderer's current
+    scene, from one render: mujoco.Renderer renders once per buffer. Uses its private GL context, MjrContext and
+    viewport (mujoco 4.0.1); tests/test_simulator.py checks both against the Renderer's own two renders."""
+    renderer._gl_context.make_current()
+    mujoco.mjr_render(renderer._rect, renderer.scene, renderer._mjr_context)
+    rgb = np.empty((renderer.height, renderer.width, 3), np.uint8)
+    ndc = np.empty((renderer.height, renderer.width), np.float32)
+    mujoco.mjr_readPixels(rgb, ndc, renderer._rect, renderer._mjr_context)
+    model = renderer.model
+    return np.flipud(rgb).copy(), np.flipud(metric_depth(ndc, model)).copy()
+
+
+def metric_depth(ndc: np.ndarray, model: mujoco.MjModel) -> np.ndarray:
+    """A perspective camera's reversed-z depth buffer (mjDEPTH_ZEROFAR: 1 at the near plane, 0 at the far one) ->
+    depth along the optical axis [m], float32, 0 where nothing was hit (at the far plane)."""
+    near = np.float32(model.vis.map.znear * model.stat.extent)
+    far = np.float32(model.vis.map.zfar * model.stat.extent)
+    z = (far * near / (near + ndc.astype(np.float64) * (far - near))).astype(np.float32)
+    z[z >= 0.99 * far] = 0.0
+    return z

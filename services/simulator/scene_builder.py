@@ -54,7 +54,7 @@ def build_model(scene: SceneSpec) -> tuple[mujoco.MjModel, list[SceneObject]]:
         texture = category.sample_texture(np.random.default_rng(o.texture_seed))
         category.add_body(spec, world, o.name, params, texture, pos=o.X_WO[:3, 3], quat=quat_wxyz(o.X_WO[:3, :3]))
         objects.append(SceneObject(o.name, o.category, params, category.keypoints(params)))
-    _add_lights(spec, scene.lighting)
+    add_lights(spec, scene.lighting)
     for c in scene.cameras:
         world.add_camera(name=c.name, pos=c.X_WC[:3, 3], quat=quat_wxyz(c.X_WC[:3, :3] @ R_CV_TO_MJ), fovy=c.fovy_deg)
     try:
@@ -100,7 +100,7 @@ def _robot_names(spec: mujoco.MjSpec) -> set[str]:
     return {e.name for kind in (spec.bodies, spec.geoms, spec.sites, spec.cameras) for e in kind if e.name}
 
 
-def _add_lights(spec: mujoco.MjSpec, lighting: LightingSpec) -> None:
+def add_lights(spec: mujoco.MjSpec, lighting: LightingSpec) -> None:
     """A key light from above the robot's shoulder and a soft ambient headlight."""
     spec.visual.headlight.ambient = [lighting.headlight_ambient] * 3
     spec.visual.headlight.diffuse = [lighting.headlight_diffuse] * 3

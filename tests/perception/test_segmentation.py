@@ -79,3 +79,20 @@ def test_dbscan_matches_scikit_learn_label_for_label():
         centres = rng.uniform(0.0, 0.2, (3, 3))
         points = np.concatenate([rng.normal(c, 0.01 * rng.uniform(0.3, 3.0), (n, 3)) for c in centres])
         np.testing.assert_array_equal(dbscan(points, 0.015, 4), DBSCAN(eps=0.015, min_samples=4).fit_predict(points))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_completing_a_mask_on_its_box_gives_the_whole_images_closing_and_filling(seed):
+    from scipy import ndimage
+
+    from services.perception.segmentation import _disk, complete_mask
+
+    rng = np.random.default_rng(seed)
+    mask = np.zeros((60, 80), np.uint8)
+    r0, c0 = rng.integers(0, 50), rng.integers(0, 70)  # near the border too
+    mask[r0:r0 + 12, c0:c0 + 12] = rng.random((12, 12))[: 60 - r0, : 80 - c0] < 0.6
+    missing = rng.random(mask.shape) < 0.3
+    disk = _disk(2)
+    grown = mask.astype(bool) | (missing & ndimage.binary_dilation(mask, disk))  # the definition, on the whole image
+    whole = ndimage.binary_fill_holes(ndimage.binary_closing(grown, disk, border_value=0) | grown)
+    np.testing.assert_array_equal(complete_mask(mask, missing, 2), whole)

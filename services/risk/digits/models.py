@@ -30,12 +30,12 @@ class Classifier(nn.Module):
 
 
 class Vae(nn.Module):
-    """Gaussian encoder q(z | y) = N(mu, diag sigma^2) and a Bernoulli-mean decoder."""
+    """Gaussian encoder q(z | y) = N(mu, diag sigma^2) and a Bernoulli-mean decoder, on ``n_inputs`` values in [0, 1]."""
 
-    def __init__(self, latent: int = 8, hidden: int = 128) -> None:
+    def __init__(self, latent: int = 8, hidden: int = 128, n_inputs: int = N_PIXELS) -> None:
         super().__init__()
-        self.encoder = nn.Sequential(nn.Linear(N_PIXELS, hidden), nn.ReLU(), nn.Linear(hidden, 2 * latent))
-        self.decoder = nn.Sequential(nn.Linear(latent, hidden), nn.ReLU(), nn.Linear(hidden, N_PIXELS))
+        self.encoder = nn.Sequential(nn.Linear(n_inputs, hidden), nn.ReLU(), nn.Linear(hidden, 2 * latent))
+        self.decoder = nn.Sequential(nn.Linear(latent, hidden), nn.ReLU(), nn.Linear(hidden, n_inputs))
         self.latent = latent
 
     def encode(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

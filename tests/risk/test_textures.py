@@ -1,0 +1,110 @@
+"""The texture-switching perception scenario (thesis 8.1): a texture swap changes the mug's pixels and nothing
+else, an in-place scale scales the mug, and a risk is deterministic per seed in process and over a worker."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from common.camera import depth_points_W
+from common.objects.textures import IMAGE_SIZE
+from services.perception.segmentation import segment_target
+from services.risk.campaign_config import parse_config
+from services.risk.store import Store
+from services.risk.textures import texture_set
+from services.risk.textures.renderer import TextureSwitchRenderer
+from services.risk.textures.scenario import RESOLUTION, X_NAMES, TextureRisk, mug_params, view_of, x_prior
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    r = TextureSwitchRenderer(mug_params(), *RESOLUTION)
+    yield r
+    r.close()
+
+
+def upright_x(**changes) -> np.ndarray:
+    """A mid-range upright view, with ``changes`` by coordinate name."""
+    prior = x_prior()
+    x = dict(zip(X_NAMES, (prior.low + prior.high) / 2.0))
+    x.update(lying=0.9, azimuth=0.0, camera_roll=0.0, **changes)
+    return np.array([x[k] for k in X_NAMES])
+
+
+def solid(rgb: tuple[int, int, int]) -> np.ndarray:
+    return np.broadcast_to(np.array(rgb, np.uint8), (IMAGE_SIZE, IMAGE_SIZE, 3)).copy()
+
+
+def test_switching_the_texture_changes_the_mugs_pixels_and_nothing_else(renderer):
+    view = view_of(upright_x(), renderer)
+    red, blue = renderer.render(view, solid((230, 20, 20))), renderer.render(view, solid((20, 20, 230)))
+    np.testing.assert_array_equal(red.depth, blue.depth)
+    np.testing.assert_array_equal(red.keypoints_W, blue.keypoints_W)
+    np.testing.assert_array_equal(red.X_WC, blue.X_WC)
+    mask = segment_target(red.depth, red.K, red.X_WC).mask > 0
+    np.testing.assert_array_equal(mask, segment_target(blue.depth, blue.K, blue.X_WC).mask > 0)
+    assert mask.sum() > 200
+    changed = np.any(red.rgb != blue.rgb, axis=2)
+    p_W, pixels = depth_points_W(red.depth, red.K, red.X_WC)
+    table = np.zeros_like(mask)
+    table[tuple(pixels[np.abs(p_W[:, 2]) < 1e-4].T)] = True  # noiseless depth: the table top is z = 0
+    table &= ~ndimage.binary_dilation(mask, iterations=3)  # and the mug's foot, at z = 0 too
+    assert changed[mask].mean() > 0.9 and table.sum() > 5000 and not changed[table].any()
+    r, b = red.rgb[mask].astype(int), blue.rgb[mask].astype(int)
+    assert np.median(r[:, 0] - r[:, 2]) > 50 and np.median(b[:, 2] - b[:, 0]) > 50
+    np.testing.assert_array_equal(renderer.render(view, solid((230, 20, 20))).rgb, red.rgb)  # nothing carried over
+
+
+def test_scaling_the_mug_in_place_scales_its_height_in_depth_and_its_truth(renderer):
+    def top_height(scale: float) -> tuple[float, float]:
+        frame = renderer.render(view_of(upright_x(scale=scale, elevation=35.0), renderer), texture_set.textures()[0])
+        p_W, _ = depth_points_W(frame.depth, frame.K, frame.X_WC)
+        return float(p_W[:, 2].max()), float(frame.keypoints_W[1, 2])  # top_center
+
+    (seen_small, true_small), (seen_large, true_large) = top_height(0.9), top_height(1.1)
+    assert true_large / true_small == pytest.approx(1.1 / 0.9, rel=1e-6)
+    assert seen_small == pytest.approx(true_small, abs=0.004) and seen_large == pytest.approx(true_large, abs=0.004)
+
+
+def test_y_is_1797_textures_with_a_vae_embedding_whose_neighbours_look_alike():
+    images, z = texture_set.textures(), texture_set.embedding()
+    assert images.shape == (1797, IMAGE_SIZE, IMAGE_SIZE, 3) and z.shape == (1797, texture_set.LATENT)
+    thumbs = texture_set.thumbnails(images)
+    nearest = np.argsort(np.linalg.norm(z[:50, None] - z[None], axis=2), axis=1)[:, 1]
+    random = np.random.default_rng(0).integers(0, len(z), 50)
+    assert np.linalg.norm(thumbs[:50] - thumbs[nearest], axis=1).mean() < 0.6 * np.linalg.norm(thumbs[:50] - thumbs[random], axis=1).mean()
+
+
+@pytest.fixture(scope="module")
+def risk():
+    return TextureRisk()
+
+
+def test_a_risk_is_the_largest_keypoint_error_in_cm_and_deterministic_per_seed(risk):
+    rng = np.random.default_rng(5)
+    xs, ys = x_prior().sample(rng, 5), rng.integers(0, texture_set.N_TEXTURES, 5)
+    seeds = rng.integers(0, 2**62, 5).astype(np.uint64)
+    risks, details = risk.with_details(xs, ys, seeds)
+    for r, d in zip(risks, details):
+        assert d["detected"] and r == pytest.approx(max(d["errors_cm"].values()), abs=1e-3)
+    assert np.median(risks) < 4.0  # the deployed network mostly works
+    alone = np.array([risk(xs[i:i + 1], ys[i:i + 1], seeds[i:i + 1])[0] for i in range(5)])
+    np.testing.assert_array_equal(alone, risks)  # whatever batch it comes in
+    other_seed = risk(xs[:1], ys[:1], seeds[:1] + np.uint64(1))[0]
+    assert other_seed != risks[0]  # the sensor noise comes from the seed
+
+
+@pytest.mark.slow
+def test_a_worker_process_gives_the_in_process_risks(tmp_path):
+    from services.risk.service import run_campaign
+
+    def risks(mode: str) -> list[float]:
+        text = 'scenario = "textures/mug"\nalgorithm = "naive"\nseed = 4\nbudget = 6\nworkers = 1\nbatch_size = 3\n'
+        store = Store(tmp_path / f"{mode}.sqlite")
+        cid = store.create_campaign(text)
+        assert run_campaign(store, cid, parse_config(text), mode)["status"] == "done"
+        return list(store.evaluations(cid)["risk"])
+
+    in_process = risks("in-process")
+    assert len(in_process) == 6 and in_process == risks("spawn")
