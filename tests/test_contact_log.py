@@ -4,7 +4,6 @@ pipeline claims collision-free are collisions."""
 from __future__ import annotations
 
 import mujoco
-import numpy as np
 import pytest
 
 from common.errors import ErrorCode, KpamError

@@ -21,10 +21,9 @@ import numpy as np
 from common.geometry import apply, make_X, quat_wxyz
 from common.messages import LightingSpec
 from common.objects import fixtures
-from common.objects.mug import MugParams, mug_keypoints, mug_trimesh
+from common.objects.mug import MugParams, add_mug, mug_keypoints, mug_trimesh
 from common.objects.textures import IMAGE_SIZE, TextureKind, TextureSpec
 from common.robot.model import MJCF_PATH, WRIST_CAMERA, camera_intrinsics
-from common.objects.mug import add_mug
 from common.scenes import tabletop_fixtures
 from services.simulator import render
 from services.simulator.scene_builder import R_CV_TO_MJ, add_lights

@@ -31,6 +31,7 @@ from services.risk.empirical import EmpiricalSet
 from services.risk.priors import BoxUniform
 from services.risk.scenarios import Scenario, register
 from services.risk.textures import texture_set
+from services.risk.textures.renderer import TextureSwitchRenderer, View
 
 RESOLUTION = views.DEFAULT_SIZE  # [px] width, height: what the keypoint network was trained on (episodes render 320x240)
 LYING_FRACTION = views.LYING_PROBABILITY["mug"]  # of the `lying` coordinate's range: the mug lies on its side
@@ -78,10 +79,8 @@ def mug_rotation(v: dict[str, float], params) -> np.ndarray:
     return R_yaw @ rot_axis_angle([1, 0, 0], np.pi / 2 + tilt) @ rot_axis_angle([0, 0, 1], v["roll"])
 
 
-def view_of(x: np.ndarray, renderer) -> "View":
-    """The render of continuous input x (X_NAMES order) for ``renderer`` (a ``TextureSwitchRenderer``)."""
-    from services.risk.textures.renderer import View
-
+def view_of(x: np.ndarray, renderer: TextureSwitchRenderer) -> View:
+    """The render of continuous input x (X_NAMES order) for ``renderer``."""
     v = dict(zip(X_NAMES, (float(c) for c in x)))
     R_WO = mug_rotation(v, renderer.params)
     X_WO = make_X(R_WO, [v["x"], v["y"], renderer.rest_height(R_WO, v["scale"])])
@@ -101,7 +100,6 @@ class TextureRisk:
         import torch
 
         from services.perception.core import PerceptionCore
-        from services.risk.textures.renderer import TextureSwitchRenderer
 
         torch.set_num_threads(1)  # one core per worker: workers are the parallelism
         self.renderer = TextureSwitchRenderer(mug_params(), *RESOLUTION)
