@@ -18,8 +18,8 @@ import numpy as np
 from tqdm import tqdm
 
 from common.messages import CampaignProgress, EvaluateReply, EvaluateRequest
-from services.risk.campaign_config import Algorithm, CampaignConfig, ConfigError
-from services.risk.empirical import GraphProposal, KnnGraph
+from services.risk.campaign_config import Algorithm, CampaignConfig, ConfigError, YProposalKind
+from services.risk.empirical import GraphProposal, KnnGraph, UniformProposal
 from services.risk.naive import NaiveConfig, NaiveMonteCarlo
 from services.risk.scenarios import Scenario, make_scenario
 from services.risk.search import FailureSearch, SearchConfig
@@ -33,20 +33,29 @@ def rollout_seeds(campaign_seed: int, indices: np.ndarray) -> np.ndarray:
                      for i in indices], dtype=np.int64)
 
 
+def threshold_of(config: CampaignConfig, scenario: Scenario) -> float:
+    """Failure is r >= this: the config's threshold, else the scenario's."""
+    return scenario.threshold if np.isnan(config.threshold) else config.threshold
+
+
 def build_algorithm(config: CampaignConfig, scenario: Scenario):
     """The ask–tell object of a config; a library-level refusal is a ConfigError."""
     sp = config.splitting
+    threshold = threshold_of(config, scenario)
     try:
-        splitting = SplittingConfig(scenario.threshold, sp.samples_per_level, sp.level_probability, sp.max_levels,
+        splitting = SplittingConfig(threshold, sp.samples_per_level, sp.level_probability, sp.max_levels,
                                     sp.mcmc_steps_per_sample, sp.y_move_probability)
         if config.algorithm is Algorithm.NAIVE:
             na = config.naive
-            naive = NaiveConfig(scenario.threshold, config.budget, na.check_every if na.stops_early else max(config.batch_size, 1000),
+            naive = NaiveConfig(threshold, config.budget, na.check_every if na.stops_early else max(config.batch_size, 1000),
                                 na.interval, stop_failures=na.stop_failures, stop_relative_half_width=na.stop_half_width)
             return NaiveMonteCarlo(naive, scenario.x_prior, scenario.y_set, seed=config.seed)
         graph = None if scenario.y_embedding is None else KnnGraph.from_embedding(scenario.y_embedding, config.search.k)
         if config.algorithm is Algorithm.SPLITTING:
-            y_space = None if scenario.y_set is None else YSpace(scenario.y_set, GraphProposal(graph))
+            y_space = None
+            if scenario.y_set is not None:
+                y_space = YSpace(scenario.y_set, UniformProposal(scenario.y_set.size) if sp.y_proposal is YProposalKind.UNIFORM
+                                 else GraphProposal(graph, sp.graph_uniform_weight))
             return MultilevelSplitting(splitting, scenario.x_prior, y_space, seed=config.seed)
         if scenario.y_set is None:
             raise ConfigError(f"algorithm 'search' needs a scenario with an empirical Y; {config.scenario} has none")

@@ -8,9 +8,13 @@
     services = "own"                    # where spawned workers run pipeline rollouts (services/risk/rollout_stack.py)
     batch_size = 50                     # evaluations per request to one worker
 
+    threshold = 12.5                    # optional: failure is r >= this (default: the scenario's)
     [splitting]                         # optional; the defaults of SplittingConfig
     samples_per_level = 1000
     level_probability = 0.1
+    y_proposal = "graph"                # graph (kNN over the scenario's embedding, k of [search]) | uniform
+    graph_uniform_weight = 0.05         # of the graph proposal's moves that jump uniformly over Y (exact
+                                        # Hastings ratio): keeps the chains irreducible on a disconnected graph
 
     [naive]                             # n_samples = budget
     interval = "wilson"                 # wilson | exact (Clopper-Pearson)
@@ -36,6 +40,11 @@ from services.risk.naive import BinomialInterval
 from services.risk.search import Expansion, VertexRisk
 
 
+class YProposalKind(str, enum.Enum):
+    GRAPH = "graph"
+    UNIFORM = "uniform"
+
+
 class Algorithm(str, enum.Enum):
     SPLITTING = "splitting"
     NAIVE = "naive"
@@ -53,6 +62,8 @@ class SplittingSection:
     mcmc_steps_per_sample: int = 1
     y_move_probability: float = 0.5
     max_levels: int = 30
+    y_proposal: YProposalKind = YProposalKind.GRAPH
+    graph_uniform_weight: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -85,6 +96,7 @@ class CampaignConfig:
     workers: int = 1
     batch_size: int = 50
     services: str = "local"  # spawned workers' --services
+    threshold: float = float("nan")  # NaN: the scenario's
     splitting: SplittingSection = field(default_factory=SplittingSection)
     naive: NaiveSection = field(default_factory=NaiveSection)
     search: SearchSection = field(default_factory=SearchSection)
@@ -154,7 +166,7 @@ def _section(cls, raw, where: str):
 def _value(type_name: str, value, where: str):
     """Convert one TOML value to the field's declared type (annotations are strings here)."""
     kinds = {"int": int, "float": float, "str": str, "Algorithm": Algorithm, "BinomialInterval": BinomialInterval,
-             "VertexRisk": VertexRisk, "Expansion": Expansion}
+             "VertexRisk": VertexRisk, "Expansion": Expansion, "YProposalKind": YProposalKind}
     kind = kinds[type_name]
     if kind is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)

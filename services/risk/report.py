@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.stats import norm  # noqa: E402
 
+from services.risk.campaign import threshold_of  # noqa: E402
 from services.risk.campaign_config import Algorithm, parse_config  # noqa: E402
 from services.risk.scenarios import make_scenario  # noqa: E402
 from services.risk.store import Store  # noqa: E402
@@ -24,15 +25,17 @@ def write_report(store: Store, campaign_id: str, out_dir: Path) -> list[Path]:
     ev = store.evaluations(campaign_id)
     result = row.result or {"status": row.state}
     out_dir.mkdir(parents=True, exist_ok=True)
-    failing = ~(ev["risk"] < scenario.threshold)  # NaN counts as failing (the NaN policy)
-    paths = [_plot_estimate(config, scenario.threshold, scenario.exact_probability, result, ev, failing, out_dir / "estimate.png")]
+    threshold = threshold_of(config, scenario)
+    exact = scenario.exact_probability if threshold == scenario.threshold else None  # known at the scenario's threshold only
+    failing = ~(ev["risk"] < threshold)  # NaN counts as failing (the NaN policy)
+    paths = [_plot_estimate(config, threshold, exact, result, ev, failing, out_dir / "estimate.png")]
     if config.algorithm is Algorithm.SPLITTING and result.get("levels"):
         paths.append(_plot_levels(result, out_dir / "levels.png"))
     if len(ev["idx"]) and ev["x"].shape[1] >= 1:
         paths.append(_plot_failures(ev, failing, out_dir / "failures.png"))
     summary = {
         "campaign": campaign_id, "status": row.state, "created": row.created, "config": row.config, "scenario": scenario.name,
-        "exact_probability": scenario.exact_probability, "stored_evaluations": int(len(ev["idx"])),
+        "exact_probability": exact, "threshold": threshold, "stored_evaluations": int(len(ev["idx"])),
         "nan_evaluations": int(np.isnan(ev["risk"]).sum()), "failing_evaluations": int(failing.sum()),
         "workers": {str(w): int((ev["worker"] == w).sum()) for w in np.unique(ev["worker"])}, "result": result,
     }

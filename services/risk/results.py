@@ -63,6 +63,34 @@ class SplittingResult(EstimateResult):
     coefficient_of_variation: float
     reached_threshold: bool  # False when max_levels ran out or the risks stopped rising
     levels: tuple[LevelStats, ...]
+    tail: tuple[TailPopulation, ...] = ()  # every population, for P[r >= t] at lower thresholds t
+
+    def probability_at(self, threshold: float) -> float:
+        """P[r >= threshold] for a threshold at most the run's: what a run to that threshold with the same seed gives."""
+        return tail_probability(self.tail, threshold)
+
+
+@dataclass(frozen=True, eq=False)
+class TailPopulation:
+    """One population of a splitting run: sampled above ``level`` (-inf for the i.i.d. first), ``factor`` the
+    product of the conditional probabilities of the levels below, ``risks`` its N risks."""
+
+    level: float
+    factor: float
+    risks: np.ndarray
+
+
+def tail_probability(tail: tuple[TailPopulation, ...] | list, threshold: float) -> float:
+    """factor × the fraction of risks >= threshold in the last population sampled strictly below ``threshold``: the
+    estimate of a run to ``threshold`` (its levels and populations are the same up to there). Takes TailPopulations
+    or their dicts (a stored campaign's result)."""
+    populations = [p if isinstance(p, TailPopulation) else TailPopulation(float(p["level"]), float(p["factor"]), np.asarray(p["risks"], float))
+                   for p in tail]
+    below = [p for p in populations if p.level < threshold]
+    if not below:
+        raise ValueError(f"threshold {threshold} is at or below every level of the run")
+    last = below[-1]
+    return float(last.factor * np.mean(last.risks >= threshold))
 
 
 @dataclass(frozen=True, eq=False)

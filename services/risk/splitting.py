@@ -45,7 +45,7 @@ from services.risk.empirical import EmpiricalSet, YProposal
 from services.risk.evaluation import EvaluationRequest, FailureLog, PendingRequest
 from services.risk.mcmc import Candidates, LevelSetSampler
 from services.risk.priors import Prior
-from services.risk.results import LevelStats, SplittingResult
+from services.risk.results import LevelStats, SplittingResult, TailPopulation
 
 CI_METHOD = "max(Au-Beck correlation-corrected c.o.v., genealogy c.o.v.), log-normal interval"
 
@@ -169,6 +169,7 @@ class MultilevelSplitting:
         self._reached_threshold = True
         self._population: _Population | None = None
         self._population_moves = (np.nan, np.nan)  # (acceptance rate, lambda) that produced it
+        self._tail: list[TailPopulation] = []
 
     # --- ask–tell -----------------------------------------------------------------
     def ask(self) -> EvaluationRequest | None:
@@ -236,6 +237,7 @@ class MultilevelSplitting:
             reached_threshold=self._reached_threshold,
             levels=tuple(self._levels),
             failures=self._log.samples(),
+            tail=tuple(self._tail),
         )
 
     def _squared_cov(self) -> float:
@@ -270,6 +272,9 @@ class MultilevelSplitting:
         self._levels.append(LevelStats(float(level), float(p), n, float(gamma), float(cov), acceptance, scaling))
 
     def _next_level(self) -> None:
+        conditioned_on = self._level if self._levels else -np.inf
+        factor = float(np.prod([lv.conditional_probability for lv in self._levels]))
+        self._tail.append(TailPopulation(conditioned_on, factor, self._population.risks.copy()))
         level = self._choose_level(self._population.risks)
         if level is None or level >= self.config.threshold or len(self._levels) >= self.config.max_levels:
             self._reached_threshold = level is not None and level >= self.config.threshold

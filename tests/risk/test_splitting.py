@@ -110,3 +110,15 @@ def test_unreachable_threshold_is_reported_not_hidden():
     )
     result = run(algorithm, lambda xs, ys: np.tanh(xs[:, 0]))  # r < 1 everywhere
     assert not result.reached_threshold and result.probability == 0.0 and result.ci_low == 0.0
+
+
+def test_the_tail_of_a_run_gives_what_a_run_to_a_lower_threshold_gives():
+    import dataclasses
+
+    high = make_problem("shifted-linear-d2-b4")
+    result = run(_splitting(high, seed=6), high.risk)
+    assert result.probability_at(high.threshold) == result.probability and len(result.tail) == len(result.levels)
+    for t in (2.0, 2.9, 3.5):
+        low = dataclasses.replace(high, threshold=t)
+        assert result.probability_at(t) == run(_splitting(low, seed=6), low.risk).probability
+    assert result.probability_at(-1e9) == 1.0  # the first, i.i.d. population's share
