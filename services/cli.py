@@ -22,7 +22,7 @@ TOOL_MAINS = {  # commands that are not services but parse their own flags too
     "data": ("services.datagen.views", "render self-labelled RGB-D keypoint and mask data (docs/data_format.md)"),
     "eval": ("services.evaluate", "pick-and-place episodes over the services on held-out instances: success rate, errors, videos"),
     "certs": ("common.certs", "make a CA and a certificate per bus subject for mutual TLS (`kpam up` makes runs/certs)"),
-    "reproduce": ("services.reproduce", "a thesis result from its command: table-4.2, table-4.3 (kPAM-SC), table-8.2, table-8.3, fig-8-4 (risk)"),
+    "reproduce": ("services.reproduce", "a thesis result from its command: table-4.2, table-4.3 (kPAM-SC), table-8.1, fig-8-2, table-8.2, table-8.3, fig-8-4 (risk)"),
 }
 CERTS_DIR = Path("runs") / "certs"  # what `kpam up` uses (made if missing); clients: KPAM_TLS=runs/certs
 TRAIN_MAINS = {"keypoints": "services.perception.train_keypoints", "shape": "services.perception.train_shape",

@@ -1,6 +1,7 @@
 """`kpam reproduce TARGET`: a thesis result from its command.
 
     table-4.2, table-4.3             kPAM-SC's episodes (services/sc_tables.py)
+    table-8.1, fig-8-2               the keypoint perception under texture switching (services/risk/texture_tables.py)
     table-8.2, table-8.3, fig-8-4    the pipeline's risk campaigns (services/risk/reproduce.py)
 
 `kpam reproduce TARGET --help` gives a target's options.
@@ -11,9 +12,10 @@ from __future__ import annotations
 import sys
 
 from services import sc_tables
-from services.risk import reproduce as risk_reproduce
+from services.risk import reproduce as risk_reproduce, texture_tables
 
-MAINS = {**{t: sc_tables.main for t in sc_tables.TARGETS}, **{t: risk_reproduce.main for t in risk_reproduce.TARGETS}}
+MAINS = {**{t: sc_tables.main for t in sc_tables.TARGETS}, **{t: risk_reproduce.main for t in risk_reproduce.TARGETS},
+         **{t: texture_tables.main for t in texture_tables.TARGETS}}
 
 
 def main(argv: list[str] | None = None) -> int:

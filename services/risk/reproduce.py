@@ -105,19 +105,23 @@ def wilson(k: int, n: int) -> tuple[float, float]:
     return float(ci.low), float(ci.high)
 
 
-def run_row(store: Store, name: str, scenario: str, budget: Budget, stop: bool, mode: str) -> Row:
-    """The row's campaign: a stored one of the same config (resumed where unfinished), or a new one."""
-    text = campaign_text(scenario, budget, stop)
+def stored_or_run(store: Store, name: str, text: str, mode: str) -> str:
+    """The id of a done campaign of config ``text``: a stored one (resumed where unfinished), or a new one run now."""
     same = [row for row in store.campaigns() if row.config == text]
     done = [row for row in same if row.state == "done"]
     if done:
-        campaign_id = done[-1].id
-    else:
-        campaign_id = same[-1].id if same else store.create_campaign(text)
-        print(f"kpam reproduce: {name}: campaign {campaign_id} ({scenario}){' resumed' if same else ''}", flush=True)
-        result = run_campaign(store, campaign_id, parse_config(text, name), mode)
-        if result["status"] != "done":
-            raise RuntimeError(f"{name}: campaign {campaign_id} ended {result['status']}")
+        return done[-1].id
+    campaign_id = same[-1].id if same else store.create_campaign(text)
+    print(f"kpam reproduce: {name}: campaign {campaign_id}{' resumed' if same else ''}", flush=True)
+    result = run_campaign(store, campaign_id, parse_config(text, name), mode)
+    if result["status"] != "done":
+        raise RuntimeError(f"{name}: campaign {campaign_id} ended {result['status']}")
+    return campaign_id
+
+
+def run_row(store: Store, name: str, scenario: str, budget: Budget, stop: bool, mode: str) -> Row:
+    """The row's campaign: a stored one of the same config (resumed where unfinished), or a new one."""
+    campaign_id = stored_or_run(store, f"{name} ({scenario})", campaign_text(scenario, budget, stop), mode)
     ev = store.evaluations(campaign_id)
     risks = np.where(np.isnan(ev["risk"]), np.inf, ev["risk"])
     rollout_s = sum(d.get("wall_time_s", 0.0) for d in ev["detail"] if d)

@@ -1,0 +1,233 @@
+"""`kpam reproduce table-8.1 | fig-8-2`: the deployed keypoint perception under texture switching (thesis 8.1.3), from
+risk campaigns of the `textures/mug` scenario (services/risk/textures/scenario.py).
+
+- ``table-8.1``: P[largest keypoint error >= t] at the four THRESHOLDS_CM, by naive Monte Carlo (NAIVE_BUDGET evaluations;
+  "N.A." where it saw no failure), by multi-level splitting with the graph proposal in Y (kNN over the texture VAE's
+  latent, GRAPH_UNIFORM_WEIGHT of its moves uniform jumps) and by splitting with uniform Y moves (the baseline): RUNS
+  runs each, mean ± standard deviation, evaluations per run. One splitting run reaches the highest threshold; the
+  lower ones are read from its populations (what a run to that threshold with the same seed gives).
+- ``fig-8-2``: (a) distinct failing textures found by the failure search (thesis alg. 3) against random-y search at
+  equal budgets, per threshold; (b) the relative variance of table 8.1's splitting estimates, graph against uniform.
+
+THRESHOLDS_CM were chosen on a development run (seed 900001, not reused; docs/results.md) so that the rates span
+about 1e-3 to 1e-6. Each campaign is reused from the store when one of the same configuration exists (resumed where
+it was interrupted). Each target writes Markdown, a PNG and provenance.json under runs/, and, unless ``--quick``,
+its table into docs/results.md between ``<!-- reproduce:TARGET -->`` markers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from common.provenance import code_commit, machine  # noqa: E402
+from services.results_doc import write_results  # noqa: E402
+from services.risk.reproduce import stored_or_run, wilson  # noqa: E402
+from services.risk.results import tail_probability  # noqa: E402
+from services.risk.service import DEFAULT_STORE  # noqa: E402
+from services.risk.store import Store  # noqa: E402
+
+TARGETS = ("table-8.1", "fig-8-2")
+SCENARIO = "textures/mug"
+THRESHOLDS_CM = (12.0, 13.5, 15.0, 16.0)
+SEED = 81000  # splitting run i of either proposal has seed SEED + i (common random numbers)
+GRAPH_UNIFORM_WEIGHT = 0.05
+
+
+@dataclass(frozen=True)
+class Budget:
+    runs: int  # splitting runs per proposal
+    samples_per_level: int
+    naive: int  # naive evaluations
+    search_runs: int
+    search: int  # evaluations per failure-search run
+    search_samples_per_level: int  # of each examined texture's inner splitting
+    search_max_levels: int
+    workers: int = 2
+    batch_size: int = 25
+
+
+FULL = Budget(runs=10, samples_per_level=1000, naive=50_000, search_runs=3, search=5_000, search_samples_per_level=50,
+              search_max_levels=4)
+QUICK = Budget(runs=2, samples_per_level=40, naive=200, search_runs=1, search=150, search_samples_per_level=20,
+               search_max_levels=2, workers=1, batch_size=20)
+
+
+def _header(budget: Budget, algorithm: str, seed: int, threshold: float, total: int) -> str:
+    return (f'# kpam reproduce table-8.1 / fig-8-2\nscenario = "{SCENARIO}"\nalgorithm = "{algorithm}"\nseed = {seed}\n'
+            f'budget = {total}\nworkers = {budget.workers}\nbatch_size = {budget.batch_size}\nthreshold = {threshold}\n')
+
+
+def splitting_text(budget: Budget, proposal: str, run: int) -> str:
+    return (_header(budget, "splitting", SEED + run, max(THRESHOLDS_CM), 10**7)
+            + f'\n[splitting]\nsamples_per_level = {budget.samples_per_level}\ny_proposal = "{proposal}"\n'
+            f'graph_uniform_weight = {GRAPH_UNIFORM_WEIGHT}\n')
+
+
+def naive_text(budget: Budget) -> str:
+    return _header(budget, "naive", SEED, min(THRESHOLDS_CM), budget.naive) + '\n[naive]\ninterval = "wilson"\n'
+
+
+def search_text(budget: Budget, expansion: str, threshold: float, run: int) -> str:
+    return (_header(budget, "search", SEED + run, threshold, budget.search)
+            + f'\n[splitting]\nmax_levels = {budget.search_max_levels}\n'
+            f'\n[search]\nexpansion = "{expansion}"\nsamples_per_level = {budget.search_samples_per_level}\n')
+
+
+def splitting_estimates(store: Store, budget: Budget, proposal: str, mode: str) -> tuple[np.ndarray, list[int], list[str]]:
+    """(runs, thresholds) estimates, evaluations per run and the campaign ids."""
+    estimates, evaluations, ids = [], [], []
+    for run in range(budget.runs):
+        cid = stored_or_run(store, f"splitting ({proposal} Y moves) run {run}", splitting_text(budget, proposal, run), mode)
+        result = store.campaign(cid).result
+        estimates.append([tail_probability(result["tail"], t) for t in THRESHOLDS_CM])
+        evaluations.append(int(result["n_evaluations"]))
+        ids.append(cid)
+    return np.array(estimates), evaluations, ids
+
+
+def _mean_std(values: np.ndarray) -> str:
+    return f"{values.mean():.3g} ± {values.std(ddof=1):.2g}" if len(values) > 1 else f"{values.mean():.3g}"
+
+
+def table_8_1(store: Store, budget: Budget, mode: str, out: Path) -> tuple[list[str], dict]:
+    naive_id = stored_or_run(store, "naive Monte Carlo", naive_text(budget), mode)
+    risks = store.evaluations(naive_id)["risk"]
+    risks = np.where(np.isnan(risks), np.inf, risks)
+    graph, graph_n, graph_ids = splitting_estimates(store, budget, "graph", mode)
+    uniform, uniform_n, uniform_ids = splitting_estimates(store, budget, "uniform", mode)
+    lines = ["| threshold [cm] | " + " | ".join(f"{t:g}" for t in THRESHOLDS_CM) + " | evaluations per run |",
+             "|---|" + "---|" * (len(THRESHOLDS_CM) + 1)]
+    cells = []
+    for t in THRESHOLDS_CM:
+        k = int((risks >= t).sum())
+        low, high = wilson(k, len(risks))
+        cells.append(f"{k / len(risks):.3g} [{low:.2g}, {high:.2g}]" if k else f"N.A. (0 of {len(risks):,}; < {high:.1g})")
+    lines.append(f"| naive ({len(risks):,} evaluations, 95 % Wilson) | " + " | ".join(cells) + f" | {len(risks):,} |")
+    for name, est, n in (("proposed: splitting, graph in Y", graph, graph_n), ("baseline: splitting, uniform Y", uniform, uniform_n)):
+        lines.append(f"| {name} ({len(est)} runs, mean ± std) | " + " | ".join(_mean_std(est[:, j]) for j in range(len(THRESHOLDS_CM)))
+                     + f" | {np.mean(n):,.0f} |")
+    relvar = {name: est.var(axis=0, ddof=1) / est.mean(axis=0) ** 2 for name, est in (("graph", graph), ("uniform", uniform))}
+    agree = []
+    for j, t in enumerate(THRESHOLDS_CM):
+        se = np.hypot(graph[:, j].std(ddof=1) / np.sqrt(len(graph)), uniform[:, j].std(ddof=1) / np.sqrt(len(uniform)))
+        agree.append(f"{t:g} cm: graph − uniform = {(graph[:, j].mean() - uniform[:, j].mean()) / se:+.1f} SE")
+    lines += ["", "Agreement of the two splitting estimators (difference of the means in standard errors of the difference): "
+              + "; ".join(agree) + "."]
+    data = {"naive_campaign": naive_id, "graph_campaigns": graph_ids, "uniform_campaigns": uniform_ids,
+            "graph": graph.tolist(), "uniform": uniform.tolist(), "relative_variance": {k: v.tolist() for k, v in relvar.items()},
+            "naive_failures": [int((risks >= t).sum()) for t in THRESHOLDS_CM], "naive_n": int(len(risks))}
+    _plot_estimates(graph, uniform, risks, out / "table-8.1.png")
+    return lines, data
+
+
+def _plot_estimates(graph: np.ndarray, uniform: np.ndarray, naive_risks: np.ndarray, path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(6, 4))
+    t = np.array(THRESHOLDS_CM)
+    for est, label, offset in ((graph, "splitting, graph in Y", -0.08), (uniform, "splitting, uniform Y", 0.08)):
+        ax.errorbar(t + offset, est.mean(axis=0), yerr=est.std(axis=0, ddof=1) if len(est) > 1 else None, marker="o",
+                    capsize=3, ls="none", label=f"{label} (mean ± std, {len(est)} runs)")
+    k = np.array([(naive_risks >= x).sum() for x in t])
+    seen = k > 0
+    ax.plot(t[seen], k[seen] / len(naive_risks), "k^", label=f"naive, {len(naive_risks):,} evaluations")
+    ax.set_yscale("log")
+    ax.set_xlabel("threshold on the largest keypoint error [cm]")
+    ax.set_ylabel("P[error >= threshold]")
+    ax.set_title("table 8.1: keypoint perception under texture switching", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def fig_8_2(store: Store, budget: Budget, mode: str, out: Path) -> tuple[list[str], dict]:
+    found = {}
+    for expansion in ("graph", "random"):
+        for t in THRESHOLDS_CM:
+            counts = []
+            for run in range(budget.search_runs):
+                cid = stored_or_run(store, f"failure search ({expansion}) at {t:g} cm run {run}", search_text(budget, expansion, t, run), mode)
+                counts.append(len(set(store.campaign(cid).result["failures"]["ys"])))
+            found[(expansion, t)] = counts
+    _, table_data = table_8_1(store, budget, mode, out)
+    relvar = table_data["relative_variance"]
+    lines = ["(a) distinct failing textures found by the failure search, "
+             f"{budget.search:,} evaluations a run, {budget.search_runs} runs (mean ± std):", "",
+             "| threshold [cm] | graph search | random-y search | ratio |", "|---|---|---|---|"]
+    for t in THRESHOLDS_CM:
+        g, r = np.array(found[("graph", t)], float), np.array(found[("random", t)], float)
+        ratio = f"{g.mean() / r.mean():.1f}×" if r.mean() > 0 else ("∞" if g.mean() > 0 else "–")
+        lines.append(f"| {t:g} | {_mean_std(g)} | {_mean_std(r)} | {ratio} |")
+    lines += ["", f"(b) relative variance (var / mean²) of table 8.1's splitting estimates, {budget.runs} runs each:", "",
+              "| threshold [cm] | graph in Y | uniform Y | uniform / graph |", "|---|---|---|---|"]
+    for j, t in enumerate(THRESHOLDS_CM):
+        lines.append(f"| {t:g} | {relvar['graph'][j]:.3g} | {relvar['uniform'][j]:.3g} | {relvar['uniform'][j] / relvar['graph'][j]:.2f} |")
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    x = np.arange(len(THRESHOLDS_CM))
+    for offset, expansion in ((-0.2, "graph"), (0.2, "random")):
+        means = [np.mean(found[(expansion, t)]) for t in THRESHOLDS_CM]
+        a.bar(x + offset, means, 0.4, label=f"{expansion} search")
+    b.bar(x - 0.2, relvar["graph"], 0.4, label="graph in Y")
+    b.bar(x + 0.2, relvar["uniform"], 0.4, label="uniform Y")
+    for ax, title, ylabel in ((a, "(a) distinct failing textures", "textures"), (b, "(b) relative variance", "var / mean²")):
+        ax.set_xticks(x, [f"{t:g}" for t in THRESHOLDS_CM])
+        ax.set_xlabel("threshold [cm]")
+        ax.set_ylabel(ylabel)
+        ax.set_title(title, fontsize=10)
+        ax.legend(fontsize=8)
+    b.set_yscale("log")
+    fig.tight_layout()
+    fig.savefig(out / "fig-8-2.png", dpi=110)
+    plt.close(fig)
+    return lines, {"found": {f"{e} {t:g}": c for (e, t), c in found.items()}, **table_data}
+
+
+BUILDERS = {"table-8.1": table_8_1, "fig-8-2": fig_8_2}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="kpam reproduce", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("target", choices=TARGETS)
+    p.add_argument("--quick", action="store_true", help="a smoke test in about a minute: tiny budgets, one worker, "
+                   "nothing written to docs/results.md")
+    p.add_argument("--runs", type=int, help=f"splitting runs per proposal (default {FULL.runs})")
+    p.add_argument("--in-process", action="store_true", help="evaluate in this process instead of spawned workers")
+    p.add_argument("--store", type=Path, default=DEFAULT_STORE, help=f"the risk store (default {DEFAULT_STORE})")
+    p.add_argument("--out", type=Path, help="output folder (default runs/reproduce-TARGET-<time>/)")
+    args = p.parse_args(argv)
+    budget = QUICK if args.quick else FULL
+    if args.runs:
+        budget = replace(budget, runs=args.runs)
+    out = args.out or Path("runs") / f"reproduce-{args.target}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    lines, data = BUILDERS[args.target](Store(args.store), budget, "in-process" if args.in_process else "spawn", out)
+    prov = {"commit": code_commit(), "machine": machine()}
+    command = "kpam reproduce " + " ".join(sys.argv[2:] if argv is None else argv)
+    footer = (f"\n`{command}`: scenario `{SCENARIO}`, splitting N = {budget.samples_per_level} per level, p0 = 0.1, seeds "
+              f"{SEED}..{SEED + budget.runs - 1} for both proposals; {budget.workers} workers; "
+              f"{(time.perf_counter() - started) / 60:.1f} min (campaigns reused from the store take none); commit "
+              f"{prov['commit']}; {prov['machine']}. Plot: `{out / (args.target + '.png')}`.")
+    text = "\n".join(lines) + "\n" + footer
+    (out / f"{args.target}.md").write_text(text + "\n")
+    (out / f"{args.target}.json").write_text(json.dumps(data, indent=1) + "\n")
+    (out / "provenance.json").write_text(json.dumps({**prov, "command": command, "budget": asdict(budget)}, indent=1) + "\n")
+    print(text)
+    if not args.quick:
+        write_results(args.target, text)
+    print(f"kpam reproduce: {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
