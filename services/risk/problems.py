@@ -104,6 +104,23 @@ def shifted_linear(dim: int, beta: float, n_items: int, seed: int) -> AnalyticPr
     )
 
 
+def clustered_shifted_linear(dim: int, beta: float, n_items: int, n_clusters: int, seed: int) -> AnalyticProblem:
+    """The shifted-linear problem with Y in ``n_clusters`` far-apart clusters, so that its kNN graph (k < the
+    cluster size) has one component per cluster: the shifts of cluster c are uniform within 0.1 of its centre, the
+    centres evenly spaced in [-1, 1]; the embedding puts the clusters 100 apart. P = mean_y Phi(s_y - beta)."""
+    rng = np.random.default_rng(seed)
+    cluster = np.arange(n_items) % n_clusters
+    shifts = np.linspace(-1.0, 1.0, n_clusters)[cluster] + rng.uniform(-0.1, 0.1, size=n_items)
+    return AnalyticProblem(
+        f"clustered-shifted-linear d={dim} beta={beta:.4g} M={n_items} clusters={n_clusters}",
+        Gaussian.standard(dim),
+        _ShiftedLinearRisk(np.full(dim, 1.0 / np.sqrt(dim)), shifts),
+        beta,
+        float(np.mean(norm.sf(beta - shifts))),
+        y_embedding=np.column_stack([100.0 * cluster, shifts]),
+    )
+
+
 PROBLEMS: dict[str, Callable[[], AnalyticProblem]] = {
     "linear-d2-b3": lambda: linear(2, 3.0),
     "linear-d2-b5": lambda: linear(2, 5.0),
@@ -114,6 +131,7 @@ PROBLEMS: dict[str, Callable[[], AnalyticProblem]] = {
     "box-gaussian-b3": lambda: box_gaussian(3.0),
     "shifted-linear-d2-b4": lambda: shifted_linear(2, 4.0, 200, seed=0),
     "shifted-linear-d10-b5": lambda: shifted_linear(10, 5.0, 200, seed=0),
+    "clustered-shifted-linear-d2-b4": lambda: clustered_shifted_linear(2, 4.0, 200, 4, seed=0),
 }
 
 

@@ -6,6 +6,9 @@ risk campaigns of the `textures/mug` scenario (services/risk/textures/scenario.p
   latent, GRAPH_UNIFORM_WEIGHT of its moves uniform jumps) and by splitting with uniform Y moves (the baseline): RUNS
   runs each, mean ± standard deviation, evaluations per run. One splitting run reaches the highest threshold; the
   lower ones are read from its populations (what a run to that threshold with the same seed gives).
+- ``whole-system``: the bound of eqs. 8.6-8.7, P[pipeline fails] <= P[fails | perception works] + P[perception fails],
+  with 0-3 retries: the first term from table 8.2's conditional-model rollouts (their stored attempts), the second
+  from table 8.1's naive campaign at 4 cm (and, beside it, from the pipeline's own fused look, table 8.2's row).
 - ``fig-8-2``: (a) distinct failing textures found by the failure search (thesis alg. 3) against random-y search at
   equal budgets, per threshold; (b) the relative variance of table 8.1's splitting estimates, graph against uniform.
 
@@ -32,16 +35,19 @@ import numpy as np  # noqa: E402
 
 from common.provenance import code_commit, machine  # noqa: E402
 from services.results_doc import write_results  # noqa: E402
-from services.risk.reproduce import stored_or_run, wilson  # noqa: E402
+from services.risk.perception_errors import PERCEPTION_TOL  # noqa: E402
+from services.risk.reproduce import perception_row, stored_or_run, wilson  # noqa: E402
 from services.risk.results import tail_probability  # noqa: E402
 from services.risk.service import DEFAULT_STORE  # noqa: E402
 from services.risk.store import Store  # noqa: E402
 
-TARGETS = ("table-8.1", "fig-8-2")
+TARGETS = ("table-8.1", "fig-8-2", "whole-system")
 SCENARIO = "textures/mug"
 THRESHOLDS_CM = (12.0, 13.5, 15.0, 16.0)
 SEED = 81000  # splitting run i of either proposal has seed SEED + i (common random numbers)
 GRAPH_UNIFORM_WEIGHT = 0.05
+RESULTS = Path(__file__).parents[2] / "bench" / "results" / "risk"
+PIPELINE_ROWS = RESULTS / "pipeline-rows-20261218-155036-ba6b92" / "evaluations.jsonl"  # table 8.2's conditional row
 
 
 @dataclass(frozen=True)
@@ -192,7 +198,44 @@ def fig_8_2(store: Store, budget: Budget, mode: str, out: Path) -> tuple[list[st
     return lines, {"found": {f"{e} {t:g}": c for (e, t), c in found.items()}, **table_data}
 
 
-BUILDERS = {"table-8.1": table_8_1, "fig-8-2": fig_8_2}
+def perception_failures(store: Store, budget: Budget, mode: str, out: Path) -> tuple[int, int]:
+    """(failures, evaluations) at PERCEPTION_TOL of table 8.1's naive campaign; its risks and textures are kept in
+    ``out``/naive-risks.npz (the inputs follow from its seed)."""
+    naive_id = stored_or_run(store, "naive Monte Carlo", naive_text(budget), mode)
+    ev = store.evaluations(naive_id)
+    risks = np.where(np.isnan(ev["risk"]), np.inf, ev["risk"])
+    np.savez_compressed(out / "naive-risks.npz", index=ev["idx"], risk_cm=risks.astype(np.float32), texture=ev["y"].astype(np.int16))
+    return int((risks >= 100.0 * PERCEPTION_TOL).sum()), len(risks)
+
+
+def whole_system(store: Store, budget: Budget, mode: str, out: Path, pipeline: Path = PIPELINE_ROWS) -> tuple[list[str], dict]:
+    """Eqs. 8.6-8.7: P[pipeline fails] <= P[fails | perception works] + P[perception fails], with 0-RETRIES retries."""
+    from services.risk.pipeline import RETRIES, failed_after
+
+    k_look, n_look = perception_failures(store, budget, mode, out)
+    rows = [json.loads(line) for line in pipeline.read_text().splitlines() if line]
+    n_own, k_own, _ = perception_row()  # table 8.2's: the pipeline's own fused look
+    lines = [f"| retries | P[fails \\| perception works] (`{pipeline.parent.name}`, {len(rows)} rollouts) | "
+             f"P[perception fails] at {100 * PERCEPTION_TOL:g} cm, `{SCENARIO}` naive | bound (eq. 8.7) | the same with the pipeline's own look "
+             f"({k_own}/{n_own:,}) |", "|---|---|---|---|---|"]
+    look = k_look / n_look
+    look_high = wilson(k_look, n_look)[1]
+    own, own_high = k_own / n_own, wilson(k_own, n_own)[1]
+    bounds = []
+    for r in range(RETRIES + 1):
+        k = sum(failed_after(row["detail"], r) for row in rows)
+        low, high = wilson(k, len(rows))
+        bounds.append(k / len(rows) + look)
+        lines.append(f"| {r} | {k}/{len(rows)} = {k / len(rows):.3g} [{low:.2g}, {high:.2g}] | {k_look}/{n_look:,} = {look:.3g} "
+                     f"[{wilson(k_look, n_look)[0]:.2g}, {look_high:.2g}] | **{bounds[-1]:.3g}** (≤ {high + look_high:.2g}) | "
+                     f"{k / len(rows) + own:.3g} (≤ {high + own_high:.2g}) |")
+    lines += ["", "The upper ends add the two 95 % Wilson upper limits (conservative). A retry re-plans and re-executes on the "
+              "episode's own failure detection; the perception term is the single-view rate of table 8.1's scenario "
+              "(its wider poses, scales, cameras and lights), counted once."]
+    return lines, {"bound": bounds, "perception": [k_look, n_look], "pipeline_rows": str(pipeline)}
+
+
+BUILDERS = {"table-8.1": table_8_1, "fig-8-2": fig_8_2, "whole-system": whole_system}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -217,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     footer = (f"\n`{command}`: scenario `{SCENARIO}`, splitting N = {budget.samples_per_level} per level, p0 = 0.1, seeds "
               f"{SEED}..{SEED + budget.runs - 1} for both proposals; {budget.workers} workers; "
               f"{(time.perf_counter() - started) / 60:.1f} min (campaigns reused from the store take none); commit "
-              f"{prov['commit']}; {prov['machine']}. Plot: `{out / (args.target + '.png')}`.")
+              f"{prov['commit']}; {prov['machine']}." + (f" Plot: `{plot}`." if (plot := out / f"{args.target}.png").exists() else ""))
     text = "\n".join(lines) + "\n" + footer
     (out / f"{args.target}.md").write_text(text + "\n")
     (out / f"{args.target}.json").write_text(json.dumps(data, indent=1) + "\n")

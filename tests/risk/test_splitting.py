@@ -122,3 +122,14 @@ def test_the_tail_of_a_run_gives_what_a_run_to_a_lower_threshold_gives():
         low = dataclasses.replace(high, threshold=t)
         assert result.probability_at(t) == run(_splitting(low, seed=6), low.risk).probability
     assert result.probability_at(-1e9) == 1.0  # the first, i.i.d. population's share
+
+
+@pytest.mark.statistical
+def test_the_graph_proposal_with_uniform_jumps_is_unbiased_on_a_disconnected_graph():
+    """bench/risk_disconnected.py makes the 1,000-run check; this is its 200-run smoke at 3 SE."""
+    problem = make_problem("clustered-shifted-linear-d2-b4")
+    graph = KnnGraph.from_embedding(problem.y_embedding, k=5)
+    assert graph.n_components() >= 4  # one or more per cluster: Y moves along edges never leave a cluster
+    estimates = np.array([run(_splitting(problem, seed, n=300), problem.risk).probability for seed in range(200)])
+    standard_error = estimates.std(ddof=1) / np.sqrt(len(estimates))
+    assert abs(estimates.mean() - problem.exact_probability) < 3 * standard_error

@@ -108,3 +108,17 @@ def test_a_worker_process_gives_the_in_process_risks(tmp_path):
 
     in_process = risks("in-process")
     assert len(in_process) == 6 and in_process == risks("spawn")
+
+
+def test_the_reproduce_campaigns_parse_with_their_threshold_and_y_proposal():
+    from services.risk import texture_tables as tt
+    from services.risk.campaign_config import Algorithm, YProposalKind
+
+    for proposal in ("graph", "uniform"):
+        config = parse_config(tt.splitting_text(tt.FULL, proposal, 3))
+        assert config.algorithm is Algorithm.SPLITTING and config.threshold == max(tt.THRESHOLDS_CM)
+        assert config.splitting.y_proposal is YProposalKind(proposal) and config.seed == tt.SEED + 3
+    naive = parse_config(tt.naive_text(tt.FULL))
+    assert naive.budget == tt.FULL.naive and naive.threshold == min(tt.THRESHOLDS_CM)
+    search = parse_config(tt.search_text(tt.FULL, "random", 15.0, 0))
+    assert search.algorithm is Algorithm.SEARCH and search.search.expansion.value == "random" and search.threshold == 15.0
