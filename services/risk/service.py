@@ -242,7 +242,7 @@ def cmd_replay(args) -> int:
     video = args.video or Path("runs") / f"replay-{args.target}-{args.index}.mp4"
     if hasattr(risk, "replay"):
         value, again = risk.replay(x, y, seed, video)
-        print(f"kpam risk: video {video}")
+        print(f"kpam risk: {'picture ' + again.pop('artifact') if 'artifact' in again else f'video {video}'}")
     else:
         value, again = float(risk(x[None], np.array([y]), np.array([seed], np.uint64))[0]), {}
     print(f"kpam risk: evaluation {args.index} of {args.target} ({config.scenario}): x {np.round(x, 4).tolist()}, y {y}, "

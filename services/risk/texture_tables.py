@@ -157,14 +157,17 @@ def _plot_estimates(graph: np.ndarray, uniform: np.ndarray, naive_risks: np.ndar
 
 
 def fig_8_2(store: Store, budget: Budget, mode: str, out: Path) -> tuple[list[str], dict]:
-    found = {}
+    found, worst = {}, []
     for expansion in ("graph", "random"):
         for t in THRESHOLDS_CM:
             counts = []
             for run in range(budget.search_runs):
                 cid = stored_or_run(store, f"failure search ({expansion}) at {t:g} cm run {run}", search_text(budget, expansion, t, run), mode)
                 counts.append(len(set(store.campaign(cid).result["failures"]["ys"])))
+                if expansion == "graph" and t == max(THRESHOLDS_CM):
+                    worst.append(store.evaluations(cid))
             found[(expansion, t)] = counts
+    _failure_montage(worst, out / "fig-8-2-failures.png")
     _, table_data = table_8_1(store, budget, mode, out)
     relvar = table_data["relative_variance"]
     lines = ["(a) distinct failing textures found by the failure search, "
@@ -233,6 +236,30 @@ def whole_system(store: Store, budget: Budget, mode: str, out: Path, pipeline: P
               "episode's own failure detection; the perception term is the single-view rate of table 8.1's scenario "
               "(its wider poses, scales, cameras and lights), counted once."]
     return lines, {"bound": bounds, "perception": [k_look, n_look], "pipeline_rows": str(pipeline)}
+
+
+def _failure_montage(evaluations: list[dict], path: Path, n: int = 8) -> None:
+    """The views of the n riskiest evaluations of distinct textures (what perception saw, the truth green, its
+    keypoints yellow), re-rendered from their stored inputs and seeds."""
+    from PIL import Image
+
+    from services.risk.textures.scenario import TextureRisk
+
+    rows = [(float(ev["risk"][i]), ev["x"][i], int(ev["y"][i]), int(ev["seed"][i])) for ev in evaluations for i in range(len(ev["idx"]))]
+    chosen, seen = [], set()
+    for row in sorted(rows, key=lambda r: -r[0] if np.isfinite(r[0]) else 0.0):
+        if row[2] not in seen:
+            chosen.append(row)
+            seen.add(row[2])
+        if len(chosen) == n:
+            break
+    if not chosen:
+        return
+    risk = TextureRisk()
+    tiles = [risk.picture(x, y, seed)[1] for _, x, y, seed in chosen]
+    risk.renderer.close()
+    tiles += [np.zeros_like(tiles[0])] * (-len(tiles) % 4)
+    Image.fromarray(np.concatenate([np.concatenate(tiles[i:i + 4], axis=1) for i in range(0, len(tiles), 4)], axis=0)).save(path)
 
 
 BUILDERS = {"table-8.1": table_8_1, "fig-8-2": fig_8_2, "whole-system": whole_system}

@@ -122,3 +122,21 @@ def test_the_reproduce_campaigns_parse_with_their_threshold_and_y_proposal():
     assert naive.budget == tt.FULL.naive and naive.threshold == min(tt.THRESHOLDS_CM)
     search = parse_config(tt.search_text(tt.FULL, "random", 15.0, 0))
     assert search.algorithm is Algorithm.SEARCH and search.search.expansion.value == "random" and search.threshold == 15.0
+
+
+def test_a_stored_evaluation_replays_to_its_risk_with_a_picture_of_the_view(tmp_path, capsys):
+    from services.risk.campaign import Campaign
+    from services.risk.pool import LocalPool
+    from services.risk.service import main as risk_main
+
+    text = 'scenario = "textures/mug"\nalgorithm = "naive"\nseed = 2\nbudget = 3\nworkers = 1\nbatch_size = 3\n'
+    store = Store(tmp_path / "s.sqlite")
+    cid = store.create_campaign(text)
+    Campaign(store, cid, parse_config(text), LocalPool(3), show_progress=False).run()
+    with pytest.raises(SystemExit) as done:
+        risk_main(["replay", cid, "2", "--store", str(tmp_path / "s.sqlite"), "--video", str(tmp_path / "view.mp4")])
+    out = capsys.readouterr().out
+    assert done.value.code == 0 and "replay matches" in out, out
+    from PIL import Image
+
+    assert Image.open(tmp_path / "view.png").size == (3 * RESOLUTION[0], 3 * RESOLUTION[1])

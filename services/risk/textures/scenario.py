@@ -31,7 +31,7 @@ from services.risk.empirical import EmpiricalSet
 from services.risk.priors import BoxUniform
 from services.risk.scenarios import Scenario, register
 from services.risk.textures import texture_set
-from services.risk.textures.renderer import TextureSwitchRenderer, View
+from services.risk.textures.renderer import Frame, TextureSwitchRenderer, View
 
 RESOLUTION = views.DEFAULT_SIZE  # [px] width, height: what the keypoint network was trained on (episodes render 320x240)
 LYING_FRACTION = views.LYING_PROBABILITY["mug"]  # of the `lying` coordinate's range: the mug lies on its side
@@ -109,25 +109,24 @@ class TextureRisk:
     def __call__(self, xs: np.ndarray, ys: np.ndarray, seeds: np.ndarray) -> np.ndarray:
         return self.with_details(xs, ys, seeds)[0]
 
-    def with_details(self, xs: np.ndarray, ys: np.ndarray, seeds: np.ndarray) -> tuple[np.ndarray, list[dict]]:
+    def sense(self, x: np.ndarray, y: int, seed: int) -> tuple[Frame, np.ndarray, np.ndarray, np.ndarray]:
+        """The frame of (x, y), the sensor's noisy RGB and depth (noise from ``seed``) and the segmentation's mask."""
         from services.perception.segmentation import segment_target
         from services.simulator.sensor_noise import SensorNoise
 
-        frames, masks, images = [], [], []
-        for x, y, seed in zip(xs, ys, seeds):
-            frame = self.renderer.render(view_of(x, self.renderer), self.textures[int(y)])
-            rgb, depth = SensorNoise().apply(frame.rgb, frame.depth, frame.K, np.random.default_rng(int(seed)))
-            try:
-                mask = segment_target(depth, frame.K, frame.X_WC).mask
-            except ValueError:  # no support plane in view
-                mask = np.zeros(depth.shape, np.uint8)
-            frames.append(frame)
-            masks.append(mask)
-            images.append((rgb, depth))
-        found = self.detector.detect_many([(rgb, depth, mask, f.K, f.X_WC) for (rgb, depth), mask, f in zip(images, masks, frames)],
-                                         chunk=NET_CHUNK)
+        frame = self.renderer.render(view_of(x, self.renderer), self.textures[int(y)])
+        rgb, depth = SensorNoise().apply(frame.rgb, frame.depth, frame.K, np.random.default_rng(int(seed)))
+        try:
+            mask = segment_target(depth, frame.K, frame.X_WC).mask
+        except ValueError:  # no support plane in view
+            mask = np.zeros(depth.shape, np.uint8)
+        return frame, rgb, depth, mask
+
+    def with_details(self, xs: np.ndarray, ys: np.ndarray, seeds: np.ndarray) -> tuple[np.ndarray, list[dict]]:
+        sensed = [self.sense(x, y, seed) for x, y, seed in zip(xs, ys, seeds)]
+        found = self.detector.detect_many([(rgb, depth, mask, f.K, f.X_WC) for f, rgb, depth, mask in sensed], chunk=NET_CHUNK)
         risks, details = [], []
-        for f, mask, out in zip(frames, masks, found):
+        for (f, _, _, mask), out in zip(sensed, found):
             if out is None:
                 risks.append(RISK_NO_DETECTION)
                 details.append({"detected": False, "mask_px": int(mask.sum())})
@@ -137,6 +136,34 @@ class TextureRisk:
             details.append({"detected": True, "mask_px": int(mask.sum()),
                             "errors_cm": {k: round(float(e), 3) for k, e in zip(self.renderer.keypoint_names, errors_cm)}})
         return np.array(risks), details
+
+
+    def picture(self, x: np.ndarray, y: int, seed: int) -> tuple[float, np.ndarray]:
+        """The risk of (x, y; seed) and what perception saw: the noisy RGB, the mask tinted red, the true keypoints
+        green and the detected ones yellow (3×3 px), upscaled 3×."""
+        from common.camera import project
+
+        risks, _ = self.with_details(x[None], np.array([y]), np.array([seed], np.uint64))
+        frame, rgb, depth, mask = self.sense(x, y, seed)
+        found = self.detector.detect_many([(rgb, depth, mask, frame.K, frame.X_WC)], chunk=NET_CHUNK)[0]
+        image = rgb.copy()
+        image[mask > 0] = (0.6 * image[mask > 0] + [102, 0, 0]).astype(np.uint8)
+        marks = [(project(frame.K, frame.X_WC, frame.keypoints_W), (0, 255, 0))] + ([] if found is None else [(found[0], (255, 255, 0))])
+        for uvz, colour in marks:
+            for u, v, _ in uvz:
+                u, v = int(round(u)), int(round(v))
+                image[max(v - 1, 0):v + 2, max(u - 1, 0):u + 2] = colour
+        return float(risks[0]), np.kron(image, np.ones((3, 3, 1), np.uint8))
+
+    def replay(self, x: np.ndarray, y: int, seed: int, video) -> tuple[float, dict]:
+        """`kpam risk replay`: the risk again, and the picture of the view beside ``video`` (as a PNG)."""
+        from PIL import Image
+
+        risk, image = self.picture(x, y, seed)
+        path = video.with_suffix(".png")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray(image).save(path)
+        return risk, {"artifact": str(path)}
 
 
 def texture_scenario() -> Scenario:
