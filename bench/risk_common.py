@@ -1,8 +1,35 @@
-"""Shared by the risk benchmarks: run statistics against the exact probability."""
+"""Shared by the risk benchmarks: run statistics against the exact probability, risk workers on loopback and their
+throughput."""
 
 from __future__ import annotations
 
+import tempfile
+import time
+from pathlib import Path
+
 import numpy as np
+
+from common.bus import free_loopback_endpoint
+from common.messages import EvaluateRequest
+from services.supervisor import Supervisor
+
+
+def spawn_risk_workers(n: int) -> Supervisor:
+    """A private router and ``n`` `kpam risk worker` processes on loopback (logs in a temporary folder)."""
+    sup = Supervisor(free_loopback_endpoint(), Path(tempfile.mkdtemp(prefix="kpam-bench-")))
+    sup.start("router", ["router", "--listen", sup.endpoint])
+    for i in range(n):
+        sup.start(f"worker{i}", ["risk", "worker", "--instance", f"w{i}", "--connect", sup.endpoint])
+    return sup
+
+
+def rate(pool, req: EvaluateRequest) -> float:
+    """Evaluations per second for one batch through ``pool``."""
+    got = []
+    started = time.perf_counter()
+    pool.evaluate(req, lambda part, reply: got.append(len(reply.risks)))
+    assert sum(got) == len(req.indices)
+    return len(req.indices) / (time.perf_counter() - started)
 
 
 def run_statistics(estimates: np.ndarray, exact: float, covered: np.ndarray) -> dict[str, float]:

@@ -5,18 +5,15 @@ Targets: bus / in-process >= 0.8 per worker; 2 workers / 1 worker >= 1.7."""
 from __future__ import annotations
 
 import argparse
-import tempfile
-import time
-from pathlib import Path
 
 import numpy as np
 
 from bench.report import write
-from common.bus import Bus, BusConfig, free_loopback_endpoint
+from bench.risk_common import rate, spawn_risk_workers
+from common.bus import Bus, BusConfig
 from common.messages import EvaluateRequest
 from services.risk.pool import BusPool, LocalPool
 from services.risk.scenarios import make_scenario
-from services.supervisor import Supervisor
 
 SCENARIO = "bench/linear-d10-b5-10ms"
 
@@ -27,26 +24,13 @@ def batch(n: int, seed: int) -> EvaluateRequest:
     return EvaluateRequest("bench", SCENARIO, np.arange(n), np.arange(n), xs, np.zeros(n, dtype=int))
 
 
-def rate(pool, req: EvaluateRequest) -> float:
-    """Evaluations per second for one batch through ``pool``."""
-    got = []
-    t0 = time.perf_counter()
-    pool.evaluate(req, lambda part, reply: got.append(len(reply.risks)))
-    elapsed = time.perf_counter() - t0
-    assert sum(got) == len(req.indices)
-    return len(req.indices) / elapsed
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--evaluations", type=int, default=400, help="evaluations per measurement")
     parser.add_argument("--batch-size", type=int, default=20, help="evaluations per request to a worker")
     parser.add_argument("--repeats", type=int, default=3, help="measurements per case (alternated)")
     args = parser.parse_args()
-    sup = Supervisor(free_loopback_endpoint(), Path(tempfile.mkdtemp(prefix="kpam-bench-")))
-    sup.start("router", ["router", "--listen", sup.endpoint])
-    for i in range(2):
-        sup.start(f"worker{i}", ["risk", "worker", "--instance", f"w{i}", "--connect", sup.endpoint])
+    sup = spawn_risk_workers(2)
     rates = {"in-process": [], "1 worker": [], "2 workers": []}
     try:
         with Bus(BusConfig(connect=(sup.endpoint,))) as bus:

@@ -8,19 +8,17 @@ Target: >= 100 evaluations per second on 2 cores (moonshot 200).
 from __future__ import annotations
 
 import argparse
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
 from bench.report import write
-from common.bus import Bus, BusConfig, free_loopback_endpoint
+from bench.risk_common import rate, spawn_risk_workers
+from common.bus import Bus, BusConfig
 from common.messages import EvaluateRequest
 from services.risk.pool import BusPool, LocalPool
 from services.risk.scenarios import make_scenario
 from services.risk.worker import use_one_core
-from services.supervisor import Supervisor
 
 SCENARIO = "textures/mug"
 TARGET = 100.0  # [evaluations/s] on 2 cores
@@ -31,15 +29,6 @@ def batch(n: int, seed: int) -> EvaluateRequest:
     rng = np.random.default_rng(seed)
     xs, ys = scenario.x_prior.sample(rng, n), scenario.y_set.sample(rng, n)
     return EvaluateRequest("bench", SCENARIO, np.arange(n), rng.integers(0, 2**62, n), xs, ys)
-
-
-def rate(pool, req: EvaluateRequest) -> float:
-    """Evaluations per second for one batch through ``pool``."""
-    got = []
-    started = time.perf_counter()
-    pool.evaluate(req, lambda part, reply: got.append(len(reply.risks)))
-    assert sum(got) == len(req.indices)
-    return len(req.indices) / (time.perf_counter() - started)
 
 
 def stage_ms(req: EvaluateRequest) -> dict[str, float]:
@@ -75,10 +64,7 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=25, help="evaluations per request to a worker")
     parser.add_argument("--repeats", type=int, default=3, help="measurements per case (alternated)")
     args = parser.parse_args()
-    sup = Supervisor(free_loopback_endpoint(), Path(tempfile.mkdtemp(prefix="kpam-bench-")))
-    sup.start("router", ["router", "--listen", sup.endpoint])
-    for i in range(2):
-        sup.start(f"worker{i}", ["risk", "worker", "--instance", f"w{i}", "--connect", sup.endpoint])
+    sup = spawn_risk_workers(2)
     rates: dict[str, list[float]] = {"2 workers over the bus": [], "1 in-process": []}
     try:
         with Bus(BusConfig(connect=(sup.endpoint,))) as bus:

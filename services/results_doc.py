@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 RESULTS = Path("docs/results.md")
@@ -17,3 +18,16 @@ def write_results(target: str, text: str, path: Path = RESULTS) -> None:
     else:
         doc = doc.rstrip("\n") + f"\n\n{block}\n"
     path.write_text(doc)
+
+
+def publish(target: str, text: str, out: Path, provenance: dict, quick: bool, data: dict | None = None) -> None:
+    """A `kpam reproduce` target's output: ``out``/TARGET.md, provenance.json (and TARGET.json with ``data``), the text
+    printed, and unless ``quick`` put into docs/results.md."""
+    (out / f"{target}.md").write_text(text + "\n")
+    if data is not None:
+        (out / f"{target}.json").write_text(json.dumps(data, indent=1) + "\n")
+    (out / "provenance.json").write_text(json.dumps(provenance, indent=1) + "\n")
+    print(text)
+    if not quick:
+        write_results(target, text)
+    print(f"kpam reproduce: {out}")

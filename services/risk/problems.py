@@ -92,33 +92,24 @@ def shifted_linear(dim: int, beta: float, n_items: int, seed: int) -> AnalyticPr
     """X ~ N(0, I_d) and Y of n_items with shifts s_y ~ U[-1, 1] (seeded): r = sum(x)/sqrt(d) + s_y.
     P = mean_y Phi(s_y - beta). The embedding of y is its shift, so the kNN graph joins
     items of similar risk."""
-    rng = np.random.default_rng(seed)
-    shifts = rng.uniform(-1.0, 1.0, size=n_items)
-    return AnalyticProblem(
-        f"shifted-linear d={dim} beta={beta:.4g} M={n_items}",
-        Gaussian.standard(dim),
-        _ShiftedLinearRisk(np.full(dim, 1.0 / np.sqrt(dim)), shifts),
-        beta,
-        float(np.mean(norm.sf(beta - shifts))),
-        y_embedding=shifts[:, None],
-    )
+    shifts = np.random.default_rng(seed).uniform(-1.0, 1.0, size=n_items)
+    return _shifted(f"shifted-linear d={dim} beta={beta:.4g} M={n_items}", dim, beta, shifts, shifts[:, None])
+
+
+def _shifted(name: str, dim: int, beta: float, shifts: np.ndarray, embedding: np.ndarray) -> AnalyticProblem:
+    """r = sum(x)/sqrt(d) + s_y under N(0, I_d), Y embedded by ``embedding``: P = mean_y Phi(s_y - beta)."""
+    return AnalyticProblem(name, Gaussian.standard(dim), _ShiftedLinearRisk(np.full(dim, 1.0 / np.sqrt(dim)), shifts), beta,
+                           float(np.mean(norm.sf(beta - shifts))), y_embedding=embedding)
 
 
 def clustered_shifted_linear(dim: int, beta: float, n_items: int, n_clusters: int, seed: int) -> AnalyticProblem:
     """The shifted-linear problem with Y in ``n_clusters`` far-apart clusters, so that its kNN graph (k < the
     cluster size) has one component per cluster: the shifts of cluster c are uniform within 0.1 of its centre, the
     centres evenly spaced in [-1, 1]; the embedding puts the clusters 100 apart. P = mean_y Phi(s_y - beta)."""
-    rng = np.random.default_rng(seed)
     cluster = np.arange(n_items) % n_clusters
-    shifts = np.linspace(-1.0, 1.0, n_clusters)[cluster] + rng.uniform(-0.1, 0.1, size=n_items)
-    return AnalyticProblem(
-        f"clustered-shifted-linear d={dim} beta={beta:.4g} M={n_items} clusters={n_clusters}",
-        Gaussian.standard(dim),
-        _ShiftedLinearRisk(np.full(dim, 1.0 / np.sqrt(dim)), shifts),
-        beta,
-        float(np.mean(norm.sf(beta - shifts))),
-        y_embedding=np.column_stack([100.0 * cluster, shifts]),
-    )
+    shifts = np.linspace(-1.0, 1.0, n_clusters)[cluster] + np.random.default_rng(seed).uniform(-0.1, 0.1, size=n_items)
+    return _shifted(f"clustered-shifted-linear d={dim} beta={beta:.4g} M={n_items} clusters={n_clusters}", dim, beta, shifts,
+                    np.column_stack([100.0 * cluster, shifts]))
 
 
 PROBLEMS: dict[str, Callable[[], AnalyticProblem]] = {

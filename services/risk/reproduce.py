@@ -44,7 +44,7 @@ from services.risk.perception_errors import PERCEPTION_TOL  # noqa: E402
 from services.risk.pipeline import ERROR_MODELS, RETRIES, ROLLOUT_VERSION, THRESHOLD, failed_after, scenario_name  # noqa: E402
 from services.risk.service import DEFAULT_STORE, run_campaign  # noqa: E402
 from services.risk.store import Store  # noqa: E402
-from services.results_doc import write_results  # noqa: E402
+from services.results_doc import publish  # noqa: E402
 
 TARGETS = ("table-8.2", "table-8.3", "fig-8-4")
 TASK = "mug_on_shelf"
@@ -254,13 +254,8 @@ def main(argv: list[str] | None = None) -> int:
     footer = (f"\n`{command}`: at most {budget.cap} rollouts per row, stopping at {STOP_FAILURES} failures or a relative "
               f"half-width of {STOP_HALF_WIDTH}{' (not applied: --quick)' if args.quick else ''}; {budget.workers} workers; "
               f"{(time.perf_counter() - t0) / 60:.1f} min; commit {prov['commit']}; {prov['machine']}.")
-    text = "\n".join(lines) + "\n" + footer
-    (out / f"{args.target}.md").write_text(text + "\n")
-    (out / "provenance.json").write_text(json.dumps({**prov, "command": command, "budget": dataclasses.asdict(budget)}, indent=1) + "\n")
-    print(text)
-    if not args.quick:
-        write_results(args.target, text)
-    print(f"kpam reproduce: {out}")
+    publish(args.target, "\n".join(lines) + "\n" + footer, out, {**prov, "command": command, "budget": dataclasses.asdict(budget)},
+            args.quick)
     return 0
 
 

@@ -34,7 +34,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from common.provenance import code_commit, machine  # noqa: E402
-from services.results_doc import write_results  # noqa: E402
+from services.results_doc import publish  # noqa: E402
 from services.risk.perception_errors import PERCEPTION_TOL  # noqa: E402
 from services.risk.reproduce import perception_row, stored_or_run, wilson  # noqa: E402
 from services.risk.results import tail_probability  # noqa: E402
@@ -288,14 +288,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{SEED}..{SEED + budget.runs - 1} for both proposals; {budget.workers} workers; "
               f"{(time.perf_counter() - started) / 60:.1f} min (campaigns reused from the store take none); commit "
               f"{prov['commit']}; {prov['machine']}." + (f" Plot: `{plot}`." if (plot := out / f"{args.target}.png").exists() else ""))
-    text = "\n".join(lines) + "\n" + footer
-    (out / f"{args.target}.md").write_text(text + "\n")
-    (out / f"{args.target}.json").write_text(json.dumps(data, indent=1) + "\n")
-    (out / "provenance.json").write_text(json.dumps({**prov, "command": command, "budget": asdict(budget)}, indent=1) + "\n")
-    print(text)
-    if not args.quick:
-        write_results(args.target, text)
-    print(f"kpam reproduce: {out}")
+    publish(args.target, "\n".join(lines) + "\n" + footer, out, {**prov, "command": command, "budget": asdict(budget)}, args.quick, data)
     return 0
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from services.results_doc import write_results
 from services.risk import reproduce
 from services.risk.campaign import Campaign
 from services.risk.campaign_config import parse_config
@@ -15,8 +16,8 @@ from services.risk.store import Store
 def test_results_go_between_the_targets_markers_and_replace_what_was_there(tmp_path):
     doc = tmp_path / "results.md"
     doc.write_text("# Results\n\nbefore\n")
-    reproduce.write_results("table-8.2", "| a |", doc)
-    reproduce.write_results("table-8.2", "| b |", doc)
+    write_results("table-8.2", "| a |", doc)
+    write_results("table-8.2", "| b |", doc)
     text = doc.read_text()
     assert text.count("<!-- reproduce:table-8.2 -->") == 1 and "| b |" in text and "| a |" not in text and "before" in text
 
