@@ -203,11 +203,12 @@ def fig_8_2(store: Store, budget: Budget, mode: str, out: Path) -> tuple[list[st
 
 def perception_failures(store: Store, budget: Budget, mode: str, out: Path) -> tuple[int, int]:
     """(failures, evaluations) at PERCEPTION_TOL of table 8.1's naive campaign; its risks and textures are kept in
-    ``out``/naive-risks.npz (the inputs follow from its seed)."""
+    ``out``/naive-risks.npz with each evaluation's seed (its input follows from the campaign's seed and index)."""
     naive_id = stored_or_run(store, "naive Monte Carlo", naive_text(budget), mode)
     ev = store.evaluations(naive_id)
     risks = np.where(np.isnan(ev["risk"]), np.inf, ev["risk"])
-    np.savez_compressed(out / "naive-risks.npz", index=ev["idx"], risk_cm=risks.astype(np.float32), texture=ev["y"].astype(np.int16))
+    np.savez_compressed(out / "naive-risks.npz", index=ev["idx"], seed=ev["seed"].astype(np.uint64),
+                        risk_cm=risks.astype(np.float32), texture=ev["y"].astype(np.int16))
     return int((risks >= 100.0 * PERCEPTION_TOL).sum()), len(risks)
 
 
