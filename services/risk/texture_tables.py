@@ -12,8 +12,8 @@ risk campaigns of the `textures/mug` scenario (services/risk/textures/scenario.p
 - ``fig-8-2``: (a) distinct failing textures found by the failure search (thesis alg. 3) against random-y search at
   equal budgets, per threshold; (b) the relative variance of table 8.1's splitting estimates, graph against uniform.
 
-THRESHOLDS_CM were chosen on a development run (seed 900001, not reused; docs/results.md) so that the rates span
-about 1e-3 to 1e-6. Each campaign is reused from the store when one of the same configuration exists (resumed where
+THRESHOLDS_CM were chosen on a development run (seed 900001, not reused; docs/results.md) to span about 1e-3 to
+1e-6; table 8.1 measured 8.8e-4 to 8e-5 (a floor of missed segmentations, docs/results.md). Each campaign is reused from the store when one of the same configuration exists (resumed where
 it was interrupted). Each target writes Markdown, a PNG and provenance.json under runs/, and, unless ``--quick``,
 its table into docs/results.md between ``<!-- reproduce:TARGET -->`` markers.
 """
