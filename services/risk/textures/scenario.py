@@ -122,30 +122,32 @@ class TextureRisk:
             mask = np.zeros(depth.shape, np.uint8)
         return frame, rgb, depth, mask
 
-    def with_details(self, xs: np.ndarray, ys: np.ndarray, seeds: np.ndarray) -> tuple[np.ndarray, list[dict]]:
+    def _perceive(self, xs: np.ndarray, ys: np.ndarray, seeds: np.ndarray) -> tuple[list, list]:
+        """Each evaluation's ``sense`` and the detector's output for it (None where nothing was segmented)."""
         sensed = [self.sense(x, y, seed) for x, y, seed in zip(xs, ys, seeds)]
         found = self.detector.detect_many([(rgb, depth, mask, f.K, f.X_WC) for f, rgb, depth, mask in sensed], chunk=NET_CHUNK)
-        risks, details = [], []
-        for (f, _, _, mask), out in zip(sensed, found):
-            if out is None:
-                risks.append(RISK_NO_DETECTION)
-                details.append({"detected": False, "mask_px": int(mask.sum())})
-                continue
-            errors_cm = 100.0 * np.linalg.norm(out[1] - f.keypoints_W, axis=1)
-            risks.append(float(errors_cm.max()))
-            details.append({"detected": True, "mask_px": int(mask.sum()),
-                            "errors_cm": {k: round(float(e), 3) for k, e in zip(self.renderer.keypoint_names, errors_cm)}})
-        return np.array(risks), details
+        return sensed, found
 
+    def _score(self, frame: Frame, mask: np.ndarray, out) -> tuple[float, dict]:
+        """The risk [cm] of one detector output against the frame's truth, and its details."""
+        if out is None:
+            return RISK_NO_DETECTION, {"detected": False, "mask_px": int(mask.sum())}
+        errors_cm = 100.0 * np.linalg.norm(out[1] - frame.keypoints_W, axis=1)
+        return float(errors_cm.max()), {"detected": True, "mask_px": int(mask.sum()),
+                                        "errors_cm": {k: round(float(e), 3) for k, e in zip(self.renderer.keypoint_names, errors_cm)}}
+
+    def with_details(self, xs: np.ndarray, ys: np.ndarray, seeds: np.ndarray) -> tuple[np.ndarray, list[dict]]:
+        sensed, found = self._perceive(xs, ys, seeds)
+        scored = [self._score(f, mask, out) for (f, _, _, mask), out in zip(sensed, found)]
+        return np.array([risk for risk, _ in scored]), [detail for _, detail in scored]
 
     def picture(self, x: np.ndarray, y: int, seed: int) -> tuple[float, np.ndarray]:
         """The risk of (x, y; seed) and what perception saw: the noisy RGB, the mask tinted red, the true keypoints
         green and the detected ones yellow (3×3 px), upscaled 3×."""
         from common.camera import project
 
-        risks, _ = self.with_details(x[None], np.array([y]), np.array([seed], np.uint64))
-        frame, rgb, depth, mask = self.sense(x, y, seed)
-        found = self.detector.detect_many([(rgb, depth, mask, frame.K, frame.X_WC)], chunk=NET_CHUNK)[0]
+        [(frame, rgb, _, mask)], [found] = self._perceive(x[None], np.array([y]), np.array([seed], np.uint64))
+        risk, _ = self._score(frame, mask, found)
         image = rgb.copy()
         image[mask > 0] = (0.6 * image[mask > 0] + [102, 0, 0]).astype(np.uint8)
         marks = [(project(frame.K, frame.X_WC, frame.keypoints_W), (0, 255, 0))] + ([] if found is None else [(found[0], (255, 255, 0))])
@@ -153,7 +155,7 @@ class TextureRisk:
             for u, v, _ in uvz:
                 u, v = int(round(u)), int(round(v))
                 image[max(v - 1, 0):v + 2, max(u - 1, 0):u + 2] = colour
-        return float(risks[0]), np.kron(image, np.ones((3, 3, 1), np.uint8))
+        return risk, np.kron(image, np.ones((3, 3, 1), np.uint8))
 
     def replay(self, x: np.ndarray, y: int, seed: int, video) -> tuple[float, dict]:
         """`kpam risk replay`: the risk again, and the picture of the view beside ``video`` (as a PNG)."""
