@@ -26,8 +26,9 @@ log = logging.getLogger(__name__)
 
 def use_one_core() -> None:
     """A worker is one core (adding a core adds a worker): BLAS and OpenMP pools of one thread, and one for Mesa's
-    software rasteriser (llvmpipe) where no GL context exists yet; a user's LP_NUM_THREADS wins. Measured on 2 cores:
-    two `textures/mug` workers reach 89 evaluations/s single-threaded, 48 with the default pools."""
+    software rasteriser (llvmpipe) where no GL context exists yet; a user's LP_NUM_THREADS wins. On 2 cores
+    two `textures/mug` workers make ~100 evaluations/s single-threaded, 48 with the default pools
+    (`python -m bench.texture_risk_speed`)."""
     from threadpoolctl import threadpool_limits
 
     os.environ.setdefault("LP_NUM_THREADS", "1")
