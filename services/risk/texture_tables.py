@@ -1,19 +1,24 @@
 """`kpam reproduce table-8.1 | fig-8-2`: the deployed keypoint perception under texture switching (thesis 8.1.3), from
 risk campaigns of the `textures/mug` scenario (services/risk/textures/scenario.py).
 
-- ``table-8.1``: P[largest keypoint error >= t] at the four THRESHOLDS_CM, by naive Monte Carlo (NAIVE_BUDGET evaluations;
-  "N.A." where it saw no failure), by multi-level splitting with the graph proposal in Y (kNN over the texture VAE's
-  latent, GRAPH_UNIFORM_WEIGHT of its moves uniform jumps) and by splitting with uniform Y moves (the baseline): RUNS
-  runs each, mean ± standard deviation, evaluations per run. One splitting run reaches the highest threshold; the
-  lower ones are read from its populations (what a run to that threshold with the same seed gives).
+- ``table-8.1``: P[largest keypoint error >= t] at the four THRESHOLDS_CM. Naive Monte Carlo (NAIVE_BUDGET evaluations
+  of `textures/mug`) gives the rate of every view, and apart the views where the segmentation found nothing (a
+  detected miss, not a silent error: ~6e-5, a plateau above every threshold that splitting's chains rarely reach)
+  and the detected views off by >= t ("N.A." where it saw none). The silent errors are estimated by multi-level
+  splitting on `textures/mug/detected` (a miss scores 0) with the graph proposal in Y (kNN over the texture VAE's
+  latent, GRAPH_UNIFORM_WEIGHT of its moves uniform jumps) and with uniform Y moves (the baseline): RUNS runs each,
+  mean ± standard deviation, evaluations per run. One splitting run reaches the highest threshold; the lower ones
+  are read from its populations (what a run to that threshold with the same seed gives). P[error >= t or no
+  detection] = the misses' naive rate + the splitting estimate.
 - ``whole-system``: the bound of eqs. 8.6-8.7, P[pipeline fails] <= P[fails | perception works] + P[perception fails],
   with 0-3 retries: the first term from table 8.2's conditional-model rollouts (their stored attempts), the second
   from table 8.1's naive campaign at 4 cm (and, beside it, from the pipeline's own fused look, table 8.2's row).
-- ``fig-8-2``: (a) distinct failing textures found by the failure search (thesis alg. 3) against random-y search at
-  equal budgets, per threshold; (b) the relative variance of table 8.1's splitting estimates, graph against uniform.
+- ``fig-8-2``: (a) distinct failing textures (silent errors, `textures/mug/detected`) found by the failure search
+  (thesis alg. 3) against random-y search at equal budgets, per threshold; (b) the relative variance of table 8.1's
+  splitting estimates, graph against uniform.
 
-THRESHOLDS_CM were chosen on a development run (seed 900001, not reused; docs/results.md) to span about 1e-3 to
-1e-6; table 8.1 measured 8.8e-4 to 8e-5 (a floor of missed segmentations, docs/results.md). Each campaign is reused from the store when one of the same configuration exists (resumed where
+THRESHOLDS_CM were chosen on a development splitting run of `textures/mug/detected` (seed 900101, not reused:
+bench/results/risk/texture-tables-dev/) to span about 1e-3 to 1e-6. Each campaign is reused from the store when one of the same configuration exists (resumed where
 it was interrupted). Each target writes Markdown, a PNG and provenance.json under runs/, and, unless ``--quick``,
 its table into docs/results.md between ``<!-- reproduce:TARGET -->`` markers.
 """
@@ -42,9 +47,10 @@ from services.risk.service import DEFAULT_STORE  # noqa: E402
 from services.risk.store import Store  # noqa: E402
 
 TARGETS = ("table-8.1", "fig-8-2", "whole-system")
-SCENARIO = "textures/mug"
-THRESHOLDS_CM = (12.0, 13.5, 15.0, 16.0)
-SEED = 81000  # splitting run i of either proposal has seed SEED + i (common random numbers)
+SCENARIO = "textures/mug"  # naive Monte Carlo: every view, a miss scores RISK_NO_DETECTION
+SILENT_SCENARIO = "textures/mug/detected"  # splitting and the failure search: a miss scores 0
+THRESHOLDS_CM = (11.75, 14.0, 15.75, 17.0)  # the development run: 9.5e-4, 1.0e-4, 1.1e-5, 1.1e-6
+SEED = 82000  # (81000 at the thresholds of 6f9ead6, with misses in the splitting) splitting run i of either proposal has seed SEED + i (common random numbers)
 GRAPH_UNIFORM_WEIGHT = 0.05
 RESULTS = Path(__file__).parents[2] / "bench" / "results" / "risk"
 PIPELINE_ROWS = RESULTS / "pipeline-rows-20261218-155036-ba6b92" / "evaluations.jsonl"  # table 8.2's conditional row
@@ -69,23 +75,23 @@ QUICK = Budget(runs=2, samples_per_level=40, naive=200, search_runs=1, search=15
                search_max_levels=2, workers=1, batch_size=20)
 
 
-def _header(budget: Budget, algorithm: str, seed: int, threshold: float, total: int) -> str:
-    return (f'# kpam reproduce table-8.1 / fig-8-2\nscenario = "{SCENARIO}"\nalgorithm = "{algorithm}"\nseed = {seed}\n'
+def _header(budget: Budget, scenario: str, algorithm: str, seed: int, threshold: float, total: int) -> str:
+    return (f'# kpam reproduce table-8.1 / fig-8-2\nscenario = "{scenario}"\nalgorithm = "{algorithm}"\nseed = {seed}\n'
             f'budget = {total}\nworkers = {budget.workers}\nbatch_size = {budget.batch_size}\nthreshold = {threshold}\n')
 
 
 def splitting_text(budget: Budget, proposal: str, run: int) -> str:
-    return (_header(budget, "splitting", SEED + run, max(THRESHOLDS_CM), 10**7)
+    return (_header(budget, SILENT_SCENARIO, "splitting", SEED + run, max(THRESHOLDS_CM), 10**7)
             + f'\n[splitting]\nsamples_per_level = {budget.samples_per_level}\ny_proposal = "{proposal}"\n'
             f'graph_uniform_weight = {GRAPH_UNIFORM_WEIGHT}\n')
 
 
 def naive_text(budget: Budget) -> str:
-    return _header(budget, "naive", SEED, min(THRESHOLDS_CM), budget.naive) + '\n[naive]\ninterval = "wilson"\n'
+    return _header(budget, SCENARIO, "naive", SEED, min(THRESHOLDS_CM), budget.naive) + '\n[naive]\ninterval = "wilson"\n'
 
 
 def search_text(budget: Budget, expansion: str, threshold: float, run: int) -> str:
-    return (_header(budget, "search", SEED + run, threshold, budget.search)
+    return (_header(budget, SILENT_SCENARIO, "search", SEED + run, threshold, budget.search)
             + f'\n[splitting]\nmax_levels = {budget.search_max_levels}\n'
             f'\n[search]\nexpansion = "{expansion}"\nsamples_per_level = {budget.search_samples_per_level}\n')
 
@@ -106,49 +112,76 @@ def _mean_std(values: np.ndarray) -> str:
     return f"{values.mean():.3g} ± {values.std(ddof=1):.2g}" if len(values) > 1 else f"{values.mean():.3g}"
 
 
+def _naive_cell(k: int, n: int) -> str:
+    low, high = wilson(k, n)
+    return f"{k / n:.3g} [{low:.2g}, {high:.2g}]" if k else f"N.A. (0 of {n:,}; < {high:.1g})"
+
+
+def _agreement(est: np.ndarray, k: int, n: int) -> str:
+    """(splitting mean - naive) in standard errors of the difference; "–" where naive saw nothing."""
+    if not k:
+        return "–"
+    p = k / n
+    se = np.hypot(est.std(ddof=1) / np.sqrt(len(est)), np.sqrt(p * (1 - p) / n))
+    return f"{(est.mean() - p) / se:+.1f} SE"
+
+
 def table_8_1(store: Store, budget: Budget, mode: str, out: Path) -> tuple[list[str], dict]:
+    from services.risk.textures.scenario import RISK_NO_DETECTION
+
     naive_id = stored_or_run(store, "naive Monte Carlo", naive_text(budget), mode)
     risks = store.evaluations(naive_id)["risk"]
     risks = np.where(np.isnan(risks), np.inf, risks)
+    n, missed = len(risks), risks >= RISK_NO_DETECTION
+    silent = np.where(missed, 0.0, risks)
     graph, graph_n, graph_ids = splitting_estimates(store, budget, "graph", mode)
     uniform, uniform_n, uniform_ids = splitting_estimates(store, budget, "uniform", mode)
+    k_miss, k_silent = int(missed.sum()), [int((silent >= t).sum()) for t in THRESHOLDS_CM]
+    miss = k_miss / n
+
+    def row(name: str, cells: list[str], evaluations: str) -> str:
+        return f"| {name} | " + " | ".join(cells) + f" | {evaluations} |"
+
     lines = ["| threshold [cm] | " + " | ".join(f"{t:g}" for t in THRESHOLDS_CM) + " | evaluations per run |",
-             "|---|" + "---|" * (len(THRESHOLDS_CM) + 1)]
-    cells = []
-    for t in THRESHOLDS_CM:
-        k = int((risks >= t).sum())
-        low, high = wilson(k, len(risks))
-        cells.append(f"{k / len(risks):.3g} [{low:.2g}, {high:.2g}]" if k else f"N.A. (0 of {len(risks):,}; < {high:.1g})")
-    lines.append(f"| naive ({len(risks):,} evaluations, 95 % Wilson) | " + " | ".join(cells) + f" | {len(risks):,} |")
-    for name, est, n in (("proposed: splitting, graph in Y", graph, graph_n), ("baseline: splitting, uniform Y", uniform, uniform_n)):
-        lines.append(f"| {name} ({len(est)} runs, mean ± std) | " + " | ".join(_mean_std(est[:, j]) for j in range(len(THRESHOLDS_CM)))
-                     + f" | {np.mean(n):,.0f} |")
+             "|---|" + "---|" * (len(THRESHOLDS_CM) + 1),
+             row(f"naive, every view ({n:,} evaluations, 95 % Wilson)", [_naive_cell(int((risks >= t).sum()), n) for t in THRESHOLDS_CM], f"{n:,}"),
+             row("naive: nothing segmented (a detected miss)", [_naive_cell(k_miss, n)] * len(THRESHOLDS_CM), "(the same)"),
+             row("naive: detected, off by ≥ t (silent)", [_naive_cell(k, n) for k in k_silent], "(the same)")]
+    for name, est, evals in (("proposed: splitting, graph in Y", graph, graph_n), ("baseline: splitting, uniform Y", uniform, uniform_n)):
+        lines.append(row(f"{name} (silent; {len(est)} runs, mean ± std)", [_mean_std(est[:, j]) for j in range(len(THRESHOLDS_CM))],
+                         f"{np.mean(evals):,.0f}"))
+    lines.append(row("every failure: splitting (graph) + naive misses", [f"{graph[:, j].mean() + miss:.3g}" for j in range(len(THRESHOLDS_CM))], ""))
     relvar = {name: est.var(axis=0, ddof=1) / est.mean(axis=0) ** 2 for name, est in (("graph", graph), ("uniform", uniform))}
     agree = []
     for j, t in enumerate(THRESHOLDS_CM):
         se = np.hypot(graph[:, j].std(ddof=1) / np.sqrt(len(graph)), uniform[:, j].std(ddof=1) / np.sqrt(len(uniform)))
-        agree.append(f"{t:g} cm: graph − uniform = {(graph[:, j].mean() - uniform[:, j].mean()) / se:+.1f} SE")
-    lines += ["", "Agreement of the two splitting estimators (difference of the means in standard errors of the difference): "
+        between = f"{(graph[:, j].mean() - uniform[:, j].mean()) / se:+.1f} SE" if se > 0 else "–"
+        agree.append(f"{t:g} cm: graph − uniform {between}, graph − naive "
+                     f"{_agreement(graph[:, j], k_silent[j], n)}, uniform − naive {_agreement(uniform[:, j], k_silent[j], n)}")
+    lines += ["", "Agreement on the silent errors (differences of the means in standard errors of the difference): "
               + "; ".join(agree) + "."]
     data = {"naive_campaign": naive_id, "graph_campaigns": graph_ids, "uniform_campaigns": uniform_ids,
             "graph": graph.tolist(), "uniform": uniform.tolist(), "relative_variance": {k: v.tolist() for k, v in relvar.items()},
-            "naive_failures": [int((risks >= t).sum()) for t in THRESHOLDS_CM], "naive_n": int(len(risks))}
-    _plot_estimates(graph, uniform, risks, out / "table-8.1.png")
+            "naive_failures": [int((risks >= t).sum()) for t in THRESHOLDS_CM], "naive_silent_failures": k_silent,
+            "naive_missed": k_miss, "naive_n": n}
+    _plot_estimates(graph, uniform, silent, miss, out / "table-8.1.png")
     return lines, data
 
 
-def _plot_estimates(graph: np.ndarray, uniform: np.ndarray, naive_risks: np.ndarray, path: Path) -> None:
+def _plot_estimates(graph: np.ndarray, uniform: np.ndarray, naive_silent: np.ndarray, miss: float, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(6, 4))
     t = np.array(THRESHOLDS_CM)
     for est, label, offset in ((graph, "splitting, graph in Y", -0.08), (uniform, "splitting, uniform Y", 0.08)):
         ax.errorbar(t + offset, est.mean(axis=0), yerr=est.std(axis=0, ddof=1) if len(est) > 1 else None, marker="o",
                     capsize=3, ls="none", label=f"{label} (mean ± std, {len(est)} runs)")
-    k = np.array([(naive_risks >= x).sum() for x in t])
+    k = np.array([(naive_silent >= x).sum() for x in t])
     seen = k > 0
-    ax.plot(t[seen], k[seen] / len(naive_risks), "k^", label=f"naive, {len(naive_risks):,} evaluations")
+    ax.plot(t[seen], k[seen] / len(naive_silent), "k^", label=f"naive, {len(naive_silent):,} evaluations")
+    if miss > 0:
+        ax.axhline(miss, color="grey", ls=":", label="naive: nothing segmented (counted apart)")
     ax.set_yscale("log")
     ax.set_xlabel("threshold on the largest keypoint error [cm]")
-    ax.set_ylabel("P[error >= threshold]")
+    ax.set_ylabel("P[detected, error >= threshold]")
     ax.set_title("table 8.1: keypoint perception under texture switching", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -285,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
     lines, data = BUILDERS[args.target](Store(args.store), budget, "in-process" if args.in_process else "spawn", out)
     prov = {"commit": code_commit(), "machine": machine()}
     command = "kpam reproduce " + " ".join(sys.argv[2:] if argv is None else argv)
-    footer = (f"\n`{command}`: scenario `{SCENARIO}`, splitting N = {budget.samples_per_level} per level, p0 = 0.1, seeds "
+    footer = (f"\n`{command}`: naive on `{SCENARIO}`, splitting and search on `{SILENT_SCENARIO}`, splitting N = {budget.samples_per_level} per level, p0 = 0.1, seeds "
               f"{SEED}..{SEED + budget.runs - 1} for both proposals; {budget.workers} workers; "
               f"{(time.perf_counter() - started) / 60:.1f} min (campaigns reused from the store take none); commit "
               f"{prov['commit']}; {prov['machine']}." + (f" Plot: `{plot}`." if (plot := out / f"{args.target}.png").exists() else ""))

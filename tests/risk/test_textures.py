@@ -95,6 +95,32 @@ def test_a_risk_is_the_largest_keypoint_error_in_cm_and_deterministic_per_seed(r
     assert other_seed != risks[0]  # the sensor noise comes from the seed
 
 
+# A lying mug in full view, seen edge-on from 60° up, where the segmentation finds nothing: evaluation 10407 of
+# table 8.1's naive campaign at 6f9ead6 (one of its 3 misses in 50,000).
+MISSED_X = [0.4717797950934819, -0.10408651455079466, 3.087077704824739, 0.07134980378903066, 2.9446436402951264,
+            0.8555652928109944, 0.4021667433530048, 60.79271620361769, -6.067177593571898, 0.010954419221246084,
+            -0.018535849405501764, -0.028394019627615636, 37.44080059688936, 44.41789227417281, -125.81296625810864,
+            0.5007036066095774, 0.31086328361577287, 0.22610207278749983]
+MISSED_Y, MISSED_SEED = 1138, 1479278620119699714
+
+
+def test_a_miss_scores_100_cm_and_0_in_the_detected_scenario_which_scores_detected_views_the_same(risk):
+    from services.risk.scenarios import make_scenario
+
+    rng = np.random.default_rng(8)
+    xs = np.vstack([MISSED_X, x_prior().sample(rng, 2)])
+    ys, seeds = np.array([MISSED_Y, 3, 4]), np.array([MISSED_SEED, 5, 6], np.uint64)
+    every, details = risk.with_details(xs, ys, seeds)
+    detected = make_scenario("textures/mug/detected").make_risk()
+    try:
+        silent = detected(xs, ys, seeds)
+    finally:
+        detected.renderer.close()
+    assert not details[0]["detected"] and every[0] == 100.0 and silent[0] == 0.0
+    assert details[1]["detected"] and details[2]["detected"]
+    np.testing.assert_array_equal(silent[1:], every[1:])
+
+
 @pytest.mark.slow
 def test_a_worker_process_gives_the_in_process_risks(tmp_path):
     from services.risk.service import run_campaign

@@ -12,12 +12,18 @@
   seeded from the evaluation seed; run the deployed perception on it (the geometric segmentation and the
   keypoint network, batched over the evaluations); the risk is the largest keypoint error [cm] against the
   truth from x, RISK_NO_DETECTION where the segmentation finds no object.
+- `textures/mug/detected`: the same r where the segmentation found the mug, 0 where it found nothing. A miss is not a
+  silent keypoint error (the pipeline knows it saw nothing and looks again), and the few missed views (~6e-5 of the
+  prior) are a plateau above every threshold that splitting's chains rarely reach: table 8.1 estimates the silent
+  errors by splitting on this scenario and counts the misses apart, by naive Monte Carlo.
 - Failure: r >= THRESHOLD_CM (the thesis's table 8.1 sweeps 3.5-5 cm; ``kpam reproduce table-8.1`` picks its own).
 
 Registered when this module is imported (``services.risk.scenarios.PLUGIN_MODULES``).
 """
 
 from __future__ import annotations
+
+from functools import partial
 
 import numpy as np
 
@@ -94,9 +100,10 @@ def view_of(x: np.ndarray, renderer: TextureSwitchRenderer) -> View:
 
 
 class TextureRisk:
-    """r(x, y; seed) [cm]: render, noise, segment, detect (the network batched over the evaluations)."""
+    """r(x, y; seed) [cm]: render, noise, segment, detect (the network batched over the evaluations); a view where
+    nothing is segmented has risk ``no_detection_risk``."""
 
-    def __init__(self):
+    def __init__(self, no_detection_risk: float = RISK_NO_DETECTION):
         import torch
 
         from services.perception.core import PerceptionCore
@@ -105,6 +112,7 @@ class TextureRisk:
         self.renderer = TextureSwitchRenderer(mug_params(), *RESOLUTION)
         self.detector = PerceptionCore().detector("mug")
         self.textures = texture_set.textures()
+        self.no_detection_risk = no_detection_risk
 
     def __call__(self, xs: np.ndarray, ys: np.ndarray, seeds: np.ndarray) -> np.ndarray:
         return self.with_details(xs, ys, seeds)[0]
@@ -131,7 +139,7 @@ class TextureRisk:
     def _score(self, frame: Frame, mask: np.ndarray, out) -> tuple[float, dict]:
         """The risk [cm] of one detector output against the frame's truth, and its details."""
         if out is None:
-            return RISK_NO_DETECTION, {"detected": False, "mask_px": int(mask.sum())}
+            return self.no_detection_risk, {"detected": False, "mask_px": int(mask.sum())}
         errors_cm = 100.0 * np.linalg.norm(out[1] - frame.keypoints_W, axis=1)
         return float(errors_cm.max()), {"detected": True, "mask_px": int(mask.sum()),
                                         "errors_cm": {k: round(float(e), 3) for k, e in zip(self.renderer.keypoint_names, errors_cm)}}
@@ -168,9 +176,11 @@ class TextureRisk:
         return risk, {"artifact": str(path)}
 
 
-def texture_scenario() -> Scenario:
-    return Scenario(name="textures/mug", x_prior=x_prior(), y_set=EmpiricalSet(texture_set.N_TEXTURES),
-                    y_embedding=texture_set.embedding(), threshold=THRESHOLD_CM, make_risk=TextureRisk)
+def texture_scenario(name: str = "textures/mug", no_detection_risk: float = RISK_NO_DETECTION) -> Scenario:
+    return Scenario(name=name, x_prior=x_prior(), y_set=EmpiricalSet(texture_set.N_TEXTURES),
+                    y_embedding=texture_set.embedding(), threshold=THRESHOLD_CM,
+                    make_risk=partial(TextureRisk, no_detection_risk))
 
 
 register("textures/mug", texture_scenario)
+register("textures/mug/detected", partial(texture_scenario, "textures/mug/detected", 0.0))
