@@ -52,6 +52,9 @@ SILENT_SCENARIO = "textures/mug/detected"  # splitting and the failure search: a
 THRESHOLDS_CM = (11.75, 14.0, 15.75, 17.0)  # the development run: 9.5e-4, 1.0e-4, 1.1e-5, 1.1e-6
 SEED = 82000  # (81000 at the thresholds of 6f9ead6, with misses in the splitting) splitting run i of either proposal has seed SEED + i (common random numbers)
 GRAPH_UNIFORM_WEIGHT = 0.05
+MAX_LEVELS = 12  # a splitting run stops there (P 1e-12), reached or not: the keypoint error is bounded (a mug read end
+# for end is off by about its height), and a run whose chains hold only a mode capped below the top threshold creeps
+# up to its cap level after level (estimates of ~1e-11 and falling): the columns it did not reach read 0 either way
 RESULTS = Path(__file__).parents[2] / "bench" / "results" / "risk"
 PIPELINE_ROWS = RESULTS / "pipeline-rows-20261218-155036-ba6b92" / "evaluations.jsonl"  # table 8.2's conditional row
 
@@ -82,7 +85,7 @@ def _header(budget: Budget, scenario: str, algorithm: str, seed: int, threshold:
 
 def splitting_text(budget: Budget, proposal: str, run: int) -> str:
     return (_header(budget, SILENT_SCENARIO, "splitting", SEED + run, max(THRESHOLDS_CM), 10**7)
-            + f'\n[splitting]\nsamples_per_level = {budget.samples_per_level}\ny_proposal = "{proposal}"\n'
+            + f'\n[splitting]\nsamples_per_level = {budget.samples_per_level}\nmax_levels = {MAX_LEVELS}\ny_proposal = "{proposal}"\n'
             f'graph_uniform_weight = {GRAPH_UNIFORM_WEIGHT}\n')
 
 
