@@ -194,7 +194,7 @@ def run_eval(stack: Stack, args: argparse.Namespace, out: Path) -> dict[str, lis
             scene = draw_scene_sample(category, args.split, seed, trial_lying(args.start, i))
             for label, (method, geometry) in pipelines.items():
                 video = out / f"trial{i:03d}-{label.replace('/', '-')}.mp4" if i < args.videos else None
-                options = EpisodeOptions(method=method, geometry=geometry, video=video, retries=args.retries)
+                options = EpisodeOptions(method=method, geometry=geometry, video=video, retries=args.retries, regrasp=args.regrasp)
                 r = run_trial(stack, args.task, scene, seed, options)
                 results[label].append(r)
                 log.write(json.dumps({"index": i, "pipeline": label, **r.to_dict()}) + "\n")
@@ -258,6 +258,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start", choices=STARTS, default="upright", help="object start pose: upright, lying on its side, or alternating")
     p.add_argument("--retries", type=_non_negative, default=0, help="attempts after one the episode itself believes failed, "
                    "or whose grasp did not hold (default 0)")
+    p.add_argument("--regrasp", action="store_true", help="a mug the episode sees lying is first stood up on the table "
+                   "(task mug_upright_on_table), then looked at and picked again")
     p.add_argument("--videos", type=int, default=2, help="record the first N trials per method (default 2)")
     p.add_argument("--out", type=Path, help="output folder (default runs/eval-<task>-<time>)")
     p.add_argument("--in-process", action="store_true", help="run the service cores in this process (same cores, no bus): for debugging")
@@ -294,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
         summaries = {m: summarise(rs) for m, rs in results.items()}
         difference = paired_difference(results["kpam"], results["pose"]) if {"kpam", "pose"} <= set(results) else None
         (out / "summary.json").write_text(json.dumps({"command": command, "commit": commit, "machine": machine(), "task": args.task,
-                                                      "split": args.split, "seed": args.seed, "start": args.start,
+                                                      "split": args.split, "seed": args.seed, "start": args.start, "regrasp": args.regrasp,
                                                       "pipelines": {k: list(v) for k, v in pipelines_of(args).items()},
                                                       "methods": summaries, "kpam_minus_pose": difference}, indent=2))
         table = markdown(args.task, summaries, command, args.split, commit, difference)

@@ -66,10 +66,10 @@ def test_a_full_log_counts_what_it_drops_and_the_truth_refuses_more_spans_than_i
     assert err.value.code is ErrorCode.OVERSIZE
 
 
-def _collisions(spans: list[tuple], moves: list[dict], place_contacts: tuple[str, ...] = ()) -> list[tuple]:
+def _collisions(spans: list[tuple], moves: list[dict]) -> list[tuple]:
     truth = WorldTruth("w", 20.0, {}, [ContactSpan(a, b, t0, t1, 0.001) for a, b, t0, t1 in spans])
     scorer = Scorer(None, "w", None, "mug")
-    return [(c["what"], c["a"], c["b"]) for c in scorer.collisions(truth, moves, place_contacts)]
+    return [(c["what"], c["a"], c["b"]) for c in scorer.collisions(truth, moves)]
 
 
 def test_the_scorer_counts_new_contacts_and_robot_contacts_in_claimed_moves_and_not_the_carried_grasp():
@@ -88,6 +88,7 @@ def test_on_the_place_line_the_object_may_touch_only_where_the_task_sets_it_down
     place = {"what": "place", "t_start": 20.0, "t_end": 21.0}
     spans = [("robot/wsg_finger_left", "mug", 8.0, 22.0), ("bin_floor", "mug", 20.9, 22.0), ("bin_wall_px", "mug", 20.5, 20.6),
              ("bin_wall_ny", "robot/wsg_base", 20.7, 20.8)]
-    assert _collisions(spans, [place], ("bin_floor",)) == [("place", "bin_wall_px", "mug"), ("place", "bin_wall_ny", "robot/wsg_base")]
+    floor = {**place, "place_contacts": ["bin_floor"]}
+    assert _collisions(spans, [floor]) == [("place", "bin_wall_px", "mug"), ("place", "bin_wall_ny", "robot/wsg_base")]
     assert ("place", "bin_floor", "mug") in _collisions(spans, [place])  # a task without place_contacts
-    assert ("transfer", "bin_floor", "mug") in _collisions(spans, [{**place, "what": "transfer"}], ("bin_floor",))
+    assert ("transfer", "bin_floor", "mug") in _collisions(spans, [{**floor, "what": "transfer"}])

@@ -9,6 +9,8 @@ as data (``common.scenes.SceneSample``):
    cloud); perception sees only RGB-D and calibration. With ``options.keypoints = "given"`` the
    keypoints come from the caller instead (``scoring.given_keypoints``) and the same aimed views give the cloud;
 3. plan: T_action from the kPAM optimisation on the keypoints (planner), keypoint-guided grasps (planner);
+   with ``options.regrasp``, a mug whose detected axis lies is first stood up on the table (task
+   REGRASP_TASK: the same plan, pick and place) and looked at again;
 4. pick: pre-grasp, grasp, close, lift; the wrist F/T and the gripper width say whether it holds the
    object; place: the gripper goes to T_action X_WG (the object is held rigidly), over a carry height
    to the task's approach pose, then straight to the place pose; release, retreat;
@@ -43,7 +45,7 @@ from common.objects.registry import get_category
 from common.robot.gripper import GRIP_FORCE, gripper_corners_G
 from common.robot.model import GRIPPER_WIDTH_MAX, Q_HOME, Q_MAX, Q_MIN, WRIST_CAMERA
 from common.scenes import SceneSample, look_at, scene_spec
-from services.episodes.belief import Belief, believe_placed
+from services.episodes.belief import LOOK_LIFT, Belief, believe_placed
 from services.episodes.client import Stack
 from services.episodes.scoring import Scorer
 from services.episodes.task import BoundTask, episode_task
@@ -91,6 +93,8 @@ METHODS = ("kpam", "pose")
 GEOMETRIES = ("none", "keypoints", "completed", "template")
 KEYPOINT_SOURCES = ("perception", "given")
 RETRY_ON = ("belief", "truth")
+REGRASP_TASK = "mug_upright_on_table"  # where options.regrasp stands a lying mug up before the task
+REGRASP_TILT = np.radians(45.0)  # [rad] a mug whose detected axis (bottom to top) is farther than this from +z lies
 
 
 @dataclass(frozen=True)
@@ -108,6 +112,7 @@ class EpisodeOptions:
     retry_on: str = "belief"  # what says an attempt failed: "belief", the episode's own sensing (a raised failure,
     # or a place it does not believe), or "truth", a ground-truth oracle (a baseline for risk studies only)
     world_id: str = "eval"
+    regrasp: bool = False  # a mug that lies is stood up on the table first (REGRASP_TASK), then picked again
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -158,6 +163,7 @@ class PickPlaceResult(EpisodeResult):
     place_yaw_deg: float = 0.0  # [deg] the yaw search's turn of the place (0: kPAM's T_action)
     ends_refit: bool = False  # the detected end keypoints were refit to the cloud (a lying object)
     retreat_reopened: bool = False  # a retreat (of any attempt) stopped on contact and went out again with the gripper fully open
+    regrasped: int = 0  # times the object was stood up before the task's pick (options.regrasp)
     infra_faults: list[str] = field(default_factory=list)  # infrastructure faults that stopped earlier runs of this trial
     attempt_outcomes: list[dict] = field(default_factory=list)  # per attempt, scored on the truth after it
     # (``Scorer.outcome``) with what the episode believed: the outcome had the episode stopped there
@@ -246,8 +252,10 @@ class _Episode:
         reply = phase(category, self.stack.execute, self.world_id, path, speed=speed)
         self.q, self.X_WG = reply.state.q_cmd, reply.state.X_WG  # a motion that stopped holds the arm where it stopped
         if claim:
-            self.claimed_moves.append({"what": what, "t_start": round(reply.state.time - reply.duration, 6),
-                                       "t_end": round(reply.state.time, 6)})
+            move = {"what": what, "t_start": round(reply.state.time - reply.duration, 6), "t_end": round(reply.state.time, 6)}
+            if what == "place":
+                move["place_contacts"] = list(self.task.episode.place_contacts)  # the task's (a regrasp's is the table)
+            self.claimed_moves.append(move)
         return executed(reply, what, category)
 
     def guarded(self, X_WG: np.ndarray, axis_W: np.ndarray, force: float, what: str):
@@ -423,8 +431,43 @@ def _begin(stack: Stack, task: str, scene: SceneSample, seed: int, world_id: str
 
 def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock,
              attempt: int) -> Belief:
-    """Perceive, plan, pick and place once; what the episode's own sensing then believes of the place."""
+    """Perceive (a lying mug, with ``options.regrasp``: stand it up and perceive again), plan, pick and place once;
+    what the episode's own sensing then believes of the place."""
     keypoints_W, points_W = _perceive(ep, options, scorer, result, attempt)
+    if options.regrasp and _lies(keypoints_W):
+        task = ep.task
+        ep.task = BoundTask(episode_task(REGRASP_TASK), task.X_WF)
+        try:
+            _pick_and_place(ep, options, scorer, result, clock, keypoints_W, points_W)
+        except EpisodeFailed as exc:
+            raise EpisodeFailed(exc.category, f"regrasp ({REGRASP_TASK}): {exc.reason}", exc.stopped) from None
+        finally:
+            ep.task = task
+        result.regrasped += 1
+        X_WG_up = ep.X_WG.copy()  # the retreat left the hand beside the mug it stood up: clear of it before the look
+        X_WG_up[2, 3] += LOOK_LIFT
+        unless_unreachable(ep.move, X_WG_up, PathKind.CARTESIAN, "regrasp lift", "execution")
+        keypoints_W, points_W = _perceive(ep, options, scorer, result, attempt)
+        if _lies(keypoints_W):
+            raise EpisodeFailed("execution", f"regrasp ({REGRASP_TASK}): the mug still lies after it was stood up")
+    X_WG_released = _pick_and_place(ep, options, scorer, result, clock, keypoints_W, points_W)
+    belief = believe_placed(ep, X_WG_released @ inv(ep.X_WG_grasp), keypoints_W, points_W)
+    clock.lap("belief")
+    return belief
+
+
+def _lies(keypoints_W: dict[str, np.ndarray]) -> bool:
+    """Whether detected keypoints show a mug whose axis is more than REGRASP_TILT from vertical (False for objects
+    without a bottom-to-top axis)."""
+    if not {"bottom_center", "top_center"} <= set(keypoints_W):
+        return False
+    axis_W = keypoints_W["top_center"] - keypoints_W["bottom_center"]
+    return bool(axis_W[2] < np.cos(REGRASP_TILT) * np.linalg.norm(axis_W))
+
+
+def _pick_and_place(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock,
+                    keypoints_W: dict[str, np.ndarray], points_W: np.ndarray) -> np.ndarray:
+    """Plan ``ep.task`` on the perceived keypoints and cloud, pick and place: the gripper's measured pose at release."""
     mesh_W = None
     if options.method == "pose":
         fit = phase("perception", ep.stack.fit_template, FitTemplateRequest(ep.category, points_W, keypoints_W, ep.seed))
@@ -452,9 +495,7 @@ def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pick
     clock.lap("pick")
     X_WG_released = _place(ep, T_action, grasps.width_open[chosen], grasps.q[chosen], result, aware, mesh_W)
     clock.lap("place")
-    belief = believe_placed(ep, X_WG_released @ inv(ep.X_WG_grasp), keypoints_W, points_W)
-    clock.lap("belief")
-    return belief
+    return X_WG_released
 
 
 def _perceive(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult,
@@ -462,7 +503,10 @@ def _perceive(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pic
     """The keypoints [m] in W and the instance's cloud the attempt plans on."""
     # the overview has the whole object region in view: hold there until what was dropped (a lying mug
     # rolls on after it lands) or bumped is at rest, and take the truth of the keypoints then
-    ep.move(_overview_pose(ep), PathKind.JOINT, "overview", "planning")
+    if options.geometry == "none":
+        ep.move(_overview_pose(ep), PathKind.JOINT, "overview", "planning")
+    else:  # collision-aware: around the fixtures (from the home pose, the straight joint line where it is free)
+        ep.move(_overview_pose(ep), PathKind.FREE, "overview", "planning", collision=ep.robot_scene(GRIPPER_WIDTH_MAX))
     overview = ep.settle()
     scorer.snapshot()
     if options.keypoints == "given":

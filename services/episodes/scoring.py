@@ -69,14 +69,15 @@ class Scorer:
         result.sim_time = truth.time
         result.placement_errors = self.task.placement_errors(keypoints_W)
         result.failed_checks = self.task.failed_checks(keypoints_W)
-        result.collisions = self.collisions(truth, result.claimed_moves, self.task.episode.place_contacts)
+        result.collisions = self.collisions(truth, result.claimed_moves)
         result.attempt_outcomes.append(attempt_outcome(result.placement_errors, result.failed_checks, result.believed_success))
 
-    def collisions(self, truth, moves: list[dict], place_contacts: tuple[str, ...] = ()) -> list[dict]:
-        """The truth's contacts during ``moves`` (what, t_start, t_end [s]) that a collision-free path must not
-        make: one that began during the move, or a robot link's that goes on into it; never the gripper on the
-        object in a move that starts holding it (the grasp it carries), nor, on the "place" line, the object on
-        the task's ``place_contacts`` (where it is set down). One entry per move and pair: the first."""
+    def collisions(self, truth, moves: list[dict]) -> list[dict]:
+        """The truth's contacts during ``moves`` (what, t_start, t_end [s], and on a place line the task's
+        ``place_contacts``) that a collision-free path must not make: one that began during the move, or a robot
+        link's that goes on into it; never the gripper on the object in a move that starts holding it (the grasp it
+        carries), nor, on the "place" line, the object on its ``place_contacts`` (where it is set down). One entry
+        per move and pair: the first."""
         found = []
         for move in moves:
             t0, t1 = move["t_start"], move["t_end"]
@@ -85,7 +86,7 @@ class Scorer:
             seen = set()
             for c in during:
                 robot = c.a.startswith(ROBOT_BODY_PREFIX) or c.b.startswith(ROBOT_BODY_PREFIX)
-                set_down = move["what"] == "place" and self.object_name in (c.a, c.b) and bool({c.a, c.b} & set(place_contacts))
+                set_down = move["what"] == "place" and self.object_name in (c.a, c.b) and bool({c.a, c.b} & set(move.get("place_contacts", ())))
                 if (c.a, c.b) in seen or (holding and self._grasp(c)) or set_down or not (c.t_start >= t0 or robot):
                     continue
                 seen.add((c.a, c.b))
