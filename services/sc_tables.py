@@ -13,7 +13,8 @@ kept in bench/results/eval/; ``--jobs`` tasks side by side), each trial run by t
   the two: not in the thesis);
 - ``kpam/completed``: kPAM-SC, planning around the completed mesh (OURS).
 
-Table 4.2: OURS's trials, failures, failures by category, and the collision-aware plans' wall time (p50 and
+With ``--regrasp`` every pipeline first stands a mug it sees lying up on the table (``kpam eval --regrasp``).
+Table 4.2: OURS's trials, failures, failures by category, the lying starts stood up, and the collision-aware plans' wall time (p50 and
 p95 of the pre-grasp and the transfer). Table 4.3: per pipeline, the trials whose moves the pipeline claims
 collision-free (pre-grasp to release) and the share of them that collided when executed (the simulator's contact log: ground
 truth, read by the scorer only). Markdown and a PNG under runs/, both tables into docs/results.md
@@ -51,16 +52,17 @@ KEPT = REPORTS / "sc-tables-test"  # the last report's plot and tables, beside t
 THESIS_FALSE_NEGATIVES = {"pose/template": 0.38, "kpam/none": 0.18, "kpam/completed": 0.02}  # thesis table 4.3 (mug2container)
 
 
-def run_tasks(tasks: list[str], trials: int, quick: bool, out: Path, jobs: int) -> dict[str, dict]:
+def run_tasks(tasks: list[str], trials: int, quick: bool, out: Path, jobs: int, regrasp: bool = False) -> dict[str, dict]:
     """One `kpam eval` process per task (``jobs`` at a time, each on its own loopback router) running every
-    pipeline; their summary.json by task."""
+    pipeline (``regrasp``: with `--regrasp`); their summary.json by task."""
     pending, running = list(tasks), {}
     while pending or running:
         while pending and len(running) < jobs:
             task = pending.pop(0)
             argv = [task, "--split", "val" if quick else "test", "--trials", str(trials), "--start", "mixed",
                     "--pipelines", ",".join(PIPELINES), "--videos", "1", "--out", str(out / task),
-                    "--endpoint", free_loopback_endpoint().replace("tcp/", "tls/"), *(["--seed", "0"] if quick else [])]
+                    "--endpoint", free_loopback_endpoint().replace("tcp/", "tls/"), *(["--seed", "0"] if quick else []),
+                    *(["--regrasp"] if regrasp else [])]
             running[task] = subprocess.Popen([sys.executable, "-m", "services.cli", "eval", *argv])
         time.sleep(1.0)
         for task in [t for t, proc in running.items() if proc.poll() is not None]:
@@ -77,22 +79,24 @@ def _p(values: dict, what: str) -> str:
 
 
 def failures_by_start(trials_jsonl: Path, pipeline: str) -> dict[str, str]:
-    """"failed/trials" of ``pipeline``'s trials in a `kpam eval` trials.jsonl, by start (upright, lying)."""
+    """"failed/trials" of ``pipeline``'s trials in a `kpam eval` trials.jsonl, by start (upright, lying), and
+    "stood up": the lying starts that a regrasp stood up."""
     rows = [json.loads(line) for line in trials_jsonl.read_text().splitlines() if line.strip()]
     rows = [r for r in rows if r["pipeline"] == pipeline]
-    return {start: f"{sum(not r['success'] for r in rows if r['lying'] == lying)}/{sum(r['lying'] == lying for r in rows)}"
-            for start, lying in (("upright", False), ("lying", True))}
+    counts = {start: f"{sum(not r['success'] for r in rows if r['lying'] == lying)}/{sum(r['lying'] == lying for r in rows)}"
+              for start, lying in (("upright", False), ("lying", True))}
+    return {**counts, "stood up": str(sum(r["lying"] and r.get("regrasped", 0) > 0 for r in rows))}
 
 
 def table_4_2(summaries: dict[str, dict], out: Path) -> list[str]:
-    lines = ["| task | trials | failures | upright / lying starts failed | " + " | ".join(FAILURES)
+    lines = ["| task | trials | failures | upright / lying starts failed | lying starts stood up (regrasp) | " + " | ".join(FAILURES)
              + " | pre-grasp plan p50 / p95 [s] | transfer plan p50 / p95 [s] |",
-             "|---|---|---|---|" + "---|" * len(FAILURES) + "---|---|"]
+             "|---|---|---|---|---|" + "---|" * len(FAILURES) + "---|---|"]
     for task, s in summaries.items():
         o = s["methods"][OURS]
         fails = o["trials"] - o["successes"]
         by_start = failures_by_start(out / task / "trials.jsonl", OURS)
-        lines.append(f"| {task} | {o['trials']} | {fails} ({fails / o['trials']:.0%}) | {by_start['upright']} / {by_start['lying']} | "
+        lines.append(f"| {task} | {o['trials']} | {fails} ({fails / o['trials']:.0%}) | {by_start['upright']} / {by_start['lying']} | {by_start['stood up']} | "
                      + " | ".join(str(o["failures"][c]) for c in FAILURES)
                      + f" | {_p(o['planning_s'], 'pre-grasp')} | {_p(o['planning_s'], 'transfer')} |")
     return lines
@@ -142,12 +146,14 @@ def main(argv: list[str]) -> int:
                                                         "written to docs/results.md")
     p.add_argument("--jobs", type=int, default=1, help="tasks run side by side, each its own stack (default 1)")
     p.add_argument("--out", type=Path, help="output folder (default runs/reproduce-table-4-<time>/)")
+    p.add_argument("--regrasp", action="store_true", help="every pipeline stands a mug it sees lying up on the table first "
+                   "(kpam eval --regrasp)")
     args = p.parse_args(argv)
     tasks, trials = (args.tasks[:1], 2) if args.quick else (args.tasks, args.trials)
     out = args.out or Path("runs") / f"reproduce-table-4-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    summaries = run_tasks(tasks, trials, args.quick, out, args.jobs)
+    summaries = run_tasks(tasks, trials, args.quick, out, args.jobs, args.regrasp)
     png = out / "table-4.3.png" if args.quick else KEPT / "table-4.3.png"  # beside the trials kept for a report
     png.parent.mkdir(parents=True, exist_ok=True)
     plot(summaries, png)

@@ -42,3 +42,16 @@ def test_a_kpam_sc_episode_places_a_val_mug_with_free_paths_and_its_completed_me
     assert len(free) == 2  # the pre-grasp around the object's mesh, the transfer carrying it
     assert len(free[0].obstacles_W) == 1 and free[0].held_G is None
     assert free[1].held_G is not None and not free[1].obstacles_W
+
+
+def test_a_lying_val_mug_is_stood_up_on_the_table_looked_at_again_and_hung_on_the_rack(stack):
+    from services.evaluate import trial_seed
+
+    seed = trial_seed(0, 3)  # the fourth lying trial of `kpam eval mug_on_rack --start lying --split val`
+    scene = draw_scene_sample("mug", "val", seed, lying=True)
+    result = run_pick_place(stack, "mug_on_rack", scene, seed, EpisodeOptions(geometry="completed", regrasp=True))
+    assert result.success, result.reason
+    assert result.lying and result.regrasped == 1
+    places = [m for m in result.claimed_moves if m["what"] == "place"]
+    assert places[0]["place_contacts"] == ["table_top"]  # stood up on the table (the rack's own place is a search)
+    assert [m["what"] for m in result.claimed_moves].count("pre-grasp") == 2

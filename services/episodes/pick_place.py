@@ -503,10 +503,12 @@ def _perceive(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pic
     """The keypoints [m] in W and the instance's cloud the attempt plans on."""
     # the overview has the whole object region in view: hold there until what was dropped (a lying mug
     # rolls on after it lands) or bumped is at rest, and take the truth of the keypoints then
-    if options.geometry == "none":
-        ep.move(_overview_pose(ep), PathKind.JOINT, "overview", "planning")
-    else:  # collision-aware: around the fixtures (from the home pose, the straight joint line where it is free)
-        ep.move(_overview_pose(ep), PathKind.FREE, "overview", "planning", collision=ep.robot_scene(GRIPPER_WIDTH_MAX))
+    # collision-aware, around the fixtures (from the home pose, the straight joint line where it is free); a joint
+    # move where that has no path (a stand-up can leave the arm within the padding of a fixture)
+    X_WG_overview, path = _overview_pose(ep), None
+    if options.geometry != "none":
+        path = unless_unreachable(ep.plan, X_WG_overview, PathKind.FREE, "overview", ep.robot_scene(GRIPPER_WIDTH_MAX))
+    ep.follow(ep.plan(X_WG_overview, PathKind.JOINT, "overview") if path is None else path, "overview", "planning")
     overview = ep.settle()
     scorer.snapshot()
     if options.keypoints == "given":
