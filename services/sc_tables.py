@@ -96,7 +96,7 @@ def table_4_2(summaries: dict[str, dict], out: Path) -> list[str]:
         o = s["methods"][OURS]
         fails = o["trials"] - o["successes"]
         by_start = failures_by_start(out / task / "trials.jsonl", OURS)
-        lines.append(f"| {task} | {o['trials']} | {fails} ({fails / o['trials']:.0%}) | {by_start['upright']} / {by_start['lying']} | {by_start['stood up']} | "
+        lines.append(f"| {task} | {o['trials']} | {fails} ({fails / o['trials']:.0%}) | {by_start['upright']} / {by_start['lying']} | {by_start['stood up'] if '--regrasp' in s['command'] else '–'} | "
                      + " | ".join(str(o["failures"][c]) for c in FAILURES)
                      + f" | {_p(o['planning_s'], 'pre-grasp')} | {_p(o['planning_s'], 'transfer')} |")
     return lines

@@ -1,5 +1,5 @@
-"""Episodes with collision-aware planning (kPAM-SC, thesis ch. 4): the pre-grasp and the transfer are FREE
-paths around the fixtures, the object and, once held, its completed mesh."""
+"""Episodes with collision-aware planning (kPAM-SC, thesis ch. 4): the overview, the pre-grasp and the transfer are
+FREE paths around the fixtures, the object and, once held, its completed mesh; a lying mug stood up first (regrasp)."""
 
 from __future__ import annotations
 
@@ -39,9 +39,11 @@ def test_a_kpam_sc_episode_places_a_val_mug_with_free_paths_and_its_completed_me
     assert result.success, result.reason
     assert result.geometry == "completed" and result.completion_latency_s > 0
     free = [scene for kind, scene in spy.plans if kind is PathKind.FREE]
-    assert len(free) == 2  # the pre-grasp around the object's mesh, the transfer carrying it
-    assert len(free[0].obstacles_W) == 1 and free[0].held_G is None
-    assert free[1].held_G is not None and not free[1].obstacles_W
+    assert len(free) == 3  # the overview around the fixtures, the pre-grasp around the object's mesh, the transfer carrying it
+    overview, pre_grasp, transfer = free
+    assert not overview.obstacles_W and overview.held_G is None
+    assert len(pre_grasp.obstacles_W) == 1 and pre_grasp.held_G is None
+    assert transfer.held_G is not None and not transfer.obstacles_W
 
 
 def test_a_lying_val_mug_is_stood_up_on_the_table_looked_at_again_and_hung_on_the_rack(stack):
@@ -54,4 +56,5 @@ def test_a_lying_val_mug_is_stood_up_on_the_table_looked_at_again_and_hung_on_th
     assert result.lying and result.regrasped == 1
     places = [m for m in result.claimed_moves if m["what"] == "place"]
     assert places[0]["place_contacts"] == ["table_top"]  # stood up on the table (the rack's own place is a search)
+    assert not result.collisions  # setting it down on the table is the stand-up's place, not a collision
     assert [m["what"] for m in result.claimed_moves].count("pre-grasp") == 2

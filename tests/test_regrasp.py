@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from common.objects.registry import get_category
 from common.tasks import load_task
 from services.episodes.pick_place import REGRASP_TASK, _lies
 
@@ -19,8 +20,12 @@ def test_a_mug_lies_when_its_detected_axis_is_over_45_degrees_from_vertical(tilt
     assert _lies(keypoints_W) is lies
 
 
-def test_a_shoe_never_lies_and_the_regrasp_task_stands_a_mug_upright():
-    assert not _lies({"heel_top": np.zeros(3), "toe_tip": np.array([0.0, 0.0, -0.2])})
+def test_a_shoe_never_lies_and_the_regrasp_task_stands_a_mug_upright_on_the_table():
+    shoe = get_category("shoe").keypoint_names
+    assert not _lies({name: np.array([0.0, 0.0, -0.1 * i]) for i, name in enumerate(shoe)})
     task = load_task(REGRASP_TASK)
     assert task.episode.category == "mug" and task.episode.place_contacts == ("table_top",)
+    [upright] = [t for t in task.kpam.terms if t.name == "upright"]
+    assert (upright.keypoint_from, upright.keypoint_to, upright.frame) == ("bottom_center", "top_center", "table_surface")
+    np.testing.assert_array_equal(upright.axis_F, [0.0, 0.0, 1.0])
     assert {c.name for c in task.episode.success} == {"on_spot", "upright"}

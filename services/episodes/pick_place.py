@@ -158,7 +158,8 @@ class PickPlaceResult(EpisodeResult):
     completion_latency_s: float = 0.0  # [s] of the shape completion (geometry "completed")
     planning_s: list[dict] = field(default_factory=list)  # per collision-aware plan: what, wall time [s]
     claimed_moves: list[dict] = field(default_factory=list)  # per executed move the pipeline claims collision-free
-    # (pre-grasp to release, the grasp approach, lift and an insertion search aside): what, t_start, t_end [s sim]
+    # (pre-grasp to release, the grasp approach, lift and an insertion search aside): what, t_start, t_end [s sim],
+    # and on a place line its task's place_contacts
     collisions: list[dict] = field(default_factory=list)  # contacts in those moves (the truth's, Scorer.collisions)
     place_yaw_deg: float = 0.0  # [deg] the yaw search's turn of the place (0: kPAM's T_action)
     ends_refit: bool = False  # the detected end keypoints were refit to the cloud (a lying object)
@@ -185,6 +186,7 @@ class _Episode:
         self.fixtures: list[FixtureSpec] = []  # the workcell's calibration: what collision-aware moves keep clear of
         self.planning_s: list[dict] = []  # per collision-aware plan: what, wall time [s]
         self.claimed_moves: list[dict] = []  # per executed move claimed collision-free: what, t_start, t_end [s sim]
+        # (a place line: and its task's place_contacts)
 
     def calibrate(self) -> None:
         """The wrist camera's pose at home and in the gripper frame (the arm starts at home)."""
@@ -434,7 +436,7 @@ def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pick
     """Perceive (a lying mug, with ``options.regrasp``: stand it up and perceive again), plan, pick and place once;
     what the episode's own sensing then believes of the place."""
     keypoints_W, points_W = _perceive(ep, options, scorer, result, attempt)
-    if options.regrasp and _lies(keypoints_W):
+    if options.regrasp and ep.category == "mug" and _lies(keypoints_W):
         task = ep.task
         ep.task = BoundTask(episode_task(REGRASP_TASK), task.X_WF)
         try:
@@ -444,10 +446,11 @@ def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pick
         finally:
             ep.task = task
         result.regrasped += 1
-        X_WG_up = ep.X_WG.copy()  # the retreat left the hand beside the mug it stood up: clear of it before the look
-        X_WG_up[2, 3] += LOOK_LIFT
-        unless_unreachable(ep.move, X_WG_up, PathKind.CARTESIAN, "regrasp lift", "execution")
+        result.kpam_solve_s = result.completion_latency_s = result.place_yaw_deg = 0.0  # the task's own from here
+        # the retreat left the hand beside the mug it stood up: clear of it before the look
+        unless_unreachable(ep.move, _shifted(ep.X_WG, [0.0, 0.0, LOOK_LIFT]), PathKind.CARTESIAN, "regrasp lift", "execution")
         keypoints_W, points_W = _perceive(ep, options, scorer, result, attempt)
+        result.keypoint_errors = scorer.keypoint_errors(keypoints_W)
         if _lies(keypoints_W):
             raise EpisodeFailed("execution", f"regrasp ({REGRASP_TASK}): the mug still lies after it was stood up")
     X_WG_released = _pick_and_place(ep, options, scorer, result, clock, keypoints_W, points_W)

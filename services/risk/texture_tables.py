@@ -122,7 +122,7 @@ def _naive_cell(k: int, n: int) -> str:
 
 def _agreement(est: np.ndarray, k: int, n: int) -> str:
     """(splitting mean - naive) in standard errors of the difference; "–" where naive saw nothing."""
-    if not k:
+    if not k or len(est) < 2:
         return "–"
     p = k / n
     se = np.hypot(est.std(ddof=1) / np.sqrt(len(est)), np.sqrt(p * (1 - p) / n))
@@ -134,8 +134,8 @@ def table_8_1(store: Store, budget: Budget, mode: str, out: Path) -> tuple[list[
 
     naive_id = stored_or_run(store, "naive Monte Carlo", naive_text(budget), mode)
     risks = store.evaluations(naive_id)["risk"]
-    risks = np.where(np.isnan(risks), np.inf, risks)
-    n, missed = len(risks), risks >= RISK_NO_DETECTION
+    n, missed = len(risks), risks == RISK_NO_DETECTION
+    risks = np.where(np.isnan(risks), np.inf, risks)  # an evaluation that failed counts as a (silent) failure
     silent = np.where(missed, 0.0, risks)
     graph, graph_n, graph_ids = splitting_estimates(store, budget, "graph", mode)
     uniform, uniform_n, uniform_ids = splitting_estimates(store, budget, "uniform", mode)
@@ -157,7 +157,8 @@ def table_8_1(store: Store, budget: Budget, mode: str, out: Path) -> tuple[list[
     relvar = {name: est.var(axis=0, ddof=1) / est.mean(axis=0) ** 2 for name, est in (("graph", graph), ("uniform", uniform))}
     agree = []
     for j, t in enumerate(THRESHOLDS_CM):
-        se = np.hypot(graph[:, j].std(ddof=1) / np.sqrt(len(graph)), uniform[:, j].std(ddof=1) / np.sqrt(len(uniform)))
+        se = np.hypot(graph[:, j].std(ddof=1) / np.sqrt(len(graph)), uniform[:, j].std(ddof=1) / np.sqrt(len(uniform))) \
+            if min(len(graph), len(uniform)) > 1 else 0.0
         between = f"{(graph[:, j].mean() - uniform[:, j].mean()) / se:+.1f} SE" if se > 0 else "–"
         agree.append(f"{t:g} cm: graph − uniform {between}, graph − naive "
                      f"{_agreement(graph[:, j], k_silent[j], n)}, uniform − naive {_agreement(uniform[:, j], k_silent[j], n)}")

@@ -144,10 +144,12 @@ def test_the_reproduce_campaigns_parse_with_their_threshold_and_y_proposal():
         config = parse_config(tt.splitting_text(tt.FULL, proposal, 3))
         assert config.algorithm is Algorithm.SPLITTING and config.threshold == max(tt.THRESHOLDS_CM)
         assert config.splitting.y_proposal is YProposalKind(proposal) and config.seed == tt.SEED + 3
+        assert config.scenario == "textures/mug/detected" and config.splitting.max_levels == tt.MAX_LEVELS
     naive = parse_config(tt.naive_text(tt.FULL))
-    assert naive.budget == tt.FULL.naive and naive.threshold == min(tt.THRESHOLDS_CM)
+    assert naive.budget == tt.FULL.naive and naive.threshold == min(tt.THRESHOLDS_CM) and naive.scenario == "textures/mug"
     search = parse_config(tt.search_text(tt.FULL, "random", 15.0, 0))
     assert search.algorithm is Algorithm.SEARCH and search.search.expansion.value == "random" and search.threshold == 15.0
+    assert search.scenario == "textures/mug/detected"
 
 
 def test_a_stored_evaluation_replays_to_its_risk_with_a_picture_of_the_view(tmp_path, capsys):
