@@ -120,13 +120,22 @@ def _naive_cell(k: int, n: int) -> str:
     return f"{k / n:.3g} [{low:.2g}, {high:.2g}]" if k else f"N.A. (0 of {n:,}; < {high:.1g})"
 
 
+def _sem(est: np.ndarray) -> float:
+    """The standard error of the mean of runs ``est`` (NaN for one run)."""
+    return float(est.std(ddof=1) / np.sqrt(len(est))) if len(est) > 1 else float("nan")
+
+
+def _in_se(difference: float, *standard_errors: float) -> str:
+    """``difference`` in standard errors of the difference of independent estimates; "–" where that is not finite
+    and positive."""
+    se = float(np.hypot(*standard_errors))
+    return f"{difference / se:+.1f} SE" if np.isfinite(se) and se > 0 else "–"
+
+
 def _agreement(est: np.ndarray, k: int, n: int) -> str:
     """(splitting mean - naive) in standard errors of the difference; "–" where naive saw nothing."""
-    if not k or len(est) < 2:
-        return "–"
     p = k / n
-    se = np.hypot(est.std(ddof=1) / np.sqrt(len(est)), np.sqrt(p * (1 - p) / n))
-    return f"{(est.mean() - p) / se:+.1f} SE"
+    return _in_se(est.mean() - p, _sem(est), np.sqrt(p * (1 - p) / n)) if k else "–"
 
 
 def table_8_1(store: Store, budget: Budget, mode: str, out: Path) -> tuple[list[str], dict]:
@@ -157,9 +166,7 @@ def table_8_1(store: Store, budget: Budget, mode: str, out: Path) -> tuple[list[
     relvar = {name: est.var(axis=0, ddof=1) / est.mean(axis=0) ** 2 for name, est in (("graph", graph), ("uniform", uniform))}
     agree = []
     for j, t in enumerate(THRESHOLDS_CM):
-        se = np.hypot(graph[:, j].std(ddof=1) / np.sqrt(len(graph)), uniform[:, j].std(ddof=1) / np.sqrt(len(uniform))) \
-            if min(len(graph), len(uniform)) > 1 else 0.0
-        between = f"{(graph[:, j].mean() - uniform[:, j].mean()) / se:+.1f} SE" if se > 0 else "–"
+        between = _in_se(graph[:, j].mean() - uniform[:, j].mean(), _sem(graph[:, j]), _sem(uniform[:, j]))
         agree.append(f"{t:g} cm: graph − uniform {between}, graph − naive "
                      f"{_agreement(graph[:, j], k_silent[j], n)}, uniform − naive {_agreement(uniform[:, j], k_silent[j], n)}")
     lines += ["", "Agreement on the silent errors (differences of the means in standard errors of the difference): "
