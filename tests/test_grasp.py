@@ -10,7 +10,7 @@ from common.geometry import apply, make_X, pose_error, rot_axis_angle
 from common.objects.registry import get_category
 from common.camera import depth_points_W
 from services.datagen.views import generate
-from services.planner.grasp import (BODY_RAISES, PRECISE_LEVER_MAX, PRECISE_WEIGHT, RIM_DEPTH, gripper_corners_G,
+from services.planner.grasp import (BODY_RAISES, PRECISE_LEVER_MAX, PRECISE_WEIGHT, RIM_DEPTH, RIM_TILTS, gripper_corners_G,
                                     plan_mug_grasp, precise_term)
 from tests.grasp_checks import check_ik_reaches_the_grasp, check_sorted_and_deterministic
 
@@ -78,9 +78,8 @@ def test_a_precise_handle_brings_the_grasp_near_it(upright_views):
     assert np.mean(precise) < 0.8 * np.mean(default)
 
 
-def test_a_lying_mug_is_held_across_its_body_from_above():
-    views = [_view(s) for s in generate("mug", 40, split="test", seed=1) if s.scene.lying]
-    assert len(views) >= 3
+def test_a_lying_mug_is_held_across_its_body_from_above(lying_views):
+    views = lying_views
     held = 0
     for points_W, keypoints_W, params in views:
         try:
@@ -100,6 +99,44 @@ def test_a_lying_mug_is_held_across_its_body_from_above():
     # 8 of these 12 views before the pads could rise above the axis (the palm met wide bodies and raised
     # handles) and before the hand could turn 180 degrees
     assert held >= len(views) - 1
+
+
+@pytest.fixture(scope="module")
+def lying_views():
+    views = [_view(s) for s in generate("mug", 40, split="test", seed=1) if s.scene.lying]
+    assert len(views) >= 3
+    return views
+
+
+def test_a_lying_mug_to_stand_up_is_held_by_its_rim_first_some_grasps_tilted_from_above(lying_views):
+    rim_first, tilted = 0, 0
+    for points_W, keypoints_W, params in lying_views:
+        try:
+            grasps = plan_mug_grasp(points_W, keypoints_W, seed=0, lying_grasp="rim")
+        except KpamError:
+            continue
+        axis = keypoints_W["top_center"] - keypoints_W["bottom_center"]
+        axis /= np.linalg.norm(axis)
+        # a rim grasp: the pads straddle the wall RIM_DEPTH below top_center along the axis (a body grasp's are
+        # 20-80 % of the way up), the opening axis radial (across the mug's axis), the approach within the
+        # largest tilt of -axis
+        depths = np.array([(keypoints_W["top_center"] - c.X_WG[:3, 3]) @ axis for c in grasps])
+        rim = np.abs(depths - RIM_DEPTH) < 0.006
+        assert not np.any(np.diff(rim.astype(int)) > 0)  # no rim grasp after a body grasp
+        rim_first += bool(rim[0])
+        for c in (c for c, r in zip(grasps, rim) if r):
+            assert abs(c.X_WG[:3, 1] @ axis) < 1e-6
+            tilt = np.arccos(np.clip(-c.X_WG[:3, 2] @ axis, -1.0, 1.0))
+            assert tilt < RIM_TILTS.max() + 1e-6
+            tilted += tilt > np.radians(1.0)
+    assert rim_first >= len(lying_views) // 2 and tilted > 0
+
+
+def test_an_unknown_lying_grasp_is_an_invalid_field(lying_views):
+    points_W, keypoints_W, _ = lying_views[0]
+    with pytest.raises(KpamError, match="lying_grasp") as err:
+        plan_mug_grasp(points_W, keypoints_W, lying_grasp="side")
+    assert err.value.code is ErrorCode.INVALID_FIELD
 
 
 def test_candidates_are_sorted_and_deterministic(upright_views):

@@ -11,7 +11,7 @@ import pytest
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import make_X, rot_axis_angle
-from services.episodes.pick_place import _placeable
+from services.episodes.pick_place import _free_pre_grasp, _placeable
 from services.episodes.toolkit import EpisodeFailed
 from common.tasks import load_task
 from services.episodes.task import BoundTask
@@ -24,6 +24,7 @@ KEYPOINTS_W = {"bottom_center": np.array([0.5, 0.0, 0.04]), "top_center": np.arr
 # two body grasps from above, the hand's x along the mug's axis (W's x) or turned 180 degrees about the vertical
 GRASPS = SimpleNamespace(X_WG=np.array([make_X(rot_axis_angle([0, 0, 1], yaw) @ np.diag([1.0, -1.0, -1.0]), [0.55, 0.0, 0.05])
                                         for yaw in (0.0, np.pi)]), q=np.zeros((2, 7)), width_open=np.full(2, 0.09))
+GRASPS.X_WG_pre = GRASPS.X_WG + make_X(p=[0.0, 0.0, 0.1]) - np.eye(4)  # 10 cm above
 
 
 class ScriptedPlanner:
@@ -96,3 +97,36 @@ def test_a_grasp_whose_gripper_would_reach_below_the_support_is_skipped():
     assert exc.value.category == "planning" and "-0.3 cm above the shelf_surface" in exc.value.reason
     rack = BoundTask(load_task("mug_on_rack"), FRAMES)
     assert rack.episode.support_frame == "" and rack.height_over_support(np.zeros((1, 3))) == float("inf")
+
+
+class PreGraspEpisode(SimpleNamespace):
+    """A collision-aware episode whose pre-grasp FREE paths exist only for the grasps in ``free`` (indices)."""
+
+    def plan(self, X_WG, kind, what, collision=None, q_seed_goal=None):
+        i = next(k for k, X in enumerate(GRASPS.X_WG_pre) if np.array_equal(X, X_WG))
+        self.asked.append(i)
+        if i not in self.free:
+            raise EpisodeFailed("planning", f"{what}: unreachable: scripted for grasp {i}")
+        return np.full((2, 7), float(i))
+
+    def robot_scene(self, width):
+        return None
+
+
+def _pre_grasp_episode(free):
+    return PreGraspEpisode(stack=ScriptedPlanner(reach_yaw=0.0), task=SHELF, seed=0, free=free, asked=[])
+
+
+def test_a_placeable_grasp_without_a_free_pre_grasp_gives_way_to_the_next_placeable_one():
+    ep = _pre_grasp_episode(free={1})
+    i, _, turn, path = _free_pre_grasp(ep, GRASPS, np.eye(4), KEYPOINTS_W, collision=None)
+    # grasp 0 reaches at kPAM's yaw but its pre-grasp has no path; grasp 1 reaches once turned by 180 degrees
+    assert (i, ep.asked) == (1, [0, 1]) and turn == pytest.approx(np.pi) and np.all(path == 1.0)
+
+
+def test_where_no_placeable_grasp_has_a_free_pre_grasp_the_last_pre_grasp_failure_is_the_episodes():
+    ep = _pre_grasp_episode(free=set())
+    with pytest.raises(EpisodeFailed) as exc:
+        _free_pre_grasp(ep, GRASPS, np.eye(4), KEYPOINTS_W, collision=None)
+    assert exc.value.category == "planning" and exc.value.reason == "pre-grasp: unreachable: scripted for grasp 1"
+    assert ep.asked == [0, 1]  # each placeable grasp's pre-grasp planned once (the turns yield them again)

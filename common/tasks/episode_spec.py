@@ -9,6 +9,8 @@ table says what the executor needs besides (the category, the approach) and what
     approach_frame = "rack_peg_tip"
     approach_offset = [0.10, 0.0, 0.0]  # [m] approach pose = place pose shifted by this, in the frame's axes
     precise_keypoint = "handle_center"  # optional: the keypoint placed most precisely (grasps keep it near the pads)
+    lying_grasp = "rim"                 # optional: which grasps of a lying mug rank first, "body" (the default: held
+                                        # lying) or "rim" (held so that it can be stood up)
     support_frame = "shelf_surface"     # optional: the surface the object is set on (its +z up); at the place
                                         # pose the gripper must stay clear above it
     place_contacts = ["shelf_board"]    # optional: fixture parts (geoms) the object may touch on the place line
@@ -50,6 +52,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.messages import LYING_GRASPS
 from common.objects.registry import get_category
 from common.tasks.kpam_spec import WORLD, AxisAlignmentSpec, KeypointL2Spec, PlaneSpec, PointTargetSpec, TaskSpec
 from common.tasks.toml_table import TomlTable, invalid
@@ -117,6 +120,7 @@ class EpisodeSpec:
     yaw_search: YawSearchSpec | None = None  # other yaws of the place, where none of the grasps reaches kPAM's
     support_frame: str = ""  # the frame whose z = 0 plane (+z up) the object is set on ("" for none)
     place_contacts: tuple[str, ...] = ()  # fixture geoms the object may touch on the place line (where it is set down)
+    lying_grasp: str = "body"  # which grasps of a lying mug rank first (services.planner.grasp.LYING_GRASPS)
 
 
 def _check(t: TomlTable, i: int, keypoints: tuple[str, ...]) -> InBox | AxisWithin:
@@ -229,7 +233,10 @@ def parse_episode(table: TomlTable, kpam: TaskSpec) -> EpisodeSpec:
         if "yaw_search" in table.data else None
     support = table.text("support_frame") if "support_frame" in table.data else ""
     place_contacts = table.names("place_contacts") if "place_contacts" in table.data else ()
+    lying_grasp = table.text("lying_grasp") if "lying_grasp" in table.data else "body"
+    if lying_grasp not in LYING_GRASPS:
+        raise invalid(f"{source}.lying_grasp", f"{lying_grasp!r} is not one of {list(LYING_GRASPS)}")
     spec = EpisodeSpec(category, table.text("approach_frame"), approach_offset_F, checks, precise, insertion, yaw_search,
-                       support, place_contacts)
+                       support, place_contacts, lying_grasp)
     table.done()
     return spec

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import functools
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -87,6 +88,7 @@ RELEASE_MARGIN = 0.02  # [m] opening beyond the grasp width on release
 HELD_LOAD_MIN = 0.5  # [N] the wrist must feel at least this much more weight after the lift (a third of the lightest
 # mug's, 0.15 kg), else the grasp failed
 HELD_WIDTH_MIN = 0.002  # [m] pads closer than this hold nothing
+PRE_GRASP_TRIES = 8  # placeable grasps whose collision-aware pre-grasp is planned, in turn, before the episode fails
 SUPPORT_CLEARANCE = 0.01  # [m] the gripper's boxes at the place pose stay this far above the task's support surface
 PERCEPTION_TOL = 0.02  # [m] a failed episode whose worst keypoint error exceeds this is a perception failure
 METHODS = ("kpam", "pose")
@@ -489,12 +491,17 @@ def _pick_and_place(ep: _Episode, options: EpisodeOptions, scorer: Scorer, resul
     result.kpam_solve_s = sol.solve_time_s
     grasps = phase("planning", ep.stack.grasp, GraspRequest(ep.category, points_W, keypoints_W, q_seed=ep.q, seed=ep.seed,
                                                             max_candidates=MAX_GRASPS,
-                                                            precise_keypoint=ep.task.episode.precise_keypoint))
+                                                            precise_keypoint=ep.task.episode.precise_keypoint,
+                                                            lying_grasp=ep.task.episode.lying_grasp))
     aware = options.geometry != "none"
-    chosen, T_action, turn = _placeable(ep, grasps, sol.T_action, keypoints_W, aware)
+    if aware:
+        chosen, T_action, turn, pre_grasp = _free_pre_grasp(ep, grasps, sol.T_action, keypoints_W,
+                                                            ep.collision_scene([mesh_W] if mesh_W is not None else []))
+    else:
+        (chosen, T_action, turn), pre_grasp = _placeable(ep, grasps, sol.T_action, keypoints_W), None
     result.place_yaw_deg = float(np.degrees(turn))
     clock.lap("plan")
-    _pick(ep, grasps, chosen, ep.collision_scene([mesh_W] if mesh_W is not None else []) if aware else None)
+    _pick(ep, grasps, chosen, pre_grasp)
     clock.lap("pick")
     X_WG_released = _place(ep, T_action, grasps.width_open[chosen], grasps.q[chosen], result, aware, mesh_W)
     clock.lap("place")
@@ -562,16 +569,22 @@ def _blame(result: PickPlaceResult, category: str) -> str:
 
 def _placeable(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray],
                aware: bool = False) -> tuple[int, np.ndarray, float]:
-    """The first grasp candidate whose gripper, at the place pose T_action X_WG, stays SUPPORT_CLEARANCE
-    above the task's support surface (a mug held low on its body would set the hand on the shelf), whose
-    approach pose (the place pose shifted) has IK and whose place and retreat lines have Cartesian paths
-    from there (``aware``: that keep the robot clear of the fixtures); where none has at kPAM's T_action,
-    the same at the turns of the task's yaw search, in turn. Returns (the candidate, its T_action, the turn [rad]). Approximations: the fingers are taken
-    at the candidate's opening width (conservative: they close on the object), the carry may reach the
-    approach in another arm configuration, and the droop shift is not known yet."""
+    """The first of ``_placeables``: (the candidate, its T_action, the turn [rad])."""
+    return next(_placeables(ep, grasps, T_action, keypoints_W, aware))
+
+
+def _placeables(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray],
+                aware: bool = False) -> Iterator[tuple[int, np.ndarray, float]]:
+    """The grasp candidates whose gripper, at the place pose T_action X_WG, stays SUPPORT_CLEARANCE above the task's
+    support surface (a mug held low on its body would set the hand on the shelf), whose approach pose (the place pose
+    shifted) has IK and whose place and retreat lines have Cartesian paths from there (``aware``: that keep the robot
+    clear of the fixtures), in turn: at kPAM's T_action, then at the turns of the task's yaw search. Yields (the
+    candidate, its T_action, the turn [rad]); a planning failure, with the last reason, where it yields none.
+    Approximations: the fingers are taken at the candidate's opening width (conservative: they close on the object),
+    the carry may reach the approach in another arm configuration, and the droop shift is not known yet."""
     turns = [(T_action, 0.0), *ep.task.yaw_turns(T_action, keypoints_W)]
     corners_G = [gripper_corners_G(float(w)) for w in grasps.width_open]
-    reason = ""
+    reason, found = "", False
     for T, angle in turns:
         for i, X_WG in enumerate(grasps.X_WG):
             X_WG_place = T @ X_WG
@@ -590,10 +603,38 @@ def _placeable(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str
                     raise
                 reason = exc.message
                 continue
-            return i, T, angle
-    yaws = f" at {len(turns)} yaws" if len(turns) > 1 else ""
-    raise EpisodeFailed("planning", f"none of the {len(grasps.X_WG)} grasp candidates reaches its approach pose with "
-                                    f"straight place and retreat lines{yaws} (last: {reason})")
+            found = True
+            yield i, T, angle
+    if not found:
+        yaws = f" at {len(turns)} yaws" if len(turns) > 1 else ""
+        raise EpisodeFailed("planning", f"none of the {len(grasps.X_WG)} grasp candidates reaches its approach pose with "
+                                        f"straight place and retreat lines{yaws} (last: {reason})")
+
+
+def _free_pre_grasp(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray],
+                    collision: CollisionScene) -> tuple[int, np.ndarray, float, np.ndarray]:
+    """The first of the collision-aware ``_placeables`` whose pre-grasp has a FREE path around ``collision`` (to an IK
+    goal seeded by the grasp's own configuration, so that the approach line starts near it), at most PRE_GRASP_TRIES
+    distinct grasps: (the candidate, its T_action, the turn [rad], the path); the last pre-grasp's planning failure where none
+    has (a lying mug's first grasp can leave the hand on the table or the arm in a fixture)."""
+    failure, tried = None, set()
+    try:
+        for i, T, angle in _placeables(ep, grasps, T_action, keypoints_W, aware=True):
+            if i in tried:  # the pre-grasp is the same at every turn of the place
+                continue
+            try:
+                return i, T, angle, ep.plan(grasps.X_WG_pre[i], PathKind.FREE, "pre-grasp", collision, grasps.q[i])
+            except EpisodeFailed as exc:
+                if exc.category != "planning":
+                    raise
+                failure = exc
+            tried.add(i)
+            if len(tried) == PRE_GRASP_TRIES:
+                break
+    except EpisodeFailed:
+        if failure is None:
+            raise
+    raise failure
 
 
 def _shifted(X: np.ndarray, p_W: np.ndarray) -> np.ndarray:
@@ -608,17 +649,17 @@ def _retreat(X_WG_place: np.ndarray, distance: float) -> np.ndarray:
     return X_WG_place @ make_X(p=[0.0, 0.0, -distance])
 
 
-def _pick(ep: _Episode, grasps, i: int, collision: CollisionScene | None) -> None:
-    """Grasp candidate i: open, pre-grasp (a joint move; with ``collision``, a FREE path around it to an IK goal seeded
-    by the grasp's own configuration, so that the approach line starts near it), straight to the grasp, close, lift
+def _pick(ep: _Episode, grasps, i: int, pre_grasp: np.ndarray | None) -> None:
+    """Grasp candidate i: open, to the pre-grasp (along the ``pre_grasp`` path planned around the object, or a joint
+    move where None), straight to the grasp, close, lift
     LIFT_HEIGHT; the wrist must then feel the object's weight (HELD_LOAD_MIN more than before closing) and the pads
     be apart."""
     X_WG, X_WG_pre, width = grasps.X_WG[i], grasps.X_WG_pre[i], float(grasps.width_open[i])
     phase("grasp", ep.stack.gripper, ep.world_id, width)
-    if collision is None:
+    if pre_grasp is None:
         ep.move(X_WG_pre, PathKind.JOINT, "pre-grasp", "execution", claim=True)
     else:
-        ep.move(X_WG_pre, PathKind.FREE, "pre-grasp", "execution", collision=collision, q_seed_goal=grasps.q[i], claim=True)
+        ep.follow(pre_grasp, "pre-grasp", "execution", claim=True)
     at_grasp = ep.move(X_WG, PathKind.CARTESIAN, "grasp approach", "grasp", speed=0.2).state
     grip = phase("grasp", ep.stack.gripper, ep.world_id, 0.0, GRIP_FORCE)
     if not grip.stalled:

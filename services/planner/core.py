@@ -95,7 +95,7 @@ class PlannerCore:
             raise KpamError(ErrorCode.INVALID_FIELD, f"GraspRequest.keypoints_W: {req.category} keypoints {missing} missing")
         with self._lock:
             found = planner(req.points_W, req.keypoints_W, self.ik, req.q_seed, req.seed, req.table_z, req.max_candidates,
-                            req.precise_keypoint)
+                            req.precise_keypoint, req.lying_grasp)
         return GraspReply(np.stack([c.X_WG for c in found]), np.stack([c.X_WG_pre for c in found]),
                           np.array([c.width_open for c in found]), np.array([c.score for c in found]),
                           np.stack([c.q for c in found]))

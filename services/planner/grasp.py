@@ -10,7 +10,10 @@ A rim candidate approaches along the mug's −axis (from above an upright mug, f
 lying one) with the opening axis radial, the pads RIM_DEPTH below the rim, straddling the wall. A
 lying mug also gets body candidates: from above, the pads either side of the body at or a little
 above the axis' height, the opening across the axis (the thesis's robot held lying mugs so, within
-its stroke).
+its stroke), ranked first. A task that stands the mug up asks for rim grasps first instead
+(``lying_grasp="rim"``): then each rim candidate of a lying mug is also tilted about the opening axis
+(RIM_TILTS), which brings the hand from above the side (a reachable wrist, clear of the table) and,
+once the mug stands, leaves the hand above it.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import numpy as np
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import apply, inv, make_X, rot_axis_angle
+from common.messages import LYING_GRASPS
 from common.robot.gripper import PAD_HALF, PRE_GRASP_DISTANCE, RIM_DEPTH, gripper_boxes_G, gripper_corners_G
 from common.robot.model import GRIPPER_WIDTH_MAX
 from services.planner.ik import IkSolver
@@ -38,6 +42,8 @@ PAD_CLEARANCES = (0.02, 0.014, 0.009)  # [m] each pad to the wall when open, wid
 COLLISION_MARGIN = 0.003  # [m] around the gripper boxes
 TABLE_MARGIN = 0.005  # [m] of every gripper box corner above the table plane
 IK_RESTARTS = 4
+RIM_TILTS = np.radians([0.0, 25.0, -25.0, 45.0, -45.0])  # [rad] about the opening axis, of a lying mug's rim
+# candidates with lying_grasp="rim" (the pads stay on the wall: it is locally normal to that axis)
 LYING_TILT = np.radians(30.0)  # [rad] a mug axis within this of horizontal is lying: body grasps join the rim grasps
 BODY_FRACTIONS = (0.5, 0.35, 0.65, 0.2, 0.8)  # body grasp centres, as fractions of the way from bottom_center to top_center
 BODY_YAWS = np.radians([0.0, -15.0, 15.0, 180.0, 165.0, -165.0])  # [rad] of the hand about the vertical, from along
@@ -117,46 +123,54 @@ def _in_box(p_G: np.ndarray, centre: np.ndarray, half: np.ndarray) -> np.ndarray
     return np.all(np.abs(p_G - centre) < half, axis=1)
 
 
-def _candidate_pose(X_WA: np.ndarray, rim: RimEstimate, angle: float) -> np.ndarray:
-    """X_WG at ``angle`` about the axis: approach along −axis, opening axis radially outwards."""
+def _candidate_pose(X_WA: np.ndarray, rim: RimEstimate, angle: float, tilt: float = 0.0) -> np.ndarray:
+    """X_WG at ``angle`` about the axis: approach along −axis, opening axis radially outwards; turned by
+    ``tilt`` [rad] about that opening axis through the pads' centre."""
     radial_A = np.array([np.cos(angle), np.sin(angle), 0.0])
     p_A = rim.radius * radial_A + np.array([0.0, 0.0, rim.height - RIM_DEPTH])
     y, z = radial_A, np.array([0.0, 0.0, -1.0])
-    return X_WA @ make_X(np.column_stack([np.cross(y, z), y, z]), p_A)
+    return X_WA @ make_X(np.column_stack([np.cross(y, z), y, z]), p_A) @ make_X(rot_axis_angle([0.0, 1.0, 0.0], tilt))
 
 
 def plan_mug_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], ik: IkSolver | None = None,
                    q_seed: np.ndarray | None = None, seed: int = 0, table_z: float = 0.0,
-                   max_candidates: int = 8, precise: str = "") -> list[GraspCandidate]:
+                   max_candidates: int = 8, precise: str = "", lying_grasp: str = "body") -> list[GraspCandidate]:
     """Antipodal rim grasps and, for a lying mug, body grasps from above (``_body_candidates``), best
     first (at most ``max_candidates`` with IK, all feasible ones without).
 
     points_W: (N, 3) [m] the mug's cloud in W; keypoints_W: ``top_center``, ``bottom_center``,
     ``handle_center`` in W; table_z: [m] the table plane z = table_z in W; precise: the keypoint the
     task places most precisely (``precise_term``), which replaces the preference for grasps far from
-    the handle. KpamError UNREACHABLE, saying why, when no candidate survives."""
+    the handle; lying_grasp: which grasps of a lying mug rank first, "body" (held lying) or "rim" (tilted
+    rim grasps too: held so that it can be stood up). KpamError UNREACHABLE, saying why, when no candidate
+    survives; INVALID_FIELD for an unknown ``lying_grasp``."""
+    if lying_grasp not in LYING_GRASPS:
+        raise KpamError(ErrorCode.INVALID_FIELD, f"lying_grasp: {lying_grasp!r} is not one of {list(LYING_GRASPS)}")
     points_W = np.asarray(points_W, float).reshape(-1, 3)
     rng = np.random.default_rng(seed)
     X_WA = _axis_frame(keypoints_W)
     rejected = new_rejections()
     precise_W = precise_point(keypoints_W, precise)
     lying = abs(X_WA[2, 2]) < np.sin(LYING_TILT)
+    rim_first = lying and lying_grasp == "rim"
     try:
-        feasible, searched = _rim_candidates(points_W, X_WA, rng, table_z, precise_W is not None, rejected)
+        feasible, searched = _rim_candidates(points_W, X_WA, rng, table_z, precise_W is not None, rejected,
+                                             RIM_TILTS if rim_first else (0.0,))
     except KpamError:
         if not lying:
             raise
         feasible, searched = [], "rim grasp (no rim points)"
     if lying:
-        body, body_searched = _body_candidates(points_W, keypoints_W, table_z, rejected)
+        body, body_searched = _body_candidates(points_W, keypoints_W, table_z, rejected, 0.0 if rim_first else BODY_PREFERENCE)
         feasible, searched = feasible + body, f"{searched} or {body_searched}"
     return best_first(feasible, rejected, searched, ik, q_seed, seed, max_candidates, precise_W)
 
 
 def _rim_candidates(points_W: np.ndarray, X_WA: np.ndarray, rng: np.random.Generator, table_z: float, precise: bool,
-                    rejected: dict[str, int]) -> tuple[list[tuple[float, np.ndarray, float]], str]:
-    """Feasible (score, X_WG, width_open) rim grasps at N_ANGLES angles about the axis, and what was
-    searched; ``precise``: a precise keypoint is scored, so no preference for grasps far from the handle."""
+                    rejected: dict[str, int], tilts=(0.0,)) -> tuple[list[tuple[float, np.ndarray, float]], str]:
+    """Feasible (score, X_WG, width_open) rim grasps at N_ANGLES angles about the axis, each at ``tilts``
+    [rad] about its opening axis, and what was searched; ``precise``: a precise keypoint is scored, so no
+    preference for grasps far from the handle."""
     p_A = apply(inv(X_WA), points_W)
     rim = estimate_rim(p_A)
     rho, theta, h = _cylindrical(p_A)
@@ -165,8 +179,8 @@ def _rim_candidates(points_W: np.ndarray, X_WA: np.ndarray, rng: np.random.Gener
     angles = np.angle(np.exp(1j * angles))  # (-pi, pi]: 0 is the handle
     angles = angles[np.abs(angles) > HANDLE_EXCLUSION]
     feasible = []
-    for angle in angles:
-        X_WG = _candidate_pose(X_WA, rim, angle)
+    for angle, tilt in itertools.product(angles, tilts):
+        X_WG = _candidate_pose(X_WA, rim, angle, tilt)
         sector = np.abs(np.angle(np.exp(1j * (theta - angle)))) < SECTOR_HALF
         fit = fit_fingers(X_WG, points_W, rim.wall, sector, table_z, rejected)
         if fit is None:
@@ -176,16 +190,18 @@ def _rim_candidates(points_W: np.ndarray, X_WA: np.ndarray, rng: np.random.Gener
         away = 0.0 if precise else (abs(angle) - HANDLE_EXCLUSION) / (np.pi - HANDLE_EXCLUSION)
         score = away + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[patch], X_WG[:3, 1])
         feasible.append((score, X_WG, width_open))
-    return feasible, f"rim grasp among {len(angles)} angles (rim radius {rim.radius * 1e3:.1f} mm, wall {rim.wall * 1e3:.1f} mm)"
+    tilted = f" x {len(tilts)} tilts" if len(tilts) > 1 else ""
+    return feasible, f"rim grasp among {len(angles)} angles{tilted} (rim radius {rim.radius * 1e3:.1f} mm, wall {rim.wall * 1e3:.1f} mm)"
 
 
 def _body_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], table_z: float,
-                     rejected: dict[str, int]) -> tuple[list[tuple[float, np.ndarray, float]], str]:
+                     rejected: dict[str, int], preference: float) -> tuple[list[tuple[float, np.ndarray, float]], str]:
     """Feasible (score, X_WG, width_open) grasps of a lying mug's body from above (thesis 3.5: lying mugs
     are held across the body, within the stroke): the pads on either side of it, at or BODY_RAISES above
     the axis' height, at BODY_FRACTIONS of the way from the bottom, the hand yawed by BODY_YAWS;
-    scored BODY_PREFERENCE up, less an off-centre cost: a centred one ahead of every rim grasp (a lying
-    mug's rim grasp needs the hand horizontal near the table, and its fingers push the mug, which rolls)."""
+    scored ``preference`` up, less an off-centre cost: BODY_PREFERENCE puts a centred one ahead of every
+    rim grasp (a lying mug's rim grasp needs the hand horizontal near the table, and its fingers push the
+    mug, which rolls)."""
     bottom, top = np.asarray(keypoints_W["bottom_center"], float), np.asarray(keypoints_W["top_center"], float)
     axis_h = (top - bottom) * [1.0, 1.0, 0.0]
     axis_h /= np.linalg.norm(axis_h)
@@ -210,7 +226,7 @@ def _body_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], t
         width_open, between, _ = fit
         sides = slab & (np.abs(p_G[:, 1]) > diameter / 2.0 - BODY_SIDE_BAND)
         off_centre = BODY_OFF_CENTRE_COST * (abs(fraction - 0.5) + raise_ / BODY_RAISES[-1])
-        score = (BODY_PREFERENCE + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[sides], X_WG[:3, 1])
+        score = (preference + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[sides], X_WG[:3, 1])
                  - off_centre)
         feasible.append((score, X_WG, width_open))
     return feasible, f"lying body grasp among {len(BODY_FRACTIONS) * len(BODY_YAWS) * len(BODY_RAISES)} candidates"

@@ -97,13 +97,14 @@ def _candidate_pose(X_WH: np.ndarray, heel: HeelEstimate, lateral: float, depth:
 
 def plan_shoe_heel_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], ik: IkSolver | None = None,
                          q_seed: np.ndarray | None = None, seed: int = 0, table_z: float = 0.0,
-                         max_candidates: int = 8, precise: str = "") -> list[GraspCandidate]:
+                         max_candidates: int = 8, precise: str = "", lying_grasp: str = "body") -> list[GraspCandidate]:
     """Heel counter grasps from above, best first (at most ``max_candidates`` with IK, all feasible ones without).
 
     points_W: (N, 3) [m] the shoe's cloud in W; keypoints_W: the six shoe keypoints in W (``toe``,
     ``toe_top``, ``heel_bottom``, ``heel_top`` are used); seed: of the IK restarts; table_z: [m] the
     table plane z = table_z in W; precise: the keypoint the task places most precisely
-    (``precise_term``). KpamError UNREACHABLE, saying why, when no candidate survives."""
+    (``precise_term``); lying_grasp: unused (the shoe starts upright). KpamError UNREACHABLE, saying why, when no
+    candidate survives."""
     points_W = np.asarray(points_W, float).reshape(-1, 3)
     X_WH = heel_frame(keypoints_W)
     p_H = apply(inv(X_WH), points_W)

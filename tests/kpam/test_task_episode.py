@@ -49,6 +49,11 @@ def test_only_the_rack_names_a_precise_keypoint(task):
     assert load_task(task).episode.precise_keypoint == ("handle_center" if task == "mug_on_rack" else "")
 
 
+@pytest.mark.parametrize("task", task_names())
+def test_only_the_stand_up_ranks_a_lying_mugs_rim_grasps_first(task):
+    assert load_task(task).episode.lying_grasp == ("rim" if task == "mug_upright_on_table" else "body")
+
+
 def test_approach_shift_is_expressed_in_the_frame():
     X_WP = make_X(rot_axis_angle([0, 0, 1], np.pi / 2), [0.5, 0.48, 0.22])
     spec = BoundTask(load_task("mug_on_rack"), {"rack_peg_tip": X_WP})
@@ -106,6 +111,7 @@ def yaw_search(keypoint: str = "bottom_center", frame: str = "world", angles: st
     ('[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 0, 0]\nhi = [1, 1, 1]\ncolour = 1', "unknown keys"),
     ('precise_keypoint = "handle_center"\n[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 0, 0]\n'
      'hi = [1, 1, 1]', "is not one of the task's keypoints"),
+    ('lying_grasp = "side"' + OK, "'side' is not one of ['body', 'rim']"),
     ('[episode.insertion]\nforce = 0.0\nsearch = [0, 0.01, 0.01]\nstep = 0.002\nprobe = [0, 0, -0.01]' + OK, "must be > 0"),
     ('[episode.insertion]\nforce = 1.0\nsearch = [0, -0.01, 0.01]\nstep = 0.002\nprobe = [0, 0, -0.01]' + OK, "semi-axes >= 0"),
     ('[episode.insertion]\nforce = 1.0\nsearch = [0, 0.05, 0.05]\nstep = 0.002\nprobe = [0, 0, -0.01]' + OK, "more than 100"),
