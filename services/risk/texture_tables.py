@@ -56,7 +56,8 @@ MAX_LEVELS = 12  # a splitting run stops there (P 1e-12), reached or not: the ke
 # for end is off by about its height), and a run whose chains hold only a mode capped below the top threshold creeps
 # up to its cap level after level (estimates of ~1e-11 and falling): the columns it did not reach read 0 either way
 RESULTS = Path(__file__).parents[2] / "bench" / "results" / "risk"
-PIPELINE_ROWS = RESULTS / "pipeline-rows-20261218-155036-ba6b92" / "evaluations.jsonl"  # table 8.2's conditional row
+PIPELINE_ROWS = RESULTS / "pipeline-10k-20261222-061242-9668df" / "evaluations.jsonl"  # the conditional model at rollout
+# version 2: the 10,000-rollout campaign (table 8.2's 500-rollout row of version 1 was pipeline-rows-20261218-155036-ba6b92)
 
 
 @dataclass(frozen=True)
