@@ -615,8 +615,8 @@ def _free_pre_grasp(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dic
                     collision: CollisionScene) -> tuple[int, np.ndarray, float, np.ndarray]:
     """The first of the collision-aware ``_placeables`` whose pre-grasp has a FREE path around ``collision`` (to an IK
     goal seeded by the grasp's own configuration, so that the approach line starts near it), at most PRE_GRASP_TRIES
-    distinct grasps: (the candidate, its T_action, the turn [rad], the path); the last pre-grasp's planning failure where none
-    has (a lying mug's first grasp can leave the hand on the table or the arm in a fixture)."""
+    distinct grasps: (the candidate, its T_action, the turn [rad], the path); the last pre-grasp's planning failure
+    where none has (a lying mug's first grasp can leave the hand on the table or the arm in a fixture)."""
     failure, tried = None, set()
     try:
         for i, T, angle in _placeables(ep, grasps, T_action, keypoints_W, aware=True):
@@ -651,9 +651,8 @@ def _retreat(X_WG_place: np.ndarray, distance: float) -> np.ndarray:
 
 def _pick(ep: _Episode, grasps, i: int, pre_grasp: np.ndarray | None) -> None:
     """Grasp candidate i: open, to the pre-grasp (along the ``pre_grasp`` path planned around the object, or a joint
-    move where None), straight to the grasp, close, lift
-    LIFT_HEIGHT; the wrist must then feel the object's weight (HELD_LOAD_MIN more than before closing) and the pads
-    be apart."""
+    move where None), straight to the grasp, close, lift LIFT_HEIGHT; the wrist must then feel the object's weight
+    (HELD_LOAD_MIN more than before closing) and the pads be apart."""
     X_WG, X_WG_pre, width = grasps.X_WG[i], grasps.X_WG_pre[i], float(grasps.width_open[i])
     phase("grasp", ep.stack.gripper, ep.world_id, width)
     if pre_grasp is None:
