@@ -11,7 +11,8 @@ risk campaigns of the `textures/mug` scenario (services/risk/textures/scenario.p
   are read from its populations (what a run to that threshold with the same seed gives). P[error >= t or no
   detection] = the misses' naive rate + the splitting estimate.
 - ``whole-system``: the bound of eqs. 8.6-8.7, P[pipeline fails] <= P[fails | perception works] + P[perception fails],
-  with 0-3 retries: the first term from table 8.2's conditional-model rollouts (their stored attempts), the second
+  with 0-3 retries: the first term from the conditional model's 10,000-rollout campaign (PIPELINE_ROWS, their stored
+  attempts), the second
   from table 8.1's naive campaign at 4 cm (and, beside it, from the pipeline's own fused look, table 8.2's row).
 - ``fig-8-2``: (a) distinct failing textures (silent errors, `textures/mug/detected`) found by the failure search
   (thesis alg. 3) against random-y search at equal budgets, per threshold; (b) the relative variance of table 8.1's
