@@ -120,7 +120,7 @@ class EpisodeSpec:
     yaw_search: YawSearchSpec | None = None  # other yaws of the place, where none of the grasps reaches kPAM's
     support_frame: str = ""  # the frame whose z = 0 plane (+z up) the object is set on ("" for none)
     place_contacts: tuple[str, ...] = ()  # fixture geoms the object may touch on the place line (where it is set down)
-    lying_grasp: str = "body"  # which grasps of a lying mug rank first (services.planner.grasp.LYING_GRASPS)
+    lying_grasp: str = "body"  # which grasps of a lying mug rank first (common.messages.LYING_GRASPS)
 
 
 def _check(t: TomlTable, i: int, keypoints: tuple[str, ...]) -> InBox | AxisWithin:

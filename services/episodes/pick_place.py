@@ -617,23 +617,19 @@ def _free_pre_grasp(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dic
     goal seeded by the grasp's own configuration, so that the approach line starts near it), at most PRE_GRASP_TRIES
     distinct grasps: (the candidate, its T_action, the turn [rad], the path); the last pre-grasp's planning failure
     where none has (a lying mug's first grasp can leave the hand on the table or the arm in a fixture)."""
-    failure, tried = None, set()
-    try:
-        for i, T, angle in _placeables(ep, grasps, T_action, keypoints_W, aware=True):
-            if i in tried:  # the pre-grasp is the same at every turn of the place
-                continue
-            try:
-                return i, T, angle, ep.plan(grasps.X_WG_pre[i], PathKind.FREE, "pre-grasp", collision, grasps.q[i])
-            except EpisodeFailed as exc:
-                if exc.category != "planning":
-                    raise
-                failure = exc
-            tried.add(i)
-            if len(tried) == PRE_GRASP_TRIES:
-                break
-    except EpisodeFailed:
-        if failure is None:
-            raise
+    failure, tried = None, set()  # _placeables raises where it yields none, so a finished loop has a failure
+    for i, T, angle in _placeables(ep, grasps, T_action, keypoints_W, aware=True):
+        if i in tried:  # the pre-grasp is the same at every turn of the place
+            continue
+        try:
+            return i, T, angle, ep.plan(grasps.X_WG_pre[i], PathKind.FREE, "pre-grasp", collision, grasps.q[i])
+        except EpisodeFailed as exc:
+            if exc.category != "planning":
+                raise
+            failure = exc
+        tried.add(i)
+        if len(tried) == PRE_GRASP_TRIES:
+            break
     raise failure
 
 
