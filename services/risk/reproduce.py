@@ -16,7 +16,9 @@ Every row is a naive campaign on `pipeline/mug_on_shelf[/<model>]` with the same
 each campaign has the same pose, instance and rollout seed (common random numbers), run until
 STOP_FAILURES first-attempt failures or a 95 % interval within STOP_HALF_WIDTH of the estimate,
 at most ``--budget`` rollouts. A campaign of the same configuration in the store is reused (resumed
-where it was interrupted). Each target writes Markdown, a PNG and provenance.json under runs/, and, unless
+where it was interrupted). ``--reuse ID`` reads a row from a stored campaign of another configuration that
+drew the same samples (the seed is the 10,000-rollout campaign's, and a stopping check every 1,000 rollouts
+keeps its sampling batch), up to where the row's stopping rule stops, after replaying two of its rollouts. Each target writes Markdown, a PNG and provenance.json under runs/, and, unless
 ``--quick``, its table into docs/results.md between ``<!-- reproduce:TARGET -->`` markers.
 """
 
@@ -39,18 +41,21 @@ import numpy as np  # noqa: E402
 from scipy.stats import binomtest  # noqa: E402
 
 from common.provenance import code_commit, machine  # noqa: E402
+from services.risk.campaign import build_algorithm, rollout_seeds  # noqa: E402
 from services.risk.campaign_config import parse_config  # noqa: E402
 from services.risk.perception_errors import PERCEPTION_TOL  # noqa: E402
-from services.risk.pipeline import ERROR_MODELS, RETRIES, ROLLOUT_VERSION, THRESHOLD, failed_after, scenario_name  # noqa: E402
+from services.risk.pipeline import ERROR_MODELS, RETRIES, ROLLOUT_VERSION, failed_after, scenario_name  # noqa: E402
+from services.risk.scenarios import Scenario, make_scenario  # noqa: E402
 from services.risk.service import DEFAULT_STORE, run_campaign  # noqa: E402
 from services.risk.store import Store  # noqa: E402
 from services.results_doc import publish  # noqa: E402
 
 TARGETS = ("table-8.2", "table-8.3", "fig-8-4")
 TASK = "mug_on_shelf"
-SEED = 1
+SEED = 10  # the 10,000-rollout campaign's (services/risk/campaigns/pipeline-shelf-conditional-10k.toml)
 STOP_FAILURES = 100  # the thesis's rule
 STOP_HALF_WIDTH = 0.2  # relative to the estimate
+REPLAY_CHECKS = 2  # rollouts of a reused campaign rerun before it is read as a row
 
 
 @dataclass(frozen=True)
@@ -62,7 +67,8 @@ class Budget:
     services: str = "local"  # where spawned workers run the rollouts (services/risk/rollout_stack.py)
 
 
-FULL = Budget(cap=20_000, workers=2, batch_size=5, check_every=200)
+FULL = Budget(cap=20_000, workers=2, batch_size=5, check_every=1000)  # 1000: the sampling batch of a naive campaign
+# without a stopping rule, so row i is the 10k campaign's row i
 QUICK = Budget(cap=4, workers=1, batch_size=2, check_every=4)
 
 
@@ -119,13 +125,58 @@ def stored_or_run(store: Store, name: str, text: str, mode: str) -> str:
     return campaign_id
 
 
-def run_row(store: Store, name: str, scenario: str, budget: Budget, stop: bool, mode: str) -> Row:
-    """The row's campaign: a stored one of the same config (resumed where unfinished), or a new one."""
+def run_row(store: Store, name: str, scenario: str, budget: Budget, stop: bool, mode: str, reuse: dict[str, str]) -> Row:
+    """The row's campaign: one named in ``reuse`` for its scenario (``reused_row``), else a stored one of the same
+    config (resumed where unfinished), else a new one."""
+    if scenario in reuse:
+        return reused_row(store, name, scenario, reuse[scenario], budget, stop)
     campaign_id = stored_or_run(store, f"{name} ({scenario})", campaign_text(scenario, budget, stop), mode)
-    ev = store.evaluations(campaign_id)
+    return _row(name, scenario, campaign_id, store.evaluations(campaign_id))
+
+
+def _row(name: str, scenario: str, campaign: str, ev: dict) -> Row:
     risks = np.where(np.isnan(ev["risk"]), np.inf, ev["risk"])
     rollout_s = sum(d.get("wall_time_s", 0.0) for d in ev["detail"] if d)
-    return Row(name, scenario, campaign_id, len(risks), int((risks >= THRESHOLD).sum()), rollout_s, ev)
+    failures = int((risks >= make_scenario(scenario).threshold).sum())
+    return Row(name, scenario, campaign, len(risks), failures, rollout_s, ev)
+
+
+def reused_row(store: Store, name: str, scenario: str, campaign_id: str, budget: Budget, stop: bool) -> Row:
+    """The row read from a stored campaign of another config: the row's own naive algorithm is replayed against it
+    batch by batch, each batch's samples, indices and rollout seeds checked to be the stored ones, and the stored risks
+    told, until the row's stopping rule (or cap) ends it. REPLAY_CHECKS of the rollouts are rerun in this process and
+    must give their stored risk and simulated time (the rollout code is the row's). RuntimeError otherwise."""
+    config = parse_config(campaign_text(scenario, budget, stop), name)
+    scenario_ = make_scenario(scenario)
+    algorithm = build_algorithm(config, scenario_)
+    ev = store.evaluations(campaign_id)
+    n = 0
+    while (request := algorithm.ask()) is not None:
+        at = np.arange(n, n + len(request.ys))
+        if at[-1] >= len(ev["idx"]):
+            raise RuntimeError(f"{name}: campaign {campaign_id} holds {len(ev['idx'])} evaluations; the row needs more than {n}")
+        if not (np.array_equal(ev["idx"][at], at) and np.array_equal(ev["x"][at], request.xs) and np.array_equal(ev["y"][at], request.ys)
+                and np.array_equal(ev["seed"][at], rollout_seeds(config.seed, at))):
+            raise RuntimeError(f"{name}: campaign {campaign_id} does not hold this row's samples at evaluations {at[0]}-{at[-1]}")
+        algorithm.tell(ev["risk"][at])
+        n += len(at)
+    prefix = {key: value[:n] for key, value in ev.items()}
+    _check_replays(name, campaign_id, scenario_, prefix)
+    return _row(name, scenario, f"{campaign_id} (its first {n:,})", prefix)
+
+
+def _check_replays(name: str, campaign_id: str, scenario: Scenario, ev: dict) -> None:
+    """Reruns the first REPLAY_CHECKS evaluations of ``ev``: RuntimeError unless each gives its stored risk (and, where
+    the risk reports one, its simulated time)."""
+    risk = scenario.make_risk()
+    at = slice(0, REPLAY_CHECKS)
+    xs, ys, seeds = ev["x"][at], ev["y"][at], ev["seed"][at]
+    values, details = risk.with_details(xs, ys, seeds) if hasattr(risk, "with_details") else (risk(xs, ys, seeds), [{}] * len(ys))
+    for i, (value, detail) in enumerate(zip(values, details)):
+        stored = ev["detail"][i] or {}
+        if not np.isclose(value, ev["risk"][i], rtol=0, atol=1e-6) or detail.get("sim_time_s") != stored.get("sim_time_s"):
+            raise RuntimeError(f"{name}: evaluation {i} of campaign {campaign_id} replays to risk {value:.6g} (stored "
+                               f"{ev['risk'][i]:.6g}), simulated time {detail.get('sim_time_s')} (stored {stored.get('sim_time_s')})")
 
 
 def perception_row() -> tuple[int, int, str]:
@@ -168,9 +219,9 @@ def _bar_plot(labels: list[str], ks: list[int], ns: list[int], title: str, path:
     plt.close(fig)
 
 
-def table_8_2(store: Store, budget: Budget, stop: bool, mode: str, out: Path) -> list[str]:
-    rows = [run_row(store, "generative (conditional model)", scenario_name(TASK, error_model="conditional"), budget, stop, mode),
-            run_row(store, "baseline (true keypoints)", scenario_name(TASK), budget, stop, mode)]
+def table_8_2(store: Store, budget: Budget, stop: bool, mode: str, reuse: dict[str, str], out: Path) -> list[str]:
+    rows = [run_row(store, "generative (conditional model)", scenario_name(TASK, error_model="conditional"), budget, stop, mode, reuse),
+            run_row(store, "baseline (true keypoints)", scenario_name(TASK), budget, stop, mode, reuse)]
     n_look, k_look, data = perception_row()
     lines = _rows_table(rows) + [f"| perception, a keypoint 4 cm or more off | `perception/{TASK}` | {_rate_cell(k_look, n_look)} | "
                                  f"`{data}` | |"]
@@ -179,18 +230,18 @@ def table_8_2(store: Store, budget: Budget, stop: bool, mode: str, out: Path) ->
     return lines
 
 
-def table_8_3(store: Store, budget: Budget, stop: bool, mode: str, out: Path) -> list[str]:
-    rows = [run_row(store, f"{model} error model", scenario_name(TASK, error_model=model), budget, stop, mode)
+def table_8_3(store: Store, budget: Budget, stop: bool, mode: str, reuse: dict[str, str], out: Path) -> list[str]:
+    rows = [run_row(store, f"{model} error model", scenario_name(TASK, error_model=model), budget, stop, mode, reuse)
             for model in reversed(ERROR_MODELS)]
     _bar_plot([r.name.split()[0] for r in rows], [r.failures for r in rows], [r.n for r in rows],
               "table 8.3: planning & execution by keypoint-error model", out / "table-8.3.png")
     return _rows_table(rows)
 
 
-def fig_8_4(store: Store, budget: Budget, stop: bool, mode: str, out: Path) -> list[str]:
+def fig_8_4(store: Store, budget: Budget, stop: bool, mode: str, reuse: dict[str, str], out: Path) -> list[str]:
     from services.risk.pipeline import PipelineRisk, instance_seeds, rollout_details
 
-    row = run_row(store, "conditional", scenario_name(TASK, error_model="conditional"), budget, stop, mode)
+    row = run_row(store, "conditional", scenario_name(TASK, error_model="conditional"), budget, stop, mode, reuse)
     ev = row.evaluations
     own = [sum(failed_after(d, r) for d in ev["detail"]) for r in range(RETRIES + 1)]
     first_failed = np.flatnonzero([failed_after(d, 0) for d in ev["detail"]])
@@ -240,7 +291,17 @@ def main(argv: list[str] | None = None) -> int:
                    "their own process (default) or on their own service processes over the bus (the same rollouts)")
     p.add_argument("--store", type=Path, default=DEFAULT_STORE, help=f"the risk store (default {DEFAULT_STORE})")
     p.add_argument("--out", type=Path, help="output folder (default runs/reproduce-TARGET-<time>/)")
+    p.add_argument("--reuse", nargs="+", default=[], metavar="ID", help="stored campaigns to read rows from, one per scenario "
+                   "(e.g. the 10,000-rollout campaign as the conditional row): each must hold the row's own samples and "
+                   f"rollout seeds, and {REPLAY_CHECKS} of its rollouts must replay the same here")
     args = p.parse_args(argv)
+    store = Store(args.store)
+    try:
+        reuse = {parse_config(store.campaign(cid).config, f"campaign {cid}").scenario: cid for cid in args.reuse}
+    except KeyError as exc:
+        p.error(f"--reuse: {exc.args[0]}")
+    if len(reuse) < len(args.reuse):
+        p.error("--reuse: at most one campaign per scenario")
     budget = QUICK if args.quick else FULL
     budget = dataclasses.replace(budget, services=args.services)
     if args.budget:
@@ -248,7 +309,7 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or Path("runs") / f"reproduce-{args.target}-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    lines = BUILDERS[args.target](Store(args.store), budget, not args.quick, "in-process" if args.in_process else "spawn", out)
+    lines = BUILDERS[args.target](store, budget, not args.quick, "in-process" if args.in_process else "spawn", reuse, out)
     prov = {"commit": code_commit(), "machine": machine()}
     command = "kpam reproduce " + " ".join(sys.argv[2:] if argv is None else argv)
     footer = (f"\n`{command}`: at most {budget.cap} rollouts per row, stopping at {STOP_FAILURES} failures or a relative "

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import sqlite3
+
+import numpy as np
 import pytest
 
 from services.results_doc import write_results
@@ -51,3 +54,37 @@ def test_a_stored_rollout_replays_to_the_same_outcome_with_a_video(tmp_path, cap
         risk_main(["replay", cid, "0", "--store", str(tmp_path / "s.sqlite"), "--video", str(video)])
     assert done.value.code == 0, capsys.readouterr().out
     assert "replay matches" in capsys.readouterr().out and video.stat().st_size > 0
+
+
+ROW_SCENARIO = "analytic/linear-d2-b3"  # P = 1.35e-3, cheap to evaluate
+ROW_BUDGET = reproduce.Budget(cap=5_000, workers=1, batch_size=1000, check_every=1000)
+
+
+def _stored_campaign(store: Store, seed: int) -> str:
+    """A done naive campaign without a stopping rule (its sampling batch is 1,000, as a row's with ROW_BUDGET)."""
+    text = f'scenario = "{ROW_SCENARIO}"\nalgorithm = "naive"\nseed = {seed}\nbudget = {ROW_BUDGET.cap}\nworkers = 1\nbatch_size = 1000\n'
+    cid = store.create_campaign(text)
+    Campaign(store, cid, parse_config(text), LocalPool(1), show_progress=False).run()
+    return cid
+
+
+def test_a_row_is_read_from_a_stored_campaign_of_its_samples_up_to_where_its_stopping_rule_stops(tmp_path, monkeypatch):
+    monkeypatch.setattr(reproduce, "STOP_FAILURES", 2)
+    store = Store(tmp_path / "s.sqlite")
+    cid = _stored_campaign(store, reproduce.SEED)
+    row = reproduce.reused_row(store, "row", ROW_SCENARIO, cid, ROW_BUDGET, stop=True)
+    failing = np.cumsum(store.evaluations(cid)["risk"] >= 3.0)
+    n = next(n for n in range(1000, ROW_BUDGET.cap + 1, 1000) if failing[n - 1] >= 2)  # the first check with 2 failures
+    assert row.n == n < ROW_BUDGET.cap and row.failures == failing[n - 1] >= 2
+    assert len(row.evaluations["risk"]) == n and row.campaign.startswith(cid)
+
+
+def test_a_stored_campaign_of_other_samples_or_other_risks_is_refused_as_a_row(tmp_path):
+    store = Store(tmp_path / "s.sqlite")
+    with pytest.raises(RuntimeError, match="does not hold this row's samples"):
+        reproduce.reused_row(store, "row", ROW_SCENARIO, _stored_campaign(store, reproduce.SEED + 1), ROW_BUDGET, stop=True)
+    cid = _stored_campaign(store, reproduce.SEED)
+    with sqlite3.connect(tmp_path / "s.sqlite") as db:
+        db.execute("UPDATE evaluations SET risk = risk + 1 WHERE campaign = ? AND idx = 1", (cid,))
+    with pytest.raises(RuntimeError, match="evaluation 1 .* replays to risk"):
+        reproduce.reused_row(store, "row", ROW_SCENARIO, cid, ROW_BUDGET, stop=True)
