@@ -99,10 +99,17 @@ class Row:
     name: str
     scenario: str
     campaign: str
-    n: int
-    failures: int  # of the first attempt
+    failed: np.ndarray  # (n,) bool: the first attempt failed (a NaN risk fails)
     rollout_s: float  # the rollouts' own wall time, summed
     evaluations: dict  # the store's
+
+    @property
+    def n(self) -> int:
+        return len(self.failed)
+
+    @property
+    def failures(self) -> int:
+        return int(self.failed.sum())
 
 
 def wilson(k: int, n: int) -> tuple[float, float]:
@@ -137,8 +144,7 @@ def run_row(store: Store, name: str, scenario: str, budget: Budget, stop: bool, 
 def _row(name: str, scenario: str, campaign: str, ev: dict) -> Row:
     risks = np.where(np.isnan(ev["risk"]), np.inf, ev["risk"])
     rollout_s = sum(d.get("wall_time_s", 0.0) for d in ev["detail"] if d)
-    failures = int((risks >= make_scenario(scenario).threshold).sum())
-    return Row(name, scenario, campaign, len(risks), failures, rollout_s, ev)
+    return Row(name, scenario, campaign, risks >= make_scenario(scenario).threshold, rollout_s, ev)
 
 
 def reused_row(store: Store, name: str, scenario: str, campaign_id: str, budget: Budget, stop: bool) -> Row:
@@ -194,11 +200,25 @@ def _rate_cell(k: int, n: int) -> str:
 
 
 def _rows_table(rows: list[Row]) -> list[str]:
-    lines = ["| row | scenario | first-attempt failures / rollouts = rate [95 % Wilson] | campaign | rollouts' wall |",
-             "|---|---|---|---|---|"]
+    """The rows' rates, and each row's paired comparison with the first (the same samples: common random numbers)."""
+    lines = ["| row | scenario | first-attempt failures / rollouts = rate [95 % Wilson] | with the first row: both fail / "
+             "this row only / the first only (McNemar p) | campaign | rollouts' wall |", "|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r.name} | `{r.scenario}` | {_rate_cell(r.failures, r.n)} | {r.campaign} | {r.rollout_s / 60:.0f} min |")
+        lines.append(f"| {r.name} | `{r.scenario}` | {_rate_cell(r.failures, r.n)} | {_paired_cell(r, rows[0])} | {r.campaign} | "
+                     f"{r.rollout_s / 60:.0f} min |")
     return lines
+
+
+def _paired_cell(row: Row, first: Row) -> str:
+    """Over the rollouts both rows ran: how many fail in both, in ``row`` only and in ``first`` only, and the exact
+    McNemar test's p-value of the two rates being equal; "–" for the first row itself."""
+    if row is first:
+        return "–"
+    n = min(row.n, first.n)
+    a, b = row.failed[:n], first.failed[:n]
+    only_a, only_b = int((a & ~b).sum()), int((~a & b).sum())
+    p = binomtest(min(only_a, only_b), only_a + only_b).pvalue if only_a + only_b else 1.0
+    return f"{int((a & b).sum())} / {only_a} / {only_b} of {n:,} (p = {p:.2g})"
 
 
 def _error_bars(rates: np.ndarray, ks: list[int], ns: list[int]) -> np.ndarray:
@@ -223,7 +243,7 @@ def table_8_2(store: Store, budget: Budget, stop: bool, mode: str, reuse: dict[s
     rows = [run_row(store, "generative (conditional model)", scenario_name(TASK, error_model="conditional"), budget, stop, mode, reuse),
             run_row(store, "baseline (true keypoints)", scenario_name(TASK), budget, stop, mode, reuse)]
     n_look, k_look, data = perception_row()
-    lines = _rows_table(rows) + [f"| perception, a keypoint 4 cm or more off | `perception/{TASK}` | {_rate_cell(k_look, n_look)} | "
+    lines = _rows_table(rows) + [f"| perception, a keypoint 4 cm or more off | `perception/{TASK}` | {_rate_cell(k_look, n_look)} | – | "
                                  f"`{data}` | |"]
     _bar_plot(["generative", "baseline", "perception"], [r.failures for r in rows] + [k_look], [r.n for r in rows] + [n_look],
               "table 8.2: planning & execution vs perception", out / "table-8.2.png")

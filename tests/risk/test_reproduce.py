@@ -88,3 +88,13 @@ def test_a_stored_campaign_of_other_samples_or_other_risks_is_refused_as_a_row(t
         db.execute("UPDATE evaluations SET risk = risk + 1 WHERE campaign = ? AND idx = 1", (cid,))
     with pytest.raises(RuntimeError, match="evaluation 1 .* replays to risk"):
         reproduce.reused_row(store, "row", ROW_SCENARIO, cid, ROW_BUDGET, stop=True)
+
+
+def test_rows_compare_pairwise_over_the_rollouts_both_ran():
+    def row(failed):
+        return reproduce.Row("r", "s", "c", np.array(failed, bool), 0.0, {})
+
+    first = row([1, 1, 0, 0, 1, 0])
+    assert reproduce._paired_cell(first, first) == "–"
+    cell = reproduce._paired_cell(row([1, 0, 1, 1]), first)  # the first four of `first`: 1 1 0 0
+    assert cell.startswith("1 / 2 / 1 of 4 (p = ")
