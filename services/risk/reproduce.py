@@ -15,11 +15,12 @@
 Every row is a naive campaign on `pipeline/mug_on_shelf[/<model>]` with the same seed, so row i of
 each campaign has the same pose, instance and rollout seed (common random numbers), run until
 STOP_FAILURES first-attempt failures or a 95 % interval within STOP_HALF_WIDTH of the estimate,
-at most ``--budget`` rollouts. A campaign of the same configuration in the store is reused (resumed
-where it was interrupted). ``--reuse ID`` reads a row from a stored campaign of another configuration that
-drew the same samples (the seed is the 10,000-rollout campaign's, and a stopping check every 1,000 rollouts
-keeps its sampling batch), up to where the row's stopping rule stops, after replaying two of its rollouts. Each target writes Markdown, a PNG and provenance.json under runs/, and, unless
-``--quick``, its table into docs/results.md between ``<!-- reproduce:TARGET -->`` markers.
+at most ``--budget`` rollouts, the rule checked every 1,000. A campaign of the same configuration in the
+store is reused (resumed where it was interrupted). ``--reuse ID`` reads a row from a stored campaign of
+another configuration that drew the same samples (the seed is the 10,000-rollout campaign's, and checking
+every 1,000 keeps its sampling batch), up to where the row's stopping rule stops, once REPLAY_CHECKS of
+its rollouts replay the same. Each target writes Markdown, a PNG and provenance.json under runs/, and,
+unless ``--quick``, its table into docs/results.md between ``<!-- reproduce:TARGET -->`` markers.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ from scipy.stats import binomtest  # noqa: E402
 
 from common.provenance import code_commit, machine  # noqa: E402
 from services.risk.campaign import build_algorithm, rollout_seeds  # noqa: E402
-from services.risk.campaign_config import parse_config  # noqa: E402
+from services.risk.campaign_config import ConfigError, parse_config  # noqa: E402
 from services.risk.perception_errors import PERCEPTION_TOL  # noqa: E402
 from services.risk.pipeline import ERROR_MODELS, RETRIES, ROLLOUT_VERSION, failed_after, scenario_name  # noqa: E402
 from services.risk.scenarios import Scenario, make_scenario  # noqa: E402
@@ -52,6 +53,9 @@ from services.results_doc import publish  # noqa: E402
 
 TARGETS = ("table-8.2", "table-8.3", "fig-8-4")
 TASK = "mug_on_shelf"
+CONDITIONAL, BASELINE = scenario_name(TASK, error_model="conditional"), scenario_name(TASK)
+MODEL_ROWS = tuple(scenario_name(TASK, error_model=model) for model in reversed(ERROR_MODELS))  # conditional first
+ROWS = {"table-8.2": (CONDITIONAL, BASELINE), "table-8.3": MODEL_ROWS, "fig-8-4": (CONDITIONAL,)}  # each target's scenarios
 SEED = 10  # the 10,000-rollout campaign's (services/risk/campaigns/pipeline-shelf-conditional-10k.toml)
 STOP_FAILURES = 100  # the thesis's rule
 STOP_HALF_WIDTH = 0.2  # relative to the estimate
@@ -67,8 +71,7 @@ class Budget:
     services: str = "local"  # where spawned workers run the rollouts (services/risk/rollout_stack.py)
 
 
-FULL = Budget(cap=20_000, workers=2, batch_size=5, check_every=1000)  # 1000: the sampling batch of a naive campaign
-# without a stopping rule, so row i is the 10k campaign's row i
+FULL = Budget(cap=20_000, workers=2, batch_size=5, check_every=1000)  # 1000: a rule-less campaign's sampling batch
 QUICK = Budget(cap=4, workers=1, batch_size=2, check_every=4)
 
 
@@ -150,8 +153,8 @@ def _row(name: str, scenario: str, campaign: str, ev: dict) -> Row:
 def reused_row(store: Store, name: str, scenario: str, campaign_id: str, budget: Budget, stop: bool) -> Row:
     """The row read from a stored campaign of another config: the row's own naive algorithm is replayed against it
     batch by batch, each batch's samples, indices and rollout seeds checked to be the stored ones, and the stored risks
-    told, until the row's stopping rule (or cap) ends it. REPLAY_CHECKS of the rollouts are rerun in this process and
-    must give their stored risk and simulated time (the rollout code is the row's). RuntimeError otherwise."""
+    told, until the row's stopping rule (or cap) ends it. The first REPLAY_CHECKS rollouts are rerun in this process
+    and must give their stored risk and simulated time (the rollout code is the row's). RuntimeError otherwise."""
     config = parse_config(campaign_text(scenario, budget, stop), name)
     scenario_ = make_scenario(scenario)
     algorithm = build_algorithm(config, scenario_)
@@ -180,7 +183,7 @@ def _check_replays(name: str, campaign_id: str, scenario: Scenario, ev: dict) ->
     values, details = risk.with_details(xs, ys, seeds) if hasattr(risk, "with_details") else (risk(xs, ys, seeds), [{}] * len(ys))
     for i, (value, detail) in enumerate(zip(values, details)):
         stored = ev["detail"][i] or {}
-        if not np.isclose(value, ev["risk"][i], rtol=0, atol=1e-6) or detail.get("sim_time_s") != stored.get("sim_time_s"):
+        if not np.isclose(value, ev["risk"][i], rtol=0, atol=1e-6, equal_nan=True) or detail.get("sim_time_s") != stored.get("sim_time_s"):
             raise RuntimeError(f"{name}: evaluation {i} of campaign {campaign_id} replays to risk {value:.6g} (stored "
                                f"{ev['risk'][i]:.6g}), simulated time {detail.get('sim_time_s')} (stored {stored.get('sim_time_s')})")
 
@@ -240,8 +243,8 @@ def _bar_plot(labels: list[str], ks: list[int], ns: list[int], title: str, path:
 
 
 def table_8_2(store: Store, budget: Budget, stop: bool, mode: str, reuse: dict[str, str], out: Path) -> list[str]:
-    rows = [run_row(store, "generative (conditional model)", scenario_name(TASK, error_model="conditional"), budget, stop, mode, reuse),
-            run_row(store, "baseline (true keypoints)", scenario_name(TASK), budget, stop, mode, reuse)]
+    rows = [run_row(store, "generative (conditional model)", CONDITIONAL, budget, stop, mode, reuse),
+            run_row(store, "baseline (true keypoints)", BASELINE, budget, stop, mode, reuse)]
     n_look, k_look, data = perception_row()
     lines = _rows_table(rows) + [f"| perception, a keypoint 4 cm or more off | `perception/{TASK}` | {_rate_cell(k_look, n_look)} | – | "
                                  f"`{data}` | |"]
@@ -251,8 +254,7 @@ def table_8_2(store: Store, budget: Budget, stop: bool, mode: str, reuse: dict[s
 
 
 def table_8_3(store: Store, budget: Budget, stop: bool, mode: str, reuse: dict[str, str], out: Path) -> list[str]:
-    rows = [run_row(store, f"{model} error model", scenario_name(TASK, error_model=model), budget, stop, mode, reuse)
-            for model in reversed(ERROR_MODELS)]
+    rows = [run_row(store, f"{scenario.rsplit('/', 1)[1]} error model", scenario, budget, stop, mode, reuse) for scenario in MODEL_ROWS]
     _bar_plot([r.name.split()[0] for r in rows], [r.failures for r in rows], [r.n for r in rows],
               "table 8.3: planning & execution by keypoint-error model", out / "table-8.3.png")
     return _rows_table(rows)
@@ -261,7 +263,7 @@ def table_8_3(store: Store, budget: Budget, stop: bool, mode: str, reuse: dict[s
 def fig_8_4(store: Store, budget: Budget, stop: bool, mode: str, reuse: dict[str, str], out: Path) -> list[str]:
     from services.risk.pipeline import PipelineRisk, instance_seeds, rollout_details
 
-    row = run_row(store, "conditional", scenario_name(TASK, error_model="conditional"), budget, stop, mode, reuse)
+    row = run_row(store, "conditional", CONDITIONAL, budget, stop, mode, reuse)
     ev = row.evaluations
     own = [sum(failed_after(d, r) for d in ev["detail"]) for r in range(RETRIES + 1)]
     first_failed = np.flatnonzero([failed_after(d, 0) for d in ev["detail"]])
@@ -318,10 +320,12 @@ def main(argv: list[str] | None = None) -> int:
     store = Store(args.store)
     try:
         reuse = {parse_config(store.campaign(cid).config, f"campaign {cid}").scenario: cid for cid in args.reuse}
-    except KeyError as exc:
+    except (KeyError, ConfigError) as exc:
         p.error(f"--reuse: {exc.args[0]}")
     if len(reuse) < len(args.reuse):
         p.error("--reuse: at most one campaign per scenario")
+    if unused := sorted(set(reuse) - set(ROWS[args.target])):
+        p.error(f"--reuse: {args.target} has no row of {', '.join(unused)}")
     budget = QUICK if args.quick else FULL
     budget = dataclasses.replace(budget, services=args.services)
     if args.budget:
@@ -333,7 +337,7 @@ def main(argv: list[str] | None = None) -> int:
     prov = {"commit": code_commit(), "machine": machine()}
     command = "kpam reproduce " + " ".join(sys.argv[2:] if argv is None else argv)
     footer = (f"\n`{command}`: at most {budget.cap} rollouts per row, stopping at {STOP_FAILURES} failures or a relative "
-              f"half-width of {STOP_HALF_WIDTH}{' (not applied: --quick)' if args.quick else ''}; {budget.workers} workers; "
+              f"half-width of {STOP_HALF_WIDTH}, checked every {budget.check_every}{' (not applied: --quick)' if args.quick else ''}; {budget.workers} workers; "
               f"{(time.perf_counter() - t0) / 60:.1f} min; commit {prov['commit']}; {prov['machine']}.")
     publish(args.target, "\n".join(lines) + "\n" + footer, out, {**prov, "command": command, "budget": dataclasses.asdict(budget)},
             args.quick)

@@ -64,19 +64,41 @@ def _stored_campaign(store: Store, seed: int) -> str:
     """A done naive campaign without a stopping rule (its sampling batch is 1,000, as a row's with ROW_BUDGET)."""
     text = f'scenario = "{ROW_SCENARIO}"\nalgorithm = "naive"\nseed = {seed}\nbudget = {ROW_BUDGET.cap}\nworkers = 1\nbatch_size = 1000\n'
     cid = store.create_campaign(text)
-    Campaign(store, cid, parse_config(text), LocalPool(1), show_progress=False).run()
+    Campaign(store, cid, parse_config(text), LocalPool(1000), show_progress=False).run()
     return cid
 
 
-def test_a_row_is_read_from_a_stored_campaign_of_its_samples_up_to_where_its_stopping_rule_stops(tmp_path, monkeypatch):
+def test_a_row_read_from_a_stored_campaign_of_its_samples_is_the_row_its_own_campaign_gives(tmp_path, monkeypatch):
     monkeypatch.setattr(reproduce, "STOP_FAILURES", 2)
     store = Store(tmp_path / "s.sqlite")
-    cid = _stored_campaign(store, reproduce.SEED)
-    row = reproduce.reused_row(store, "row", ROW_SCENARIO, cid, ROW_BUDGET, stop=True)
-    failing = np.cumsum(store.evaluations(cid)["risk"] >= 3.0)
-    n = next(n for n in range(1000, ROW_BUDGET.cap + 1, 1000) if failing[n - 1] >= 2)  # the first check with 2 failures
-    assert row.n == n < ROW_BUDGET.cap and row.failures == failing[n - 1] >= 2
-    assert len(row.evaluations["risk"]) == n and row.campaign.startswith(cid)
+    row = reproduce.reused_row(store, "row", ROW_SCENARIO, _stored_campaign(store, reproduce.SEED), ROW_BUDGET, stop=True)
+    own = reproduce.campaign_text(ROW_SCENARIO, ROW_BUDGET, stop=True)
+    cid = store.create_campaign(own)
+    Campaign(store, cid, parse_config(own), LocalPool(1000), show_progress=False).run()
+    ran = store.evaluations(cid)
+    assert 2 <= row.failures == int((ran["risk"] >= 3.0).sum()) and row.n == len(ran["risk"]) < ROW_BUDGET.cap
+    assert np.array_equal(row.evaluations["x"], ran["x"]) and row.campaign.endswith(f"(its first {row.n:,})")
+
+
+def test_a_stored_campaign_shorter_than_the_rows_stopping_point_is_refused(tmp_path, monkeypatch):
+    monkeypatch.setattr(reproduce, "STOP_FAILURES", 10**6)  # never reached: the row runs to its cap
+    store = Store(tmp_path / "s.sqlite")
+    text = f'scenario = "{ROW_SCENARIO}"\nalgorithm = "naive"\nseed = {reproduce.SEED}\nbudget = 1000\nworkers = 1\nbatch_size = 1000\n'
+    cid = store.create_campaign(text)
+    Campaign(store, cid, parse_config(text), LocalPool(1000), show_progress=False).run()
+    with pytest.raises(RuntimeError, match="holds 1000 evaluations; the row needs more than 1000"):
+        reproduce.reused_row(store, "row", ROW_SCENARIO, cid, ROW_BUDGET, stop=True)
+
+
+def test_reuse_of_a_campaign_that_no_row_of_the_target_has_is_a_usage_error(tmp_path, capsys):
+    store = Store(tmp_path / "s.sqlite")
+    cid = store.create_campaign(reproduce.campaign_text(reproduce.BASELINE, reproduce.FULL, stop=True))
+    with pytest.raises(SystemExit):
+        reproduce.main(["table-8.3", "--reuse", cid, "--store", str(tmp_path / "s.sqlite"), "--out", str(tmp_path / "o")])
+    assert f"table-8.3 has no row of {reproduce.BASELINE}" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        reproduce.main(["table-8.2", "--reuse", "no-such-id", "--store", str(tmp_path / "s.sqlite"), "--out", str(tmp_path / "o")])
+    assert "no campaign 'no-such-id'" in capsys.readouterr().err
 
 
 def test_a_stored_campaign_of_other_samples_or_other_risks_is_refused_as_a_row(tmp_path):
