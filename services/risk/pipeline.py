@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.geometry import apply
 from common.objects.registry import get_category
 from common.objects.splits import split_range
 from common.scenes import SceneSample, object_region
@@ -77,6 +78,29 @@ def scene_of(category: str, x: np.ndarray, instance_seed: int, seed: int) -> Sce
     lying = len(x) == 4
     return SceneSample(category, int(instance_seed), texture_seed, float(x[0]), float(x[1]), float(x[2]), lying,
                        float(x[3]) if lying else 0.0)
+
+
+def target_floors_m(task: str, seeds: np.ndarray) -> np.ndarray:
+    """(len(seeds),) [m] per instance: the largest placement error (``BoundTask.placement_errors``) of the object set
+    down exactly where kPAM's optimum on its true keypoints puts it. An instance whose floor is THRESHOLD or more
+    fails by the failure's definition, however well the pipeline works: its geometry keeps a keypoint from its
+    target (a handle farther out or higher than the task's handle target allows)."""
+    from common.tasks import load_task
+    from services.episodes.task import BoundTask
+    from services.planner.kpam.build import build_terms
+    from services.planner.kpam.solver import solve
+
+    spec = load_task(task)
+    category = get_category(TASKS[task])
+    X_WF = {term.frame: np.eye(4) for term in spec.kpam.terms if hasattr(term, "frame")}  # the task's frames at W
+    bound = BoundTask(spec, X_WF)
+    floors = []
+    for s in seeds:
+        keypoints = category.keypoints(category.sample_params(np.random.default_rng(int(s))))
+        terms, p_W = build_terms(spec.kpam, keypoints, {}, X_WF)
+        T_action = solve(terms, p_W, allow_infeasible=True).T_action
+        floors.append(max(bound.placement_errors({k: apply(T_action, p) for k, p in keypoints.items()}).values()))
+    return np.array(floors)
 
 
 def outcome_risk(outcome: dict) -> float:

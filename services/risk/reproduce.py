@@ -45,7 +45,8 @@ from common.provenance import code_commit, machine  # noqa: E402
 from services.risk.campaign import build_algorithm, rollout_seeds  # noqa: E402
 from services.risk.campaign_config import ConfigError, parse_config  # noqa: E402
 from services.risk.perception_errors import PERCEPTION_TOL  # noqa: E402
-from services.risk.pipeline import ERROR_MODELS, RETRIES, ROLLOUT_VERSION, failed_after, scenario_name  # noqa: E402
+from services.risk.pipeline import (ERROR_MODELS, RETRIES, ROLLOUT_VERSION, THRESHOLD, failed_after, instance_seeds,  # noqa: E402
+                                    scenario_name, target_floors_m)
 from services.risk.scenarios import Scenario, make_scenario  # noqa: E402
 from services.risk.service import DEFAULT_STORE, run_campaign  # noqa: E402
 from services.risk.store import Store  # noqa: E402
@@ -202,14 +203,23 @@ def _rate_cell(k: int, n: int) -> str:
     return f"{k}/{n} = **{k / n:.3g}** [{low:.2g}, {high:.2g}]"
 
 
-def _rows_table(rows: list[Row]) -> list[str]:
-    """The rows' rates, and each row's paired comparison with the first (the same samples: common random numbers)."""
-    lines = ["| row | scenario | first-attempt failures / rollouts = rate [95 % Wilson] | with the first row: both fail / "
-             "this row only / the first only (McNemar p) | campaign | rollouts' wall |", "|---|---|---|---|---|---|"]
+def _rows_table(rows: list[Row], extra: list[str] = ()) -> list[str]:
+    """The rows' rates, the failures on instances out of reach, each row's paired comparison with the first (the same
+    samples: common random numbers), then the table lines ``extra``, and below, the instances out of reach."""
+    floors_m = target_floors_m(TASK, instance_seeds())
+    far = floors_m >= THRESHOLD
+    lines = ["| row | scenario | first-attempt failures / rollouts = rate [95 % Wilson] | of them on instances out of reach | "
+             "with the first row: both fail / this row only / the first only (McNemar p) | campaign | rollouts' wall |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r.name} | `{r.scenario}` | {_rate_cell(r.failures, r.n)} | {_paired_cell(r, rows[0])} | {r.campaign} | "
-                     f"{r.rollout_s / 60:.0f} min |")
-    return lines
+        on_far = int((r.failed & far[r.evaluations["y"].astype(int)]).sum())
+        lines.append(f"| {r.name} | `{r.scenario}` | {_rate_cell(r.failures, r.n)} | {on_far} | {_paired_cell(r, rows[0])} | "
+                     f"{r.campaign} | {r.rollout_s / 60:.0f} min |")
+    lines += extra
+    listed = ", ".join(f"{y} ({100 * floors_m[y]:.2f} cm)" for y in np.flatnonzero(far))
+    return lines + ["", f"Out of reach: {far.sum()} of the {len(far)} instances ({listed or 'none'}) miss a target by "
+                    f"{100 * THRESHOLD:g} cm or more when set down exactly at kPAM's optimum on their true keypoints "
+                    "(`pipeline.target_floors_m`): they fail by the failure's definition, whatever the pipeline does."]
 
 
 def _paired_cell(row: Row, first: Row) -> str:
@@ -246,8 +256,8 @@ def table_8_2(store: Store, budget: Budget, stop: bool, mode: str, reuse: dict[s
     rows = [run_row(store, "generative (conditional model)", CONDITIONAL, budget, stop, mode, reuse),
             run_row(store, "baseline (true keypoints)", BASELINE, budget, stop, mode, reuse)]
     n_look, k_look, data = perception_row()
-    lines = _rows_table(rows) + [f"| perception, a keypoint 4 cm or more off | `perception/{TASK}` | {_rate_cell(k_look, n_look)} | – | "
-                                 f"`{data}` | |"]
+    lines = _rows_table(rows, [f"| perception, a keypoint 4 cm or more off | `perception/{TASK}` | {_rate_cell(k_look, n_look)} | – | "
+                               f"– | `{data}` | |"])
     _bar_plot(["generative", "baseline", "perception"], [r.failures for r in rows] + [k_look], [r.n for r in rows] + [n_look],
               "table 8.2: planning & execution vs perception", out / "table-8.2.png")
     return lines
@@ -261,7 +271,7 @@ def table_8_3(store: Store, budget: Budget, stop: bool, mode: str, reuse: dict[s
 
 
 def fig_8_4(store: Store, budget: Budget, stop: bool, mode: str, reuse: dict[str, str], out: Path) -> list[str]:
-    from services.risk.pipeline import PipelineRisk, instance_seeds, rollout_details
+    from services.risk.pipeline import PipelineRisk, rollout_details
 
     row = run_row(store, "conditional", CONDITIONAL, budget, stop, mode, reuse)
     ev = row.evaluations

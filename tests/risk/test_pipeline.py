@@ -8,13 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common.objects.registry import get_category
 from common.objects.splits import split_of
 from services.risk.campaign import Campaign
 from services.risk.campaign_config import load_config, parse_config
 from services.risk.pool import LocalPool
 from services.risk.store import Store
 from services.risk.pipeline import (ERROR_MODELS, RISK_NOT_PLACED, THRESHOLD, error_seed, failed_after, instance_seeds, risk_of,
-                                    scene_of)
+                                    scene_of, target_floors_m)
 from services.episodes.pick_place import PickPlaceResult
 from services.episodes.scoring import attempt_outcome
 from services.risk.scenarios import SCENARIOS, make_scenario
@@ -40,6 +41,19 @@ def test_the_seam_puts_the_instance_where_x_says_with_a_texture_from_the_seed():
 
 def _attempt(worst: float, checks: list[str] | None = None, believed: bool = True) -> dict:
     return attempt_outcome({"a": worst / 2, "b": worst}, checks or [], believed)
+
+
+def test_an_instance_is_out_of_reach_where_its_handle_cannot_come_within_4_cm_of_the_shelf_tasks_handle_target():
+    # mug_on_shelf: bottom centre on the target, upright, handle centre pulled to (0, 7, 5) cm; the best yaw leaves the
+    # handle's radial and height offsets from that point
+    seeds = instance_seeds()[[0, 125, 343]]
+    floors = target_floors_m("mug_on_shelf", seeds)
+    mug = get_category("mug")
+    for seed, floor in zip(seeds, floors):
+        k = mug.keypoints(mug.sample_params(np.random.default_rng(int(seed))))
+        v = k["handle_center"] - k["bottom_center"]
+        assert floor == pytest.approx(np.hypot(np.hypot(v[0], v[1]) - 0.07, v[2] - 0.05), abs=2e-4)
+    assert floors[0] < THRESHOLD <= floors[1] and THRESHOLD <= floors[2]
 
 
 def test_the_risk_is_the_first_attempts_placement_error_where_its_checks_pass_and_high_otherwise():
