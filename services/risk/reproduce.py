@@ -40,6 +40,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.stats import binomtest  # noqa: E402
+from tqdm import tqdm  # noqa: E402
 
 from common.provenance import code_commit, machine  # noqa: E402
 from services.risk.campaign import build_algorithm, rollout_seeds  # noqa: E402
@@ -280,7 +281,7 @@ def fig_8_4(store: Store, budget: Budget, stop: bool, mode: str, reuse: dict[str
     own_given_first = [sum(failed_after(ev["detail"][i], r) for i in first_failed) for r in range(RETRIES + 1)]
     oracle_risk = PipelineRisk(TASK, instance_seeds(), "conditional", retry_on="truth")
     oracle_details = []
-    for i in first_failed:
+    for i in tqdm(first_failed, desc="oracle retries of the first failures"):
         result = oracle_risk.rollout(ev["x"][i], int(ev["y"][i]), int(ev["seed"][i]))
         oracle_details.append(rollout_details(result))
     oracle = [sum(failed_after(d, r) for d in oracle_details) for r in range(RETRIES + 1)]
