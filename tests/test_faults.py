@@ -9,7 +9,7 @@ import time
 import psutil
 import pytest
 
-from common.bus import free_loopback_endpoint
+from common.bus import DISCOVERY_GRACE, free_loopback_endpoint
 from common.scenes import draw_scene_sample
 from services.episodes.pick_place import EpisodeOptions
 from services.episodes.toolkit import FAILURES
@@ -21,11 +21,19 @@ pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 def kill(service: str, endpoint: str) -> None:
     """SIGKILL this process's ``kpam <service>`` child on ``endpoint`` (other stacks may run beside it), and
-    give zenoh a moment to see its link close."""
+    give zenoh a moment to see its link close. The victim is left for the supervisor to reap (a
+    ``psutil`` wait would reap it first, and the supervisor would see exit status 0)."""
     victim = next(p for p in psutil.Process().children(recursive=True)
                   if p.cmdline()[3:4] == [service] and endpoint in p.cmdline())
     victim.send_signal(signal.SIGKILL)
-    victim.wait(5)
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        try:
+            if victim.status() == psutil.STATUS_ZOMBIE:
+                break
+        except psutil.NoSuchProcess:  # already reaped by the supervisor
+            break
+        time.sleep(0.02)
     time.sleep(0.3)
 
 
@@ -52,6 +60,7 @@ class KillingStack:
 def test_a_service_killed_mid_trial_is_restarted_and_the_trial_run_again(tmp_path, method, service):
     endpoint = free_loopback_endpoint()
     with served_stack(endpoint, tmp_path) as stack:
+        time.sleep(DISCOVERY_GRACE)  # within it, a call nobody answers is retried: the restarted service would answer it
         faulty = KillingStack(stack, method, service, endpoint)
         result = run_trial(faulty, "mug_on_shelf", draw_scene_sample("mug", "val", 5), 5, EpisodeOptions(world_id="fault"))
         stack.wait_healthy(10.0)  # the restarted service answers
