@@ -15,9 +15,7 @@ from bench.report import write
 from services.risk.campaign_config import parse_config
 from services.risk.scenarios import make_scenario
 from services.risk.service import DEFAULT_STORE
-from services.risk.store import Store
-
-COMPARED = ("success", "failure", "reason", "sim_time_s")  # of each rollout's stored details, beside its risk
+from services.risk.store import REPLAYED_DETAILS, Store, replay_differences
 
 
 def main(first: str, second: str, store_path: str) -> None:
@@ -28,15 +26,16 @@ def main(first: str, second: str, store_path: str) -> None:
     common = np.intersect1d(a["idx"], b["idx"])
     ia, ib = np.searchsorted(a["idx"], common), np.searchsorted(b["idx"], common)
     same_input = np.array_equal(a["x"][ia], b["x"][ib]) and np.array_equal(a["y"][ia], b["y"][ib]) and np.array_equal(a["seed"][ia], b["seed"][ib])
-    risk_differs = ~np.isclose(a["risk"][ia], b["risk"][ib], rtol=0, atol=1e-9, equal_nan=True)
-    detail_differs = np.array([any((a["detail"][i] or {}).get(k) != (b["detail"][j] or {}).get(k) for k in COMPARED) for i, j in zip(ia, ib)])
+    differs = [replay_differences(a["risk"][i], a["detail"][i], b["risk"][j], b["detail"][j]) for i, j in zip(ia, ib)]
+    risk_differs = np.array(["risk" in d for d in differs], bool)
+    detail_differs = np.array([bool(set(d) - {"risk"}) for d in differs], bool)
     fails = [int((np.nan_to_num(ev["risk"][at], nan=np.inf) >= threshold).sum()) for ev, at in ((a, ia), (b, ib))]
     body = (f"| | {first} | {second} |\n|---|---|---|\n"
             f"| scenario, seed, services | `{configs[0].scenario}`, {configs[0].seed}, {configs[0].services} | "
             f"`{configs[1].scenario}`, {configs[1].seed}, {configs[1].services} |\n"
             f"| failures over the {len(common):,} common indices | {fails[0]} | {fails[1]} |\n\n"
             f"Same (x, y, rollout seed) at every common index: **{same_input}**. Rollouts whose risk differs: "
-            f"**{int(risk_differs.sum())}**; whose {', '.join(COMPARED)} differ: **{int(detail_differs.sum())}** "
+            f"**{int(risk_differs.sum())}**; whose {', '.join(REPLAYED_DETAILS)} differ: **{int(detail_differs.sum())}** "
             f"(first: {(common[risk_differs | detail_differs][:5]).tolist()}).\n")
     write(f"risk_same_rollouts_{first}_{second}", "Risk: two campaigns of the same samples, rollout by rollout", body)
 

@@ -31,6 +31,7 @@ import hashlib
 import json
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,7 +51,7 @@ from services.risk.pipeline import (ERROR_MODELS, RETRIES, ROLLOUT_VERSION, THRE
                                     scenario_name, target_floors_m)
 from services.risk.scenarios import Scenario, make_scenario  # noqa: E402
 from services.risk.service import DEFAULT_STORE, run_campaign  # noqa: E402
-from services.risk.store import Store  # noqa: E402
+from services.risk.store import Store, replay_differences  # noqa: E402
 from services.results_doc import publish  # noqa: E402
 
 TARGETS = ("table-8.2", "table-8.3", "fig-8-4")
@@ -177,17 +178,17 @@ def reused_row(store: Store, name: str, scenario: str, campaign_id: str, budget:
 
 
 def _check_replays(name: str, campaign_id: str, scenario: Scenario, ev: dict) -> None:
-    """Reruns the first REPLAY_CHECKS evaluations of ``ev``: RuntimeError unless each gives its stored risk (and, where
-    the risk reports one, its simulated time)."""
+    """Reruns the first REPLAY_CHECKS evaluations of ``ev``: RuntimeError unless each repeats its stored risk and
+    details (``replay_differences``)."""
     risk = scenario.make_risk()
     at = slice(0, REPLAY_CHECKS)
     xs, ys, seeds = ev["x"][at], ev["y"][at], ev["seed"][at]
     values, details = risk.with_details(xs, ys, seeds) if hasattr(risk, "with_details") else (risk(xs, ys, seeds), [{}] * len(ys))
     for i, (value, detail) in enumerate(zip(values, details)):
-        stored = ev["detail"][i] or {}
-        if not np.isclose(value, ev["risk"][i], rtol=0, atol=1e-6, equal_nan=True) or detail.get("sim_time_s") != stored.get("sim_time_s"):
-            raise RuntimeError(f"{name}: evaluation {i} of campaign {campaign_id} replays to risk {value:.6g} (stored "
-                               f"{ev['risk'][i]:.6g}), simulated time {detail.get('sim_time_s')} (stored {stored.get('sim_time_s')})")
+        if differs := replay_differences(value, detail, ev["risk"][i], ev["detail"][i]):
+            raise RuntimeError(f"{name}: evaluation {i} of campaign {campaign_id} replays with another {', '.join(differs)}: "
+                               f"risk {value:.6g} (stored {ev['risk'][i]:.6g}), simulated time {detail.get('sim_time_s')} "
+                               f"(stored {(ev['detail'][i] or {}).get('sim_time_s')})")
 
 
 def perception_row() -> tuple[int, int, str]:
@@ -204,7 +205,7 @@ def _rate_cell(k: int, n: int) -> str:
     return f"{k}/{n} = **{k / n:.3g}** [{low:.2g}, {high:.2g}]"
 
 
-def _rows_table(rows: list[Row], extra: list[str] = ()) -> list[str]:
+def _rows_table(rows: list[Row], extra: Sequence[str] = ()) -> list[str]:
     """The rows' rates, the failures on instances out of reach, each row's paired comparison with the first (the same
     samples: common random numbers), then the table lines ``extra``, and below, the instances out of reach."""
     floors_m = target_floors_m(TASK, instance_seeds())

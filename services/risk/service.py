@@ -26,7 +26,7 @@ from common.errors import ErrorCode, KpamError
 from common.messages import EvaluateRequest
 from common.service_shell import add_bus_args, bus_config, run_service
 from services.risk.campaign_config import ConfigError, load_config, parse_config
-from services.risk.store import Store
+from services.risk.store import REPLAYED_DETAILS, Store, replay_differences
 
 DEFAULT_STORE = Path("runs/risk.sqlite")
 
@@ -247,13 +247,12 @@ def cmd_replay(args) -> int:
         value, again = float(risk(x[None], np.array([y]), np.array([seed], np.uint64))[0]), {}
     print(f"kpam risk: evaluation {args.index} of {args.target} ({config.scenario}): x {np.round(x, 4).tolist()}, y {y}, "
           f"seed {seed}\n  stored risk {stored:.6g}, replayed {value:.6g}")
-    same = np.isclose(value, stored, rtol=0, atol=1e-6)
-    for key in ("sim_time_s", "reason"):
+    for key in REPLAYED_DETAILS:
         if key in detail and key in again:
             print(f"  stored {key} {detail[key]!r}, replayed {again[key]!r}")
-            same &= detail[key] == again[key]
-    print("kpam risk: replay " + ("matches" if same else "DIFFERS"))
-    return 0 if same else 1
+    differs = replay_differences(value, again, stored, detail)
+    print("kpam risk: replay " + (f"DIFFERS ({', '.join(differs)})" if differs else "matches"))
+    return 1 if differs else 0
 
 
 def cmd_import(args) -> int:

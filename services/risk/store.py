@@ -24,6 +24,17 @@ from pathlib import Path
 
 import numpy as np
 
+REPLAYED_DETAILS = ("success", "failure", "reason", "sim_time_s")  # of an evaluation's details, what a rerun must repeat
+
+
+def replay_differences(risk: float, detail: dict | None, stored_risk: float, stored_detail: dict | None) -> list[str]:
+    """What an evaluation rerun from its stored (x, y, seed) gives otherwise than the stored one: "risk" (beyond
+    1e-9; NaN equals NaN), then each of REPLAYED_DETAILS that both details hold and that differs."""
+    detail, stored_detail = detail or {}, stored_detail or {}
+    differs = [] if np.isclose(risk, stored_risk, rtol=0, atol=1e-9, equal_nan=True) else ["risk"]
+    return differs + [k for k in REPLAYED_DETAILS if k in detail and k in stored_detail and detail[k] != stored_detail[k]]
+
+
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS campaigns (
     id TEXT PRIMARY KEY, config TEXT NOT NULL, created REAL NOT NULL,

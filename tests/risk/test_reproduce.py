@@ -13,7 +13,7 @@ from services.risk.campaign import Campaign
 from services.risk.campaign_config import parse_config
 from services.risk.pool import LocalPool
 from services.risk.service import main as risk_main
-from services.risk.store import Store
+from services.risk.store import Store, replay_differences
 
 
 def test_results_go_between_the_targets_markers_and_replace_what_was_there(tmp_path):
@@ -108,8 +108,16 @@ def test_a_stored_campaign_of_other_samples_or_other_risks_is_refused_as_a_row(t
     cid = _stored_campaign(store, reproduce.SEED)
     with sqlite3.connect(tmp_path / "s.sqlite") as db:
         db.execute("UPDATE evaluations SET risk = risk + 1 WHERE campaign = ? AND idx = 1", (cid,))
-    with pytest.raises(RuntimeError, match="evaluation 1 .* replays to risk"):
+    with pytest.raises(RuntimeError, match="evaluation 1 .* replays with another risk"):
         reproduce.reused_row(store, "row", ROW_SCENARIO, cid, ROW_BUDGET, stop=True)
+
+
+def test_a_replay_differs_by_its_risk_or_by_a_detail_both_sides_hold():
+    stored = {"success": True, "reason": "placed", "sim_time_s": 28.816, "wall_time_s": 0.9}
+    assert replay_differences(0.01, {**stored, "wall_time_s": 2.0}, 0.01, stored) == []  # wall time is no outcome
+    assert replay_differences(np.nan, {}, np.nan, None) == []
+    assert replay_differences(0.01 + 1e-8, {**stored, "sim_time_s": 28.8}, 0.01, stored) == ["risk", "sim_time_s"]
+    assert replay_differences(0.01, {"reason": "dropped"}, 0.01, stored) == ["reason"]
 
 
 def test_rows_compare_pairwise_over_the_rollouts_both_ran():
