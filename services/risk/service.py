@@ -154,8 +154,14 @@ def cmd_run(args) -> int:
         config = parse_config(row.config, f"campaign {campaign_id}")
     print(f"kpam risk: campaign {campaign_id} ({config.scenario}, {config.algorithm.value}, seed {config.seed}) in {args.store}", flush=True)
     mode = "in-process" if args.in_process else "spawn" if args.spawn else "bus"
-    result = run_campaign(store, campaign_id, config, mode, lambda: bus_config(args, "risk"), args.instance,
-                          show_progress=not args.no_progress)
+    try:
+        result = run_campaign(store, campaign_id, config, mode, lambda: bus_config(args, "risk"), args.instance,
+                              show_progress=not args.no_progress)
+    except KeyboardInterrupt:
+        n = len(store.evaluations(campaign_id)["idx"])
+        print(f"\nkpam risk: interrupted; campaign {campaign_id} keeps its {n:,} stored evaluations: "
+              f"`kpam risk resume {campaign_id}` continues it", file=sys.stderr)
+        return 130
     return _print_result(campaign_id, result)
 
 

@@ -192,6 +192,24 @@ def test_a_killed_campaign_resumes_to_the_bit_identical_result(tmp_path):
     assert resumed["levels"] == uninterrupted["levels"] and resumed["n_evaluations"] == uninterrupted["n_evaluations"]
 
 
+@pytest.mark.e2e
+def test_ctrl_c_stops_a_campaign_with_how_to_resume_it_and_no_traceback(tmp_path):
+    (tmp_path / "c.toml").write_text(config_text("bench/four-branch-2ms", workers=1))
+    store_path = tmp_path / "s.sqlite"
+    run = subprocess.Popen([sys.executable, "-m", "services.cli", "risk", "run", str(tmp_path / "c.toml"), "--in-process",
+                            "--no-progress", "--store", str(store_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    cid = run.stdout.readline().split("campaign ")[1].split()[0]
+    store = Store(store_path)
+    deadline = time.monotonic() + 60
+    while len(store.evaluations(cid)["idx"]) < 100 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    run.send_signal(signal.SIGINT)
+    _, err = run.communicate(timeout=30)
+    n = len(store.evaluations(cid)["idx"])
+    assert run.returncode == 130 and "Traceback" not in err, err
+    assert f"campaign {cid} keeps its {n:,} stored evaluations: `kpam risk resume {cid}`" in err and n >= 100
+
+
 def test_the_report_lists_every_evaluation_as_a_json_line(tmp_path):
     store = Store(tmp_path / "s.sqlite")
     cid, _ = run_local(store, 'scenario = "analytic/four-branch"\nalgorithm = "naive"\nseed = 2\nbudget = 40\nworkers = 1\n')
