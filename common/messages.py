@@ -29,6 +29,7 @@ LYING_GRASPS = ("body", "rim")  # which grasps of a lying mug a GraspRequest ran
 MAX_GEOMETRY_POINTS = 1024  # an object's convex-hull vertices in a KpamRequest
 MAX_REQUEST_POINTS = 100_000  # cloud points per grasp or template-fit request
 MAX_MESSAGE_TEXT = 16_384  # [characters] an error or status message
+MAX_CODE_TEXT = 64  # [characters] a code commit
 MAX_TASK_TOML = 65_536  # [characters] a task file sent inline
 MAX_DETAIL_TEXT = 4_096  # [characters] one evaluation's details
 JOINT_LIMITS = (Q_MIN, Q_MAX)  # [rad] what a commanded configuration must respect
@@ -657,11 +658,14 @@ class EvaluateRequest(Message):
 class EvaluateReply(Message):
     """The risks, in request order. NaN marks an evaluation that failed (see the NaN policy)."""
 
+    VERSION = 2  # 2: the worker's code commit
+
     worker: str = key_chunk()
     indices: np.ndarray = array((None,), kind="i")
     risks: np.ndarray = array((None,), finite=False)
     elapsed_s: float = number(0.0, default=0.0)  # [s] wall time on the worker
     details: list[str] = text(MAX_DETAIL_TEXT, default_factory=list)  # per evaluation, JSON (a rollout's outcome), or none
+    code: str = text(MAX_CODE_TEXT, default="")  # the worker's checkout: commit, +dirty (common.provenance.code_commit)
 
     def __post_init__(self):
         super().__post_init__()

@@ -130,7 +130,8 @@ class Campaign:
         return risks
 
     def _store_reply(self, part: EvaluateRequest, reply: EvaluateReply) -> None:
-        self.store.insert(self.id, part.indices, part.seeds, part.xs, part.ys, reply.risks, reply.worker, reply.details)
+        self.store.insert(self.id, part.indices, part.seeds, part.xs, part.ys, reply.risks, reply.worker, reply.details,
+                          code=reply.code)
         self._bar.update(len(part.indices))  # live: a worker's part at a time
 
 

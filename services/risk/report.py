@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections import Counter
 from pathlib import Path
 
 import matplotlib
@@ -37,7 +38,8 @@ def write_report(store: Store, campaign_id: str, out_dir: Path) -> list[Path]:
         "campaign": campaign_id, "status": row.state, "created": row.created, "config": row.config, "scenario": scenario.name,
         "exact_probability": exact, "threshold": threshold, "stored_evaluations": int(len(ev["idx"])),
         "nan_evaluations": int(np.isnan(ev["risk"]).sum()), "failing_evaluations": int(failing.sum()),
-        "workers": {str(w): int((ev["worker"] == w).sum()) for w in np.unique(ev["worker"])}, "result": result,
+        "workers": {str(w): int((ev["worker"] == w).sum()) for w in np.unique(ev["worker"])},
+        "code": dict(Counter(c or "unknown" for c in ev["code"])), "result": result,
     }
     (out_dir / "report.json").write_text(json.dumps(summary, indent=2))
     (out_dir / "report.md").write_text(_markdown(summary, paths))
@@ -47,14 +49,14 @@ def write_report(store: Store, campaign_id: str, out_dir: Path) -> list[Path]:
 
 def _write_evaluations(ev: dict, path: Path) -> None:
     """One line per evaluation: index, rollout seed, x, y, risk (null: NaN), worker, when it was stored [s epoch],
-    and the risk's details."""
+    the risk's details and the evaluating checkout's commit (null: unknown)."""
     with open(path, "w") as out:
         for i in range(len(ev["idx"])):
             risk = float(ev["risk"][i])
             out.write(json.dumps({"index": int(ev["idx"][i]), "seed": int(ev["seed"][i]), "x": ev["x"][i].tolist(),
                                   "y": int(ev["y"][i]), "risk": None if np.isnan(risk) else risk,
                                   "worker": str(ev["worker"][i]), "time": float(ev["time"][i]),
-                                  "detail": ev["detail"][i]}) + "\n")
+                                  "detail": ev["detail"][i], "code": ev["code"][i]}) + "\n")
 
 
 def import_report(store: Store, folder: Path) -> tuple[str, int]:
@@ -72,7 +74,7 @@ def import_report(store: Store, folder: Path) -> tuple[str, int]:
                      np.array([r["x"] for r in rows], float), np.array([r["y"] for r in rows]),
                      np.array([np.nan if r["risk"] is None else r["risk"] for r in rows], float),
                      [r["worker"] for r in rows], [None if r["detail"] is None else json.dumps(r["detail"]) for r in rows],
-                     np.array([r.get("time", 0.0) for r in rows], float))
+                     np.array([r.get("time", 0.0) for r in rows], float), [r.get("code") for r in rows])
     return campaign_id, len(rows)
 
 
@@ -80,7 +82,8 @@ def _markdown(s: dict, plots: list[Path]) -> str:
     r = s["result"]
     lines = [f"# Risk campaign {s['campaign']}", "", f"- scenario: `{s['scenario']}`", f"- status: {s['status']}",
              f"- stored evaluations: {s['stored_evaluations']:,} (NaN: {s['nan_evaluations']}, failing: {s['failing_evaluations']:,})",
-             f"- evaluations per worker: {s['workers']}"]
+             f"- evaluations per worker: {s['workers']}", f"- evaluations per code commit: {s['code']}"
+             + (" (**mixed**: resumed on other code)" if len(s["code"]) > 1 else "")]
     if "probability" in r:
         lines += [f"- **estimate: {r['probability']:.4g}**, 95% CI [{r['ci_low']:.4g}, {r['ci_high']:.4g}] ({r['ci_method']})"]
     if s["exact_probability"] is not None:

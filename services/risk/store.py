@@ -5,8 +5,9 @@ Tables
   campaign rebuildable; result is the final JSON; owner (host:pid) is the process running it and
   heartbeat when it last stored an evaluation, so a campaign whose process was killed reads
   ``interrupted`` (``CampaignRow.state``) instead of ``running``.
-- evaluations(campaign, idx, seed, x, y, risk, nan, worker, time): one row per evaluation
-  index, written at most once (primary key; a duplicate reply is ignored). A NaN risk is
+- evaluations(campaign, idx, seed, x, y, risk, nan, worker, time, detail, code): one row per evaluation
+  index, written at most once (primary key; a duplicate reply is ignored); code is the commit of the checkout
+  that evaluated it (a campaign resumed on other code mixes them, and says so). A NaN risk is
   stored as `risk NULL, nan 1` (SQLite has no NaN) and read back as NaN: recorded, never dropped.
 """
 
@@ -42,7 +43,7 @@ CREATE TABLE IF NOT EXISTS campaigns (
 CREATE TABLE IF NOT EXISTS evaluations (
     campaign TEXT NOT NULL, idx INTEGER NOT NULL, seed INTEGER NOT NULL, x BLOB NOT NULL,
     y INTEGER NOT NULL, risk REAL, nan INTEGER NOT NULL, worker TEXT NOT NULL, time REAL NOT NULL, detail TEXT,
-    PRIMARY KEY (campaign, idx));
+    code TEXT, PRIMARY KEY (campaign, idx));
 """
 
 
@@ -93,7 +94,7 @@ class Store:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.executescript(SCHEMA)
         for table, column, kind in (("campaigns", "owner", "TEXT"), ("campaigns", "heartbeat", "REAL"),
-                                    ("evaluations", "detail", "TEXT")):  # a store made before they existed
+                                    ("evaluations", "detail", "TEXT"), ("evaluations", "code", "TEXT")):  # a store made before they existed
             if column not in {r[1] for r in self._db.execute(f"PRAGMA table_info({table})")}:
                 self._db.execute(f"ALTER TABLE {table} ADD COLUMN {column} {kind}")
         self._lock = threading.Lock()
@@ -145,20 +146,23 @@ class Store:
 
     def insert(self, campaign_id: str, indices: np.ndarray, seeds: np.ndarray, xs: np.ndarray, ys: np.ndarray,
                risks: np.ndarray, worker: str | list[str], details: list[str] | None = None,
-               times: np.ndarray | None = None) -> None:
+               times: np.ndarray | None = None, code: str | list[str | None] | None = None) -> None:
         """Write a batch in one transaction; indices already stored are left as they are. ``details``: per
         evaluation, JSON of what the risk reports beside the number (a rollout's outcome), or none; ``worker``
-        one name for the batch or one per evaluation; ``times`` [s] epoch when each was stored (default now)."""
+        and ``code`` (the evaluating checkout's commit, ``code_commit``; none: unknown) one for the batch or one
+        per evaluation; ``times`` [s] epoch when each was stored (default now)."""
         now = time.time()
         details = details or [None] * len(indices)
         workers = [worker] * len(indices) if isinstance(worker, str) else worker
+        codes = code if isinstance(code, list) else [code or None] * len(indices)
         stamps = np.full(len(indices), now) if times is None else times
         rows = [(campaign_id, int(i), int(s), np.ascontiguousarray(x, dtype=np.float64).tobytes(), int(y),
-                 None if np.isnan(r) else float(r), int(np.isnan(r)), w, float(t), d or None)
-                for i, s, x, y, r, w, t, d in zip(indices, seeds, xs, ys, risks, workers, stamps, details)]
+                 None if np.isnan(r) else float(r), int(np.isnan(r)), w, float(t), d or None, c)
+                for i, s, x, y, r, w, t, d, c in zip(indices, seeds, xs, ys, risks, workers, stamps, details, codes)]
         with self._lock:
             self._db.execute("BEGIN")
-            self._db.executemany("INSERT OR IGNORE INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
+            self._db.executemany("INSERT OR IGNORE INTO evaluations (campaign, idx, seed, x, y, risk, nan, worker, time, "
+                                 "detail, code) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
             self._db.execute("UPDATE campaigns SET heartbeat = ? WHERE id = ?", (now, campaign_id))
             self._db.execute("COMMIT")
 
@@ -176,11 +180,11 @@ class Store:
     def evaluations(self, campaign_id: str) -> dict[str, np.ndarray]:
         """Every stored evaluation of a campaign in index order (for reports and audits)."""
         with self._lock:
-            rows = self._db.execute("SELECT idx, seed, x, y, risk, nan, worker, time, detail FROM evaluations WHERE campaign = ? "
+            rows = self._db.execute("SELECT idx, seed, x, y, risk, nan, worker, time, detail, code FROM evaluations WHERE campaign = ? "
                                     "ORDER BY idx", (campaign_id,)).fetchall()
         if not rows:
             return {"idx": np.zeros(0, int), "seed": np.zeros(0, int), "x": np.zeros((0, 0)), "y": np.zeros(0, int),
-                    "risk": np.zeros(0), "worker": np.zeros(0, str), "time": np.zeros(0), "detail": []}
+                    "risk": np.zeros(0), "worker": np.zeros(0, str), "time": np.zeros(0), "detail": [], "code": []}
         return {
             "idx": np.array([r[0] for r in rows]),
             "seed": np.array([r[1] for r in rows]),
@@ -190,4 +194,5 @@ class Store:
             "worker": np.array([r[6] for r in rows]),
             "time": np.array([r[7] for r in rows]),
             "detail": [None if r[8] is None else json.loads(r[8]) for r in rows],  # per evaluation, what the risk reported
+            "code": [r[9] for r in rows],  # per evaluation, the commit of the checkout that evaluated it (None: unknown)
         }

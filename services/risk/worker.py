@@ -19,6 +19,7 @@ import numpy as np
 
 from common.errors import ErrorCode, KpamError
 from common.messages import MAX_DETAIL_TEXT, EvaluateReply, EvaluateRequest
+from common.provenance import code_commit
 from services.risk.scenarios import Scenario, SeededRisk, make_scenario
 
 log = logging.getLogger(__name__)
@@ -38,6 +39,7 @@ def use_one_core() -> None:
 class WorkerCore:
     def __init__(self, name: str):
         self.name = name
+        self.code = code_commit()  # stored with every evaluation this worker makes
         self._loaded: dict[str, tuple[Scenario, SeededRisk]] = {}
 
     def loaded(self) -> list[str]:
@@ -68,7 +70,7 @@ class WorkerCore:
             log.exception("risk of %s failed on a batch; retrying one by one", req.scenario)
             ones = [self._one(risk, req.xs[i:i + 1], req.ys[i:i + 1], req.seeds[i:i + 1]) for i in range(len(req.ys))]
             risks, details = np.array([r for r, _ in ones]), [d for _, d in ones]
-        return EvaluateReply(self.name, req.indices, risks, time.perf_counter() - t0, details if any(details) else [])
+        return EvaluateReply(self.name, req.indices, risks, time.perf_counter() - t0, details if any(details) else [], self.code)
 
     @staticmethod
     def _call(risk: SeededRisk, xs, ys, seeds) -> tuple[np.ndarray, list[str]]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import signal
+import sqlite3
 import subprocess
 import sys
 import threading
@@ -16,6 +17,7 @@ import pytest
 from common.bus import Bus, BusConfig, free_loopback_endpoint
 from common.errors import ErrorCode, KpamError
 from common.messages import EvaluateRequest
+from common.provenance import code_commit
 from services.risk.campaign import Campaign, build_algorithm, rollout_seeds
 from services.risk.campaign_config import ConfigError, parse_config
 from services.risk.evaluation import run
@@ -220,13 +222,27 @@ def test_the_report_lists_every_evaluation_as_a_json_line(tmp_path):
     assert [line["risk"] for line in lines] == stored["risk"].tolist() and all(line["detail"] is None for line in lines)
 
 
+def test_a_store_made_before_the_code_column_reads_its_evaluations_as_of_unknown_code(tmp_path):
+    with sqlite3.connect(tmp_path / "old.sqlite") as db:
+        db.executescript("CREATE TABLE evaluations (campaign TEXT NOT NULL, idx INTEGER NOT NULL, seed INTEGER NOT NULL, "
+                         "x BLOB NOT NULL, y INTEGER NOT NULL, risk REAL, nan INTEGER NOT NULL, worker TEXT NOT NULL, "
+                         "time REAL NOT NULL, PRIMARY KEY (campaign, idx));")
+        db.execute("INSERT INTO evaluations VALUES ('c', 0, 7, ?, 1, 0.5, 0, 'w', 1.0)", (np.zeros(2).tobytes(),))
+    store = Store(tmp_path / "old.sqlite")
+    store.insert("c", np.array([1]), np.array([8]), np.zeros((1, 2)), np.array([2]), np.array([0.25]), "w", code="abc1234")
+    ev = store.evaluations("c")
+    assert ev["code"] == [None, "abc1234"] and ev["risk"].tolist() == [0.5, 0.25] and ev["detail"] == [None, None]
+
+
 def test_an_imported_report_resumes_in_another_store_to_the_same_result(tmp_path):
     text = 'scenario = "analytic/four-branch"\nalgorithm = "naive"\nseed = 3\nbudget = 60\nworkers = 1\nbatch_size = 7\n'
     here = Store(tmp_path / "here.sqlite")
     cid, reference = run_local(here, text)
     write_report(here, cid, tmp_path / "report")
     jsonl = tmp_path / "report" / "evaluations.jsonl"
-    jsonl.write_text("".join(jsonl.read_text().splitlines(keepends=True)[:25]))  # as if it stopped after 25
+    lines = [json.loads(line) for line in jsonl.read_text().splitlines()[:25]]  # as if it stopped after 25
+    assert {line["code"] for line in lines} == {code_commit()}  # the evaluating checkout's, with every evaluation
+    jsonl.write_text("".join(json.dumps({**line, "code": "abc1234"}) + "\n" for line in lines))  # as if made elsewhere
     there = Store(tmp_path / "there.sqlite")
     assert import_report(there, tmp_path / "report") == (cid, 25)
     assert there.campaign(cid).state == "interrupted" and there.campaign(cid).config == text
@@ -235,6 +251,9 @@ def test_an_imported_report_resumes_in_another_store_to_the_same_result(tmp_path
     a, b = here.evaluations(cid), there.evaluations(cid)
     assert np.array_equal(a["idx"], b["idx"]) and np.array_equal(a["seed"], b["seed"]) and np.array_equal(a["risk"], b["risk"])
     assert np.array_equal(a["time"][:25], b["time"][:25])  # when each was first stored travels with it
+    assert b["code"] == ["abc1234"] * 25 + [code_commit()] * 35  # and which code made it
+    write_report(there, cid, tmp_path / "resumed")
+    assert f"{{'abc1234': 25, '{code_commit()}': 35}} (**mixed**: resumed on other code)" in (tmp_path / "resumed" / "report.md").read_text()
     other = Store(tmp_path / "other.sqlite")
     other.restore_campaign(cid, text + "# edited\n", 0.0)
     with pytest.raises(KeyError, match="another config"):  # never merged into a campaign of another config
