@@ -25,6 +25,14 @@ def code_commit() -> str:
     return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
+
+def run_commit(started: str) -> str:
+    """A run's code: ``started`` (``code_commit()`` when it began: the code it imported), and the checkout at its
+    end where that differs (a commit made while it ran)."""
+    now = code_commit()
+    return started if now == started else f"{started} (checkout at the end: {now})"
+
+
 def machine() -> str:
     """The CPU model, core count and the Python and numpy versions."""
     cpu = platform.processor() or platform.machine()

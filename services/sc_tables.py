@@ -38,7 +38,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from common.bus import free_loopback_endpoint  # noqa: E402
-from common.provenance import code_commit, machine  # noqa: E402
+from common.provenance import code_commit, machine, run_commit  # noqa: E402
 from services.episodes.toolkit import FAILURES  # noqa: E402
 from services.eval_ledger import REPORTS  # noqa: E402
 from services.results_doc import RESULTS, write_results  # noqa: E402
@@ -152,6 +152,7 @@ def main(argv: list[str]) -> int:
     tasks, trials = (args.tasks[:1], 2) if args.quick else (args.tasks, args.trials)
     out = args.out or Path("runs") / f"reproduce-table-4-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
+    commit = code_commit()
     t0 = time.perf_counter()
     summaries = run_tasks(tasks, trials, args.quick, out, args.jobs, args.regrasp)
     png = out / "table-4.3.png" if args.quick else KEPT / "table-4.3.png"  # beside the trials kept for a report
@@ -159,7 +160,7 @@ def main(argv: list[str]) -> int:
     plot(summaries, png)
     command = "kpam reproduce " + " ".join(argv)
     runs = "; ".join(f"`{s['command']}`" for s in summaries.values())
-    footer = (f"\n`{command}` ({(time.perf_counter() - t0) / 60:.0f} min; commit {code_commit()}; {machine()}): {runs}. "
+    footer = (f"\n`{command}` ({(time.perf_counter() - t0) / 60:.0f} min; commit {run_commit(commit)}; {machine()}): {runs}. "
               f"Starts alternate upright and lying.")
     texts = {"table-4.2": "\n".join(table_4_2(summaries, out)) + "\n" + footer,
              "table-4.3": "\n".join(table_4_3(summaries)) + "\n\n![table 4.3](" + (str(png) if args.quick else os.path.relpath(png, RESULTS.parent)) + ")\n" + footer}

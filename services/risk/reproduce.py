@@ -43,7 +43,7 @@ import numpy as np  # noqa: E402
 from scipy.stats import binomtest  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from common.provenance import code_commit, machine  # noqa: E402
+from common.provenance import code_commit, machine, run_commit  # noqa: E402
 from services.risk.campaign import build_algorithm, rollout_seeds  # noqa: E402
 from services.risk.campaign_config import ConfigError, parse_config  # noqa: E402
 from services.risk.perception_errors import PERCEPTION_TOL  # noqa: E402
@@ -344,9 +344,10 @@ def main(argv: list[str] | None = None) -> int:
         budget = dataclasses.replace(budget, cap=args.budget, check_every=min(budget.check_every, args.budget))
     out = args.out or Path("runs") / f"reproduce-{args.target}-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
+    commit = code_commit()
     t0 = time.perf_counter()
     lines = BUILDERS[args.target](store, budget, not args.quick, "in-process" if args.in_process else "spawn", reuse, out)
-    prov = {"commit": code_commit(), "machine": machine()}
+    prov = {"commit": run_commit(commit), "machine": machine()}
     command = "kpam reproduce " + " ".join(sys.argv[2:] if argv is None else argv)
     footer = (f"\n`{command}`: at most {budget.cap} rollouts per row, stopping at {STOP_FAILURES} failures or a relative "
               f"half-width of {STOP_HALF_WIDTH}, checked every {budget.check_every}{' (not applied: --quick)' if args.quick else ''}; {budget.workers} workers; "

@@ -39,7 +39,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from common.provenance import code_commit, machine  # noqa: E402
+from common.provenance import code_commit, machine, run_commit  # noqa: E402
 from services.results_doc import publish  # noqa: E402
 from services.risk.perception_errors import PERCEPTION_TOL  # noqa: E402
 from services.risk.reproduce import perception_row, stored_or_run, wilson  # noqa: E402
@@ -327,9 +327,10 @@ def main(argv: list[str] | None = None) -> int:
         budget = replace(budget, runs=args.runs)
     out = args.out or Path("runs") / f"reproduce-{args.target}-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
+    commit = code_commit()
     started = time.perf_counter()
     lines, data = BUILDERS[args.target](Store(args.store), budget, "in-process" if args.in_process else "spawn", out)
-    prov = {"commit": code_commit(), "machine": machine()}
+    prov = {"commit": run_commit(commit), "machine": machine()}
     command = "kpam reproduce " + " ".join(sys.argv[2:] if argv is None else argv)
     footer = (f"\n`{command}`: naive on `{SCENARIO}`, splitting and search on `{SILENT_SCENARIO}`, splitting N = {budget.samples_per_level} per level, p0 = 0.1, seeds "
               f"{SEED}..{SEED + budget.runs - 1} for both proposals; {budget.workers} workers; "
