@@ -196,7 +196,8 @@ def test_a_killed_campaign_resumes_to_the_bit_identical_result(tmp_path):
 
 @pytest.mark.e2e
 def test_ctrl_c_stops_a_campaign_with_how_to_resume_it_and_no_traceback(tmp_path):
-    (tmp_path / "c.toml").write_text(config_text("bench/four-branch-2ms", workers=1))
+    # 2 ms an evaluation, 100,000 of them: still running when interrupted
+    (tmp_path / "c.toml").write_text('scenario = "bench/four-branch-2ms"\nalgorithm = "naive"\nseed = 1\nbudget = 100000\nworkers = 1\n')
     store_path = tmp_path / "s.sqlite"
     run = subprocess.Popen([sys.executable, "-m", "services.cli", "risk", "run", str(tmp_path / "c.toml"), "--in-process",
                             "--no-progress", "--store", str(store_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
