@@ -80,23 +80,25 @@ def _p(values: dict, what: str) -> str:
 
 def failures_by_start(trials_jsonl: Path, pipeline: str) -> dict[str, str]:
     """"failed/trials" of ``pipeline``'s trials in a `kpam eval` trials.jsonl, by start (upright, lying), and
-    "stood up": the lying starts that a regrasp stood up."""
+    "stood up": the lying starts that a regrasp stood up, "turned": of them, those it turned first."""
     rows = [json.loads(line) for line in trials_jsonl.read_text().splitlines() if line.strip()]
     rows = [r for r in rows if r["pipeline"] == pipeline]
     counts = {start: f"{sum(not r['success'] for r in rows if r['lying'] == lying)}/{sum(r['lying'] == lying for r in rows)}"
               for start, lying in (("upright", False), ("lying", True))}
-    return {**counts, "stood up": str(sum(r["lying"] and r.get("regrasped", 0) > 0 for r in rows))}
+    stood = [r for r in rows if r["lying"] and r.get("regrasped", 0) > 0]
+    return {**counts, "stood up": str(len(stood)), "turned": str(sum(r.get("turned", 0) > 0 for r in stood))}
 
 
 def table_4_2(summaries: dict[str, dict], out: Path) -> list[str]:
-    lines = ["| task | trials | failures | upright / lying starts failed | lying starts stood up (regrasp) | " + " | ".join(FAILURES)
+    lines = ["| task | trials | failures | upright / lying starts failed | lying starts stood up (regrasp; of them turned first) | " + " | ".join(FAILURES)
              + " | pre-grasp plan p50 / p95 [s] | transfer plan p50 / p95 [s] |",
              "|---|---|---|---|---|" + "---|" * len(FAILURES) + "---|---|"]
     for task, s in summaries.items():
         o = s["methods"][OURS]
         fails = o["trials"] - o["successes"]
         by_start = failures_by_start(out / task / "trials.jsonl", OURS)
-        lines.append(f"| {task} | {o['trials']} | {fails} ({fails / o['trials']:.0%}) | {by_start['upright']} / {by_start['lying']} | {by_start['stood up'] if '--regrasp' in s['command'] else '–'} | "
+        stood = f"{by_start['stood up']} ({by_start['turned']})" if "--regrasp" in s["command"] else "–"
+        lines.append(f"| {task} | {o['trials']} | {fails} ({fails / o['trials']:.0%}) | {by_start['upright']} / {by_start['lying']} | {stood} | "
                      + " | ".join(str(o["failures"][c]) for c in FAILURES)
                      + f" | {_p(o['planning_s'], 'pre-grasp')} | {_p(o['planning_s'], 'transfer')} |")
     return lines

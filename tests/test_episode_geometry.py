@@ -58,3 +58,17 @@ def test_a_lying_val_mug_is_stood_up_on_the_table_looked_at_again_and_hung_on_th
     assert places[0]["place_contacts"] == ["table_top"]  # stood up on the table (the rack's own place is a search)
     assert not result.collisions  # setting it down on the table is the stand-up's place, not a collision
     assert [m["what"] for m in result.claimed_moves].count("pre-grasp") == 2
+
+
+def test_a_lying_mug_no_grasp_can_stand_up_is_turned_first_then_stood_up_and_hung_on_the_rack(stack):
+    from services.evaluate import trial_seed
+
+    seed = trial_seed(0, 17)  # trial 17 of `kpam eval mug_on_rack --start mixed --split val`: its opening toward the shelf
+    scene = draw_scene_sample("mug", "val", seed, lying=True)
+    result = run_pick_place(stack, "mug_on_rack", scene, seed, EpisodeOptions(geometry="completed", regrasp=True))
+    assert result.success, result.reason
+    assert result.turned == 1 and result.regrasped == 1
+    places = [m["place_contacts"] for m in result.claimed_moves if m["what"] == "place"]
+    assert places[:2] == [["table_top"], ["table_top"]]  # turned lying on the table, then stood up on it
+    assert [m["what"] for m in result.claimed_moves].count("pre-grasp") == 3
+    assert not result.collisions

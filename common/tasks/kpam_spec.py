@@ -1,5 +1,9 @@
 """The kPAM terms of a task file, as data: ``[[terms]]`` tables -> a typed ``TaskSpec``.
 
+A task may instead be a ``[turn]`` (``TurnSpec``): T_action turns the object about the vertical and shifts it on
+its support, in closed form (height and roll kept: a lying object is set down resting as it lay). Costs and
+constraints on keypoints cannot say "keep the height": a lying mug's keypoints' heights depend on the instance.
+
 A spec names the keypoints it needs and lists terms; each term's targets are expressed in a
 ``frame``: ``world`` or a scene fixture site (``shelf_surface``, ``rack_peg_tip``…) whose X_WF the
 request supplies. Every mistake is a ``KpamError(INVALID_FIELD)`` naming the field and the fix. The
@@ -143,14 +147,42 @@ def _term(t: TomlTable, name: str, kind: TermKind, frame: str) -> TermSpec:
 
 
 @dataclass(frozen=True)
+class TurnSpec:
+    """T_action as a turn about the vertical (+z of ``frame``) and a shift in its xy plane: ``keypoint_from`` to
+    ``keypoint_to``, projected on that plane, turned onto ``axis_F`` (unit, in the plane), then ``keypoint_from``
+    moved to ``target_F`` (x, y); the height and every tilt unchanged."""
+
+    frame: str
+    keypoint_from: str
+    keypoint_to: str
+    axis_F: np.ndarray  # (3,) unit, z = 0
+    target_F: np.ndarray  # (2,) [m]
+    path: str
+
+    def keypoints(self):
+        return (self.keypoint_from, self.keypoint_to)
+
+
+def _turn(t: TomlTable) -> TurnSpec:
+    axis = t.vectors("axis", (2,), nonzero=True)
+    spec = TurnSpec(t.text("frame", WORLD), t.text("from"), t.text("to"), np.append(axis / np.linalg.norm(axis), 0.0),
+                    t.vectors("target", (2,)), t.path)
+    if spec.keypoint_from == spec.keypoint_to:
+        raise invalid(f"{t.path}.to", f"the axis needs two different keypoints, got {spec.keypoint_to!r} twice")
+    t.done()
+    return spec
+
+
+@dataclass(frozen=True)
 class TaskSpec:
-    """A task's kPAM part: the keypoints (and oriented keypoints) it reads and its terms."""
+    """A task's kPAM part: the keypoints (and oriented keypoints) it reads and its terms, or its turn."""
 
     name: str
     description: str
     keypoints: tuple[str, ...]
     oriented_keypoints: tuple[str, ...]
     terms: tuple[TermSpec, ...]
+    turn: TurnSpec | None = None  # T_action in closed form instead of terms
 
 
 def parse_kpam(top: TomlTable) -> TaskSpec:
@@ -163,9 +195,17 @@ def parse_kpam(top: TomlTable) -> TaskSpec:
     both = set(keypoints) & set(oriented)
     if both:
         raise invalid(f"{source}.oriented_keypoints", f"{sorted(both)} also listed in keypoints; list each once")
-    raw_terms = top.get("terms")
+    raw_terms, raw_turn = top.get("terms", None), top.get("turn", None)
+    if raw_turn is not None:
+        if raw_terms is not None:
+            raise invalid(f"{source}.turn", "a task is either [[terms]] or a [turn], not both")
+        turn = _turn(TomlTable(raw_turn, f"{source}.turn"))
+        unknown = [k for k in turn.keypoints() if k not in keypoints]
+        if unknown:
+            raise invalid(turn.path, f"unknown keypoints {unknown}; the task's keypoints are {list(keypoints)}")
+        return TaskSpec(name, str(top.get("description", "")), keypoints, oriented, (), turn)
     if not isinstance(raw_terms, list) or not raw_terms:
-        raise invalid(f"{source}.terms", "expected at least one [[terms]] table")
+        raise invalid(f"{source}.terms", "expected at least one [[terms]] table (or a [turn])")
     terms, names = [], set()
     for i, raw in enumerate(raw_terms):
         t = TomlTable(raw, f"{source}.terms[{i}]")

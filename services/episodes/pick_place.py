@@ -31,6 +31,7 @@ from __future__ import annotations
 import functools
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,7 +41,7 @@ import trimesh
 from common.errors import INFRASTRUCTURE, ErrorCode, KpamError
 from common.geometry import apply, inv, make_X, rot_axis_angle
 from common.messages import (CollisionScene, CompleteRequest, DetectReply, DetectRequest, ExecStatus, FitTemplateRequest,
-                             FixtureSpec, FuseRequest, GraspRequest, KpamRequest, PathKind, TriangleMesh)
+                             FixtureSpec, FuseRequest, GraspReply, GraspRequest, KpamRequest, PathKind, TriangleMesh)
 from common.objects.mug import is_small
 from common.objects.registry import get_category
 from common.robot.gripper import GRIP_FORCE, gripper_corners_G
@@ -96,6 +97,7 @@ GEOMETRIES = ("none", "keypoints", "completed", "template")
 KEYPOINT_SOURCES = ("perception", "given")
 RETRY_ON = ("belief", "truth")
 REGRASP_TASK = "mug_upright_on_table"  # where options.regrasp stands a lying mug up before the task
+TURN_TASK = "mug_turned_on_table"  # where options.regrasp first turns a lying mug that no grasp can stand up as it lies
 REGRASP_TILT = np.radians(45.0)  # [rad] a mug whose detected axis (bottom to top) is farther than this from +z lies
 
 
@@ -167,6 +169,7 @@ class PickPlaceResult(EpisodeResult):
     ends_refit: bool = False  # the detected end keypoints were refit to the cloud (a lying object)
     retreat_reopened: bool = False  # a retreat (of any attempt) stopped on contact and went out again with the gripper fully open
     regrasped: int = 0  # times the object was stood up before the task's pick (options.regrasp)
+    turned: int = 0  # times a lying object was turned before it could be stood up (options.regrasp)
     infra_faults: list[str] = field(default_factory=list)  # infrastructure faults that stopped earlier runs of this trial
     attempt_outcomes: list[dict] = field(default_factory=list)  # per attempt, scored on the truth after it
     # (``Scorer.outcome``) with what the episode believed: the outcome had the episode stopped there
@@ -439,26 +442,72 @@ def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pick
     what the episode's own sensing then believes of the place."""
     keypoints_W, points_W = _perceive(ep, options, scorer, result, attempt)
     if options.regrasp and ep.category == "mug" and _lies(keypoints_W):
-        task = ep.task
-        ep.task = BoundTask(episode_task(REGRASP_TASK), task.X_WF)
-        try:
-            _pick_and_place(ep, options, scorer, result, clock, keypoints_W, points_W)
-        except EpisodeFailed as exc:
-            raise EpisodeFailed(exc.category, f"regrasp ({REGRASP_TASK}): {exc.reason}", exc.stopped) from None
-        finally:
-            ep.task = task
-        result.regrasped += 1
-        result.kpam_solve_s = result.completion_latency_s = result.place_yaw_deg = 0.0  # the task's own from here
-        # the retreat left the hand beside the mug it stood up: clear of it before the look
-        unless_unreachable(ep.move, _shifted(ep.X_WG, [0.0, 0.0, LOOK_LIFT]), PathKind.CARTESIAN, "regrasp lift", "execution")
-        keypoints_W, points_W = _perceive(ep, options, scorer, result, attempt)
-        result.keypoint_errors = scorer.keypoint_errors(keypoints_W)
-        if _lies(keypoints_W):
-            raise EpisodeFailed("execution", f"regrasp ({REGRASP_TASK}): the mug still lies after it was stood up")
-    X_WG_released = _pick_and_place(ep, options, scorer, result, clock, keypoints_W, points_W)
+        keypoints_W, points_W = _stand_up(ep, options, scorer, result, clock, keypoints_W, points_W, attempt)
+    X_WG_released = _execute(ep, _plan(ep, options, scorer, result, clock, keypoints_W, points_W), result, clock)
     belief = believe_placed(ep, X_WG_released @ inv(ep.X_WG_grasp), keypoints_W, points_W)
     clock.lap("belief")
     return belief
+
+
+def _stand_up(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock,
+              keypoints_W: dict[str, np.ndarray], points_W: np.ndarray, attempt: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """REGRASP_TASK on a lying mug, then a look again: the keypoints and cloud of the mug standing. Where no grasp can
+    stand it up as it lies (a planning failure: nothing was touched), it is first turned where it lies (TURN_TASK)
+    and looked at again."""
+    try:
+        plan = _sub_plan(ep, REGRASP_TASK, options, scorer, result, clock, keypoints_W, points_W)
+    except EpisodeFailed as exc:
+        if exc.category != "planning":
+            raise
+        _sub_execute(ep, TURN_TASK, _sub_plan(ep, TURN_TASK, options, scorer, result, clock, keypoints_W, points_W,
+                                              f"; before it, {exc.reason}"), result, clock)
+        result.turned += 1
+        keypoints_W, points_W = _look_again(ep, options, scorer, result, attempt)
+        if not _lies(keypoints_W):
+            raise EpisodeFailed("execution", f"turn ({TURN_TASK}): the mug stands after it was turned lying") from None
+        plan = _sub_plan(ep, REGRASP_TASK, options, scorer, result, clock, keypoints_W, points_W, ", after the turn")
+    _sub_execute(ep, REGRASP_TASK, plan, result, clock)
+    result.regrasped += 1
+    keypoints_W, points_W = _look_again(ep, options, scorer, result, attempt)
+    if _lies(keypoints_W):
+        raise EpisodeFailed("execution", f"regrasp ({REGRASP_TASK}): the mug still lies after it was stood up")
+    return keypoints_W, points_W
+
+
+def _look_again(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult,
+                attempt: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """After a sub-task's retreat, which left the hand beside the mug: clear of it, then perceive."""
+    result.kpam_solve_s = result.completion_latency_s = result.place_yaw_deg = 0.0  # the task's own from here
+    unless_unreachable(ep.move, _shifted(ep.X_WG, [0.0, 0.0, LOOK_LIFT]), PathKind.CARTESIAN, "regrasp lift", "execution")
+    keypoints_W, points_W = _perceive(ep, options, scorer, result, attempt)
+    result.keypoint_errors = scorer.keypoint_errors(keypoints_W)
+    return keypoints_W, points_W
+
+
+def _sub_plan(ep: _Episode, name: str, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock,
+              keypoints_W: dict[str, np.ndarray], points_W: np.ndarray, why: str = "") -> _Plan:
+    """``_plan`` of task ``name`` in place of the episode's (``why``: what led to it, for a failure's reason)."""
+    with _as_task(ep, name, why):
+        return _plan(ep, options, scorer, result, clock, keypoints_W, points_W)
+
+
+def _sub_execute(ep: _Episode, name: str, plan: _Plan, result: PickPlaceResult, clock: Clock) -> None:
+    with _as_task(ep, name):
+        _execute(ep, plan, result, clock)
+
+
+@contextmanager
+def _as_task(ep: _Episode, name: str, why: str = "") -> Iterator[None]:
+    """``ep.task`` is task ``name`` (in the same workcell) within; a failure there names it."""
+    task = ep.task
+    ep.task = BoundTask(episode_task(name), task.X_WF)
+    try:
+        yield
+    except EpisodeFailed as exc:
+        label = "turn" if name == TURN_TASK else "regrasp"
+        raise EpisodeFailed(exc.category, f"{label} ({name}{why}): {exc.reason}", exc.stopped) from None
+    finally:
+        ep.task = task
 
 
 def _lies(keypoints_W: dict[str, np.ndarray]) -> bool:
@@ -470,9 +519,21 @@ def _lies(keypoints_W: dict[str, np.ndarray]) -> bool:
     return bool(axis_W[2] < np.cos(REGRASP_TILT) * np.linalg.norm(axis_W))
 
 
-def _pick_and_place(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock,
-                    keypoints_W: dict[str, np.ndarray], points_W: np.ndarray) -> np.ndarray:
-    """Plan ``ep.task`` on the perceived keypoints and cloud, pick and place: the gripper's measured pose at release."""
+@dataclass(frozen=True)
+class _Plan:
+    """A pick and place of ``ep.task`` as planned, before anything moved."""
+
+    grasps: GraspReply
+    chosen: int  # the grasp candidate
+    T_action: np.ndarray  # (4, 4) in W, at the chosen place yaw
+    pre_grasp: np.ndarray | None  # the collision-aware path to the pre-grasp (None: a joint move)
+    aware: bool  # collision-aware (the options' geometry is not "none")
+    mesh_W: TriangleMesh | None  # the object's geometry the planner knows (None: none)
+
+
+def _plan(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock,
+          keypoints_W: dict[str, np.ndarray], points_W: np.ndarray) -> _Plan:
+    """Plan ``ep.task`` on the perceived keypoints and cloud: T_action, the grasp, the pre-grasp; nothing moves."""
     mesh_W = None
     if options.method == "pose":
         fit = phase("perception", ep.stack.fit_template, FitTemplateRequest(ep.category, points_W, keypoints_W, ep.seed))
@@ -501,9 +562,15 @@ def _pick_and_place(ep: _Episode, options: EpisodeOptions, scorer: Scorer, resul
         (chosen, T_action, turn), pre_grasp = _placeable(ep, grasps, sol.T_action, keypoints_W), None
     result.place_yaw_deg = float(np.degrees(turn))
     clock.lap("plan")
-    _pick(ep, grasps, chosen, pre_grasp)
+    return _Plan(grasps, chosen, T_action, pre_grasp, aware, mesh_W)
+
+
+def _execute(ep: _Episode, plan: _Plan, result: PickPlaceResult, clock: Clock) -> np.ndarray:
+    """Pick and place as planned: the gripper's measured pose at release."""
+    _pick(ep, plan.grasps, plan.chosen, plan.pre_grasp)
     clock.lap("pick")
-    X_WG_released = _place(ep, T_action, grasps.width_open[chosen], grasps.q[chosen], result, aware, mesh_W)
+    X_WG_released = _place(ep, plan.T_action, plan.grasps.width_open[plan.chosen], plan.grasps.q[plan.chosen], result,
+                           plan.aware, plan.mesh_W)
     clock.lap("place")
     return X_WG_released
 

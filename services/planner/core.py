@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import threading
+import time
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
@@ -18,8 +19,9 @@ from services.planner.grasp import plan_mug_grasp
 from services.planner.ik import IkSolver
 from services.planner.motion import check_path, densify, free_path
 from services.planner.shoe_grasp import plan_shoe_heel_grasp
-from services.planner.kpam.build import build_terms
+from services.planner.kpam.build import build_terms, check_keypoints
 from services.planner.kpam.solver import solve
+from services.planner.kpam.turn import turn_action
 
 MAX_JOINT_JUMP = 0.35  # [rad] between consecutive Cartesian waypoints: more means a branch switch
 ROT_STEP = np.radians(5.0)  # [rad] max rotation between Cartesian waypoints
@@ -102,6 +104,11 @@ class PlannerCore:
 
     def solve_kpam(self, req: KpamRequest) -> KpamReply:
         task = load_task(req.task) if req.task else parse_task(req.spec_toml, "spec_toml")
+        if task.kpam.turn is not None:
+            check_keypoints(task.kpam, req.keypoints_W, req.oriented_keypoints_W)
+            t0 = time.perf_counter()
+            T_action = turn_action(task.kpam.turn, req.keypoints_W, req.fixture_frames)
+            return KpamReply(T_action, solve_time_s=time.perf_counter() - t0)
         terms, p_W = build_terms(task.kpam, req.keypoints_W, req.oriented_keypoints_W, req.fixture_frames, req.geometry_W)
         sol = solve(terms, p_W, req.allow_infeasible)
         return KpamReply(sol.T_action, sol.residuals, sol.satisfied, sol.cost, sol.iterations, sol.solve_time_s)

@@ -37,7 +37,7 @@ def test_core_answers_a_spec_text_request(planner):
     (dict(task="mug_on_the_moon"), ErrorCode.INVALID_FIELD, "no task 'mug_on_the_moon'"),
     (dict(task="mug_on_shelf", fixture_frames={}), ErrorCode.INVALID_FIELD, "frame 'shelf_surface' missing"),
     (dict(task="shoe_on_rack"), ErrorCode.INVALID_FIELD, "needs keypoints ['toe'"),
-    (dict(spec_toml='name = "x"\nkeypoints = ["a"]\n'), ErrorCode.INVALID_FIELD, "spec_toml.terms: missing"),
+    (dict(spec_toml='name = "x"\nkeypoints = ["a"]\n'), ErrorCode.INVALID_FIELD, "spec_toml.terms: expected at least one"),
 ])
 def test_bad_requests_are_typed_errors(planner, request_kw, code, says):
     kw = dict(keypoints_W=mug_keypoints_W(6), fixture_frames=FRAMES) | request_kw

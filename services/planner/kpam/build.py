@@ -52,15 +52,20 @@ def _term(spec: TermSpec, frames: Frames) -> Term:
                           spec.tolerance, spec.rot_tolerance)
 
 
+def check_keypoints(task: TaskSpec, keypoints_W: dict[str, np.ndarray], X_WK: dict[str, np.ndarray]) -> None:
+    """INVALID_FIELD where a keypoint or oriented keypoint that ``task`` reads is missing."""
+    for names, given, field in ((task.keypoints, keypoints_W, "keypoints_W"), (task.oriented_keypoints, X_WK, "oriented_keypoints_W")):
+        missing = [k for k in names if k not in given]
+        if missing:
+            raise invalid(field, f"task {task.name!r} needs keypoints {missing}, got {sorted(given)}")
+
+
 def build_terms(task: TaskSpec, keypoints_W: dict[str, np.ndarray], X_WK: dict[str, np.ndarray],
                 X_WF: dict[str, np.ndarray], geometry_W: np.ndarray | None = None) -> tuple[list[Term], np.ndarray]:
     """The terms for one request and the point stack (N, 3) [m] they index: the keypoints, the oriented origins,
     then the object's geometry points (its convex hull's vertices). Without ``geometry_W`` the task's geometry terms
     are left out (a pipeline that knows no geometry cannot state them)."""
-    for names, given, field in ((task.keypoints, keypoints_W, "keypoints_W"), (task.oriented_keypoints, X_WK, "oriented_keypoints_W")):
-        missing = [k for k in names if k not in given]
-        if missing:
-            raise invalid(field, f"task {task.name!r} needs keypoints {missing}, got {sorted(given)}")
+    check_keypoints(task, keypoints_W, X_WK)
     p_W = np.array([keypoints_W[k] for k in task.keypoints] + [X_WK[k][:3, 3] for k in task.oriented_keypoints], dtype=float)
     n_kp = len(p_W)
     if geometry_W is not None:
