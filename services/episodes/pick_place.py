@@ -453,7 +453,7 @@ def _stand_up(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pic
               keypoints_W: dict[str, np.ndarray], points_W: np.ndarray, attempt: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """REGRASP_TASK on a lying mug, then a look again: the keypoints and cloud of the mug standing. Where no grasp can
     stand it up as it lies (a planning failure: nothing was touched), it is first turned where it lies (TURN_TASK)
-    and looked at again."""
+    and looked at again (standing then, it is picked as it stands)."""
     try:
         plan = _sub_plan(ep, REGRASP_TASK, options, scorer, result, clock, keypoints_W, points_W)
     except EpisodeFailed as exc:
@@ -463,8 +463,8 @@ def _stand_up(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pic
                                               f"; before it, {exc.reason}"), result, clock)
         result.turned += 1
         keypoints_W, points_W = _look_again(ep, options, scorer, result, attempt)
-        if not _lies(keypoints_W):
-            raise EpisodeFailed("execution", f"turn ({TURN_TASK}): the mug stands after it was turned lying") from None
+        if not _lies(keypoints_W):  # it tipped onto its base when set down: what the stand-up was for
+            return keypoints_W, points_W
         plan = _sub_plan(ep, REGRASP_TASK, options, scorer, result, clock, keypoints_W, points_W, ", after the turn")
     _sub_execute(ep, REGRASP_TASK, plan, result, clock)
     result.regrasped += 1

@@ -164,6 +164,19 @@ def test_killing_a_worker_mid_campaign_loses_nothing(tmp_path, workers):
     assert result["probability"] == reference["probability"]
 
 
+def started_campaign(args: list[str], store_path, n: int, **popen) -> tuple[subprocess.Popen, str, Store]:
+    """`kpam risk ARGS --no-progress` started, once it has stored ``n`` evaluations (or after 60 s): the process,
+    its campaign id and the store."""
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "risk", *args, "--no-progress", "--store", str(store_path)],
+                            stdout=subprocess.PIPE, text=True, **popen)
+    cid = proc.stdout.readline().split("campaign ")[1].split()[0]
+    store = Store(store_path)
+    deadline = time.monotonic() + 60
+    while len(store.evaluations(cid)["idx"]) < n and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return proc, cid, store
+
+
 @pytest.mark.e2e
 @pytest.mark.slow
 def test_a_killed_campaign_resumes_to_the_bit_identical_result(tmp_path):
@@ -171,13 +184,7 @@ def test_a_killed_campaign_resumes_to_the_bit_identical_result(tmp_path):
     (tmp_path / "c.toml").write_text(text)
     store_path = tmp_path / "s.sqlite"
     cmd = [sys.executable, "-m", "services.cli", "risk"]
-    first = subprocess.Popen([*cmd, "run", str(tmp_path / "c.toml"), "--spawn", "--no-progress", "--store", str(store_path)],
-                             stdout=subprocess.PIPE, text=True, cwd=tmp_path)
-    cid = first.stdout.readline().split("campaign ")[1].split()[0]
-    store = Store(store_path)
-    deadline = time.monotonic() + 60
-    while len(store.evaluations(cid)["idx"]) < 400 and time.monotonic() < deadline:
-        time.sleep(0.05)
+    first, cid, store = started_campaign(["run", str(tmp_path / "c.toml"), "--spawn"], store_path, 400, cwd=tmp_path)
     first.send_signal(signal.SIGKILL)
     first.wait()
     interrupted_at = len(store.evaluations(cid)["idx"])
@@ -199,13 +206,7 @@ def test_ctrl_c_stops_a_campaign_with_how_to_resume_it_and_no_traceback(tmp_path
     # 2 ms an evaluation, 100,000 of them: still running when interrupted
     (tmp_path / "c.toml").write_text('scenario = "bench/four-branch-2ms"\nalgorithm = "naive"\nseed = 1\nbudget = 100000\nworkers = 1\n')
     store_path = tmp_path / "s.sqlite"
-    run = subprocess.Popen([sys.executable, "-m", "services.cli", "risk", "run", str(tmp_path / "c.toml"), "--in-process",
-                            "--no-progress", "--store", str(store_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    cid = run.stdout.readline().split("campaign ")[1].split()[0]
-    store = Store(store_path)
-    deadline = time.monotonic() + 60
-    while len(store.evaluations(cid)["idx"]) < 100 and time.monotonic() < deadline:
-        time.sleep(0.05)
+    run, cid, store = started_campaign(["run", str(tmp_path / "c.toml"), "--in-process"], store_path, 100, stderr=subprocess.PIPE)
     run.send_signal(signal.SIGINT)
     _, err = run.communicate(timeout=30)
     n = len(store.evaluations(cid)["idx"])
