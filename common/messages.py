@@ -487,7 +487,7 @@ class PlanRequest(Message):
 
 @dataclass(eq=False)
 class PlanReply(Message):
-    path: np.ndarray = array((None, N_ARM))  # [rad] waypoints, first = q_start
+    path: np.ndarray = array((None, N_ARM))  # [rad] waypoints within the joint limits, first = q_start (clipped to them)
     pos_err: float = 0.0  # [m] at the goal
     rot_err: float = 0.0  # [rad] at the goal
 

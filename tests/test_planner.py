@@ -67,3 +67,13 @@ def test_joint_plan_to_unreachable_pose_fails_typed(planner):
     with pytest.raises(KpamError) as err:
         planner.plan(PlanRequest(Q_HOME, make_X(p=[0.0, 0.0, 2.0]), PathKind.JOINT))
     assert err.value.code is ErrorCode.UNREACHABLE
+
+
+@pytest.mark.parametrize("kind", [PathKind.JOINT, PathKind.CARTESIAN])
+def test_every_waypoint_of_a_plan_is_within_the_joint_limits_even_from_a_measured_start_past_one(planner, kind):
+    q_start = Q_HOME.copy()
+    q_start[6] = Q_MIN[6] - 0.01  # the servo's deflection past the wrist's limit
+    X_goal = planner.ik.fk(q_start) @ make_X(p=[0.0, 0.0, 0.02])
+    path = planner.plan(PlanRequest(q_start, X_goal, kind)).path
+    assert np.all(path >= Q_MIN) and np.all(path <= Q_MAX)  # what ExecuteRequest accepts
+    assert path[0][6] == Q_MIN[6] and np.array_equal(path[0][:6], q_start[:6])

@@ -13,6 +13,7 @@ from common.errors import ErrorCode, KpamError
 from common.geometry import make_X, pose_error
 from common.messages import CollisionScene, GraspReply, GraspRequest, IkReply, IkRequest, KpamReply, KpamRequest, PathKind, PlanReply, PlanRequest
 from common.objects.registry import get_category
+from common.robot.model import Q_MAX, Q_MIN
 from common.tasks import load_task, parse_task
 from services.planner.collision import CollisionWorld
 from services.planner.grasp import plan_mug_grasp
@@ -45,21 +46,27 @@ class PlannerCore:
 
     def plan(self, req: PlanRequest) -> PlanReply:
         """A JOINT or CARTESIAN path, checked densely where the request names a collision scene, or a FREE
-        path around it to the first of up to GOAL_TRIES IK goals that is collision-free."""
+        path around it to the first of up to GOAL_TRIES IK goals that is collision-free. Every waypoint within the
+        joint limits: one interpolated next to a limit can pass it by a rounding error (ExecuteRequest refuses it),
+        and a measured start by the servo's deflection."""
         with self._lock:
-            world = None if req.collision is None else self._world(req.collision)
-            if req.kind is PathKind.FREE:
-                return self._free(req, world)
-            if req.kind is PathKind.JOINT:
-                sol = self.ik.solve(req.X_WG_goal, req.q_start, seed=req.seed)
-                reply = PlanReply(np.stack([req.q_start, sol.q]), sol.pos_err, sol.rot_err)
-            else:
-                reply = self._cartesian(req)
-            if world is None:
-                return reply
-            path = densify(reply.path) if req.kind is PathKind.JOINT else reply.path
-            check_path(world, path, f"the {req.kind.value} path")
-            return PlanReply(path, reply.pos_err, reply.rot_err)
+            reply = self._plan(req)
+        return PlanReply(np.clip(reply.path, Q_MIN, Q_MAX), reply.pos_err, reply.rot_err)
+
+    def _plan(self, req: PlanRequest) -> PlanReply:
+        world = None if req.collision is None else self._world(req.collision)
+        if req.kind is PathKind.FREE:
+            return self._free(req, world)
+        if req.kind is PathKind.JOINT:
+            sol = self.ik.solve(req.X_WG_goal, req.q_start, seed=req.seed)
+            reply = PlanReply(np.stack([req.q_start, sol.q]), sol.pos_err, sol.rot_err)
+        else:
+            reply = self._cartesian(req)
+        if world is None:
+            return reply
+        path = densify(reply.path) if req.kind is PathKind.JOINT else reply.path
+        check_path(world, path, f"the {req.kind.value} path")
+        return PlanReply(path, reply.pos_err, reply.rot_err)
 
     def _world(self, scene: CollisionScene) -> CollisionWorld:
         """The collision world of ``scene``, built once per distinct scene (the last WORLD_CACHE kept)."""
