@@ -30,6 +30,7 @@ from bench.report import RESULTS, write
 from common.messages import ResetRequest
 from common.scenes import draw_scene_sample, scene_spec
 from services.episodes.pick_place import EpisodeOptions, run_pick_place
+from services.risk.pipeline import GEOMETRY
 from services.evaluate import trial_seed
 from services.simulator.core import SimulatorCore
 from services.stacks import local_stack, served_stack
@@ -110,12 +111,12 @@ def main() -> None:
     before = baseline(args.baseline, args.trials, args.seed, "tcp/127.0.0.1:7464") if args.baseline else {}
     stack, _ = local_stack()
     with StepLog() as log:
-        full = run(stack, args.trials, args.seed, EpisodeOptions(), "full, in process", log)
-    given_kp = run(stack, args.trials, args.seed, EpisodeOptions(keypoints="given", keypoint_offsets_W=({},)), "given keypoints, in process")
+        full = run(stack, args.trials, args.seed, EpisodeOptions(geometry=GEOMETRY), "full, in process", log)
+    given_kp = run(stack, args.trials, args.seed, EpisodeOptions(keypoints="given", keypoint_offsets_W=({},), geometry=GEOMETRY), "given keypoints, in process")
     physics = [physics_only(draw_scene_sample("mug", "test", trial_seed(args.seed, i)), trial_seed(args.seed, i), reqs)
                for i, (_, reqs) in enumerate(tqdm(full, desc="physics only", unit="rollout"))]
     with tempfile.TemporaryDirectory(prefix="kpam-bench-") as logs, served_stack(args.endpoint, Path(logs)) as remote:
-        bus = run(remote, args.trials, args.seed, EpisodeOptions(world_id="bench"), "full, over the bus")
+        bus = run(remote, args.trials, args.seed, EpisodeOptions(geometry=GEOMETRY, world_id="bench"), "full, over the bus")
 
     rows = []
     for i in range(args.trials):

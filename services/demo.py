@@ -31,6 +31,7 @@ def run_demo(seed: int | None, endpoint: str, out_dir: Path) -> int:
     (out_dir / "result.json").write_text(json.dumps(result.to_dict(), indent=2))
     outcome = "SUCCESS" if result.success else f"FAILURE ({result.failure})"
     print(f"  outcome:            {outcome}: {result.reason}")
+    print(f"  pipeline:           {result.method}, object geometry {result.geometry!r} (the task's default)")
     print(f"  keypoint error [cm]: {_cm(result.keypoint_errors)} (detected vs true, {result.perception_latency_s * 1000:.0f} ms per view)")
     print(f"  placement [cm]:     {_cm(result.placement_errors)} (final vs the task's targets)")
     print(f"  own check:          {'placed' if result.believed_success else 'not placed'}: {result.belief}")

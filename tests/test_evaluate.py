@@ -71,8 +71,8 @@ def test_pipelines_are_method_geometry_pairs_on_the_same_trials():
     args = build_parser().parse_args(["mug_on_rack", "--pipelines", "pose/template,kpam/keypoints,kpam/completed"])
     assert pipelines_of(args) == {"pose/template": ("pose", "template"), "kpam/keypoints": ("kpam", "keypoints"),
                                   "kpam/completed": ("kpam", "completed")}
-    assert pipelines_of(build_parser().parse_args(["mug_on_rack", "--method", "both"])) == {"kpam": ("kpam", "none"),
-                                                                                            "pose": ("pose", "none")}
+    assert pipelines_of(build_parser().parse_args(["mug_on_rack", "--method", "both"])) == {"kpam": ("kpam", None),
+                                                                                            "pose": ("pose", None)}  # the task's
     for bad in ("kpam/template", "kpam/nothing", "kpam", "kpam/none,kpam/none", ","):
         with pytest.raises(SystemExit):
             build_parser().parse_args(["mug_on_rack", "--pipelines", bad])

@@ -23,7 +23,7 @@ EPISODES = [("mug_on_shelf", 0), ("mug_on_rack", 3), ("shoe_on_rack", 0)]
 def test_pick_and_place_episode_succeeds(bus, task, seed):
     scene = draw_scene_sample(load_task(task).episode.category, "test", seed)
     result = run_pick_place(Stack(bus), task, scene, seed, EpisodeOptions(world_id=f"pp-{task}"))
-    assert split_of(result.instance_seed) == "test"
+    assert split_of(result.instance_seed) == "test" and result.geometry == load_task(task).episode.geometry  # the task's
     assert result.success, f"{result.failure}: {result.reason}"
     assert not result.failed_checks
     assert set(load_task(task).kpam.keypoints) <= set(result.keypoint_errors)

@@ -7,7 +7,7 @@ import pytest
 
 from common.objects.splits import split_of
 from common.scenes import draw_scene_sample
-from services.episodes.pick_place import run_pick_place
+from services.episodes.pick_place import EpisodeOptions, run_pick_place
 from services.evaluate import trial_seed
 from services.stacks import local_stack
 
@@ -22,7 +22,7 @@ def test_a_retreat_caught_on_the_hung_mug_opens_fully_and_backs_out():
     assert split_of(scene.instance_seed) == "val"
     stack, bus = local_stack()
     try:
-        result = run_pick_place(stack, "mug_on_rack", scene, seed)
+        result = run_pick_place(stack, "mug_on_rack", scene, seed, EpisodeOptions(geometry="none"))  # ch. 3's pipeline
     finally:
         bus.close()
     assert result.retreat_reopened

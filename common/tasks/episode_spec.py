@@ -15,6 +15,8 @@ table says what the executor needs besides (the category, the approach) and what
                                         # pose the gripper must stay clear above it
     place_contacts = ["shelf_board"]    # optional: fixture parts (geoms) the object may touch on the place line
                                         # (it is set down there); any other contact there is a collision (scoring)
+    geometry = "completed"              # optional: what the planner knows of the object unless the caller says
+                                        # (TASK_GEOMETRIES; the default "none": hand-set carry poses, thesis ch. 3)
 
     [episode.insertion]            # optional: the place line is a guarded insertion
     force = 1.0                    # [N] a change of the wrist force along the line beyond this stops it (a contact)
@@ -58,6 +60,12 @@ from common.tasks.kpam_spec import WORLD, AxisAlignmentSpec, KeypointL2Spec, Pla
 from common.tasks.toml_table import TomlTable, invalid
 
 MAX_SEARCH_OFFSETS = 100  # an insertion search's grid is at most this many offsets
+
+GEOMETRIES = ("none", "keypoints", "completed", "template")  # what an episode's planner knows of the object: "none", no
+# collision-aware planning (hand-set carry heights and straight lines, thesis ch. 3); "keypoints", collision-aware
+# around the fixtures, the object unknown; "completed", kPAM-SC: perception's completed mesh (thesis ch. 4);
+# "template", the pose baseline's fitted template mesh
+TASK_GEOMETRIES = GEOMETRIES[:3]  # a task's default (the template is the pose baseline's alone)
 
 
 @dataclass(frozen=True)
@@ -121,6 +129,7 @@ class EpisodeSpec:
     support_frame: str = ""  # the frame whose z = 0 plane (+z up) the object is set on ("" for none)
     place_contacts: tuple[str, ...] = ()  # fixture geoms the object may touch on the place line (where it is set down)
     lying_grasp: str = "body"  # which grasps of a lying mug rank first (common.messages.LYING_GRASPS)
+    geometry: str = "none"  # what the planner knows of the object by default (TASK_GEOMETRIES)
 
 
 def _check(t: TomlTable, i: int, keypoints: tuple[str, ...]) -> InBox | AxisWithin:
@@ -236,7 +245,10 @@ def parse_episode(table: TomlTable, kpam: TaskSpec) -> EpisodeSpec:
     lying_grasp = table.text("lying_grasp") if "lying_grasp" in table.data else "body"
     if lying_grasp not in LYING_GRASPS:
         raise invalid(f"{source}.lying_grasp", f"{lying_grasp!r} is not one of {list(LYING_GRASPS)}")
+    geometry = table.text("geometry") if "geometry" in table.data else "none"
+    if geometry not in TASK_GEOMETRIES:
+        raise invalid(f"{source}.geometry", f"{geometry!r} is not one of {list(TASK_GEOMETRIES)}")
     spec = EpisodeSpec(category, table.text("approach_frame"), approach_offset_F, checks, precise, insertion, yaw_search,
-                       support, place_contacts, lying_grasp)
+                       support, place_contacts, lying_grasp, geometry)
     table.done()
     return spec

@@ -28,6 +28,7 @@ Failures are categorised: perception, planning, grasp, execution.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
 from collections.abc import Iterator
@@ -47,6 +48,7 @@ from common.objects.registry import get_category
 from common.robot.gripper import GRIP_FORCE, gripper_corners_G
 from common.robot.model import GRIPPER_WIDTH_MAX, Q_HOME, Q_MAX, Q_MIN, WRIST_CAMERA
 from common.scenes import SceneSample, look_at, scene_spec
+from common.tasks.episode_spec import GEOMETRIES
 from services.episodes.belief import LOOK_LIFT, Belief, believe_placed
 from services.episodes.client import Stack
 from services.episodes.scoring import Scorer
@@ -93,7 +95,6 @@ PRE_GRASP_TRIES = 8  # placeable grasps whose collision-aware pre-grasp is plann
 SUPPORT_CLEARANCE = 0.01  # [m] the gripper's boxes at the place pose stay this far above the task's support surface
 PERCEPTION_TOL = 0.02  # [m] a failed episode whose worst keypoint error exceeds this is a perception failure
 METHODS = ("kpam", "pose")
-GEOMETRIES = ("none", "keypoints", "completed", "template")
 KEYPOINT_SOURCES = ("perception", "given")
 RETRY_ON = ("belief", "truth")
 REGRASP_TASK = "mug_upright_on_table"  # where options.regrasp stands a lying mug up before the task
@@ -104,10 +105,8 @@ REGRASP_TILT = np.radians(45.0)  # [rad] a mug whose detected axis (bottom to to
 @dataclass(frozen=True)
 class EpisodeOptions:
     method: str = "kpam"  # "kpam", or "pose": the 6-DoF pose baseline
-    geometry: str = "none"  # what the planner knows of the object: "none", no collision-aware planning (hand-set
-    # carry heights and straight lines, thesis ch. 3); "keypoints", collision-aware planning around the fixtures, the
-    # object unknown; "completed", kPAM-SC: the perception's completed mesh (thesis ch. 4); "template", the pose
-    # baseline's template mesh at its fitted pose (method "pose" only)
+    geometry: str | None = None  # what the planner knows of the object (GEOMETRIES; "template", the pose baseline's
+    # fitted template mesh, with method "pose" only); None: the task's (``[episode] geometry``)
     keypoints: str = "perception"  # where the keypoints come from: "perception", or "given" (``keypoint_offsets_W``)
     keypoint_offsets_W: tuple[dict[str, np.ndarray], ...] | None = None  # [m] "given": per attempt (the last repeats),
     # added to the settled true keypoints
@@ -121,7 +120,7 @@ class EpisodeOptions:
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"method {self.method!r}: one of {METHODS}")
-        if self.geometry not in GEOMETRIES:
+        if self.geometry is not None and self.geometry not in GEOMETRIES:
             raise ValueError(f"geometry {self.geometry!r}: one of {GEOMETRIES}")
         if self.geometry == "template" and self.method != "pose":
             raise ValueError("geometry 'template' is the pose baseline's fitted template mesh: method 'pose' only")
@@ -359,6 +358,8 @@ def run_pick_place(stack: Stack, task: str, scene: SceneSample, seed: int,
     of ``common.errors.INFRASTRUCTURE``: retry it) or a wrong call."""
     clock = Clock()
     world_id = options.world_id
+    if options.geometry is None:
+        options = dataclasses.replace(options, geometry=episode_task(task).episode.geometry)
     result = PickPlaceResult(seed=seed, task=task, method=options.method, geometry=options.geometry, keypoint_source=options.keypoints,
                              scene=scene.to_dict(), lying=scene.lying, instance_seed=scene.instance_seed,
                              subset=subset_of(scene.category, scene.instance_seed))
@@ -418,7 +419,7 @@ def perceive_scene(stack: Stack, task: str, scene: SceneSample, seed: int, world
     ep, scorer = _begin(stack, task, scene, seed, world_id)
     ep.calibrate()
     result = PickPlaceResult()
-    keypoints_W, points_W = _perceive(ep, EpisodeOptions(world_id=world_id), scorer, result, 0)
+    keypoints_W, points_W = _perceive(ep, EpisodeOptions(geometry="none", world_id=world_id), scorer, result, 0)
     return Look(keypoints_W, scorer.offsets_W(keypoints_W), result.perception_latency_s, points_W)
 
 

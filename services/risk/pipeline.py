@@ -47,6 +47,8 @@ ERROR_MODELS = ("isotropic", "full", "conditional")  # services.risk.error_model
 MODEL_CATEGORY = "mug"  # the shipped error models' (fitted on perception/mug_on_shelf)
 PERCEPTION = "perception"  # in place of a model: the deployed perception in the loop (the direct, unfactorised rollout)
 WORLD_ID = "risk"
+GEOMETRY = "none"  # the planner's knowledge of the object in every rollout (thesis ch. 8 runs the ch. 3 pipeline), fixed
+# whatever a task's default (its stored rollouts were made so)
 ROLLOUT_VERSION = 2  # raised whenever a rollout of the same (x, y, seed) would change: 2, the given keypoints' grasp
 # cloud from the N_VIEWS aimed views (1: from one view); ``kpam reproduce`` reuses stored rows of this version only
 
@@ -153,7 +155,8 @@ class PipelineRisk:
         from services.episodes.pick_place import EpisodeOptions, run_pick_place
 
         keypoints = dict(keypoints="perception") if self.perceive else dict(keypoints="given", keypoint_offsets_W=self.offsets_W(x, y, seed))
-        options = EpisodeOptions(**keypoints, retries=RETRIES, retry_on=self.retry_on, world_id=WORLD_ID, video=video)
+        options = EpisodeOptions(**keypoints, geometry=GEOMETRY, retries=RETRIES, retry_on=self.retry_on, world_id=WORLD_ID,
+                                 video=video)
         return run_pick_place(self.stack, self.task, scene_of(self.category, x, self.seeds[y], seed), int(seed), options)
 
     def __call__(self, xs: np.ndarray, ys: np.ndarray, seeds: np.ndarray) -> np.ndarray:

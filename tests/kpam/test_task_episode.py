@@ -50,6 +50,12 @@ def test_only_the_rack_names_a_precise_keypoint(task):
 
 
 @pytest.mark.parametrize("task", task_names())
+def test_the_mug_tasks_plan_around_the_completed_mesh_by_default_and_the_rest_on_hand_set_carry_poses(task):
+    completed = ("mug_on_rack", "mug_in_container", "mug_on_shelf")  # the regrasp's sub-tasks run with their parent's
+    assert load_task(task).episode.geometry == ("completed" if task in completed else "none")
+
+
+@pytest.mark.parametrize("task", task_names())
 def test_only_the_stand_up_ranks_a_lying_mugs_rim_grasps_first(task):
     assert load_task(task).episode.lying_grasp == ("rim" if task == "mug_upright_on_table" else "body")
 
@@ -112,6 +118,7 @@ def yaw_search(keypoint: str = "bottom_center", frame: str = "world", angles: st
     ('precise_keypoint = "handle_center"\n[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 0, 0]\n'
      'hi = [1, 1, 1]', "is not one of the task's keypoints"),
     ('lying_grasp = "side"' + OK, "'side' is not one of ['body', 'rim']"),
+    ('geometry = "template"' + OK, "'template' is not one of ['none', 'keypoints', 'completed']"),
     ('[episode.insertion]\nforce = 0.0\nsearch = [0, 0.01, 0.01]\nstep = 0.002\nprobe = [0, 0, -0.01]' + OK, "must be > 0"),
     ('[episode.insertion]\nforce = 1.0\nsearch = [0, -0.01, 0.01]\nstep = 0.002\nprobe = [0, 0, -0.01]' + OK, "semi-axes >= 0"),
     ('[episode.insertion]\nforce = 1.0\nsearch = [0, 0.05, 0.05]\nstep = 0.002\nprobe = [0, 0, -0.01]' + OK, "more than 100"),
