@@ -30,12 +30,13 @@ from services.perception.shape_completion import (
 )
 from services.stacks import local_stack
 
-TASK = {"mug": "mug_on_shelf"}  # the episode whose first look is taken
+TASK = {"mug": "mug_on_shelf", "shoe": "shoe_on_rack"}  # the episode whose first look is taken
+LIES = {"mug"}  # categories whose odd seeds start lying (shoes always stand)
 WORLD_ID = "shape"
 
 
 def trial(stack, category: str, split: str, seed: int) -> dict:
-    scene = draw_scene_sample(category, split, seed, lying=bool(seed % 2))
+    scene = draw_scene_sample(category, split, seed, lying=category in LIES and bool(seed % 2))
     row = {"seed": seed, "instance_seed": scene.instance_seed, "lying": scene.lying}
     try:
         look = perceive_scene(stack, TASK[category], scene, seed, WORLD_ID)
@@ -81,7 +82,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--category", default="mug", choices=sorted(TASK))
     parser.add_argument("--split", default="val", choices=("val", "test"), help="val for choices; test once, on fresh seeds")
-    parser.add_argument("--n", type=int, default=50, help="scenes (odd seeds start lying)")
+    parser.add_argument("--n", type=int, default=50, help="scenes (a mug's odd seeds start lying)")
     parser.add_argument("--seed", type=int, default=0, help="scene i is seed + i")
     args = parser.parse_args()
     stack, _ = local_stack()
@@ -103,9 +104,10 @@ def main() -> None:
     for label, rows_of in ((f"keypoints within {100 * PERCEPTION_TOL:.0f} cm", good), ("all", done)):
         table.append(f"| {label} | {len(rows_of)} | {stat('chamfer_mm', rows_of)} | {stat('raw_accuracy_mm', rows_of)} / "
                      f"{stat('raw_completeness_mm', rows_of)} | {stat('iou', rows_of)} / {stat('raw_iou', rows_of)} |")
-    body = (f"{args.category}, `{args.split}` split, {args.n} scenes from seed {args.seed} (odd seeds start lying); "
+    starts = "odd seeds start lying" if args.category in LIES else "standing"
+    body = (f"{args.category}, `{args.split}` split, {args.n} scenes from seed {args.seed} ({starts}); "
             f"{len(done)} looked, {args.n - len(done)} looks failed; commit {code_commit()}.\n\n" + "\n".join(table) + "\n\n"
-            f"IoU is of both meshes voxelised alike (shell and fill, 5 mm, in the detected keypoint frame). Watertight meshes "
+            f"IoU is of both meshes voxelised alike (shell and fill, the category's voxels, in the detected keypoint frame). Watertight meshes "
             f"{sum(r['watertight'] for r in done)}/{len(done)}, faces {stat('faces', done)}, completion latency [s] "
             f"{stat('latency_s', done)}; worst keypoint error of the look [cm] {stat('keypoint_error_cm', done)}.\n"
             f"Trials: `{out / 'trials.jsonl'}`; plot: `{out / 'shape_completion.png'}`.\n")

@@ -2,9 +2,10 @@
 define, to a dense occupancy grid of the whole object, and that to a closed triangle mesh in W.
 
 - The keypoint frame K (``keypoint_frame``): for a mug, origin at ``bottom_center``, +z towards
-  ``top_center``, +x towards ``handle_center`` (perpendicular to z); a shoe's from its sole and heel.
+  ``top_center``, +x towards ``handle_center`` (perpendicular to z); for a shoe, at ``heel_bottom``, +z towards
+  ``heel_top``, +x towards ``toe``.
   Completion is category-level: in K, every instance sits the same way up whatever its pose.
-- The grid (``GRIDS``): PITCH [m] voxels over a box in K that holds every instance of the category.
+- The grid (``GRIDS``): cubic voxels (``Grid.pitch`` [m]) over a box in K that holds every instance of the category.
 - The network (``ShapeNet``): a small 3D U-Net, partial occupancy in, occupancy logits out (the
   thesis's ShapeHD predicts voxels from depth too; with the keypoints fixing the frame, a voxel input
   keeps the network small enough for these CPUs).
@@ -28,9 +29,9 @@ from torch import nn
 from common.geometry import apply, inv, make_X
 from common.messages import TriangleMesh
 from common.objects.mug import mug_trimesh
+from common.objects.shoe import shoe_trimesh
 from common.objects.registry import get_category
 
-PITCH = 0.005  # [m] voxel side
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 SMOOTHING_ITERATIONS = 5  # Taubin passes over the marching-cubes mesh (removes the voxel steps, keeps the volume)
 SURFACE_SAMPLES = 80_000  # random points on a true mesh that mark its shell's voxels (a target; 40 ms a mug)
@@ -39,14 +40,15 @@ CHAMFER_SAMPLES = 10_000  # surface points per mesh for the Chamfer distance
 
 @dataclass(frozen=True)
 class Grid:
-    """A box of voxels in K: the corner of voxel (0, 0, 0) and the voxel counts along x, y, z."""
+    """A box of voxels in K: the corner of voxel (0, 0, 0), the voxel counts along x, y, z and the voxels' side."""
 
     lo: tuple[float, float, float]  # [m]
     shape: tuple[int, int, int]
+    pitch: float = 0.005  # [m]
 
     def index(self, points_K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The voxel index (N, 3) of each point, and which points fall inside the box."""
-        ijk = np.floor((points_K - np.array(self.lo)) / PITCH).astype(int)
+        ijk = np.floor((points_K - np.array(self.lo)) / self.pitch).astype(int)
         inside = np.all((ijk >= 0) & (ijk < np.array(self.shape)), axis=1)
         return ijk, inside
 
@@ -58,14 +60,16 @@ class Grid:
         return grid
 
 
-# per category, a box that holds every instance in K with a voxel to spare
-# (mugs: outer radius <= 5.75 cm, handle out to 11 cm, height <= 12 cm)
-GRIDS = {"mug": Grid((-0.075, -0.07, -0.015), (44, 28, 30))}
+# per category, a box that holds every instance in K with a voxel to spare (sides divisible by 4: the network's levels)
+# (mugs: outer radius <= 5.75 cm, handle out to 11 cm, height <= 12 cm; shoes: up to 32 cm long, 11 cm wide and
+# 18.4 cm from the sole to the collar, in 8 mm voxels: 25k voxels, a mug's 37k)
+GRIDS = {"mug": Grid((-0.075, -0.07, -0.015), (44, 28, 30)), "shoe": Grid((-0.016, -0.08, -0.016), (44, 20, 28), 0.008)}
 # how K is made from the keypoints: (origin, the keypoint +z points to, the keypoint +x points towards)
-FRAME_KEYPOINTS = {"mug": ("bottom_center", "top_center", "handle_center")}
+FRAME_KEYPOINTS = {"mug": ("bottom_center", "top_center", "handle_center"), "shoe": ("heel_bottom", "heel_top", "toe")}
 
 
-TRUE_MESHES = {"mug": mug_trimesh}  # category -> its parameters -> the instance's closed mesh in O (the labels)
+TRUE_MESHES = {"mug": mug_trimesh, "shoe": shoe_trimesh}  # category -> its parameters -> the instance's mesh in O (the
+# labels): a mug's is closed (its occupancy filled), a shoe's open at the collar (its occupancy the shell and the sole)
 
 
 def instance_mesh_O(category: str, instance_seed: int) -> trimesh.Trimesh:
@@ -168,9 +172,9 @@ def occupancy_mesh(grid: Grid, probability: np.ndarray, X_WK: np.ndarray) -> Tri
     if probability.max() < 0.5:
         raise ValueError("no voxel is occupied: nothing to mesh")
     padded = np.pad(probability, 1)
-    verts, faces, _, _ = marching_cubes(padded, 0.5, spacing=(PITCH,) * 3)
-    # voxel i's centre is at lo + (i + 0.5) PITCH; padding shifted the indices by one
-    mesh = trimesh.Trimesh(verts + np.array(grid.lo) - 0.5 * PITCH, faces)
+    verts, faces, _, _ = marching_cubes(padded, 0.5, spacing=(grid.pitch,) * 3)
+    # voxel i's centre is at lo + (i + 0.5) pitch; padding shifted the indices by one
+    mesh = trimesh.Trimesh(verts + np.array(grid.lo) - 0.5 * grid.pitch, faces)
     mesh.invert()  # scikit-image winds its faces inwards
     trimesh.smoothing.filter_taubin(mesh, iterations=SMOOTHING_ITERATIONS)
     mesh.apply_transform(X_WK)

@@ -28,18 +28,20 @@ def test_the_keypoint_frame_follows_the_object():
     assert apply(inv(X_OK), keypoints_O["handle_center"])[0] > 0.03  # the handle lies along +x
 
 
-@pytest.mark.parametrize("seed", [0, 7])
-def test_the_true_occupancy_meshes_to_a_closed_surface_near_the_truth(seed):
-    """The representation's floor: meshing the labels is within 4 mm (symmetric Chamfer) of the true surface."""
-    mesh_K = instance_mesh_K("mug", seed)
-    occupancy = target_occupancy("mug", mesh_K)
-    assert 0 < occupancy.mean() < 0.2 and occupancy[0].sum() == occupancy[-1].sum() == 0  # the grid holds the mug
-    mesh = occupancy_mesh(GRIDS["mug"], occupancy, np.eye(4))
+@pytest.mark.parametrize("category, seed, floor_mm", [("mug", 0, 4.0), ("mug", 7, 4.0), ("shoe", 0, 6.5), ("shoe", 7, 6.5)])
+def test_the_true_occupancy_meshes_to_a_closed_surface_near_the_truth(category, seed, floor_mm):
+    """The representation's floor: meshing the labels is within 4 mm (symmetric Chamfer) of a mug's true surface,
+    6.5 mm of a shoe's (8 mm voxels: 5.2-5.8 mm)."""
+    mesh_K = instance_mesh_K(category, seed)
+    occupancy = target_occupancy(category, mesh_K)
+    assert 0 < occupancy.mean() < 0.2 and occupancy[0].sum() == occupancy[-1].sum() == 0  # the grid holds the object
+    assert occupancy[:, 0].sum() == occupancy[:, -1].sum() == occupancy[:, :, -1].sum() == 0
+    mesh = occupancy_mesh(GRIDS[category], occupancy, np.eye(4))
     done = trimesh.Trimesh(mesh.vertices, mesh.faces)
     assert done.is_watertight
-    assert chamfer_mm(done, mesh_K) < 4.0
+    assert chamfer_mm(done, mesh_K) < floor_mm
     with pytest.raises(ValueError):
-        occupancy_mesh(GRIDS["mug"], np.zeros_like(occupancy), np.eye(4))
+        occupancy_mesh(GRIDS[category], np.zeros_like(occupancy), np.eye(4))
 
 
 def test_bad_completion_requests_are_typed_errors(tmp_path):
