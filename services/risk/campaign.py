@@ -69,12 +69,19 @@ def build_algorithm(config: CampaignConfig, scenario: Scenario):
         raise ConfigError(f"{config.algorithm.value}: {exc}") from None
 
 
+class CampaignStopped(KeyboardInterrupt):
+    """A stop asked for (Ctrl-C): raised once what was evaluated so far is stored."""
+
+
 class Campaign:
-    """Runs (or resumes) one stored campaign through a pool; publishes progress after each batch."""
+    """Runs (or resumes) one stored campaign through a pool; publishes progress after each batch. ``stop``: polled
+    after each stored reply and before each batch; once true, the run raises ``CampaignStopped`` (what is stored
+    stays: a resume goes on from there)."""
 
     def __init__(self, store: Store, campaign_id: str, config: CampaignConfig, pool,
-                 publish: Callable[[CampaignProgress], None] | None = None, show_progress: bool = True):
-        self.store, self.id, self.config, self.pool = store, campaign_id, config, pool
+                 publish: Callable[[CampaignProgress], None] | None = None, show_progress: bool = True,
+                 stop: Callable[[], bool] = lambda: False):
+        self.store, self.id, self.config, self.pool, self.stop = store, campaign_id, config, pool, stop
         self.scenario = make_scenario(config.scenario)
         self.algorithm = build_algorithm(config, self.scenario)
         self.publish = publish or (lambda _p: None)
@@ -94,6 +101,7 @@ class Campaign:
         self.store.claim(self.id)
         try:
             while (request := self.algorithm.ask()) is not None:
+                self._stop_if_asked()
                 if self.n_evaluations + len(request) > cap:
                     status = "budget exhausted"
                     break
@@ -133,6 +141,11 @@ class Campaign:
         self.store.insert(self.id, part.indices, part.seeds, part.xs, part.ys, reply.risks, reply.worker, reply.details,
                           code=reply.code)
         self._bar.update(len(part.indices))  # live: a worker's part at a time
+        self._stop_if_asked()
+
+    def _stop_if_asked(self) -> None:
+        if self.stop():
+            raise CampaignStopped(f"campaign {self.id}: stopped")
 
 
 def progress_of(algorithm) -> tuple[str, float | None]:

@@ -16,12 +16,13 @@ import argparse
 import os
 import socket
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from common import keys
-from common.bus import Bus, free_loopback_endpoint
+from common.bus import Bus, Shutdown, free_loopback_endpoint
 from common.errors import ErrorCode, KpamError
 from common.messages import EvaluateRequest
 from common.service_shell import add_bus_args, bus_config, run_service
@@ -154,9 +155,10 @@ def cmd_run(args) -> int:
         config = parse_config(row.config, f"campaign {campaign_id}")
     print(f"kpam risk: campaign {campaign_id} ({config.scenario}, {config.algorithm.value}, seed {config.seed}) in {args.store}", flush=True)
     mode = "in-process" if args.in_process else "spawn" if args.spawn else "bus"
+    stop = Shutdown().install()  # Ctrl-C stops the campaign once the replies in hand are stored
     try:
         result = run_campaign(store, campaign_id, config, mode, lambda: bus_config(args, "risk"), args.instance,
-                              show_progress=not args.no_progress)
+                              show_progress=not args.no_progress, stop=lambda: stop.requested)
     except KeyboardInterrupt:
         n = len(store.evaluations(campaign_id)["idx"])
         print(f"\nkpam risk: interrupted; campaign {campaign_id} keeps its {n:,} stored evaluations: "
@@ -166,15 +168,16 @@ def cmd_run(args) -> int:
 
 
 def run_campaign(store: Store, campaign_id: str, config, mode: str, bus_config_of=None, instance: str = "risk0",
-                 show_progress: bool = True) -> dict:
+                 show_progress: bool = True, stop: Callable[[], bool] = lambda: False) -> dict:
     """Run (or resume) a stored campaign: ``mode`` "in-process" (no bus), "spawn" (a private router and the
-    config's workers) or "bus" (the workers already on the bus of ``bus_config_of()``). Its result."""
+    config's workers) or "bus" (the workers already on the bus of ``bus_config_of()``). Its result; ``stop``: the
+    campaign's (``Campaign``)."""
     from services.risk.campaign import Campaign
     from services.risk.pool import BusPool, LocalPool
     from services.risk.rollout_stack import READY_TIMEOUT
 
     if mode == "in-process":
-        return Campaign(store, campaign_id, config, LocalPool(config.batch_size), show_progress=show_progress).run()
+        return Campaign(store, campaign_id, config, LocalPool(config.batch_size), show_progress=show_progress, stop=stop).run()
     supervisor = _spawn(config.workers, config.services) if mode == "spawn" else None
     try:
         with Bus(bus_config_of() if supervisor is None else supervisor.client_config("risk")) as bus:
@@ -183,7 +186,7 @@ def run_campaign(store: Store, campaign_id: str, config, mode: str, bus_config_o
             pool.wait_for(config.workers, timeout=60.0 + (READY_TIMEOUT if config.services == "own" else 0.0))  # a worker
             # announces itself once its own services are up
             progress = bus.publisher(keys.risk_progress(instance, campaign_id), block=True)
-            campaign = Campaign(store, campaign_id, config, pool, progress.put, show_progress=show_progress)
+            campaign = Campaign(store, campaign_id, config, pool, progress.put, show_progress=show_progress, stop=stop)
             try:
                 result = campaign.run()
             finally:

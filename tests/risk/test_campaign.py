@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import signal
 import sqlite3
 import subprocess
@@ -18,7 +19,7 @@ from common.bus import Bus, BusConfig, free_loopback_endpoint
 from common.errors import ErrorCode, KpamError
 from common.messages import EvaluateRequest
 from common.provenance import code_commit
-from services.risk.campaign import Campaign, build_algorithm, rollout_seeds
+from services.risk.campaign import Campaign, CampaignStopped, build_algorithm, rollout_seeds
 from services.risk.campaign_config import ConfigError, parse_config
 from services.risk.evaluation import run
 from services.risk.pool import BusPool, LocalPool
@@ -201,14 +202,35 @@ def test_a_killed_campaign_resumes_to_the_bit_identical_result(tmp_path):
     assert resumed["levels"] == uninterrupted["levels"] and resumed["n_evaluations"] == uninterrupted["n_evaluations"]
 
 
+def test_a_stop_ends_a_campaign_once_the_replies_in_hand_are_stored_and_a_resume_finishes_it_bit_identically(tmp_path):
+    text = config_text()
+    store = Store(tmp_path / "s.sqlite")
+    cid = store.create_campaign(text)
+
+    def stored() -> int:
+        return len(store.evaluations(cid)["idx"])
+
+    with pytest.raises(CampaignStopped):
+        Campaign(store, cid, parse_config(text), LocalPool(25), show_progress=False, stop=lambda: stored() >= 60).run()
+    assert stored() == 75 and store.campaign(cid).status == "interrupted"  # the sub-batch of 25 that passed 60, whole
+    resumed = Campaign(store, cid, parse_config(text), LocalPool(25), show_progress=False)
+    assert resumed.run()["probability"] == run_local(Store(tmp_path / "ref.sqlite"), text)[1]["probability"]
+    assert resumed.reused == 75
+
+
 @pytest.mark.e2e
 def test_ctrl_c_stops_a_campaign_with_how_to_resume_it_and_no_traceback(tmp_path):
     # 2 ms an evaluation, 100,000 of them: still running when interrupted
     (tmp_path / "c.toml").write_text('scenario = "bench/four-branch-2ms"\nalgorithm = "naive"\nseed = 1\nbudget = 100000\nworkers = 1\n')
     store_path = tmp_path / "s.sqlite"
-    run, cid, store = started_campaign(["run", str(tmp_path / "c.toml"), "--in-process"], store_path, 100, stderr=subprocess.PIPE)
+    run, cid, store = started_campaign(["run", str(tmp_path / "c.toml"), "--in-process"], store_path, 100, stderr=subprocess.PIPE,
+                                       env={**os.environ, "PYTHONFAULTHANDLER": "1"})
     run.send_signal(signal.SIGINT)
-    _, err = run.communicate(timeout=30)
+    try:
+        _, err = run.communicate(timeout=30)
+    except subprocess.TimeoutExpired:  # where it hangs: faulthandler dumps every thread on SIGABRT
+        run.send_signal(signal.SIGABRT)
+        pytest.fail(f"still running 30 s after SIGINT:\n{run.communicate(timeout=10)[1][-4000:]}")
     n = len(store.evaluations(cid)["idx"])
     assert run.returncode == 130 and "Traceback" not in err, err
     assert f"campaign {cid} keeps its {n:,} stored evaluations: `kpam risk resume {cid}`" in err and n >= 100
