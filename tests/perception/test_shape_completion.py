@@ -53,27 +53,27 @@ def test_bad_completion_requests_are_typed_errors(tmp_path):
     with pytest.raises(KpamError) as exc:
         PerceptionCore(tmp_path).complete(CompleteRequest("mug", "target", points, keypoints))
     assert exc.value.code is ErrorCode.INVALID_FIELD and "kpam train shape" in exc.value.message
-    with pytest.raises(KpamError) as exc:
-        PerceptionCore().complete(CompleteRequest("shoe", "target", points, {k: np.zeros(3) for k in
-                                  ("toe", "sole_center", "heel_bottom", "heel_top", "opening_center", "toe_top")}))
-    assert exc.value.code is ErrorCode.INVALID_FIELD and "grid" in exc.value.message
 
 
 @pytest.mark.slow
-def test_a_val_mug_is_completed_from_an_episodes_views():
+@pytest.mark.parametrize("category, task, lying, chamfer_max_mm, surface_max_m", [
+    ("mug", "mug_on_shelf", True, 6.0, 0.005),  # on its side: the views see one flank and the rim
+    ("shoe", "shoe_on_rack", False, 7.0, 0.009),  # 8 mm voxels (the labels' floor 5.2-5.8 mm); measured 4.6 mm, 6.7 vs 12.5 mm
+])
+def test_a_val_object_is_completed_from_an_episodes_views(category, task, lying, chamfer_max_mm, surface_max_m):
     from services.episodes.pick_place import perceive_scene
     from services.stacks import local_stack
 
     stack, _ = local_stack()
-    scene = draw_scene_sample("mug", "val", 1, lying=True)  # on its side: the views see one flank and the rim
-    look = perceive_scene(stack, "mug_on_shelf", scene, 1, "shape")
-    model = stack.complete(CompleteRequest("mug", "target", look.points_W, look.keypoints_W))
+    scene = draw_scene_sample(category, "val", 1, lying=lying)
+    look = perceive_scene(stack, task, scene, 1, "shape")
+    model = stack.complete(CompleteRequest(category, "target", look.points_W, look.keypoints_W))
     done = trimesh.Trimesh(model.mesh_W.vertices, model.mesh_W.faces)
-    truth = instance_mesh_O("mug", scene.instance_seed).apply_transform(stack.truth("shape").objects["mug"].X_WO)
+    truth = instance_mesh_O(category, scene.instance_seed).apply_transform(stack.truth("shape").objects[category].X_WO)
     assert done.is_watertight and model.instance == "target"
-    assert chamfer_mm(done, truth) < 6.0
+    assert chamfer_mm(done, truth) < chamfer_max_mm
     # the back the views did not see is there: the true surface is nearer the completion than the cloud
     surface, _ = trimesh.sample.sample_surface(truth, 5000, seed=0)
     to_completion = cKDTree(trimesh.sample.sample_surface(done, 20000, seed=1)[0]).query(surface)[0].mean()
     to_cloud = cKDTree(look.points_W).query(surface)[0].mean()
-    assert to_completion < 0.005 < to_cloud
+    assert to_completion < surface_max_m < to_cloud
