@@ -31,6 +31,14 @@ WORLD_CACHE = 4  # collision worlds kept (one per distinct CollisionScene)
 GRASP_PLANNERS = {"mug": plan_mug_grasp, "shoe": plan_shoe_heel_grasp}  # category -> keypoint-guided grasp search
 
 
+def goal_starts(req: PlanRequest) -> list[np.ndarray]:
+    """The GOAL_TRIES configurations a FREE path's IK goals start from: ``q_seed_goal`` (where given), ``q_start``,
+    then random ones (seeded by the request), so that each try can land on another arm configuration."""
+    seeds = [req.q_start] if req.q_seed_goal is None else [req.q_seed_goal, req.q_start]
+    rng = np.random.default_rng(req.seed)
+    return seeds + [rng.uniform(Q_MIN, Q_MAX) for _ in range(GOAL_TRIES - len(seeds))]
+
+
 class PlannerCore:
     """Thread-safe: one IK solver and the collision worlds behind a lock; the kPAM solve needs none."""
 
@@ -79,10 +87,9 @@ class PlannerCore:
 
     def _free(self, req: PlanRequest, world: CollisionWorld) -> PlanReply:
         misses = []
-        seeds = [req.q_start] if req.q_seed_goal is None else [req.q_seed_goal, req.q_start]
-        for k in range(GOAL_TRIES):
+        for k, start in enumerate(goal_starts(req)):
             try:
-                sol = self.ik.solve(req.X_WG_goal, seeds[k] if k < len(seeds) else None, seed=req.seed + k)
+                sol = self.ik.solve(req.X_WG_goal, start, seed=req.seed + k)
             except KpamError as exc:
                 if exc.code is not ErrorCode.UNREACHABLE:
                     raise

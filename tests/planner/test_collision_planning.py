@@ -110,3 +110,17 @@ def test_collision_messages_are_validated_and_round_trip():
     with pytest.raises(KpamError) as exc:
         PlanRequest(Q_HOME, np.eye(4), PathKind.FREE)
     assert exc.value.code is ErrorCode.INVALID_FIELD and "CollisionScene" in exc.value.message
+
+
+def test_a_free_paths_ik_goals_start_from_its_seeds_then_from_distinct_random_configurations():
+    from common.robot.model import Q_MAX, Q_MIN
+    from services.planner.core import GOAL_TRIES, goal_starts
+
+    q_seed = Q_HOME + 0.1
+    scene = CollisionScene(tabletop_fixtures())
+    starts = goal_starts(PlanRequest(Q_HOME, np.eye(4), PathKind.FREE, seed=3, collision=scene, q_seed_goal=q_seed))
+    assert len(starts) == GOAL_TRIES and np.array_equal(starts[0], q_seed) and np.array_equal(starts[1], Q_HOME)
+    rest = np.stack(starts[2:])
+    assert np.all(rest >= Q_MIN) and np.all(rest <= Q_MAX) and len(np.unique(rest.round(6), axis=0)) == GOAL_TRIES - 2
+    again = goal_starts(PlanRequest(Q_HOME, np.eye(4), PathKind.FREE, seed=3, collision=scene, q_seed_goal=q_seed))
+    assert all(np.array_equal(a, b) for a, b in zip(starts, again))  # deterministic in the request's seed
