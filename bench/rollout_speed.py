@@ -30,8 +30,8 @@ from bench.report import RESULTS, write
 from common.messages import ResetRequest
 from common.scenes import draw_scene_sample, scene_spec
 from services.episodes.pick_place import EpisodeOptions, run_pick_place
-from services.risk.pipeline import GEOMETRY
 from services.evaluate import trial_seed
+from services.risk.pipeline import GEOMETRY
 from services.simulator.core import SimulatorCore
 from services.stacks import local_stack, served_stack
 

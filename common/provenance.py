@@ -25,7 +25,6 @@ def code_commit() -> str:
     return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
-
 def run_commit(started: str) -> str:
     """A run's code: ``started`` (``code_commit()`` when it began: the code it imported), and the checkout at its
     end where that differs (a commit made while it ran)."""

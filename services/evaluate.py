@@ -28,8 +28,9 @@ from common.errors import INFRASTRUCTURE, KpamError
 from common.provenance import code_commit, machine
 from common.scenes import draw_scene_sample
 from common.tasks import task_names
+from common.tasks.episode_spec import GEOMETRIES
 from services.episodes.client import Stack
-from services.episodes.pick_place import GEOMETRIES, METHODS, EpisodeOptions, PickPlaceResult, run_pick_place
+from services.episodes.pick_place import METHODS, EpisodeOptions, PickPlaceResult, run_pick_place
 from services.episodes.task import episode_task
 from services.episodes.toolkit import FAILURES
 from services import eval_ledger

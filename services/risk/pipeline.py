@@ -94,7 +94,7 @@ def target_floors_m(task: str, seeds: np.ndarray) -> np.ndarray:
 
     spec = load_task(task)
     category = get_category(TASKS[task])
-    X_WF = {term.frame: np.eye(4) for term in spec.kpam.terms if hasattr(term, "frame")}  # the task's frames at W
+    X_WF = {term.frame: np.eye(4) for term in spec.kpam.terms}  # the task's frames at W
     bound = BoundTask(spec, X_WF)
     floors = []
     for s in seeds:
