@@ -18,6 +18,11 @@ OBJECT_REGION_Y = (-0.12, 0.12)  # [m]
 SHOE_REGION_X = (0.42, 0.58)  # [m]
 SHOE_REGION_Y = (-0.05, 0.05)  # [m]
 DROP_HEIGHT = 0.13  # [m] of a lying object's frame above the table when dropped (clears any mug)
+# A lying mug rests on its body with its handle at least this far from pointing down: the model's mass is on its axis
+# and MuJoCo's contacts have no rolling resistance, so a mug dropped with its handle lower tips over it and rolls on
+# without end (of 40 val drops, all 9 with the handle within 51 deg of down rolled 12-53 cm: off the table, to the
+# robot's base; all 31 from 62 deg on lay where they fell)
+MUG_HANDLE_FROM_DOWN_MIN = np.radians(60.0)  # [rad]
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
@@ -75,8 +80,8 @@ class SceneSample:
     x: float  # [m] of the object's frame on the table, in W
     y: float  # [m]
     yaw: float  # [rad] about W's z
-    lying: bool = False  # dropped on its side from DROP_HEIGHT (it falls and rolls to rest: step before looking)
-    roll: float = 0.0  # [rad] a lying object's turn about its own axis
+    lying: bool = False  # dropped on its side from DROP_HEIGHT (it falls to rest: step before looking)
+    roll: float = 0.0  # [rad] in [-pi, pi]: a lying object's turn about its own axis (``resting_roll``)
     key_light_dir: tuple[float, float, float] = (0.2, 0.0, -1.0)  # where the key light shines, in W (z < 0)
     key_light: float = 0.7  # [-] its diffuse grey level
     ambient: float = 0.35  # [-] the headlight's ambient grey level
@@ -88,18 +93,27 @@ class SceneSample:
         return asdict(self)
 
 
-def on_its_side(X_WO: np.ndarray, roll: float) -> np.ndarray:
-    """An upright object's pose X_WO laid on its side, turned about its own axis by ``roll`` [rad],
-    DROP_HEIGHT above the table: step the world and it falls and rolls to rest."""
-    R = X_WO[:3, :3] @ rot_axis_angle([1, 0, 0], np.pi / 2) @ rot_axis_angle([0, 0, 1], roll)
+def on_its_side(X_WO: np.ndarray, roll: float, category: str) -> np.ndarray:
+    """An upright object's pose X_WO laid on its side, turned about its own axis by ``roll`` [rad] in [-pi, pi]
+    (``resting_roll``), DROP_HEIGHT above the table: step the world and it falls to rest."""
+    R = X_WO[:3, :3] @ rot_axis_angle([1, 0, 0], np.pi / 2) @ rot_axis_angle([0, 0, 1], resting_roll(category, roll))
     return make_X(R, [X_WO[0, 3], X_WO[1, 3], DROP_HEIGHT])
+
+
+def resting_roll(category: str, roll: float) -> float:
+    """The turn [rad] about a lying object's own axis that ``roll`` in [-pi, pi] stands for: for a mug, mapped
+    linearly onto the turns that keep its handle MUG_HANDLE_FROM_DOWN_MIN or more from pointing down (the handle,
+    on O's +x, points down at -pi/2); for other objects, ``roll`` itself."""
+    if category != "mug":
+        return roll
+    return -np.pi / 2 + MUG_HANDLE_FROM_DOWN_MIN + (roll + np.pi) / (2 * np.pi) * (2 * np.pi - 2 * MUG_HANDLE_FROM_DOWN_MIN)
 
 
 def scene_spec(sample: SceneSample) -> SceneSpec:
     """The standard tabletop with the sample's object (named after its category) where the sample puts it."""
     X_WO = make_X(rot_axis_angle([0, 0, 1], sample.yaw), [sample.x, sample.y, 0.0])
     if sample.lying:
-        X_WO = on_its_side(X_WO, sample.roll)
+        X_WO = on_its_side(X_WO, sample.roll, sample.category)
     obj = ObjectSpec(sample.category, sample.category, sample.instance_seed, sample.texture_seed, X_WO)
     lighting = LightingSpec(np.asarray(sample.key_light_dir, float), sample.key_light, sample.ambient, sample.headlight)
     return SceneSpec(tabletop_fixtures(), [obj], [external_camera(sample.camera_eye, sample.camera_target)],

@@ -138,8 +138,8 @@ def draw_scene(category: str, split: str, scene_seed: int, lying_fraction: float
     p_WO = np.array([rng.uniform(*region_x), rng.uniform(*region_y), 0.0])
     X_WO = make_X(rot_axis_angle([0, 0, 1], rng.uniform(-np.pi, np.pi)), p_WO)
     lying = bool(rng.random() < p_lying)
-    if lying:  # it falls and rolls to rest while settling
-        X_WO = on_its_side(X_WO, rng.uniform(-np.pi, np.pi))
+    if lying:  # it falls to rest while settling
+        X_WO = on_its_side(X_WO, rng.uniform(-np.pi, np.pi), category)
     objects = [ObjectSpec(TARGET, category, instance_seed, int(rng.integers(0, 2**62)), X_WO)]
     distractor = bool(rng.random() < DISTRACTOR_PROBABILITY)
     if distractor:

@@ -69,7 +69,7 @@ MAX_GRASPS = 24  # grasp candidates asked for (each with IK); the first that `_p
 # mug's first 8 can all be body grasps low enough to set the hand on the shelf at the place)
 DROOP_MAX = 0.01  # [m] a larger static tcp error at the approach is not droop (a contact?): not compensated
 FACING = {"mug": "handle_center", "shoe": "heel_top"}  # the keypoint whose side the views favour
-SETTLE_MAX_S = 1.0  # [s] simulated: the longest hold before looking (a lying object rolls to rest) and after the
+SETTLE_MAX_S = 1.0  # [s] simulated: the longest hold before looking (a dropped lying object comes to rest) and after the
 # release (a placed object tips or swings)
 SETTLE_CHECK_S = 0.1  # [s] simulated between the settle checks' depth frames
 SETTLE_DEPTH_TOL = 0.01  # [m] a pixel whose depth changes by more between two frames is moving

@@ -2,7 +2,7 @@
 
 - X, continuous: the object's pose on the table, (x [m], y [m], yaw [rad]) uniform over the
   workcell's object region (``common.scenes.object_region``), upright; the ``-lying`` scenarios add
-  the roll about the object's own axis [rad] of a start on its side (dropped, it rolls to rest).
+  the roll about the object's own axis [rad] of a start on its side (dropped, it falls to rest: ``common.scenes.resting_roll``).
 - Y, empirical: N_INSTANCES held-out instances, the first instance seeds of the ``test`` split,
   embedded for the kNN graph by their shape parameters, each scaled to [0, 1] over Y.
 - r(x, y; seed): one physical pick-and-place episode on the scene the seam builds from (x, y)
