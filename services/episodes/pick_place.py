@@ -91,6 +91,8 @@ RELEASE_MARGIN = 0.02  # [m] opening beyond the grasp width on release
 HELD_LOAD_MIN = 0.5  # [N] the wrist must feel at least this much more weight after the lift (a third of the lightest
 # mug's, 0.15 kg), else the grasp failed
 HELD_WIDTH_MIN = 0.002  # [m] pads closer than this hold nothing
+LIFT_HEIGHTS = (LIFT_HEIGHT, 0.06, 0.04)  # [m] the lift after closing, the first with a straight path (val lying seed 1:
+# 4 of 40 stand-up lifts broke at 70-100 % of LIFT_HEIGHT); the weight check and a collision-aware transfer need no more
 PRE_GRASP_TRIES = 8  # placeable grasps whose collision-aware pre-grasp is planned, in turn, before the episode fails
 SUPPORT_CLEARANCE = 0.01  # [m] the gripper's boxes at the place pose stay this far above the task's support surface
 PERCEPTION_TOL = 0.02  # [m] a failed episode whose worst keypoint error exceeds this is a perception failure
@@ -715,7 +717,7 @@ def _retreat(X_WG_place: np.ndarray, distance: float) -> np.ndarray:
 
 def _pick(ep: _Episode, grasps, i: int, pre_grasp: np.ndarray | None) -> None:
     """Grasp candidate i: open, to the pre-grasp (along the ``pre_grasp`` path planned around the object, or a joint
-    move where None), straight to the grasp, close, lift LIFT_HEIGHT; the wrist must then feel the object's weight
+    move where None), straight to the grasp, close, lift (``_lift``); the wrist must then feel the object's weight
     (HELD_LOAD_MIN more than before closing) and the pads be apart."""
     X_WG, X_WG_pre, width = grasps.X_WG[i], grasps.X_WG_pre[i], float(grasps.width_open[i])
     phase("grasp", ep.stack.gripper, ep.world_id, width)
@@ -729,13 +731,26 @@ def _pick(ep: _Episode, grasps, i: int, pre_grasp: np.ndarray | None) -> None:
         raise EpisodeFailed("grasp", "the gripper closed on nothing")
     ep.X_WG_grasp = grip.state.X_WG  # measured: the object is held rigidly from here
     ep.width_held = grip.state.gripper_width
-    ep.X_WG_lifted = make_X(X_WG[:3, :3], X_WG[:3, 3] + [0.0, 0.0, LIFT_HEIGHT])
-    lifted = ep.move(ep.X_WG_lifted, PathKind.CARTESIAN, "lift", "grasp", speed=0.2).state
+    lifted = _lift(ep, X_WG)
     load = _weight_felt(lifted) - _weight_felt(at_grasp)  # [N] what the object adds
     if lifted.gripper_width < HELD_WIDTH_MIN or load < HELD_LOAD_MIN:
         raise EpisodeFailed("grasp", f"the object is not held after the lift (slipped): the pads are "
                                      f"{lifted.gripper_width * 1000:.0f} mm apart (at least {HELD_WIDTH_MIN * 1000:.0f}), "
                                      f"the wrist feels {load:.2f} N more than at the grasp (at least {HELD_LOAD_MIN})")
+
+
+def _lift(ep: _Episode, X_WG: np.ndarray):
+    """Straight up from the grasp X_WG by the first of LIFT_HEIGHTS with a Cartesian path (a hand near the
+    workspace's edge, as a lying mug's rim grasp leaves it, may not reach the first): the state there."""
+    for k, height in enumerate(LIFT_HEIGHTS):
+        ep.X_WG_lifted = make_X(X_WG[:3, :3], X_WG[:3, 3] + [0.0, 0.0, height])
+        try:
+            path = ep.plan(ep.X_WG_lifted, PathKind.CARTESIAN, "lift")
+        except EpisodeFailed:
+            if k == len(LIFT_HEIGHTS) - 1:
+                raise
+            continue
+        return ep.follow(path, "lift", "grasp", speed=0.2).state
 
 
 def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, q_grasp: np.ndarray, result: PickPlaceResult,
