@@ -49,7 +49,7 @@ def test_a_kpam_sc_episode_places_a_val_mug_with_free_paths_and_its_completed_me
 def test_a_lying_val_mug_is_stood_up_on_the_table_looked_at_again_and_hung_on_the_rack(stack):
     from services.evaluate import trial_seed
 
-    seed = trial_seed(0, 3)  # the fourth lying trial of `kpam eval mug_on_rack --start lying --split val`
+    seed = trial_seed(1, 17)  # trial 17 of `kpam eval mug_on_rack --start lying --split val --seed 1`
     scene = draw_scene_sample("mug", "val", seed, lying=True)
     result = run_pick_place(stack, "mug_on_rack", scene, seed, EpisodeOptions(geometry="completed", regrasp=True))
     assert result.success, result.reason
@@ -63,7 +63,7 @@ def test_a_lying_val_mug_is_stood_up_on_the_table_looked_at_again_and_hung_on_th
 def test_a_lying_mug_no_grasp_can_stand_up_is_turned_first_then_stood_up_and_hung_on_the_rack(stack):
     from services.evaluate import trial_seed
 
-    seed = trial_seed(0, 17)  # trial 17 of `kpam eval mug_on_rack --start mixed --split val`: its opening toward the shelf
+    seed = trial_seed(1, 20)  # trial 20 of `kpam eval mug_on_rack --start lying --split val --seed 1`: no rim grasp stands it up as it lies
     scene = draw_scene_sample("mug", "val", seed, lying=True)
     result = run_pick_place(stack, "mug_on_rack", scene, seed, EpisodeOptions(geometry="completed", regrasp=True))
     assert result.success, result.reason

@@ -77,13 +77,16 @@ def test_the_look_confirms_an_object_where_it_is_and_not_where_it_is_not(seed):
 
 @pytest.mark.slow
 def test_a_grasp_that_holds_nothing_is_tried_again_from_a_new_look():
-    seed = 1369798745  # a lying test-split mug (trial 7 of `kpam eval mug_on_shelf --start lying`): the pads close on nothing
-    scene = draw_scene_sample("mug", "test", seed, lying=True)
+    from services.evaluate import trial_seed
+
+    seed = trial_seed(1, 4)  # trial 4 of `kpam eval mug_on_shelf --start lying --geometry none --split val --seed 1`: the
+    # pads close on nothing
+    scene = draw_scene_sample("mug", "val", seed, lying=True)
     # ch. 3's pipeline (collision-aware, this lying mug's pre-grasp has no path: no grasp is tried)
     once = run_pick_place(local_stack()[0], "mug_on_shelf", scene, seed, EpisodeOptions(geometry="none"))
     assert once.attempts == 1 and once.failure == "grasp" and "closed on nothing" in once.reason
     again = run_pick_place(local_stack()[0], "mug_on_shelf", scene, seed, EpisodeOptions(geometry="none", retries=1))
-    assert again.attempts == 2 and again.belief.startswith("attempt 1: grasp: the gripper closed on nothing")
+    assert again.attempts == 2 and again.attempt_outcomes[0]["reason"].startswith("attempt 1: grasp: the gripper closed on nothing")
     assert again.sim_time > once.sim_time  # it looked, planned and moved again
     assert len(again.attempt_outcomes) == 2 and not again.attempt_outcomes[0]["success"]
 
