@@ -6,8 +6,11 @@ fused bottom-to-top distance was 1.3–13 cm against 7–12 cm true). The body's
 down instead: for each horizontal direction in N_DIRECTIONS, the points' profile across it (lateral
 offset, height) is fit with a circle (algebraic fit, refit twice on the best KEEP of the points: the
 handle and stray points drop out); the direction whose profile is the tightest circle is the axis.
-The ends are the END_PERCENTILES of the kept points along it; which end is which, the network's
-detection decides. The detection stands where the object is not lying, the cloud is too small, no
+The ends are the END_PERCENTILES of the kept points along it. Which end is which: the closed end's
+face, where the views see it (points within FACE_BAND of one end and FACE_RADIUS of the axis, at least
+MIN_FACE_POINTS and FACE_RATIO times the other end's: a mug's bottom is a disk, its rim an open ring);
+else the network's detection (on 80 lying val looks the network swapped them 12 times; the face
+decided 28 looks, all rightly, and put 4 of the 12 right). The detection stands where the object is not lying, the cloud is too small, no
 profile is a circle within MAX_FIT_COST of RADIUS_RANGE whose points span MIN_ARC of it, or the
 detected axis is more than MAX_TURN off the fitted one (then its order of the ends means nothing).
 """
@@ -18,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-LYING_AXES = {"mug": ("bottom_center", "top_center")}  # per category: the keypoints at its cylinder's ends
+LYING_AXES = {"mug": ("bottom_center", "top_center")}  # per category: the keypoints at its cylinder's closed and open ends
 LYING_TILT = np.radians(45.0)  # [rad] a detected axis within this of horizontal is refit
 N_DIRECTIONS = 36  # horizontal directions tried, over 180 deg
 KEEP = 0.8  # fraction of the points the circle fits keep (the rest: the handle, stray points)
@@ -28,6 +31,10 @@ RADIUS_RANGE = (0.015, 0.08)  # [m] a plausible body radius (mugs: 3-6 cm)
 MIN_ARC = np.radians(60.0)  # [rad] the kept points' angular extent about the circle's centre (5th-95th percentile)
 MAX_TURN = np.radians(60.0)  # [rad] between the detected and the fitted axis
 MIN_POINTS = 200
+FACE_BAND = 0.005  # [m] along the axis from an end: a closed end's face
+FACE_RADIUS = 0.35  # [-] of the fit radius: a face's points near the axis (an open end's inner wall is farther out)
+MIN_FACE_POINTS = 20
+FACE_RATIO = 4.0  # [-] the face's points over the other end's at least
 
 
 @dataclass(frozen=True)
@@ -93,4 +100,15 @@ def refit_lying_ends(category: str, keypoints_W: dict[str, np.ndarray], points_W
         return keypoints_W, False
     axis = fit.axis_W if fit.axis_W @ detected >= 0.0 else -fit.axis_W
     lo, hi = np.percentile((points_W[fit.kept] - fit.p_W) @ axis, END_PERCENTILES)
+    faces = end_faces(points_W, fit, axis, lo, hi)
+    if min(faces) * FACE_RATIO <= max(faces) and max(faces) >= MIN_FACE_POINTS and faces[1] > faces[0]:
+        lo, hi = hi, lo  # the closed end's face is where the network put the open end
     return {**keypoints_W, first: fit.p_W + lo * axis, second: fit.p_W + hi * axis}, True
+
+
+def end_faces(points_W: np.ndarray, fit: CylinderFit, axis_W: np.ndarray, lo: float, hi: float) -> tuple[int, int]:
+    """The points of ``points_W`` on a face across the axis at either end (at ``lo`` and ``hi`` [m] along ``axis_W``
+    from ``fit.p_W``): within FACE_BAND of the end and FACE_RADIUS of the fit radius of the axis."""
+    t = (points_W - fit.p_W) @ axis_W
+    near_axis = np.linalg.norm((points_W - fit.p_W) - np.outer(t, axis_W), axis=1) < FACE_RADIUS * fit.radius
+    return int((near_axis & (np.abs(t - lo) < FACE_BAND)).sum()), int((near_axis & (np.abs(t - hi) < FACE_BAND)).sum())

@@ -61,6 +61,29 @@ def test_collapsed_ends_move_out_to_the_cloud_and_keep_the_detected_order(yaw):
     assert np.linalg.norm(flipped["bottom_center"] - top_W) < 0.008  # the network decides which end is which
 
 
+def bottom_disk(top_W: np.ndarray, rng: np.random.Generator, n: int = 400) -> np.ndarray:
+    """Points of the closed end's face, a disk across the axis at BOTTOM_W, 1 mm noise."""
+    axis = (top_W - BOTTOM_W) / LENGTH
+    u = np.cross(axis, [0.0, 0.0, 1.0])
+    r, phi = RADIUS * np.sqrt(rng.uniform(0.0, 1.0, n)), rng.uniform(-np.pi, np.pi, n)
+    disk = BOTTOM_W + r[:, None] * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * np.array([0.0, 0.0, 1.0]))
+    return disk + rng.normal(0.0, 0.001, (n, 3))
+
+
+@pytest.mark.parametrize("yaw", [0.3, 1.9, -2.4])
+def test_a_seen_bottom_face_puts_swapped_ends_right(yaw):
+    rng = np.random.default_rng(4)
+    wall, top_W = lying_mug_cloud(yaw, rng)
+    cloud = np.vstack([wall, bottom_disk(top_W, rng)])
+    detected = collapsed_detection(top_W, np.radians(25.0))
+    swapped = {**detected, "bottom_center": detected["top_center"], "top_center": detected["bottom_center"]}
+    for keypoints_W in (detected, swapped):
+        refit, used = refit_lying_ends("mug", keypoints_W, cloud)
+        assert used
+        assert np.linalg.norm(refit["bottom_center"] - BOTTOM_W) < 0.008  # [m] at the face, whatever the network said
+        assert np.linalg.norm(refit["top_center"] - top_W) < 0.008
+
+
 def test_the_detection_stands_where_the_refit_does_not_apply():
     rng = np.random.default_rng(3)
     cloud, top_W = lying_mug_cloud(0.7, rng)
