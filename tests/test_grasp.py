@@ -109,7 +109,7 @@ def lying_views():
 
 
 def test_a_lying_mug_to_stand_up_is_held_by_its_rim_first_some_grasps_tilted_from_above(lying_views):
-    rim_first, tilted = 0, 0
+    with_rim, rim_first, tilted = 0, 0, 0
     for points_W, keypoints_W, params in lying_views:
         try:
             grasps = plan_mug_grasp(points_W, keypoints_W, seed=0, lying_grasp="rim")
@@ -123,13 +123,14 @@ def test_a_lying_mug_to_stand_up_is_held_by_its_rim_first_some_grasps_tilted_fro
         depths = np.array([(keypoints_W["top_center"] - c.X_WG[:3, 3]) @ axis for c in grasps])
         rim = np.abs(depths - RIM_DEPTH) < 0.006
         assert not np.any(np.diff(rim.astype(int)) > 0)  # no rim grasp after a body grasp
+        with_rim += bool(rim.any())  # a single view may not show the rim: then only body grasps are left
         rim_first += bool(rim[0])
         for c in (c for c, r in zip(grasps, rim) if r):
             assert abs(c.X_WG[:3, 1] @ axis) < 1e-6
             tilt = np.arccos(np.clip(-c.X_WG[:3, 2] @ axis, -1.0, 1.0))
             assert tilt < RIM_TILTS.max() + 1e-6
             tilted += tilt > np.radians(1.0)
-    assert rim_first >= len(lying_views) // 2 and tilted > 0
+    assert with_rim >= 3 and rim_first == with_rim and tilted > 0
 
 
 def test_an_unknown_lying_grasp_is_an_invalid_field(lying_views):
