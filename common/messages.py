@@ -25,7 +25,8 @@ MAX_MESH_FACES = 40_000
 MAX_OBSTACLES = 16  # meshes per CollisionScene
 MAX_CONTACT_SPANS = 4096  # contacts a world logs for its truth
 ROBOT_BODY_PREFIX = "robot/"  # a robot link's name in a ContactSpan
-LYING_GRASPS = ("body", "rim")  # which grasps of a lying mug a GraspRequest ranks first
+LYING_GRASPS = ("body", "rim", "body_or_handle")  # which grasps of a lying mug a GraspRequest ranks first (the
+# last: body grasps, then grasps of a handle that points up)
 MAX_GEOMETRY_POINTS = 1024  # an object's convex-hull vertices in a KpamRequest
 MAX_REQUEST_POINTS = 100_000  # cloud points per grasp or template-fit request
 MAX_MESSAGE_TEXT = 16_384  # [characters] an error or status message
@@ -504,7 +505,7 @@ class GraspRequest(Message):
     max_candidates: int = number(1, 64, default=8)
     seed: int = number(0, 2**63 - 1, default=0)
     precise_keypoint: str = ""  # the keypoint the task places most precisely: grasps that keep it near the pads' axis first
-    lying_grasp: str = "body"  # which grasps of a lying mug rank first (LYING_GRASPS): "body" (held lying) or "rim"
+    lying_grasp: str = "body"  # which grasps of a lying mug rank first (LYING_GRASPS): "body", "rim" or "body_or_handle"
 
     def __post_init__(self):
         super().__post_init__()

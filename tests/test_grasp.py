@@ -188,3 +188,40 @@ def test_planner_core_serves_grasps_as_messages(upright_views):
     with pytest.raises(KpamError) as exc:
         GraspRequest("mug", np.zeros((0, 3)), keypoints_W)
     assert exc.value.code is ErrorCode.INVALID_FIELD
+
+
+def _lying_mug(handle_from_up: float, seed: int = 5) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The upper surface (what views from above see) of a test-split mug lying on the table, its axis along W's x,
+    its handle ``handle_from_up`` [rad] from straight up, 2,000 points; and its true keypoints."""
+    from common.objects.mug import mug_trimesh
+
+    cat = get_category("mug")
+    params = cat.sample_params(np.random.default_rng(seed))
+    # O's +x (the handle) to up turned by handle_from_up about the axis, O's +z (the axis) along W's x
+    R = rot_axis_angle([1.0, 0.0, 0.0], -handle_from_up) @ np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]).T
+    X_WO = make_X(R, [0.5, 0.0, params.radius])
+    mesh = mug_trimesh(params).apply_transform(X_WO)
+    points, faces = mesh.sample(6000, return_index=True, seed=seed)
+    seen = mesh.face_normals[faces][:, 2] > 0.2
+    return points[seen][:2000], {k: apply(X_WO, v[None])[0] for k, v in cat.keypoints(params).items()}
+
+
+def test_a_lying_mug_whose_handle_points_up_can_be_held_by_it_from_above():
+    points_W, keypoints_W = _lying_mug(np.radians(10.0))
+    grasps = plan_mug_grasp(points_W, keypoints_W, seed=0, lying_grasp="body_or_handle")
+    handle_W = keypoints_W["handle_center"]
+    by_handle = [c for c in grasps if np.linalg.norm(c.X_WG[:3, 3] - handle_W) < 0.04 and c.X_WG[2, 3] > handle_W[2]]
+    assert by_handle
+    for c in by_handle:
+        assert c.X_WG[:3, 2] @ [0.0, 0.0, -1.0] > np.cos(np.radians(15.0))  # from above, along the handle
+        assert abs(c.X_WG[:3, 1] @ [1.0, 0.0, 0.0]) < 1e-6  # the pads close across the handle's plane
+        assert c.width_open < 0.06  # the handle between the pads, not the body (7 cm or more across)
+    body_only = plan_mug_grasp(points_W, keypoints_W, seed=0, lying_grasp="body")
+    assert not any(np.linalg.norm(c.X_WG[:3, 3] - handle_W) < 0.04 and c.X_WG[2, 3] > handle_W[2] for c in body_only)
+
+
+def test_a_handle_that_does_not_point_up_is_not_held():
+    points_W, keypoints_W = _lying_mug(np.radians(90.0))
+    from services.planner.grasp import _handle_candidates, new_rejections
+    feasible, searched = _handle_candidates(points_W, keypoints_W, 0.0, new_rejections())
+    assert not feasible and "does not point up" in searched

@@ -10,7 +10,8 @@ table says what the executor needs besides (the category, the approach) and what
     approach_offset = [0.10, 0.0, 0.0]  # [m] approach pose = place pose shifted by this, in the frame's axes
     precise_keypoint = "handle_center"  # optional: the keypoint placed most precisely (grasps keep it near the pads)
     lying_grasp = "rim"                 # optional: which grasps of a lying mug rank first, "body" (the default: held
-                                        # lying) or "rim" (held so that it can be stood up)
+                                        # lying), "rim" (held so that it can be stood up) or "body_or_handle" (held
+                                        # lying, also by a handle that points up: to turn it where it lies)
     support_frame = "shelf_surface"     # optional: the surface the object is set on (its +z up); at the place
                                         # pose the gripper must stay clear above it
     place_contacts = ["shelf_board"]    # optional: fixture parts (geoms) the object may touch on the place line

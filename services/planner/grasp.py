@@ -13,7 +13,10 @@ above the axis' height, the opening across the axis (the thesis's robot held lyi
 its stroke), ranked first. A task that stands the mug up asks for rim grasps first instead
 (``lying_grasp="rim"``): then each rim candidate of a lying mug is also tilted about the opening axis
 (RIM_TILTS), which brings the hand from above the side (a reachable wrist, clear of the table) and,
-once the mug stands, leaves the hand above it.
+once the mug stands, leaves the hand above it. A task that turns a lying mug where it lies
+(``lying_grasp="body_or_handle"``) also gets grasps of a handle that points up, from above
+(``_handle_candidates``): such a handle keeps a body grasp's palm off a small mug, and a large one is
+wider than the stroke.
 """
 
 from __future__ import annotations
@@ -55,6 +58,12 @@ BODY_OFF_CENTRE_COST = 0.5  # [-] off a body grasp's score per unit |fraction - 
 BODY_PREFERENCE = 3.0  # [-] added to a body grasp's score: a centred one ranks ahead of every rim grasp (at most 3,
 # before a precise term); a raised or end one (up to 0.65 off) can fall behind the best rim grasps
 BODY_SIDE_BAND = 0.01  # [m] the body's sides: points this far in from the widest ones, for the wall alignment
+HANDLE_UP_MAX = np.radians(45.0)  # [rad] a lying mug's handle within this of straight up can be held from above
+# (lying_grasp="body_or_handle": where a handle that points up keeps the palm off the body)
+HANDLE_GRIP_DEPTH = 0.006  # [m] the pads' centre below the top of the handle's loop
+HANDLE_LOOP_HALF = (0.03, 0.02)  # [m] the loop's points: within this of handle_center along the axis and across
+# the handle's plane, beyond handle_center from the axis
+HANDLE_PREFERENCE = 2.0  # [-] added to a handle grasp's score: after a centred body grasp, ahead of most rim grasps
 # A pinched object turns in the pads mostly about the pads' tangential axis (G's x through the tcp):
 # gravity's torque about it is resisted by the pads' pressure alone. A keypoint the task must place
 # precisely moves by (its distance to that axis) x (the turn); candidates that keep it near rank higher.
@@ -163,6 +172,9 @@ def plan_mug_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], ik:
     if lying:
         body, body_searched = _body_candidates(points_W, keypoints_W, table_z, rejected, 0.0 if rim_first else BODY_PREFERENCE)
         feasible, searched = feasible + body, f"{searched} or {body_searched}"
+    if lying and lying_grasp == "body_or_handle":
+        handle, handle_searched = _handle_candidates(points_W, keypoints_W, table_z, rejected)
+        feasible, searched = feasible + handle, f"{searched} or {handle_searched}"
     return best_first(feasible, rejected, searched, ik, q_seed, seed, max_candidates, precise_W)
 
 
@@ -230,6 +242,39 @@ def _body_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], t
                  - off_centre)
         feasible.append((score, X_WG, width_open))
     return feasible, f"lying body grasp among {len(BODY_FRACTIONS) * len(BODY_YAWS) * len(BODY_RAISES)} candidates"
+
+
+def _handle_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], table_z: float,
+                       rejected: dict[str, int]) -> tuple[list[tuple[float, np.ndarray, float]], str]:
+    """Feasible (score, X_WG, width_open) grasps of a lying mug's handle loop from above, where the handle points
+    within HANDLE_UP_MAX of up (then a body grasp's palm meets it): the approach along the handle towards the axis,
+    the pads across the handle's plane HANDLE_GRIP_DEPTH below the loop's top as the cloud shows it, the hand's x
+    along the axis either way; scored HANDLE_PREFERENCE up. The mug's mass hangs under the pads (its axis below the
+    handle), so it can be turned where it lies."""
+    bottom, top, handle = (np.asarray(keypoints_W[k], float) for k in ("bottom_center", "top_center", "handle_center"))
+    axis = (top - bottom) / np.linalg.norm(top - bottom)
+    out = (handle - bottom) - ((handle - bottom) @ axis) * axis  # from the axis to the handle, across the axis
+    reach = float(np.linalg.norm(out))
+    out /= reach
+    if np.arccos(np.clip(out[2], -1.0, 1.0)) > HANDLE_UP_MAX:
+        return [], "handle grasp (the handle does not point up)"
+    across = np.cross(axis, out)  # the handle plane's normal: the pads close along it
+    p = points_W - bottom
+    s, u, v = p @ axis, p @ out, p @ across
+    loop = (np.abs(s - (handle - bottom) @ axis) < HANDLE_LOOP_HALF[0]) & (np.abs(v) < HANDLE_LOOP_HALF[1]) & (u > reach)
+    if loop.sum() < MIN_SUPPORT:
+        rejected["no wall between the pads"] += 1
+        return [], "handle grasp (no points of the handle's loop)"
+    thickness = float(np.clip(np.subtract(*np.percentile(v[loop], [95.0, 5.0])), *WALL_RANGE))
+    centre_W = (bottom + ((handle - bottom) @ axis) * axis + (np.percentile(u[loop], 98.0) - HANDLE_GRIP_DEPTH) * out
+                + float(np.median(v[loop])) * across)
+    feasible = []
+    for x in (axis, -axis):
+        X_WG = make_X(np.column_stack([x, np.cross(-out, x), -out]), centre_W)
+        fit = fit_fingers(X_WG, points_W, thickness, loop, table_z, rejected)
+        if fit is not None:
+            feasible.append((HANDLE_PREFERENCE + min(fit[1] / (4 * MIN_SUPPORT), 1.0), X_WG, fit[0]))
+    return feasible, "handle grasp from above"
 
 
 def precise_point(keypoints_W: dict[str, np.ndarray], precise: str) -> np.ndarray | None:
