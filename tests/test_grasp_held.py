@@ -31,6 +31,12 @@ class ScriptedEpisode:
     def move(self, X_WG, kind, what, category, speed=1.0, collision=None, q_seed_goal=None, claim=False):
         return SimpleNamespace(state=self.lifted if what == "lift" else state(GRIPPER_WEIGHT, 0.05))
 
+    def plan(self, X_WG, kind, what, collision=None, q_seed_goal=None):
+        return what  # the path stands for its move
+
+    def follow(self, path, what, category, speed=1.0, claim=False):
+        return self.move(None, None, what, category, speed)
+
 
 GRASPS = SimpleNamespace(X_WG=[make_X(R_WG, [0.5, 0.0, 0.1])], X_WG_pre=[make_X(R_WG, [0.5, 0.0, 0.2])], width_open=[0.05])
 

@@ -56,8 +56,9 @@ def test_the_mug_tasks_plan_around_the_completed_mesh_by_default_and_the_rest_on
 
 
 @pytest.mark.parametrize("task", task_names())
-def test_only_the_stand_up_ranks_a_lying_mugs_rim_grasps_first(task):
-    assert load_task(task).episode.lying_grasp == ("rim" if task == "mug_upright_on_table" else "body")
+def test_only_the_stand_up_ranks_a_lying_mugs_rim_grasps_first_and_only_the_turn_holds_a_handle(task):
+    expected = {"mug_upright_on_table": "rim", "mug_turned_on_table": "body_or_handle"}.get(task, "body")
+    assert load_task(task).episode.lying_grasp == expected
 
 
 def test_approach_shift_is_expressed_in_the_frame():
@@ -117,7 +118,7 @@ def yaw_search(keypoint: str = "bottom_center", frame: str = "world", angles: st
     ('[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 0, 0]\nhi = [1, 1, 1]\ncolour = 1', "unknown keys"),
     ('precise_keypoint = "handle_center"\n[[episode.success]]\nkind = "in_box"\nkeypoint = "top_center"\nlo = [0, 0, 0]\n'
      'hi = [1, 1, 1]', "is not one of the task's keypoints"),
-    ('lying_grasp = "side"' + OK, "'side' is not one of ['body', 'rim']"),
+    ('lying_grasp = "side"' + OK, "'side' is not one of ['body', 'rim', 'body_or_handle']"),
     ('geometry = "template"' + OK, "'template' is not one of ['none', 'keypoints', 'completed']"),
     ('[episode.insertion]\nforce = 0.0\nsearch = [0, 0.01, 0.01]\nstep = 0.002\nprobe = [0, 0, -0.01]' + OK, "must be > 0"),
     ('[episode.insertion]\nforce = 1.0\nsearch = [0, -0.01, 0.01]\nstep = 0.002\nprobe = [0, 0, -0.01]' + OK, "semi-axes >= 0"),
