@@ -101,6 +101,8 @@ KEYPOINT_SOURCES = ("perception", "given")
 RETRY_ON = ("belief", "truth")
 REGRASP_TASK = "mug_upright_on_table"  # where options.regrasp stands a lying mug up before the task
 TURN_TASK = "mug_turned_on_table"  # where options.regrasp first turns a lying mug that no grasp can stand up as it lies
+STAND_UP_TRIES = 2  # stand-ups of one attempt (val lying seed 1: of 40, 2 stood up fell back over, 3 grasps closed
+# on nothing or slipped, the mug still lying where it could be tried again)
 REGRASP_TILT = np.radians(45.0)  # [rad] a mug whose detected axis (bottom to top) is farther than this from +z lies
 
 
@@ -454,9 +456,31 @@ def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pick
 
 def _stand_up(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock,
               keypoints_W: dict[str, np.ndarray], points_W: np.ndarray, attempt: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """REGRASP_TASK on a lying mug, then a look again: the keypoints and cloud of the mug standing. Where no grasp can
-    stand it up as it lies (a planning failure: nothing was touched), it is first turned where it lies (TURN_TASK)
-    and looked at again (standing then, it is picked as it stands)."""
+    """REGRASP_TASK on a lying mug, then a look again: the keypoints and cloud of the mug standing. Up to
+    STAND_UP_TRIES times while the episode's own sensing says it failed and the mug is where it can be tried again:
+    the look shows it still lying, or the gripper closed on nothing or lost it on the lift (it is let go, and looked
+    at anew)."""
+    for k in range(STAND_UP_TRIES):
+        last = k == STAND_UP_TRIES - 1
+        try:
+            keypoints_W, points_W = _stand_up_once(ep, options, scorer, result, clock, keypoints_W, points_W, attempt)
+        except EpisodeFailed as exc:
+            if last or exc.category != "grasp":
+                raise
+            _recover(ep)
+            keypoints_W, points_W = _look_again(ep, options, scorer, result, attempt)
+        if not _lies(keypoints_W):
+            return keypoints_W, points_W
+    raise EpisodeFailed("execution", f"regrasp ({REGRASP_TASK}): the mug still lies after it was stood up "
+                                     f"{STAND_UP_TRIES} times")
+
+
+def _stand_up_once(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock,
+                   keypoints_W: dict[str, np.ndarray], points_W: np.ndarray,
+                   attempt: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """One stand-up (REGRASP_TASK) and a look again: the keypoints and cloud then. Where no grasp can stand it up as
+    it lies (a planning failure: nothing was touched), it is first turned where it lies (TURN_TASK) and looked at
+    again (standing then, it is picked as it stands)."""
     try:
         plan = _sub_plan(ep, REGRASP_TASK, options, scorer, result, clock, keypoints_W, points_W)
     except EpisodeFailed as exc:
@@ -471,10 +495,7 @@ def _stand_up(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pic
         plan = _sub_plan(ep, REGRASP_TASK, options, scorer, result, clock, keypoints_W, points_W, ", after the turn")
     _sub_execute(ep, REGRASP_TASK, plan, result, clock)
     result.regrasped += 1
-    keypoints_W, points_W = _look_again(ep, options, scorer, result, attempt)
-    if _lies(keypoints_W):
-        raise EpisodeFailed("execution", f"regrasp ({REGRASP_TASK}): the mug still lies after it was stood up")
-    return keypoints_W, points_W
+    return _look_again(ep, options, scorer, result, attempt)
 
 
 def _look_again(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult,
