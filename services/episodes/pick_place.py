@@ -318,12 +318,18 @@ class _Episode:
 
     def aimed_paths(self, coarse_W: dict[str, np.ndarray], n: int):
         """Joint paths to up to ``n`` aimed views at the coarse keypoints' centroid (the first reachable
-        roll of each direction, the category's FACING keypoint's side first), as they are reached: each
-        path starts where the last one ends."""
+        roll of each direction, the category's FACING keypoint's side first; a mug that lies: from beyond each end
+        of its axis in turn, then from its handle's side, one view per side), as they are reached: each path
+        starts where the last one ends."""
         aim_W = np.mean(list(coarse_W.values()), axis=0)
         facing_W = coarse_W[FACING[self.category]] - aim_W if self.category in FACING else -aim_W
+        if self.category == "mug" and _lies(coarse_W):  # the ends' faces tell the closed one (lying_axis.end_faces)
+            groups = aimed_views(aim_W, [coarse_W["bottom_center"] - aim_W, coarse_W["top_center"] - aim_W, facing_W],
+                                 per_elevation=False)
+        else:
+            groups = aimed_views(aim_W, [facing_W])
         found = 0
-        for group in aimed_views(aim_W, facing_W):
+        for group in groups:
             path = self.reachable(group)
             if path is not None:
                 found += 1
@@ -340,18 +346,25 @@ class _Episode:
         return fused.keypoints_W, points_W, float(np.mean([r.latency_s for r in replies])), fused.ends_refit
 
 
-def aimed_views(aim_W: np.ndarray, facing_W: np.ndarray) -> list[list[np.ndarray]]:
-    """X_WC looking at ``aim_W`` from VIEW_DISTANCE, one group per direction, the directions whose
-    azimuth is nearest ``facing_W`` (horizontal: where the camera should be) first; per group one
-    pose per roll in VIEW_ROLLS."""
-    facing = np.arctan2(facing_W[1], facing_W[0])
-    azimuths = sorted(VIEW_AZIMUTHS, key=lambda a: abs(np.angle(np.exp(1j * (a - facing)))))
+def aimed_views(aim_W: np.ndarray, facings_W: list[np.ndarray], per_elevation: bool = True) -> list[list[np.ndarray]]:
+    """X_WC looking at ``aim_W`` from VIEW_DISTANCE, in groups: the azimuth nearest each of ``facings_W`` in turn
+    (horizontal: where the camera should be), then the rest nearest the first; per azimuth a group per elevation
+    (``per_elevation``) or one for all; per group one pose per roll in VIEW_ROLLS (elevations in turn)."""
+    def off(a: float, facing_W: np.ndarray) -> float:
+        return abs(np.angle(np.exp(1j * (a - np.arctan2(facing_W[1], facing_W[0])))))
+
+    azimuths: list[float] = []
+    for facing_W in facings_W:
+        azimuths.append(min((a for a in VIEW_AZIMUTHS if a not in azimuths), key=lambda a: off(a, facing_W)))
+    azimuths += sorted((a for a in VIEW_AZIMUTHS if a not in azimuths), key=lambda a: off(a, facings_W[0]))
     groups = []
     for azimuth in azimuths:
+        poses = []
         for elevation in VIEW_ELEVATIONS:
             direction = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
             X_WC = look_at(aim_W + VIEW_DISTANCE * direction, aim_W)
-            groups.append([X_WC @ make_X(rot_axis_angle([0, 0, 1], roll)) for roll in VIEW_ROLLS])
+            poses.append([X_WC @ make_X(rot_axis_angle([0, 0, 1], roll)) for roll in VIEW_ROLLS])
+        groups += poses if per_elevation else [[X for rolls in poses for X in rolls]]
     return groups
 
 
