@@ -63,7 +63,7 @@ def test_a_lying_val_mug_is_stood_up_on_the_table_looked_at_again_and_hung_on_th
 def test_a_lying_mug_no_grasp_can_stand_up_is_turned_first_then_stood_up_and_hung_on_the_rack(stack):
     from services.evaluate import trial_seed
 
-    seed = trial_seed(1, 20)  # trial 20 of `kpam eval mug_on_rack --start lying --split val --seed 1`: no rim grasp stands it up as it lies
+    seed = trial_seed(1, 35)  # trial 35 of `kpam eval mug_on_rack --start lying --split val --seed 1`: no rim grasp stands it up as it lies
     scene = draw_scene_sample("mug", "val", seed, lying=True)
     result = run_pick_place(stack, "mug_on_rack", scene, seed, EpisodeOptions(geometry="completed", regrasp=True))
     assert result.success, result.reason
@@ -73,16 +73,3 @@ def test_a_lying_mug_no_grasp_can_stand_up_is_turned_first_then_stood_up_and_hun
     assert [m["what"] for m in result.claimed_moves].count("pre-grasp") == 3
     assert not result.collisions
 
-
-def test_a_stand_up_whose_grasp_closed_on_nothing_is_tried_again_from_a_new_look(stack):
-    from services.evaluate import trial_seed
-
-    seed = trial_seed(1, 7)  # trial 7 of `kpam eval mug_on_rack --start lying --split val --seed 1`: the first rim grasp
-    # closes on nothing
-    scene = draw_scene_sample("mug", "val", seed, lying=True)
-    result = run_pick_place(stack, "mug_on_rack", scene, seed, EpisodeOptions(geometry="completed", regrasp=True))
-    assert result.success, result.reason
-    assert result.regrasped == 1 and result.turned == 0
-    moves = [m["what"] for m in result.claimed_moves]
-    assert moves[:2] == ["pre-grasp", "pre-grasp"]  # the first stand-up's grasp held nothing: the second's pre-grasp
-    assert moves.count("pre-grasp") == 3  # then the rack's own pick

@@ -29,3 +29,63 @@ def test_a_shoe_never_lies_and_the_regrasp_task_stands_a_mug_upright_on_the_tabl
     assert (upright.keypoint_from, upright.keypoint_to, upright.frame) == ("bottom_center", "top_center", "table_surface")
     np.testing.assert_array_equal(upright.axis_F, [0.0, 0.0, 1.0])
     assert {c.name for c in task.episode.success} == {"on_spot", "upright"}
+
+
+LYING_W = {"bottom_center": np.array([0.5, 0.0, 0.04]), "top_center": np.array([0.6, 0.0, 0.04]),
+           "handle_center": np.array([0.55, 0.0, 0.1])}
+STANDING_W = {"bottom_center": np.array([0.5, 0.0, 0.0]), "top_center": np.array([0.5, 0.0, 0.1]),
+              "handle_center": np.array([0.55, 0.0, 0.05])}
+
+
+@pytest.fixture
+def stand_ups(monkeypatch):
+    """``_stand_up`` with its one stand-up, the recovery and the new look scripted: returns the script (each entry
+    what a stand-up does: the keypoints it leaves, or an EpisodeFailed it raises) and the calls made."""
+    from services.episodes import pick_place
+
+    script, calls = [], []
+
+    def once(ep, options, scorer, result, clock, keypoints_W, points_W, attempt):
+        calls.append("stand up")
+        outcome = script.pop(0)
+        if isinstance(outcome, Exception):
+            raise outcome
+        return outcome, points_W
+
+    monkeypatch.setattr(pick_place, "_stand_up_once", once)
+    monkeypatch.setattr(pick_place, "_recover", lambda ep: calls.append("recover"))
+    monkeypatch.setattr(pick_place, "_look_again", lambda *a: (calls.append("look"), (LYING_W, np.zeros((1, 3))))[1])
+    return script, calls
+
+
+def _run_stand_up():
+    from services.episodes.pick_place import _stand_up
+
+    return _stand_up(None, None, None, None, None, LYING_W, np.zeros((1, 3)), 0)
+
+
+def test_a_stand_up_that_fell_back_over_or_held_nothing_is_tried_once_more(stand_ups):
+    from services.episodes.toolkit import EpisodeFailed
+
+    script, calls = stand_ups
+    script += [LYING_W, STANDING_W]  # fell back over, then stood
+    assert _run_stand_up()[0] is STANDING_W and calls == ["stand up", "stand up"]
+    calls.clear()
+    script += [EpisodeFailed("grasp", "the gripper closed on nothing"), STANDING_W]
+    assert _run_stand_up()[0] is STANDING_W and calls == ["stand up", "recover", "look", "stand up"]
+
+
+def test_a_stand_up_is_not_retried_past_its_tries_or_after_a_planning_failure(stand_ups):
+    from services.episodes.pick_place import STAND_UP_TRIES
+    from services.episodes.toolkit import EpisodeFailed
+
+    script, calls = stand_ups
+    script += [LYING_W] * STAND_UP_TRIES
+    with pytest.raises(EpisodeFailed, match=f"still lies after it was stood up {STAND_UP_TRIES} times"):
+        _run_stand_up()
+    script.clear()
+    calls.clear()
+    script += [EpisodeFailed("planning", "no grasp"), STANDING_W]
+    with pytest.raises(EpisodeFailed, match="no grasp"):
+        _run_stand_up()
+    assert calls == ["stand up"]  # nothing was touched: a new look would plan on the same
