@@ -1,9 +1,10 @@
 """`kpam reproduce table-4.2` and `table-4.3`: kPAM-SC's comparisons (thesis 4.4.3) from fresh test episodes.
 
 Both targets run the same trials and write both tables (table 4.3 compares three pipelines on table 4.2's
-trials): per task of TASKS, one `kpam eval --split test --start mixed --pipelines ...` run of ``--trials``
-trials (upright and lying starts alternating; a fresh test seed claimed in the ledger, the trial-level JSON
-kept in bench/results/eval/; ``--jobs`` tasks side by side), each trial run by the PIPELINES:
+trials): per task of TASKS (the thesis's mug2rack, mug2container and shoe2shelf), one `kpam eval --split test
+--start START --pipelines ...` run of ``--trials`` trials (a mug's upright and lying starts alternating, a shoe's
+upright: a shoe never lies; a fresh test seed claimed in the ledger, the trial-level JSON kept in
+bench/results/eval/; ``--jobs`` tasks side by side), each trial run by the PIPELINES:
 
 - ``pose/template``: the 6-DoF pose baseline, planning around its template mesh at the fitted pose (the thesis's
   "6-DoF Pose");
@@ -44,7 +45,8 @@ from services.eval_ledger import REPORTS  # noqa: E402
 from services.results_doc import RESULTS, write_results  # noqa: E402
 
 TARGETS = ("table-4.2", "table-4.3")
-TASKS = ("mug_on_rack", "mug_in_container")  # shoe_on_rack: no shoe completion network yet
+TASKS = ("mug_on_rack", "mug_in_container", "shoe_on_rack")
+STARTS = {"shoe_on_rack": "upright"}  # task -> its trials' start (kpam eval --start), else "mixed"
 PIPELINES = ("pose/template", "kpam/none", "kpam/keypoints", "kpam/completed")
 OURS = "kpam/completed"
 TRIALS = 50
@@ -59,7 +61,7 @@ def run_tasks(tasks: list[str], trials: int, quick: bool, out: Path, jobs: int, 
     while pending or running:
         while pending and len(running) < jobs:
             task = pending.pop(0)
-            argv = [task, "--split", "val" if quick else "test", "--trials", str(trials), "--start", "mixed",
+            argv = [task, "--split", "val" if quick else "test", "--trials", str(trials), "--start", STARTS.get(task, "mixed"),
                     "--pipelines", ",".join(PIPELINES), "--videos", "1", "--out", str(out / task),
                     "--endpoint", free_loopback_endpoint().replace("tcp/", "tls/"), *(["--seed", "0"] if quick else []),
                     *(["--regrasp"] if regrasp else [])]
@@ -163,7 +165,7 @@ def main(argv: list[str]) -> int:
     command = "kpam reproduce " + " ".join(argv)
     runs = "; ".join(f"`{s['command']}`" for s in summaries.values())
     footer = (f"\n`{command}` ({(time.perf_counter() - t0) / 60:.0f} min; commit {run_commit(commit)}; {machine()}): {runs}. "
-              f"Starts alternate upright and lying.")
+              f"A mug's starts alternate upright and lying; a shoe's are upright.")
     texts = {"table-4.2": "\n".join(table_4_2(summaries, out)) + "\n" + footer,
              "table-4.3": "\n".join(table_4_3(summaries)) + "\n\n![table 4.3](" + (str(png) if args.quick else os.path.relpath(png, RESULTS.parent)) + ")\n" + footer}
     for target, text in texts.items():
