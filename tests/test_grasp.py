@@ -7,11 +7,12 @@ import pytest
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import apply, make_X, pose_error, rot_axis_angle
+from common.objects.mug import mug_trimesh
 from common.objects.registry import get_category
 from common.camera import depth_points_W
 from services.datagen.views import generate
-from services.planner.grasp import (BODY_RAISES, PRECISE_LEVER_MAX, PRECISE_WEIGHT, RIM_DEPTH, RIM_TILTS, gripper_corners_G,
-                                    plan_mug_grasp, precise_term)
+from services.planner.grasp import (BODY_RAISES, PRECISE_LEVER_MAX, PRECISE_WEIGHT, RIM_DEPTH, RIM_TILTS, _handle_candidates,
+                                    gripper_corners_G, new_rejections, plan_mug_grasp, precise_term)
 from tests.grasp_checks import check_ik_reaches_the_grasp, check_sorted_and_deterministic
 
 KEYPOINT_NAMES = get_category("mug").keypoint_names
@@ -193,8 +194,6 @@ def test_planner_core_serves_grasps_as_messages(upright_views):
 def _lying_mug(handle_from_up: float, seed: int = 5) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """The upper surface (what views from above see) of a test-split mug lying on the table, its axis along W's x,
     its handle ``handle_from_up`` [rad] from straight up, 2,000 points; and its true keypoints."""
-    from common.objects.mug import mug_trimesh
-
     cat = get_category("mug")
     params = cat.sample_params(np.random.default_rng(seed))
     # O's +x (the handle) to up turned by handle_from_up about the axis, O's +z (the axis) along W's x
@@ -222,6 +221,5 @@ def test_a_lying_mug_whose_handle_points_up_can_be_held_by_it_from_above():
 
 def test_a_handle_that_does_not_point_up_is_not_held():
     points_W, keypoints_W = _lying_mug(np.radians(90.0))
-    from services.planner.grasp import _handle_candidates, new_rejections
     feasible, searched = _handle_candidates(points_W, keypoints_W, 0.0, new_rejections())
     assert not feasible and "does not point up" in searched

@@ -776,15 +776,12 @@ def _pick(ep: _Episode, grasps, i: int, pre_grasp: np.ndarray | None) -> None:
 def _lift(ep: _Episode, X_WG: np.ndarray):
     """Straight up from the grasp X_WG by the first of LIFT_HEIGHTS with a Cartesian path (a hand near the
     workspace's edge, as a lying mug's rim grasp leaves it, may not reach the first): the state there."""
-    for k, height in enumerate(LIFT_HEIGHTS):
+    for height in LIFT_HEIGHTS:
         ep.X_WG_lifted = make_X(X_WG[:3, :3], X_WG[:3, 3] + [0.0, 0.0, height])
-        try:
-            path = ep.plan(ep.X_WG_lifted, PathKind.CARTESIAN, "lift")
-        except EpisodeFailed:
-            if k == len(LIFT_HEIGHTS) - 1:
-                raise
-            continue
-        return ep.follow(path, "lift", "grasp", speed=0.2).state
+        plan = ep.plan if height == LIFT_HEIGHTS[-1] else functools.partial(unless_unreachable, ep.plan)
+        path = plan(ep.X_WG_lifted, PathKind.CARTESIAN, "lift")
+        if path is not None:
+            return ep.follow(path, "lift", "grasp", speed=0.2).state
 
 
 def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, q_grasp: np.ndarray, result: PickPlaceResult,

@@ -100,8 +100,8 @@ def refit_lying_ends(category: str, keypoints_W: dict[str, np.ndarray], points_W
         return keypoints_W, False
     axis = fit.axis_W if fit.axis_W @ detected >= 0.0 else -fit.axis_W
     lo, hi = np.percentile((points_W[fit.kept] - fit.p_W) @ axis, END_PERCENTILES)
-    faces = end_faces(points_W, fit, axis, lo, hi)
-    if min(faces) * FACE_RATIO <= max(faces) and max(faces) >= MIN_FACE_POINTS and faces[1] > faces[0]:
+    at_lo, at_hi = end_faces(points_W, fit, axis, lo, hi)
+    if at_hi >= max(MIN_FACE_POINTS, FACE_RATIO * at_lo):
         lo, hi = hi, lo  # the closed end's face is where the network put the open end
     return {**keypoints_W, first: fit.p_W + lo * axis, second: fit.p_W + hi * axis}, True
 

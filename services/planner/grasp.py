@@ -272,8 +272,10 @@ def _handle_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray],
     for x in (axis, -axis):
         X_WG = make_X(np.column_stack([x, np.cross(-out, x), -out]), centre_W)
         fit = fit_fingers(X_WG, points_W, thickness, loop, table_z, rejected)
-        if fit is not None:
-            feasible.append((HANDLE_PREFERENCE + min(fit[1] / (4 * MIN_SUPPORT), 1.0), X_WG, fit[0]))
+        if fit is None:
+            continue
+        width_open, between, _ = fit
+        feasible.append((HANDLE_PREFERENCE + min(between / (4 * MIN_SUPPORT), 1.0), X_WG, width_open))
     return feasible, "handle grasp from above"
 
 
