@@ -24,7 +24,7 @@ def state(weight: float, width: float) -> SimpleNamespace:
 
 class ScriptedEpisode:
     def __init__(self, lifted):
-        self.world_id, self.q, self.X_WG_grasp = "w", np.zeros(7), np.eye(4)
+        self.world_id, self.q, self.X_WG_held = "w", np.zeros(7), np.eye(4)
         self.lifted = lifted
         self.stack = SimpleNamespace(gripper=lambda world_id, width, force=40.0: SimpleNamespace(stalled=True, state=lifted))
 
@@ -38,7 +38,8 @@ class ScriptedEpisode:
         return self.move(None, None, what, category, speed)
 
 
-GRASPS = SimpleNamespace(X_WG=[make_X(R_WG, [0.5, 0.0, 0.1])], X_WG_pre=[make_X(R_WG, [0.5, 0.0, 0.2])], width_open=[0.05])
+GRASPS = SimpleNamespace(X_WG=[make_X(R_WG, [0.5, 0.0, 0.1])], X_WG_pre=[make_X(R_WG, [0.5, 0.0, 0.2])], width_open=[0.05],
+                        settle_G=[np.eye(4)])
 
 
 def test_a_lifted_mug_is_held():

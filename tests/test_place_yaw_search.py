@@ -23,7 +23,8 @@ KEYPOINTS_W = {"bottom_center": np.array([0.5, 0.0, 0.04]), "top_center": np.arr
                "handle_center": np.array([0.55, 0.0, 0.10])}
 # two body grasps from above, the hand's x along the mug's axis (W's x) or turned 180 degrees about the vertical
 GRASPS = SimpleNamespace(X_WG=np.array([make_X(rot_axis_angle([0, 0, 1], yaw) @ np.diag([1.0, -1.0, -1.0]), [0.55, 0.0, 0.05])
-                                        for yaw in (0.0, np.pi)]), q=np.zeros((2, 7)), width_open=np.full(2, 0.09))
+                                        for yaw in (0.0, np.pi)]), q=np.zeros((2, 7)), width_open=np.full(2, 0.09),
+                         settle_G=np.tile(np.eye(4), (2, 1, 1)))
 GRASPS.X_WG_pre = GRASPS.X_WG + make_X(p=[0.0, 0.0, 0.1]) - np.eye(4)  # 10 cm above
 
 
@@ -84,13 +85,13 @@ def test_a_task_without_a_yaw_search_tries_kpams_yaw_only():
 
 def test_a_grasp_whose_gripper_would_reach_below_the_support_is_skipped():
     assert SHELF.episode.support_frame == "shelf_surface"
-    low = SimpleNamespace(X_WG=GRASPS.X_WG.copy(), q=GRASPS.q, width_open=GRASPS.width_open)
+    low = SimpleNamespace(X_WG=GRASPS.X_WG.copy(), q=GRASPS.q, width_open=GRASPS.width_open, settle_G=GRASPS.settle_G)
     low.X_WG[0, 2, 3] = 0.015  # [m] the pads' centre 1.5 cm above the board: the fingertips 0.3 cm below it
     planner = ScriptedPlanner(reach_yaw=0.0)  # only the low grasp's yaw reaches, untouched by the turns
     i, _, turn = _placeable(SimpleNamespace(stack=planner, task=SHELF, seed=0), low, np.eye(4), KEYPOINTS_W)
     assert i == 1 and turn == pytest.approx(np.pi)  # the other grasp, turned to the reachable yaw
     assert len(planner.asked) == 2 + list(SHELF.episode.yaw_search.angles).index(turn)  # the low one never reached IK
-    both = SimpleNamespace(X_WG=low.X_WG.copy(), q=GRASPS.q, width_open=GRASPS.width_open)
+    both = SimpleNamespace(X_WG=low.X_WG.copy(), q=GRASPS.q, width_open=GRASPS.width_open, settle_G=GRASPS.settle_G)
     both.X_WG[1, 2, 3] = 0.015
     with pytest.raises(EpisodeFailed) as exc:
         _placeable(SimpleNamespace(stack=planner, task=SHELF, seed=0), both, np.eye(4), KEYPOINTS_W)

@@ -185,7 +185,8 @@ class _Episode:
         self.stack, self.task, self.world_id, self.seed = stack, task, world_id, seed
         self.category = task.episode.category
         self.q = Q_HOME.copy()  # [rad] commanded arm configuration
-        self.X_WG_grasp = np.eye(4)  # the gripper once closed on the object (measured)
+        self.X_WG_held = np.eye(4)  # the gripper that holds the object where it was perceived: measured at the close,
+        # less the grasp's settle_G (the object as it hangs in the pads once lifted)
         self.X_WG_lifted = np.eye(4)  # the lift's goal
         self.X_WC_home = np.eye(4)  # the wrist camera at the home configuration
         self.X_GC = np.eye(4)  # the wrist camera in the gripper frame (its calibration)
@@ -244,11 +245,11 @@ class _Episode:
         return self.follow(self.plan(X_WG, kind, what, collision, q_seed_goal), what, category, speed, claim=claim)
 
     def collision_scene(self, obstacles_W: list[TriangleMesh] = (), held_W: TriangleMesh | None = None) -> CollisionScene:
-        """The fixtures and ``obstacles_W``; with ``held_W`` (the held object's mesh in W at the grasp), that mesh
-        carried in the gripper as it was measured at the grasp, at the measured width."""
+        """The fixtures and ``obstacles_W``; with ``held_W`` (the held object's mesh in W as perceived), that mesh
+        carried in the gripper as it hangs there (``X_WG_held``), at the measured width."""
         if held_W is None:
             return CollisionScene(self.fixtures, list(obstacles_W))
-        held_G = TriangleMesh(apply(inv(self.X_WG_grasp), held_W.vertices), held_W.faces)
+        held_G = TriangleMesh(apply(inv(self.X_WG_held), held_W.vertices), held_W.faces)
         return CollisionScene(self.fixtures, list(obstacles_W), held_G, self.width_held)
 
     def robot_scene(self, gripper_width: float) -> CollisionScene:
@@ -462,7 +463,7 @@ def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: Pick
     if options.regrasp and ep.category == "mug" and _lies(keypoints_W):
         keypoints_W, points_W = _stand_up(ep, options, scorer, result, clock, keypoints_W, points_W, attempt)
     X_WG_released = _execute(ep, _plan(ep, options, scorer, result, clock, keypoints_W, points_W), result, clock)
-    belief = believe_placed(ep, X_WG_released @ inv(ep.X_WG_grasp), keypoints_W, points_W)
+    belief = believe_placed(ep, X_WG_released @ inv(ep.X_WG_held), keypoints_W, points_W)
     clock.lap("belief")
     return belief
 
@@ -691,7 +692,7 @@ def _placeables(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[st
     reason, found = "", False
     for T, angle in turns:
         for i, X_WG in enumerate(grasps.X_WG):
-            X_WG_place = T @ X_WG
+            X_WG_place = T @ X_WG @ inv(grasps.settle_G[i])  # the object as it will hang in the pads
             clearance = ep.task.height_over_support(apply(X_WG_place, corners_G[i]))
             if clearance < SUPPORT_CLEARANCE:
                 reason = f"the gripper would reach {clearance * 100:.1f} cm above the {ep.task.episode.support_frame} at the place"
@@ -763,7 +764,7 @@ def _pick(ep: _Episode, grasps, i: int, pre_grasp: np.ndarray | None) -> None:
     grip = phase("grasp", ep.stack.gripper, ep.world_id, 0.0, GRIP_FORCE)
     if not grip.stalled:
         raise EpisodeFailed("grasp", "the gripper closed on nothing")
-    ep.X_WG_grasp = grip.state.X_WG  # measured: the object is held rigidly from here
+    ep.X_WG_held = grip.state.X_WG @ inv(grasps.settle_G[i])  # measured: the object is held rigidly from the lift
     ep.width_held = grip.state.gripper_width
     lifted = _lift(ep, X_WG)
     load = _weight_felt(lifted) - _weight_felt(at_grasp)  # [N] what the object adds
@@ -792,7 +793,7 @@ def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, q_grasp: np.n
     place, release, retreat (10 cm, else 5 cm, else 5 cm by a joint move; where it stops on contact, again with
     the gripper fully open: ``result.retreat_reopened``); returns the gripper's measured pose at release. The
     transfer's goal IK is seeded by the grasp's configuration ``q_grasp``, as ``_placeable`` checked it."""
-    X_WG_place = T_action @ ep.X_WG_grasp
+    X_WG_place = T_action @ ep.X_WG_held
     X_WG_approach = _shifted(X_WG_place, ep.task.approach_shift_W())
     if aware:
         arrived = ep.move(X_WG_approach, PathKind.FREE, "transfer", "execution", speed=CARRY_SPEED,

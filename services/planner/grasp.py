@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -70,6 +71,18 @@ HANDLE_PREFERENCE = 2.0  # [-] added to a handle grasp's score: after a centred 
 PRECISE_WEIGHT = 2.0  # [-] score of a precise keypoint on the axis, falling linearly to 0 at PRECISE_LEVER_MAX
 PRECISE_LEVER_MAX = 0.12  # [m]
 
+FLAT = np.eye(4)  # settle_G of pads that close flat on what they hold: it does not turn between them on the lift
+
+
+class Feasible(NamedTuple):
+    """A grasp that passed the geometric checks, before IK."""
+
+    score: float  # [-] higher is better
+    X_WG: np.ndarray  # (4, 4) grasp pose
+    width_open: float  # [m] opening width for the approach
+    settle_G: np.ndarray = FLAT  # (4, 4) in G: how the object turns in the pads on the lift (GraspReply.settle_G)
+
+
 @dataclass(frozen=True)
 class GraspCandidate:
     X_WG: np.ndarray  # (4, 4) grasp pose
@@ -77,6 +90,7 @@ class GraspCandidate:
     width_open: float  # [m] opening width for the approach
     score: float  # [-] higher is better
     q: np.ndarray | None  # (7,) [rad] IK solution of X_WG, None when no IK was asked
+    settle_G: np.ndarray  # (4, 4) in G: how the object turns in the pads on the lift
 
 
 @dataclass(frozen=True)
@@ -179,8 +193,8 @@ def plan_mug_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], ik:
 
 
 def _rim_candidates(points_W: np.ndarray, X_WA: np.ndarray, rng: np.random.Generator, table_z: float, precise: bool,
-                    rejected: dict[str, int], tilts=(0.0,)) -> tuple[list[tuple[float, np.ndarray, float]], str]:
-    """Feasible (score, X_WG, width_open) rim grasps at N_ANGLES angles about the axis, each at ``tilts``
+                    rejected: dict[str, int], tilts=(0.0,)) -> tuple[list[Feasible], str]:
+    """Feasible rim grasps at N_ANGLES angles about the axis, each at ``tilts``
     [rad] about its opening axis, and what was searched; ``precise``: a precise keypoint is scored, so no
     preference for grasps far from the handle."""
     p_A = apply(inv(X_WA), points_W)
@@ -201,14 +215,14 @@ def _rim_candidates(points_W: np.ndarray, X_WA: np.ndarray, rng: np.random.Gener
         patch = sector & (h > rim.height - RIM_DEPTH - PAD_HALF[2]) & (h < rim.height) & (rho < MAX_RIM_RADIUS)
         away = 0.0 if precise else (abs(angle) - HANDLE_EXCLUSION) / (np.pi - HANDLE_EXCLUSION)
         score = away + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[patch], X_WG[:3, 1])
-        feasible.append((score, X_WG, width_open))
+        feasible.append(Feasible(score, X_WG, width_open))
     tilted = f" x {len(tilts)} tilts" if len(tilts) > 1 else ""
     return feasible, f"rim grasp among {len(angles)} angles{tilted} (rim radius {rim.radius * 1e3:.1f} mm, wall {rim.wall * 1e3:.1f} mm)"
 
 
 def _body_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], table_z: float,
-                     rejected: dict[str, int], preference: float) -> tuple[list[tuple[float, np.ndarray, float]], str]:
-    """Feasible (score, X_WG, width_open) grasps of a lying mug's body from above (thesis 3.5: lying mugs
+                     rejected: dict[str, int], preference: float) -> tuple[list[Feasible], str]:
+    """Feasible grasps of a lying mug's body from above (thesis 3.5: lying mugs
     are held across the body, within the stroke): the pads on either side of it, at or BODY_RAISES above
     the axis' height, at BODY_FRACTIONS of the way from the bottom, the hand yawed by BODY_YAWS;
     scored ``preference`` up, less an off-centre cost: BODY_PREFERENCE puts a centred one ahead of every
@@ -240,13 +254,13 @@ def _body_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], t
         off_centre = BODY_OFF_CENTRE_COST * (abs(fraction - 0.5) + raise_ / BODY_RAISES[-1])
         score = (preference + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[sides], X_WG[:3, 1])
                  - off_centre)
-        feasible.append((score, X_WG, width_open))
+        feasible.append(Feasible(score, X_WG, width_open))
     return feasible, f"lying body grasp among {len(BODY_FRACTIONS) * len(BODY_YAWS) * len(BODY_RAISES)} candidates"
 
 
 def _handle_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], table_z: float,
-                       rejected: dict[str, int]) -> tuple[list[tuple[float, np.ndarray, float]], str]:
-    """Feasible (score, X_WG, width_open) grasps of a lying mug's handle loop from above, where the handle points
+                       rejected: dict[str, int]) -> tuple[list[Feasible], str]:
+    """Feasible grasps of a lying mug's handle loop from above, where the handle points
     within HANDLE_UP_MAX of up (then a body grasp's palm meets it): the approach along the handle towards the axis,
     the pads across the handle's plane HANDLE_GRIP_DEPTH below the loop's top as the cloud shows it, the hand's x
     along the axis either way; scored HANDLE_PREFERENCE up. The mug's mass hangs under the pads (its axis below the
@@ -275,7 +289,7 @@ def _handle_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray],
         if fit is None:
             continue
         width_open, between, _ = fit
-        feasible.append((HANDLE_PREFERENCE + min(between / (4 * MIN_SUPPORT), 1.0), X_WG, width_open))
+        feasible.append(Feasible(HANDLE_PREFERENCE + min(between / (4 * MIN_SUPPORT), 1.0), X_WG, width_open))
     return feasible, "handle grasp from above"
 
 
@@ -296,19 +310,19 @@ def precise_term(X_WG: np.ndarray, p_W: np.ndarray) -> float:
     return PRECISE_WEIGHT * max(0.0, 1.0 - np.hypot(p_G[1], p_G[2]) / PRECISE_LEVER_MAX)
 
 
-def best_first(feasible: list[tuple[float, np.ndarray, float]], rejected: dict[str, int], searched: str,
+def best_first(feasible: list[Feasible], rejected: dict[str, int], searched: str,
                ik: IkSolver | None, q_seed: np.ndarray | None, seed: int, max_candidates: int,
                precise_W: np.ndarray | None = None) -> list[GraspCandidate]:
-    """The feasible (score, X_WG, width_open) grasps best first, each score plus ``precise_term`` of
+    """The feasible grasps best first, each score plus ``precise_term`` of
     ``precise_W`` when given: filtered by IK (``_with_ik``) when ``ik`` is given, else all of them;
     UNREACHABLE naming what was ``searched`` and the rejections when none is."""
     if not feasible:
         raise KpamError(ErrorCode.UNREACHABLE, f"no feasible {searched}: " + ", ".join(f"{k}: {v}" for k, v in rejected.items()))
     if precise_W is not None:
-        feasible = [(s + precise_term(X_WG, precise_W), X_WG, w) for s, X_WG, w in feasible]
-    feasible.sort(key=lambda c: -c[0])
+        feasible = [f._replace(score=f.score + precise_term(f.X_WG, precise_W)) for f in feasible]
+    feasible.sort(key=lambda f: -f.score)
     return _with_ik(feasible, ik, q_seed, seed, max_candidates) if ik else [
-        GraspCandidate(X_WG, _pre_grasp(X_WG), w, float(s), None) for s, X_WG, w in feasible]
+        GraspCandidate(f.X_WG, _pre_grasp(f.X_WG), f.width_open, float(f.score), None, f.settle_G) for f in feasible]
 
 
 def new_rejections() -> dict[str, int]:
@@ -354,18 +368,18 @@ def _pre_grasp(X_WG: np.ndarray) -> np.ndarray:
     return X_WG @ make_X(p=np.array([0.0, 0.0, -PRE_GRASP_DISTANCE]))
 
 
-def _with_ik(feasible: list[tuple[float, np.ndarray, float]], ik: IkSolver, q_seed: np.ndarray | None, seed: int,
+def _with_ik(feasible: list[Feasible], ik: IkSolver, q_seed: np.ndarray | None, seed: int,
             max_candidates: int) -> list[GraspCandidate]:
     """The first ``max_candidates`` feasible grasps whose pre-grasp and grasp poses both have IK."""
     out = []
-    for score, X_WG, width_open in feasible:
-        X_WG_pre = _pre_grasp(X_WG)
+    for f in feasible:
+        X_WG_pre = _pre_grasp(f.X_WG)
         try:
             q_pre = ik.solve(X_WG_pre, q_seed=q_seed, restarts=IK_RESTARTS, seed=seed).q
-            q = ik.solve(X_WG, q_seed=q_pre, restarts=IK_RESTARTS, seed=seed).q
+            q = ik.solve(f.X_WG, q_seed=q_pre, restarts=IK_RESTARTS, seed=seed).q
         except KpamError:
             continue
-        out.append(GraspCandidate(X_WG, X_WG_pre, width_open, float(score), q))
+        out.append(GraspCandidate(f.X_WG, X_WG_pre, f.width_open, float(f.score), q, f.settle_G))
         if len(out) == max_candidates:
             break
     if not out:

@@ -24,6 +24,7 @@ from common.robot.gripper import PAD_HALF
 from services.planner.grasp import (
     MIN_SUPPORT,
     WALL_RANGE,
+    Feasible,
     GraspCandidate,
     best_first,
     fit_fingers,
@@ -40,7 +41,9 @@ YAWS = np.radians((0.0, -8.0, 8.0))  # [rad] about the vertical, from the length
 TILTS = np.radians((0.0, 15.0, -15.0))  # [rad] of the approach from the vertical about the opening axis (the pads stay
 # parallel to the counter): near the robot's base the arm reaches the heel only with a tilted hand
 PITCHES = np.radians((0.0, 20.0))  # [rad] of the hand about G's x, leaning it over the shoe's opening: the pads meet
-# the counter at 20 deg, but a heel that faces the robot's base (x < 0.4 m) has no IK for an upright hand
+# the counter at 20 deg, but a heel that faces the robot's base (x < 0.4 m) has no IK for an upright hand. Lifted,
+# the shoe turns by the pitch about G's x through the pads' centre, its counter flat between the pads (val seed 1,
+# two pitched grasps: 20.0 and 20.2 deg; the turn predicted so is within 2.4 mm and 1.1 deg): its settle_G
 COUNTER_HALF_WIDTH = 0.02  # [m] |y_H| of the points that may be the heel counter's back (its flat back is 15 mm each side)
 COUNTER_BAND_X = (-0.03, 0.03)  # [m] along H's x from heel_top: where the counter may be
 COUNTER_BAND_Z = (-0.03, 0.035)  # [m] along z from heel_top: the counter's top part (the detected heel_top lies up to 2.2 cm low)
@@ -124,7 +127,7 @@ def plan_shoe_heel_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray
         centred = 1.0 - (abs(lateral) / max(LATERAL_OFFSETS) + abs(yaw) / max(YAWS) + abs(tilt) / max(TILTS)
                          + abs(pitch) / max(PITCHES) + abs(depth - HEEL_DEPTH) / (max(DEPTHS) - HEEL_DEPTH)) / 5.0
         score = centred + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[patch], X_WG[:3, 1])
-        feasible.append((score, X_WG, width_open))
+        feasible.append(Feasible(score, X_WG, width_open, make_X(rot_axis_angle([1.0, 0.0, 0.0], pitch))))
     searched = (f"heel grasp among {len(grid)} candidates (counter {heel.wall * 1e3:.1f} mm thick, "
                 f"top {heel.top * 1e3:+.1f} mm from heel_top)")
     return best_first(feasible, rejected, searched, ik, q_seed, seed, max_candidates, precise_point(keypoints_W, precise))
