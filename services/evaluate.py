@@ -253,8 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what the planner knows of the object: none (hand-set carry heights and straight lines), "
                         "keypoints (collision-aware paths around the fixtures, the object unknown), completed "
                         "(kPAM-SC: perception's completed mesh, thesis ch. 4) or template (the pose baseline's fitted "
-                        "template mesh: --method pose); default: the task's ([episode] geometry: completed for the "
-                        "mug tasks, none for shoe_on_rack)")
+                        "template mesh: --method pose); default: the task's ([episode] geometry: completed for "
+                        "every task)")
     p.add_argument("--pipelines", type=_pipeline_list, help="instead of --method and --geometry: comma-separated METHOD/GEOMETRY "
                    "pairs run on the same trials, e.g. pose/template,kpam/keypoints,kpam/completed (thesis table 4.3)")
     p.add_argument("--start", choices=STARTS, default="upright", help="object start pose: upright, lying on its side, or alternating")

@@ -1,5 +1,6 @@
 """The pick's own judgement of a held object (services.episodes.pick_place._pick) against a scripted
-controller: the wrist must feel the object's weight after the lift and the pads must be apart."""
+controller: the wrist must feel the object's weight after the lift and the pads must be apart; the object is
+then carried as the grasp says it hangs."""
 
 from __future__ import annotations
 
@@ -44,6 +45,17 @@ GRASPS = SimpleNamespace(X_WG=[make_X(R_WG, [0.5, 0.0, 0.1])], X_WG_pre=[make_X(
 
 def test_a_lifted_mug_is_held():
     _pick(ScriptedEpisode(state(GRIPPER_WEIGHT + 1.5, 0.004)), GRASPS, 0, None)  # a 0.15 kg mug pinched by its 4 mm rim
+
+
+def test_the_object_is_carried_as_the_grasp_says_it_hangs():
+    """A pitched shoe grasp turns the shoe 20 deg in the pads: the gripper that holds it where it was perceived is
+    the measured one, less that turn (the place pose, the carried mesh and the belief all start from it)."""
+    ep = ScriptedEpisode(state(GRIPPER_WEIGHT + 3.0, 0.02))
+    settle_G = make_X(rot_axis_angle([1.0, 0.0, 0.0], np.radians(20.0)))
+    _pick(ep, SimpleNamespace(**{**vars(GRASPS), "settle_G": [settle_G]}), 0, None)
+    p_O = np.array([0.0, 0.1, 0.05, 1.0])  # [m] a point of the object, in G at the close
+    assert np.allclose(ep.X_WG_held @ settle_G @ p_O, ep.lifted.X_WG @ p_O)  # as closed, before the lift
+    assert not np.allclose(ep.X_WG_held, ep.lifted.X_WG)
 
 
 @pytest.mark.parametrize("lifted, says", [

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from common.errors import ErrorCode, KpamError
-from common.geometry import apply, inv
+from common.geometry import apply, inv, make_X
 from common.objects.registry import get_category
 from common.robot.model import TCP_SITE
 from common.camera import depth_points_W
@@ -156,3 +156,61 @@ def test_the_best_heel_grasp_lifts_the_shoe_10_cm_and_holds_it():
     lifted = [i for i, r in results.items() if not isinstance(r, str) and r[0] >= 0.09 and r[1] < 0.01]
     planned = [i for i, r in results.items() if not isinstance(r, str)]
     assert len(planned) >= N_SHOES - 1 and lifted == planned, results
+
+
+def test_a_pitched_grasps_settle_turns_the_counter_flat_between_the_pads(views):
+    """settle_G turns the counter's back (its normal: the heel frame's x) onto the opening axis; flat pads: identity."""
+    points_W, keypoints_W, _ = views[0]
+    found = plan_shoe_heel_grasp(points_W, keypoints_W, seed=0, max_candidates=200)
+    pitched = [c for c in found if not np.allclose(c.settle_G, np.eye(4))]
+    assert pitched and len(pitched) < len(found)
+    for c in found:
+        normal_G = c.X_WG[:3, :3].T @ heel_frame(keypoints_W)[:3, 0]
+        along_y = c.settle_G[:3, :3] @ normal_G
+        assert np.allclose(c.settle_G[:3, 3], 0.0)  # about the pads' centre
+        assert np.degrees(np.arccos(abs(along_y[1]))) < 8.5  # the yaw's 8 deg about the vertical is not settled
+        assert abs(along_y[0]) < 0.15
+
+
+@pytest.mark.slow
+def test_a_lifted_shoe_turns_in_the_pads_as_the_grasps_settle_says():
+    """Physics: lifted by a pitched grasp, the shoe turns by the pitch in the pads, as settle_G predicts."""
+    ik = IkSolver()
+    for sample, world in _shoe_views(N_SHOES):
+        points_W, keypoints_W = _cloud(sample)
+        try:
+            found = plan_shoe_heel_grasp(points_W, keypoints_W, seed=0, max_candidates=200)
+        except KpamError:
+            continue
+        pitched = [c for c in found if not np.allclose(c.settle_G, np.eye(4))]
+        if not pitched:
+            continue
+        best = pitched[0]
+        model, data = world.model, world.data
+        body = model.body(TARGET).id
+        seen = {}
+
+        def X_GO() -> np.ndarray:
+            tcp = data.site(TCP_SITE)
+            X_WG = make_X(tcp.xmat.reshape(3, 3), tcp.xpos)
+            return inv(X_WG) @ make_X(data.xmat[body].reshape(3, 3), data.xpos[body])
+
+        def on_phase(phase: str) -> None:
+            if phase in ("grasped", "lifted"):
+                seen[phase] = X_GO()
+
+        try:
+            grasp_lift_hold(model, data, best.X_WG, best.width_open / 2.0, ik, 0, on_phase)
+        except KpamError:
+            continue  # no IK for the scripted lines from this view
+        turned = inv(seen["grasped"]) @ seen["lifted"]
+        predicted = inv(best.settle_G @ seen["grasped"]) @ seen["lifted"]
+        # measured (the first view with one): turned 22.7 deg; against the settle 2.7 deg and 6.7 mm
+        assert _angle_deg(turned) > 15.0  # it does turn: carried as closed, the toe would be ~8 cm off
+        assert _angle_deg(predicted) < 4.0 and np.linalg.norm(predicted[:3, 3]) < 0.01
+        return
+    pytest.fail("no view has a pitched grasp with IK")
+
+
+def _angle_deg(X: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(X[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))

@@ -605,7 +605,7 @@ def _plan(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPla
 
 def _execute(ep: _Episode, plan: _Plan, result: PickPlaceResult, clock: Clock) -> np.ndarray:
     """Pick and place as planned: the gripper's measured pose at release."""
-    _pick(ep, plan.grasps, plan.chosen, plan.pre_grasp)
+    _pick(ep, plan.grasps, plan.chosen, plan.pre_grasp, plan.mesh_W)
     clock.lap("pick")
     X_WG_released = _place(ep, plan.T_action, plan.grasps.width_open[plan.chosen], plan.grasps.q[plan.chosen], result,
                            plan.aware, plan.mesh_W)
@@ -750,9 +750,10 @@ def _retreat(X_WG_place: np.ndarray, distance: float) -> np.ndarray:
     return X_WG_place @ make_X(p=[0.0, 0.0, -distance])
 
 
-def _pick(ep: _Episode, grasps, i: int, pre_grasp: np.ndarray | None) -> None:
+def _pick(ep: _Episode, grasps, i: int, pre_grasp: np.ndarray | None, mesh_W: TriangleMesh | None = None) -> None:
     """Grasp candidate i: open, to the pre-grasp (along the ``pre_grasp`` path planned around the object, or a joint
-    move where None), straight to the grasp, close, lift (``_lift``); the wrist must then feel the object's weight
+    move where None), straight to the grasp, close, lift (``_lift``: higher by as much as the object's known mesh
+    ``mesh_W`` will hang lower once it has turned in the pads); the wrist must then feel the object's weight
     (HELD_LOAD_MIN more than before closing) and the pads be apart."""
     X_WG, X_WG_pre, width = grasps.X_WG[i], grasps.X_WG_pre[i], float(grasps.width_open[i])
     phase("grasp", ep.stack.gripper, ep.world_id, width)
@@ -766,7 +767,11 @@ def _pick(ep: _Episode, grasps, i: int, pre_grasp: np.ndarray | None) -> None:
         raise EpisodeFailed("grasp", "the gripper closed on nothing")
     ep.X_WG_held = grip.state.X_WG @ inv(grasps.settle_G[i])  # measured: the object is held rigidly from the lift
     ep.width_held = grip.state.gripper_width
-    lifted = _lift(ep, X_WG)
+    drop = 0.0  # [m]
+    if mesh_W is not None:
+        hanging_W = apply(grip.state.X_WG @ inv(ep.X_WG_held), mesh_W.vertices)  # turned in the pads, the hand as closed
+        drop = max(0.0, float(mesh_W.vertices[:, 2].min() - hanging_W[:, 2].min()))
+    lifted = _lift(ep, X_WG, drop)
     load = _weight_felt(lifted) - _weight_felt(at_grasp)  # [N] what the object adds
     if lifted.gripper_width < HELD_WIDTH_MIN or load < HELD_LOAD_MIN:
         raise EpisodeFailed("grasp", f"the object is not held after the lift (slipped): the pads are "
@@ -774,11 +779,11 @@ def _pick(ep: _Episode, grasps, i: int, pre_grasp: np.ndarray | None) -> None:
                                      f"the wrist feels {load:.2f} N more than at the grasp (at least {HELD_LOAD_MIN})")
 
 
-def _lift(ep: _Episode, X_WG: np.ndarray):
-    """Straight up from the grasp X_WG by the first of LIFT_HEIGHTS with a Cartesian path (a hand near the
-    workspace's edge, as a lying mug's rim grasp leaves it, may not reach the first): the state there."""
+def _lift(ep: _Episode, X_WG: np.ndarray, drop: float = 0.0):
+    """Straight up from the grasp X_WG by the first of LIFT_HEIGHTS (each plus ``drop`` [m]) with a Cartesian path (a
+    hand near the workspace's edge, as a lying mug's rim grasp leaves it, may not reach the first): the state there."""
     for height in LIFT_HEIGHTS:
-        ep.X_WG_lifted = make_X(X_WG[:3, :3], X_WG[:3, 3] + [0.0, 0.0, height])
+        ep.X_WG_lifted = make_X(X_WG[:3, :3], X_WG[:3, 3] + [0.0, 0.0, height + drop])
         plan = ep.plan if height == LIFT_HEIGHTS[-1] else functools.partial(unless_unreachable, ep.plan)
         path = plan(ep.X_WG_lifted, PathKind.CARTESIAN, "lift")
         if path is not None:

@@ -4,7 +4,8 @@ The robot and the fixtures are the very primitives the simulator collides (the r
 ``common.objects.fixtures``, compiled by MuJoCo), posed by MuJoCo's kinematics at a configuration;
 meshes are FCL BVH models, so a mug's handle is not collided as its convex hull (MuJoCo would).
 Every primitive is padded by PADDING: between two primitives a path keeps 2 PADDING, between a
-mesh and a primitive PADDING. The robot against itself is checked unpadded: the simulator does not
+mesh and a primitive PADDING; the held object's mesh is grown by HELD_PADDING more (its pose is the least
+certain: the completion's error, the load's droop, its turn in the pads on the carry). The robot against itself is checked unpadded: the simulator does not
 collide its links with each other, so a joint move that is not collision-checked (to a camera view, say)
 may end with two links a few mm apart, and a padded self check would refuse every path from there.
 """
@@ -16,6 +17,7 @@ from dataclasses import dataclass
 import fcl
 import mujoco
 import numpy as np
+import trimesh
 
 from common.geometry import make_X
 from common.messages import CollisionScene, TriangleMesh
@@ -23,6 +25,7 @@ from common.objects.fixtures import add_fixture
 from common.robot.model import ARM_JOINTS, FINGER_JOINTS, MJCF_PATH, TCP_SITE
 
 PADDING = 0.005  # [m] added to every primitive's extent
+HELD_PADDING = 0.005  # [m] the held mesh is grown by along its vertex normals
 GRIPPER_LINK = 8  # the chain index of the hand and its fingers (iiwa_link_0..7 are 0..7)
 SELF_GAP = 3  # links closer in the chain may touch (their joint housings overlap: link 6 and the hand, 5 and 7)
 HELD = "held object"
@@ -78,8 +81,9 @@ class CollisionWorld:
         self._static_half = np.array([s[3] for s in statics]).reshape(-1, 3)
         self._held = None
         if scene.held_G is not None:
-            self._held = fcl.CollisionObject(_bvh(scene.held_G))
-            self._held_centre_G, self._held_half_G = _box_of(scene.held_G)
+            held_G = _grown(scene.held_G, HELD_PADDING)
+            self._held = fcl.CollisionObject(_bvh(held_G))
+            self._held_centre_G, self._held_half_G = _box_of(held_G)
         self._request = fcl.CollisionRequest()
         self._posed: set[int] = set()
 
@@ -185,6 +189,12 @@ def _box_of(mesh: TriangleMesh) -> tuple[np.ndarray, np.ndarray]:
     """(centre [m], half extents [m]) of the mesh's axis-aligned box, in its frame."""
     lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
     return (lo + hi) / 2.0, (hi - lo) / 2.0
+
+
+def _grown(mesh: TriangleMesh, distance: float) -> TriangleMesh:
+    """The mesh with each vertex moved ``distance`` [m] out along its normal (the area-weighted mean of its faces')."""
+    normals = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).vertex_normals
+    return TriangleMesh(mesh.vertices + distance * normals, mesh.faces)
 
 
 def _bvh(mesh: TriangleMesh) -> fcl.BVHModel:

@@ -50,8 +50,9 @@ def test_only_the_rack_names_a_precise_keypoint(task):
 
 
 @pytest.mark.parametrize("task", task_names())
-def test_the_mug_tasks_plan_around_the_completed_mesh_by_default_and_the_rest_on_hand_set_carry_poses(task):
-    completed = ("mug_on_rack", "mug_in_container", "mug_on_shelf")  # the regrasp's sub-tasks run with their parent's
+def test_every_placing_task_plans_around_the_completed_mesh_by_default(task):
+    completed = ("mug_on_rack", "mug_in_container", "mug_on_shelf", "shoe_on_rack")  # the regrasp's sub-tasks run with
+    # their parent's
     assert load_task(task).episode.geometry == ("completed" if task in completed else "none")
 
 

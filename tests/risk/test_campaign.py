@@ -149,7 +149,12 @@ def test_killing_a_worker_mid_campaign_loses_nothing(tmp_path, workers):
         pool.wait_for(2, timeout=30)
 
         def kill_when_busy():
-            while len(store.evaluations(cid)["idx"]) < 300:
+            """Kill worker 0 once 300 evaluations are stored and some are its own (a loaded machine can start it late)."""
+            deadline = time.monotonic() + 60.0
+            while time.monotonic() < deadline:
+                ev = store.evaluations(cid)
+                if len(ev["idx"]) >= 300 and "w0" in set(ev["worker"]):
+                    break
                 time.sleep(0.02)
             workers.procs["worker0"].kill()
 
