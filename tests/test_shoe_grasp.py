@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from common.errors import ErrorCode, KpamError
-from common.geometry import apply, inv, make_X
+from common.geometry import apply, inv, make_X, pose_error
 from common.objects.registry import get_category
 from common.robot.model import TCP_SITE
 from common.camera import depth_points_W
@@ -203,14 +203,10 @@ def test_a_lifted_shoe_turns_in_the_pads_as_the_grasps_settle_says():
             grasp_lift_hold(model, data, best.X_WG, best.width_open / 2.0, ik, 0, on_phase)
         except KpamError:
             continue  # no IK for the scripted lines from this view
-        turned = inv(seen["grasped"]) @ seen["lifted"]
-        predicted = inv(best.settle_G @ seen["grasped"]) @ seen["lifted"]
+        _, turned = pose_error(seen["grasped"], seen["lifted"])
+        off_m, off = pose_error(best.settle_G @ seen["grasped"], seen["lifted"])
         # measured (the first view with one): turned 22.7 deg; against the settle 2.7 deg and 6.7 mm
-        assert _angle_deg(turned) > 15.0  # it does turn: carried as closed, the toe would be ~8 cm off
-        assert _angle_deg(predicted) < 4.0 and np.linalg.norm(predicted[:3, 3]) < 0.01
+        assert np.degrees(turned) > 15.0  # it does turn: carried as closed, the toe would be ~8 cm off
+        assert np.degrees(off) < 4.0 and off_m < 0.01
         return
     pytest.fail("no view has a pitched grasp with IK")
-
-
-def _angle_deg(X: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(X[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))

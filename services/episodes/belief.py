@@ -1,8 +1,8 @@
 """Whether the episode believes its place succeeded, from its own sensing (no ground truth).
 
 The object is taken to have moved rigidly with the gripper from the grasp to the release, as it hangs in the pads
-(``X_move`` = X_WG_release X_WG_held⁻¹: both measured, the grasp less its expected settle). A wrist-camera look at the moved keypoints
-(straight back along the approach axis; where that has no path, up and an aimed view as perception's) checks that the depth shows the object where the moved cloud says it is: of the moved
+(``X_move`` = X_WG_release X_WG_held⁻¹: both measured, the grasp less its expected settle). A wrist-camera look at
+the moved keypoints (straight back along the approach axis; where that has no path, up and an aimed view as perception's) checks that the depth shows the object where the moved cloud says it is: of the moved
 cloud's points in view and in the sensor's range, those whose measured depth is within DEPTH_TOL of the
 predicted one confirm it, and so do those past which the camera sees another part of the cloud (into a
 mug, its inside bottom); those seen farther otherwise contradict it (the camera sees past where the object

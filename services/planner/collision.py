@@ -4,10 +4,11 @@ The robot and the fixtures are the very primitives the simulator collides (the r
 ``common.objects.fixtures``, compiled by MuJoCo), posed by MuJoCo's kinematics at a configuration;
 meshes are FCL BVH models, so a mug's handle is not collided as its convex hull (MuJoCo would).
 Every primitive is padded by PADDING: between two primitives a path keeps 2 PADDING, between a
-mesh and a primitive PADDING; the held object's mesh is grown by HELD_PADDING more (its pose is the least
-certain: the completion's error, the load's droop, its turn in the pads on the carry). The robot against itself is checked unpadded: the simulator does not
-collide its links with each other, so a joint move that is not collision-checked (to a camera view, say)
-may end with two links a few mm apart, and a padded self check would refuse every path from there.
+mesh and a primitive PADDING; the held object's mesh is grown by HELD_PADDING more (its pose is the
+least certain: the completion's error, the load's droop, its turn in the pads on the carry). The
+robot against itself is checked unpadded: the simulator does not collide its links with each other,
+so a joint move that is not collision-checked (to a camera view, say) may end with two links a few
+mm apart, and a padded self check would refuse every path from there.
 """
 
 from __future__ import annotations
