@@ -11,7 +11,7 @@ import pytest
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import make_X, rot_axis_angle
-from services.episodes.pick_place import _free_pre_grasp, _placeable
+from services.episodes.pick_place import LIFT_HEIGHTS, _free_pre_grasp, _placeable
 from services.episodes.toolkit import EpisodeFailed
 from common.tasks import load_task
 from services.episodes.task import BoundTask
@@ -23,17 +23,18 @@ KEYPOINTS_W = {"bottom_center": np.array([0.5, 0.0, 0.04]), "top_center": np.arr
                "handle_center": np.array([0.55, 0.0, 0.10])}
 # two body grasps from above, the hand's x along the mug's axis (W's x) or turned 180 degrees about the vertical
 GRASPS = SimpleNamespace(X_WG=np.array([make_X(rot_axis_angle([0, 0, 1], yaw) @ np.diag([1.0, -1.0, -1.0]), [0.55, 0.0, 0.05])
-                                        for yaw in (0.0, np.pi)]), q=np.zeros((2, 7)), width_open=np.full(2, 0.09),
+                                        for yaw in (0.0, np.pi)]), q=np.zeros((2, 7)), width_open=np.array([0.09, 0.07]),
                          settle_G=np.tile(np.eye(4), (2, 1, 1)))
 GRASPS.X_WG_pre = GRASPS.X_WG + make_X(p=[0.0, 0.0, 0.1]) - np.eye(4)  # 10 cm above
 
 
 class ScriptedPlanner:
     """Reaches an approach pose only where the hand's x points within 10 degrees of ``reach_yaw`` [rad]
-    about W's z (None: nowhere); every place and retreat line has a path. Records the approach yaws asked."""
+    about W's z (None: nowhere); every line has a path but those to the goal poses ``blocked``.
+    Records the approach yaws asked."""
 
-    def __init__(self, reach_yaw: float | None):
-        self.reach_yaw, self.asked = reach_yaw, []
+    def __init__(self, reach_yaw: float | None, blocked=()):
+        self.reach_yaw, self.asked, self.blocked = reach_yaw, [], list(blocked)
 
     def ik(self, X_WG, q_seed=None, seed=0):
         yaw = float(np.arctan2(X_WG[1, 0], X_WG[0, 0]))
@@ -43,6 +44,8 @@ class ScriptedPlanner:
         return SimpleNamespace(q=np.zeros(7))
 
     def plan(self, q, X_WG, kind, seed=0, collision=None):
+        if any(np.allclose(X_WG, X) for X in self.blocked):
+            raise KpamError(ErrorCode.UNREACHABLE, "Cartesian path breaks at 50% of the way (scripted)")
         return SimpleNamespace(path=np.zeros((2, 7)))
 
 
@@ -85,19 +88,32 @@ def test_a_task_without_a_yaw_search_tries_kpams_yaw_only():
 
 def test_a_grasp_whose_gripper_would_reach_below_the_support_is_skipped():
     assert SHELF.episode.support_frame == "shelf_surface"
-    low = SimpleNamespace(X_WG=GRASPS.X_WG.copy(), q=GRASPS.q, width_open=GRASPS.width_open, settle_G=GRASPS.settle_G)
+    low = SimpleNamespace(**{**vars(GRASPS), "X_WG": GRASPS.X_WG.copy()})
     low.X_WG[0, 2, 3] = 0.015  # [m] the pads' centre 1.5 cm above the board: the fingertips 0.3 cm below it
     planner = ScriptedPlanner(reach_yaw=0.0)  # only the low grasp's yaw reaches, untouched by the turns
     i, _, turn = _placeable(SimpleNamespace(stack=planner, task=SHELF, seed=0), low, np.eye(4), KEYPOINTS_W)
     assert i == 1 and turn == pytest.approx(np.pi)  # the other grasp, turned to the reachable yaw
     assert len(planner.asked) == 2 + list(SHELF.episode.yaw_search.angles).index(turn)  # the low one never reached IK
-    both = SimpleNamespace(X_WG=low.X_WG.copy(), q=GRASPS.q, width_open=GRASPS.width_open, settle_G=GRASPS.settle_G)
+    both = SimpleNamespace(**{**vars(GRASPS), "X_WG": low.X_WG.copy()})
     both.X_WG[1, 2, 3] = 0.015
     with pytest.raises(EpisodeFailed) as exc:
         _placeable(SimpleNamespace(stack=planner, task=SHELF, seed=0), both, np.eye(4), KEYPOINTS_W)
     assert exc.value.category == "planning" and "-0.3 cm above the shelf_surface" in exc.value.reason
     rack = BoundTask(load_task("mug_on_rack"), FRAMES)
     assert rack.episode.support_frame == "" and rack.height_over_support(np.zeros((1, 3))) == float("inf")
+
+
+def test_a_grasp_whose_lift_or_approach_line_breaks_is_skipped_before_any_place_ik():
+    lift_0 = GRASPS.X_WG[0] + make_X(p=[0.0, 0.0, LIFT_HEIGHTS[-1]]) - np.eye(4)
+    planner = ScriptedPlanner(reach_yaw=None, blocked=[lift_0])
+    with pytest.raises(EpisodeFailed):
+        _place(planner)
+    assert len(planner.asked) == 1 + len(SHELF.episode.yaw_search.angles)  # grasp 1's approach poses only
+    planner = ScriptedPlanner(reach_yaw=0.0, blocked=[lift_0, GRASPS.X_WG_pre[1]])
+    with pytest.raises(EpisodeFailed) as exc:
+        _place(planner)
+    assert planner.asked == [] and exc.value.reason.endswith("(last: grasp approach: Cartesian path breaks at 50% "
+                                                             "of the way (scripted))")
 
 
 class PreGraspEpisode(SimpleNamespace):
@@ -113,21 +129,26 @@ class PreGraspEpisode(SimpleNamespace):
     def robot_scene(self, width):
         return None
 
+    def collision_scene(self, obstacles_W, gripper_width):
+        self.widths.append(gripper_width)
+        return None
+
 
 def _pre_grasp_episode(free):
-    return PreGraspEpisode(stack=ScriptedPlanner(reach_yaw=0.0), task=SHELF, seed=0, free=free, asked=[])
+    return PreGraspEpisode(stack=ScriptedPlanner(reach_yaw=0.0), task=SHELF, seed=0, free=free, asked=[], widths=[])
 
 
 def test_a_placeable_grasp_without_a_free_pre_grasp_gives_way_to_the_next_placeable_one():
     ep = _pre_grasp_episode(free={1})
-    i, _, turn, path = _free_pre_grasp(ep, GRASPS, np.eye(4), KEYPOINTS_W, collision=None)
+    i, _, turn, path = _free_pre_grasp(ep, GRASPS, np.eye(4), KEYPOINTS_W, obstacles_W=[])
     # grasp 0 reaches at kPAM's yaw but its pre-grasp has no path; grasp 1 reaches once turned by 180 degrees
     assert (i, ep.asked) == (1, [0, 1]) and turn == pytest.approx(np.pi) and np.all(path == 1.0)
+    assert ep.widths == [0.09, 0.07]  # each planned with the fingers as the pick opens them for it
 
 
 def test_where_no_placeable_grasp_has_a_free_pre_grasp_the_last_pre_grasp_failure_is_the_episodes():
     ep = _pre_grasp_episode(free=set())
     with pytest.raises(EpisodeFailed) as exc:
-        _free_pre_grasp(ep, GRASPS, np.eye(4), KEYPOINTS_W, collision=None)
+        _free_pre_grasp(ep, GRASPS, np.eye(4), KEYPOINTS_W, obstacles_W=[])
     assert exc.value.category == "planning" and exc.value.reason == "pre-grasp: unreachable: scripted for grasp 1"
     assert ep.asked == [0, 1]  # each placeable grasp's pre-grasp planned once (the turns yield them again)

@@ -244,11 +244,13 @@ class _Episode:
         """Plan (against ``collision``, where given) and follow; ``claim``: see ``follow``."""
         return self.follow(self.plan(X_WG, kind, what, collision, q_seed_goal), what, category, speed, claim=claim)
 
-    def collision_scene(self, obstacles_W: list[TriangleMesh] = (), held_W: TriangleMesh | None = None) -> CollisionScene:
-        """The fixtures and ``obstacles_W``; with ``held_W`` (the held object's mesh in W as perceived), that mesh
-        carried in the gripper as it hangs there (``X_WG_held``), at the measured width."""
+    def collision_scene(self, obstacles_W: list[TriangleMesh] = (), held_W: TriangleMesh | None = None,
+                        gripper_width: float = GRIPPER_WIDTH_MAX) -> CollisionScene:
+        """The fixtures and ``obstacles_W``, the fingers at ``gripper_width`` [m]; with ``held_W`` (the held object's
+        mesh in W as perceived), that mesh carried in the gripper as it hangs there (``X_WG_held``), at the measured
+        width."""
         if held_W is None:
-            return CollisionScene(self.fixtures, list(obstacles_W))
+            return CollisionScene(self.fixtures, list(obstacles_W), None, gripper_width)
         held_G = TriangleMesh(apply(inv(self.X_WG_held), held_W.vertices), held_W.faces)
         return CollisionScene(self.fixtures, list(obstacles_W), held_G, self.width_held)
 
@@ -595,7 +597,7 @@ def _plan(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPla
     aware = options.geometry != "none"
     if aware:
         chosen, T_action, turn, pre_grasp = _free_pre_grasp(ep, grasps, sol.T_action, keypoints_W,
-                                                            ep.collision_scene([mesh_W] if mesh_W is not None else []))
+                                                            [mesh_W] if mesh_W is not None else [])
     else:
         (chosen, T_action, turn), pre_grasp = _placeable(ep, grasps, sol.T_action, keypoints_W), None
     result.place_yaw_deg = float(np.degrees(turn))
@@ -680,9 +682,9 @@ def _placeable(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str
 
 def _placeables(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray],
                 aware: bool = False) -> Iterator[tuple[int, np.ndarray, float]]:
-    """The grasp candidates whose gripper, at the place pose T_action X_WG, stays SUPPORT_CLEARANCE above the task's
-    support surface (a mug held low on its body would set the hand on the shelf), whose approach pose (the place pose
-    shifted) has IK and whose place and retreat lines have Cartesian paths from there (``aware``: that keep the robot
+    """The grasp candidates whose own straight lines have paths (``_grasp_lines_blocked``), whose gripper, at the
+    place pose T_action X_WG, stays SUPPORT_CLEARANCE above the task's support surface (a mug held low on its body
+    would set the hand on the shelf), whose approach pose (the place pose shifted) has IK and whose place and retreat lines have Cartesian paths from there (``aware``: that keep the robot
     clear of the fixtures), in turn: at kPAM's T_action, then at the turns of the task's yaw search. Yields (the
     candidate, its T_action, the turn [rad]); a planning failure, with the last reason, where it yields none.
     Approximations: the fingers are taken at the candidate's opening width (conservative: they close on the object),
@@ -690,8 +692,14 @@ def _placeables(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[st
     turns = [(T_action, 0.0), *ep.task.yaw_turns(T_action, keypoints_W)]
     corners_G = [gripper_corners_G(float(w)) for w in grasps.width_open]
     reason, found = "", False
+    blocked: dict[int, str] = {}  # grasp -> why its own lines have no path ("": they have), as first asked
     for T, angle in turns:
         for i, X_WG in enumerate(grasps.X_WG):
+            if i not in blocked:
+                blocked[i] = _grasp_lines_blocked(ep, grasps, i)
+            if blocked[i]:
+                reason = blocked[i]
+                continue
             X_WG_place = T @ X_WG @ inv(grasps.settle_G[i])  # the object as it will hang in the pads
             clearance = ep.task.height_over_support(apply(X_WG_place, corners_G[i]))
             if clearance < SUPPORT_CLEARANCE:
@@ -716,10 +724,26 @@ def _placeables(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[st
                                         f"straight place and retreat lines{yaws} (last: {reason})")
 
 
+def _grasp_lines_blocked(ep: _Episode, grasps, i: int) -> str:
+    """Why a straight line the pick follows unplanned has no Cartesian path from grasp i's configuration: the
+    approach (back to the pre-grasp) or the lift (by LIFT_HEIGHTS' last); "" where both have (at a joint limit
+    near the grasp, a line can break a few cm from it)."""
+    lift = _shifted(grasps.X_WG[i], [0.0, 0.0, LIFT_HEIGHTS[-1]])
+    for what, X_WG_goal in (("grasp approach", grasps.X_WG_pre[i]), ("lift", lift)):
+        try:
+            ep.stack.plan(grasps.q[i], X_WG_goal, PathKind.CARTESIAN, seed=ep.seed)
+        except KpamError as exc:
+            if exc.code is not ErrorCode.UNREACHABLE:
+                raise
+            return f"{what}: {exc.message}"
+    return ""
+
+
 def _free_pre_grasp(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray],
-                    collision: CollisionScene) -> tuple[int, np.ndarray, float, np.ndarray]:
-    """The first of the collision-aware ``_placeables`` whose pre-grasp has a FREE path around ``collision`` (to an IK
-    goal seeded by the grasp's own configuration, so that the approach line starts near it), at most PRE_GRASP_TRIES
+                    obstacles_W: list[TriangleMesh]) -> tuple[int, np.ndarray, float, np.ndarray]:
+    """The first of the collision-aware ``_placeables`` whose pre-grasp has a FREE path around the fixtures and
+    ``obstacles_W`` with the fingers at the grasp's opening width, as ``_pick`` opens them before it (to an IK goal
+    seeded by the grasp's own configuration, so that the approach line starts near it), at most PRE_GRASP_TRIES
     distinct grasps: (the candidate, its T_action, the turn [rad], the path); the last pre-grasp's planning failure
     where none has (a lying mug's first grasp can leave the hand on the table or the arm in a fixture)."""
     failure, tried = None, set()  # _placeables raises where it yields none, so a finished loop has a failure
@@ -727,6 +751,7 @@ def _free_pre_grasp(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dic
         if i in tried:  # the pre-grasp is the same at every turn of the place
             continue
         try:
+            collision = ep.collision_scene(obstacles_W, gripper_width=float(grasps.width_open[i]))
             return i, T, angle, ep.plan(grasps.X_WG_pre[i], PathKind.FREE, "pre-grasp", collision, grasps.q[i])
         except EpisodeFailed as exc:
             if exc.category != "planning":

@@ -4,8 +4,8 @@ The robot and the fixtures are the very primitives the simulator collides (the r
 ``common.objects.fixtures``, compiled by MuJoCo), posed by MuJoCo's kinematics at a configuration;
 meshes are FCL BVH models, so a mug's handle is not collided as its convex hull (MuJoCo would).
 Every primitive is padded by PADDING: between two primitives a path keeps 2 PADDING, between a
-mesh and a primitive PADDING; the held object's mesh is grown by HELD_PADDING more (its pose is the
-least certain: the completion's error, the load's droop, its turn in the pads on the carry). The
+mesh and a primitive PADDING; a perceived object's mesh, held or in the way, is grown by MESH_PADDING more
+(the completion's error; held, also the load's droop and its turn in the pads on the carry). The
 robot against itself is checked unpadded: the simulator does not collide its links with each other,
 so a joint move that is not collision-checked (to a camera view, say) may end with two links a few
 mm apart, and a padded self check would refuse every path from there.
@@ -26,7 +26,7 @@ from common.objects.fixtures import add_fixture
 from common.robot.model import ARM_JOINTS, FINGER_JOINTS, MJCF_PATH, TCP_SITE
 
 PADDING = 0.005  # [m] added to every primitive's extent
-HELD_PADDING = 0.005  # [m] the held mesh is grown by along its vertex normals
+MESH_PADDING = 0.005  # [m] the held mesh and the obstacle meshes are grown by along their vertex normals
 GRIPPER_LINK = 8  # the chain index of the hand and its fingers (iiwa_link_0..7 are 0..7)
 SELF_GAP = 3  # links closer in the chain may touch (their joint housings overlap: link 6 and the hand, 5 and 7)
 HELD = "held object"
@@ -49,7 +49,9 @@ class CollisionWorld:
     the first colliding pair, or None. Only pairs whose axis-aligned boxes overlap reach FCL, and only
     their robot parts are posed there. Not thread-safe (one MjData)."""
 
-    def __init__(self, scene: CollisionScene):
+    def __init__(self, scene: CollisionScene, padded: bool = True):
+        self.scene, self.padded = scene, padded
+        pad, mesh_pad = (PADDING, MESH_PADDING) if padded else (0.0, 0.0)
         spec = mujoco.MjSpec.from_file(str(MJCF_PATH))
         for f in scene.fixtures:
             add_fixture(spec.worldbody, f)
@@ -61,10 +63,10 @@ class CollisionWorld:
         self._tcp = m.site(TCP_SITE).id
         is_robot = m.body_rootid[m.geom_bodyid] == m.body("iiwa_link_0").id
         self._robot_geoms = np.flatnonzero(is_robot)
-        self._robot = [fcl.CollisionObject(_primitive(m, g)) for g in self._robot_geoms]
+        self._robot = [fcl.CollisionObject(_primitive(m, g, pad)) for g in self._robot_geoms]
         self._robot_exact = [fcl.CollisionObject(_primitive(m, g, 0.0)) for g in self._robot_geoms]  # for self checks
         self._robot_names = [m.geom(g).name for g in self._robot_geoms]
-        self._robot_half = np.array([_local_half(m, g) for g in self._robot_geoms])
+        self._robot_half = np.array([_local_half(m, g, pad) for g in self._robot_geoms])
         chain = np.array([_chain_index(m.body(m.geom_bodyid[g]).name) for g in self._robot_geoms])
         i, j = np.triu_indices(len(chain), 1)
         far = np.abs(chain[i] - chain[j]) >= SELF_GAP
@@ -73,8 +75,10 @@ class CollisionWorld:
         statics = []  # (name, object, AABB centre [m] in W, AABB half extents [m])
         for g in np.flatnonzero(~is_robot):
             R, p = self.data.geom_xmat[g].reshape(3, 3), self.data.geom_xpos[g].copy()
-            statics.append((m.geom(g).name, fcl.CollisionObject(_primitive(m, g), fcl.Transform(R, p)), p, np.abs(R) @ _local_half(m, g)))
+            statics.append((m.geom(g).name, fcl.CollisionObject(_primitive(m, g, pad), fcl.Transform(R, p)), p,
+                            np.abs(R) @ _local_half(m, g, pad)))
         for k, mesh in enumerate(scene.obstacles_W):
+            mesh = _grown(mesh, mesh_pad)
             statics.append((f"{OBSTACLE} {k}", fcl.CollisionObject(_bvh(mesh)), *_box_of(mesh)))
         self._static_names = [s[0] for s in statics]
         self._statics = [s[1] for s in statics]
@@ -82,11 +86,20 @@ class CollisionWorld:
         self._static_half = np.array([s[3] for s in statics]).reshape(-1, 3)
         self._held = None
         if scene.held_G is not None:
-            held_G = _grown(scene.held_G, HELD_PADDING)
+            held_G = _grown(scene.held_G, mesh_pad)
             self._held = fcl.CollisionObject(_bvh(held_G))
             self._held_centre_G, self._held_half_G = _box_of(held_G)
         self._request = fcl.CollisionRequest()
         self._posed: set[int] = set()
+        self._unpadded: CollisionWorld | None = None
+
+    def unpadded(self) -> CollisionWorld:
+        """The same scene with no padding and no growth: the geometry as calibrated and perceived (built once)."""
+        if not self.padded:
+            return self
+        if self._unpadded is None:
+            self._unpadded = CollisionWorld(self.scene, padded=False)
+        return self._unpadded
 
     def contact(self, q: np.ndarray) -> Contact | None:
         """The first colliding pair with the arm at q [rad], or None: the robot against the fixtures and
@@ -158,7 +171,7 @@ def _chain_index(body: str) -> int:
     return int(body.rsplit("_", 1)[1]) if body.startswith("iiwa_link_") else GRIPPER_LINK
 
 
-def _primitive(m: mujoco.MjModel, g: int, pad: float = PADDING) -> fcl.CollisionGeometry:
+def _primitive(m: mujoco.MjModel, g: int, pad: float) -> fcl.CollisionGeometry:
     """The FCL shape of MuJoCo geom g, padded by ``pad`` [m] (MuJoCo's capsules and cylinders run along local z,
     as FCL's do; its sizes are half-lengths)."""
     size, kind = m.geom_size[g], m.geom_type[g]
@@ -173,16 +186,16 @@ def _primitive(m: mujoco.MjModel, g: int, pad: float = PADDING) -> fcl.Collision
     raise ValueError(f"geom {m.geom(g).name!r}: type {mujoco.mjtGeom(kind).name} has no collision primitive here")
 
 
-def _local_half(m: mujoco.MjModel, g: int) -> np.ndarray:
-    """[m] half extents of geom g's padded primitive along its own axes."""
+def _local_half(m: mujoco.MjModel, g: int, pad: float) -> np.ndarray:
+    """[m] half extents of geom g's primitive padded by ``pad`` [m] along its own axes."""
     size, kind = m.geom_size[g], m.geom_type[g]
     if kind == mujoco.mjtGeom.mjGEOM_BOX:
-        return size + PADDING
-    r = size[0] + PADDING
+        return size + pad
+    r = size[0] + pad
     if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
         return np.array([r, r, size[1] + r])
     if kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
-        return np.array([r, r, size[1] + PADDING])
+        return np.array([r, r, size[1] + pad])
     return np.full(3, r)
 
 

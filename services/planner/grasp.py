@@ -45,6 +45,8 @@ MIN_SUPPORT = 3  # wall points between the pads
 PAD_CLEARANCES = (0.02, 0.014, 0.009)  # [m] each pad to the wall when open, widest tried first
 COLLISION_MARGIN = 0.003  # [m] around the gripper boxes
 TABLE_MARGIN = 0.005  # [m] of every gripper box corner above the table plane
+PRE_GRASP_TABLE_MARGIN = 0.015  # [m] of every gripper box corner above the table plane at the pre-grasp: the
+# collision-aware pre-grasp keeps 2 collision.PADDING (10 mm) between the hand and the table top
 IK_RESTARTS = 4
 RIM_TILTS = np.radians([0.0, 25.0, -25.0, 45.0, -45.0])  # [rad] about the opening axis, of a lying mug's rim
 # candidates with lying_grasp="rim" (the pads stay on the wall: it is locally normal to that axis)
@@ -327,14 +329,16 @@ def best_first(feasible: list[Feasible], rejected: dict[str, int], searched: str
 
 def new_rejections() -> dict[str, int]:
     """Counts of rejected candidates by reason, for the UNREACHABLE message."""
-    return {"no wall between the pads": 0, "fingers hit the cloud": 0, "fingers below the table": 0}
+    return {"no wall between the pads": 0, "fingers hit the cloud": 0, "fingers below the table": 0,
+            "pre-grasp near the table": 0}
 
 
 def fit_fingers(X_WG: np.ndarray, points_W: np.ndarray, wall: float, mask: np.ndarray, table_z: float,
                 rejected: dict[str, int]) -> tuple[float, int, np.ndarray] | None:
     """For a candidate X_WG: the opening width whose open fingers miss the cloud (``_open_width``), the
     wall points between the pads and the cloud in G; None, counted in ``rejected``, when there is no
-    such width or a gripper box corner is within TABLE_MARGIN of the table."""
+    such width, a gripper box corner is within TABLE_MARGIN of the table, or at the pre-grasp within
+    PRE_GRASP_TABLE_MARGIN (a tilted approach can rise from below: the hand at its start is in the table)."""
     p_G = apply(inv(X_WG), points_W)
     width_open, between = _open_width(p_G, wall, mask)
     if width_open is None:
@@ -343,6 +347,9 @@ def fit_fingers(X_WG: np.ndarray, points_W: np.ndarray, wall: float, mask: np.nd
     corners_W = apply(X_WG, gripper_corners_G(width_open))
     if corners_W[:, 2].min() < table_z + TABLE_MARGIN:
         rejected["fingers below the table"] += 1
+        return None
+    if apply(_pre_grasp(X_WG), gripper_corners_G(width_open))[:, 2].min() < table_z + PRE_GRASP_TABLE_MARGIN:
+        rejected["pre-grasp near the table"] += 1
         return None
     return width_open, between, p_G
 

@@ -15,6 +15,8 @@ from services.planner.collision import CollisionWorld
 PLAN_TIME = 5.0  # [s] RRTConnect's budget for one query
 RESOLUTION = 0.01  # [rad] the largest joint-space step between configurations checked along a path
 N_ARM = len(Q_MAX)
+ESCAPE_STEPS = (0.03, 0.06, 0.12)  # [rad] the joint-space lengths of the way out of a start within the padding
+ESCAPE_TRIES = 32  # random directions per length
 
 ou.setLogLevel(ou.LOG_WARN)
 
@@ -49,11 +51,19 @@ def densify(path: np.ndarray) -> np.ndarray:
 
 def free_path(world: CollisionWorld, q_start: np.ndarray, q_goal: np.ndarray, seed: int) -> np.ndarray:
     """A dense collision-free path from q_start to q_goal [rad], deterministic in ``seed``; UNREACHABLE naming
-    the contact pair where an end collides, or saying that none was found in PLAN_TIME."""
-    for what, q in (("start", q_start), ("goal", q_goal)):
-        contact = world.contact(q)
-        if contact is not None:
-            raise KpamError(ErrorCode.UNREACHABLE, f"the {what} configuration collides: {contact}")
+    the contact pair where an end collides, or saying that none was found in PLAN_TIME. A start within the
+    padding (free in ``world.unpadded()``) leaves it first (``escape``)."""
+    contact = world.contact(q_goal)
+    if contact is not None:
+        raise KpamError(ErrorCode.UNREACHABLE, f"the goal configuration collides: {contact}")
+    contact = world.contact(q_start)
+    if contact is not None:
+        out = escape(world, q_start, seed)
+        if out is None:
+            raise KpamError(ErrorCode.UNREACHABLE, f"the start configuration collides: {contact}"
+                                                   + (" (within the padding, and no way out of it)"
+                                                      if world.unpadded().contact(q_start) is None else ""))
+        return np.vstack([out[:-1], free_path(world, out[-1], q_goal, seed)])
     straight = densify(np.stack([q_start, q_goal]))
     blocked = first_collision(world, straight)
     if blocked is None:
@@ -90,6 +100,24 @@ def free_path(world: CollisionWorld, q_start: np.ndarray, q_goal: np.ndarray, se
     path = densify(simplified)  # the B-spline cut a corner OMPL's coarser check passed: the simplified path's corners
     check_path(world, path, "the planned path")
     return path
+
+
+def escape(world: CollisionWorld, q_start: np.ndarray, seed: int) -> np.ndarray | None:
+    """A dense straight segment from q_start, which collides only within the padding, to a configuration
+    clear of it: the first of ESCAPE_TRIES random directions at the shortest of ESCAPE_STEPS [rad] whose end
+    is free and whose segment is free of the unpadded geometry (deterministic in ``seed``); None where the start
+    collides unpadded too, or no direction leads out. A lift can end within the padding of a fixture over it."""
+    exact = world.unpadded()
+    if exact.contact(q_start) is not None:
+        return None
+    rng = np.random.default_rng(seed)
+    for step in ESCAPE_STEPS:
+        for u in rng.normal(size=(ESCAPE_TRIES, N_ARM)):
+            q = np.clip(q_start + step * u / np.linalg.norm(u), Q_MIN, Q_MAX)
+            segment = densify(np.stack([q_start, q]))
+            if world.contact(q) is None and first_collision(exact, segment) is None:
+                return segment
+    return None
 
 
 def _waypoints(solution) -> np.ndarray:

@@ -1,6 +1,7 @@
 """Collision-aware planning (kPAM-SC, thesis ch. 4): the planner's FCL world, OMPL paths around the
 fixtures, and the held object's mesh."""
 
+import mujoco
 import numpy as np
 import pytest
 import trimesh
@@ -12,9 +13,9 @@ from common.objects.mug import mug_trimesh, sample_mug_params
 from common.robot.gripper import RIM_DEPTH
 from common.robot.model import Q_HOME
 from common.scenes import tabletop_fixtures
-from services.planner.collision import HELD, CollisionWorld
+from services.planner.collision import HELD, MESH_PADDING, PADDING, CollisionWorld
 from services.planner.core import PlannerCore
-from services.planner.motion import densify, first_collision
+from services.planner.motion import densify, first_collision, free_path
 
 R_DOWN = np.diag([1.0, -1.0, -1.0])  # G's approach (+z) straight down, its opening axis along -y_W
 SHELF_TOP = 0.10  # [m] tabletop_fixtures' shelf board, upper surface
@@ -88,6 +89,54 @@ def test_an_obstacle_mesh_in_the_world_blocks_the_gripper(planner):
     assert str(world.contact(q)).endswith("obstacle 0")
     assert CollisionWorld(CollisionScene(tabletop_fixtures())).contact(q) is None
     assert first_collision(world, densify(np.stack([Q_HOME, q]))) is not None
+
+
+SPHERE_TOP = 0.29  # [m] of sphere_world's sphere
+
+
+@pytest.fixture(scope="module")
+def sphere_world():
+    """The tabletop with a perceived mesh, a 4 cm sphere in the air, and the fingers closed (over its top)."""
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.04)
+    sphere.apply_translation([0.5, 0.0, SPHERE_TOP - 0.04])
+    return CollisionWorld(CollisionScene(tabletop_fixtures(), [TriangleMesh(sphere.vertices, sphere.faces)],
+                                         gripper_width=0.0))
+
+
+def q_above_sphere(planner, world: CollisionWorld, gap: float) -> np.ndarray:
+    """The arm with the hand pointing down, its lowest box ``gap`` [m] above the sphere's top."""
+    q = planner.ik.solve(make_X(R_DOWN, [0.5, 0.0, 0.5]), Q_HOME).q
+    world.X_WG(q)  # poses world.data at q
+    m, d = world.model, world.data
+    boxes = [g for g in range(m.ngeom) if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX
+             and m.body_rootid[m.geom_bodyid[g]] == m.body("iiwa_link_0").id]
+    lowest = min(d.geom_xpos[g][2] - np.abs(d.geom_xmat[g].reshape(3, 3))[2] @ m.geom_size[g] for g in boxes)
+    return planner.ik.solve(make_X(R_DOWN, [0.5, 0.0, 0.5 - lowest + SPHERE_TOP + gap]), q).q
+
+
+def test_a_perceived_mesh_is_kept_padding_plus_its_growth_away(planner, sphere_world):
+    """The robot's primitives are padded by PADDING and a mesh is grown by MESH_PADDING: the hand collides with
+    a sphere's mesh below the sum of the two, and is free above it; unpadded, only on touching it."""
+    margin = PADDING + MESH_PADDING
+    assert str(sphere_world.contact(q_above_sphere(planner, sphere_world, margin - 0.002))).endswith("obstacle 0")
+    assert sphere_world.contact(q_above_sphere(planner, sphere_world, margin + 0.002)) is None
+    assert sphere_world.unpadded().contact(q_above_sphere(planner, sphere_world, 0.002)) is None
+    assert sphere_world.unpadded().contact(q_above_sphere(planner, sphere_world, -0.002)) is not None
+
+
+def test_a_free_path_leaves_a_start_within_the_padding_and_refuses_one_in_contact(planner, sphere_world):
+    q_goal = planner.ik.solve(make_X(R_DOWN, [0.45, 0.15, 0.45]), Q_HOME).q
+    q_near = q_above_sphere(planner, sphere_world, 0.004)
+    assert sphere_world.contact(q_near) is not None
+    path = free_path(sphere_world, q_near, q_goal, seed=0)
+    np.testing.assert_allclose(path[[0, -1]], [q_near, q_goal])
+    assert np.abs(np.diff(path, axis=0)).max() <= 0.0101
+    out = next(k for k, q in enumerate(path) if sphere_world.contact(q) is None)
+    assert first_collision(sphere_world.unpadded(), path[:out + 1]) is None  # the way out touches nothing
+    assert first_collision(sphere_world, path[out:]) is None  # and from there the padding holds
+    with pytest.raises(KpamError) as exc:
+        free_path(sphere_world, q_above_sphere(planner, sphere_world, -0.003), q_goal, seed=0)
+    assert exc.value.code is ErrorCode.UNREACHABLE and "the start configuration collides" in exc.value.message
 
 
 def test_collision_messages_are_validated_and_round_trip():
