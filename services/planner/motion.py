@@ -13,6 +13,7 @@ from common.robot.model import Q_MAX, Q_MIN
 from services.planner.collision import CollisionWorld
 
 PLAN_TIME = 5.0  # [s] RRTConnect's budget for one query
+PLAN_ATTEMPTS = 3  # seeds a FREE query tries (seed, seed + 1, ...) while the path found grazes the padding
 RESOLUTION = 0.01  # [rad] the largest joint-space step between configurations checked along a path
 N_ARM = len(Q_MAX)
 ESCAPE_STEPS = (0.03, 0.06, 0.12)  # [rad] the joint-space lengths of the way out of a start within the padding
@@ -68,6 +69,24 @@ def free_path(world: CollisionWorld, q_start: np.ndarray, q_goal: np.ndarray, se
     blocked = first_collision(world, straight)
     if blocked is None:
         return straight
+    found = None
+    for attempt in range(PLAN_ATTEMPTS):
+        found = _rrt_connect(world, q_start, q_goal, seed + attempt)
+        if found is None:
+            break  # no path within PLAN_TIME: another seed would spend as long
+        if first_collision(world, found) is None:
+            return found
+    if found is None:
+        raise KpamError(ErrorCode.UNREACHABLE, f"no collision-free joint path found in {PLAN_TIME:.0f} s "
+                                               f"(the straight one collides {blocked})")
+    check_path(world, found, f"the planned path (of {PLAN_ATTEMPTS} seeds, the last)")
+    return found
+
+
+def _rrt_connect(world: CollisionWorld, q_start: np.ndarray, q_goal: np.ndarray, seed: int) -> np.ndarray | None:
+    """OMPL's RRTConnect from q_start to q_goal, shortcut and B-spline smoothed, dense: the smoothed path where
+    it is free, else the shortcut one (whose corners the smoothing cut where OMPL's coarser check passed), which
+    the curve through it can still graze; None where no path was found in PLAN_TIME."""
     # OMPL draws from a global seed generator: reset it, then build every sampler anew (determinism per query)
     ou.setLogLevel(ou.LOG_NONE)  # it logs an error when the generator has been used before, as it always has here
     ou.RNG.setSeed(int(seed) % (2**31 - 1) + 1)
@@ -88,18 +107,13 @@ def free_path(world: CollisionWorld, q_start: np.ndarray, q_goal: np.ndarray, se
         start[i], goal[i] = float(q_start[i]), float(q_goal[i])
     setup.setStartAndGoalStates(start, goal)
     if not setup.solve(PLAN_TIME) or not setup.haveExactSolutionPath():
-        raise KpamError(ErrorCode.UNREACHABLE, f"no collision-free joint path found in {PLAN_TIME:.0f} s "
-                                               f"(the straight one collides {blocked})")
+        return None
     setup.simplifySolution()
     solution = setup.getSolutionPath()
     simplified = _waypoints(solution)
     setup.getPathSimplifier().smoothBSpline(solution)
     smoothed = densify(_waypoints(solution))
-    if first_collision(world, smoothed) is None:
-        return smoothed
-    path = densify(simplified)  # the B-spline cut a corner OMPL's coarser check passed: the simplified path's corners
-    check_path(world, path, "the planned path")
-    return path
+    return smoothed if first_collision(world, smoothed) is None else densify(simplified)
 
 
 def escape(world: CollisionWorld, q_start: np.ndarray, seed: int) -> np.ndarray | None:

@@ -15,6 +15,7 @@ from common.robot.model import Q_HOME
 from common.scenes import tabletop_fixtures
 from services.planner.collision import HELD, MESH_PADDING, PADDING, CollisionWorld
 from services.planner.core import PlannerCore
+from services.planner import motion
 from services.planner.motion import densify, first_collision, free_path
 
 R_DOWN = np.diag([1.0, -1.0, -1.0])  # G's approach (+z) straight down, its opening axis along -y_W
@@ -173,3 +174,23 @@ def test_a_free_paths_ik_goals_start_from_its_seeds_then_from_distinct_random_co
     assert np.all(rest >= Q_MIN) and np.all(rest <= Q_MAX) and len(np.unique(rest.round(6), axis=0)) == GOAL_TRIES - 2
     again = goal_starts(PlanRequest(Q_HOME, np.eye(4), PathKind.FREE, seed=3, collision=scene, q_seed_goal=q_seed))
     assert all(np.array_equal(a, b) for a, b in zip(starts, again))  # deterministic in the request's seed
+
+
+def test_a_free_path_that_grazes_the_padding_is_planned_again_with_the_next_seed(planner, world, monkeypatch):
+    q_a = planner.ik.solve(make_X(R_DOWN, [0.5, 0.22, 0.10]), Q_HOME).q
+    q_b = planner.ik.solve(make_X(R_DOWN, [0.5, 0.58, 0.10]), q_a).q  # the rack's post between them
+    through_post, around = densify(np.stack([q_a, q_b])), free_path(world, q_a, q_b, seed=1)
+    assert first_collision(world, through_post) is not None
+    seeds = []
+
+    def scripted(world_, q_start, q_goal, seed):
+        seeds.append(seed)
+        return through_post if len(seeds) == 1 else around
+
+    monkeypatch.setattr(motion, "_rrt_connect", scripted)
+    np.testing.assert_array_equal(free_path(world, q_a, q_b, seed=7), around)
+    assert seeds == [7, 8]
+    monkeypatch.setattr(motion, "_rrt_connect", lambda *args: through_post)
+    with pytest.raises(KpamError) as exc:
+        free_path(world, q_a, q_b, seed=7)
+    assert f"of {motion.PLAN_ATTEMPTS} seeds" in exc.value.message and "rack_post" in exc.value.message
