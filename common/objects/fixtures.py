@@ -145,3 +145,33 @@ def add_fixture(world: mujoco.MjsBody, f: FixtureSpec) -> mujoco.MjsBody:
         return PLACED_FIXTURES[f.kind](world, f.name, pos=f.X_WF[:3, 3], yaw=float(np.arctan2(R[1, 0], R[0, 0])), **f.size)
     except TypeError as exc:
         raise KpamError(ErrorCode.INVALID_FIELD, f"fixture {f.name!r} size: {exc}") from exc
+
+
+def near_fixtures(points_W: np.ndarray, fixtures: list[FixtureSpec], margin: float,
+                  kinds: frozenset[FixtureKind] = frozenset(FixtureKind) - {FixtureKind.TABLE}) -> np.ndarray:
+    """(N,) bool: which of ``points_W`` (N, 3) [m] lie within ``margin`` [m] of a primitive of the ``fixtures`` of
+    ``kinds`` (every kind but the table by default), each grown by ``margin``: a box in its frame, a cylinder or
+    capsule about its axis."""
+    spec = mujoco.MjSpec()
+    for f in fixtures:
+        if f.kind in kinds:
+            add_fixture(spec.worldbody, f)
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    near = np.zeros(len(points_W), bool)
+    for g in range(m.ngeom):
+        if m.geom_group[g] != 0:
+            continue
+        p = (np.asarray(points_W, float) - d.geom_xpos[g]) @ d.geom_xmat[g].reshape(3, 3)  # in the geom's frame
+        size, kind = m.geom_size[g], m.geom_type[g]
+        if kind == mujoco.mjtGeom.mjGEOM_BOX:
+            near |= np.all(np.abs(p) <= size + margin, axis=1)
+        elif kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
+            near |= (np.hypot(p[:, 0], p[:, 1]) <= size[0] + margin) & (np.abs(p[:, 2]) <= size[1] + margin)
+        elif kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            axial = np.clip(p[:, 2], -size[1], size[1])
+            near |= np.linalg.norm(p - np.column_stack([np.zeros((len(p), 2)), axial]), axis=1) <= size[0] + margin
+        else:
+            raise ValueError(f"fixture geom {m.geom(g).name!r}: type {mujoco.mjtGeom(kind).name} is not handled here")
+    return near

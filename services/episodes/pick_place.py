@@ -43,6 +43,7 @@ from common.errors import INFRASTRUCTURE, ErrorCode, KpamError
 from common.geometry import apply, inv, make_X, rot_axis_angle
 from common.messages import (CollisionScene, CompleteRequest, DetectReply, DetectRequest, ExecStatus, FitTemplateRequest,
                              FixtureSpec, FuseRequest, GraspReply, GraspRequest, KpamRequest, PathKind, TriangleMesh)
+from common.objects.fixtures import near_fixtures
 from common.objects.mug import is_small
 from common.objects.registry import get_category
 from common.robot.gripper import GRIP_FORCE, gripper_corners_G
@@ -68,6 +69,8 @@ N_VIEWS = 3  # aimed views fused
 MAX_GRASPS = 24  # grasp candidates asked for (each with IK); the first that `_placeable` accepts is used (a lying
 # mug's first 8 can all be body grasps low enough to set the hand on the shelf at the place)
 DROOP_MAX = 0.01  # [m] a larger static tcp error at the approach is not droop (a contact?): not compensated
+FIXTURE_MARGIN = 0.01  # [m] instance points this near a known fixture are the fixture's (val trial 0 of seed 1, lying:
+# a lying mug against the shelf's side took 271 of its points, 8 cm of them beyond its end, into the lying refit)
 FACING = {"mug": "handle_center", "shoe": "heel_top"}  # the keypoint whose side the views favour
 SETTLE_MAX_S = 1.0  # [s] simulated: the longest hold before looking (a dropped lying object comes to rest) and after the
 # release (a placed object tips or swings)
@@ -319,6 +322,12 @@ class _Episode:
             raise EpisodeFailed("planning", "no aimed wrist-camera view of the object is reachable")
         return replies
 
+    def instance_points(self, replies: list[DetectReply]) -> np.ndarray:
+        """The replies' instance clouds together, less the points within FIXTURE_MARGIN of a known fixture (the table
+        aside): the segmentation can merge a shelf's side that the object lies against into its cluster."""
+        points_W = np.vstack([r.points_W for r in replies])
+        return points_W[~near_fixtures(points_W, self.fixtures, FIXTURE_MARGIN)]
+
     def aimed_paths(self, coarse_W: dict[str, np.ndarray], n: int):
         """Joint paths to up to ``n`` aimed views at the coarse keypoints' centroid (the first reachable
         roll of each direction, the category's FACING keypoint's side first; a mug that lies: from beyond each end
@@ -343,7 +352,7 @@ class _Episode:
     def look_around(self, coarse_W: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray, float, bool]:
         """N_VIEWS aimed views, fused by perception: (keypoints, the clouds together, mean latency [s], ends refit)."""
         replies = self.aimed_looks(coarse_W)
-        points_W = np.vstack([r.points_W for r in replies])
+        points_W = self.instance_points(replies)
         fused = phase("perception", self.stack.fuse, FuseRequest(
             self.category, {k: np.stack([r.keypoints_W[k] for r in replies]) for k in replies[0].keypoints_W}, points_W))
         return fused.keypoints_W, points_W, float(np.mean([r.latency_s for r in replies])), fused.ends_refit
@@ -645,7 +654,7 @@ def _overview_pose(ep: _Episode) -> np.ndarray:
 def _cloud(ep: _Episode, keypoints_W: dict[str, np.ndarray]) -> np.ndarray:
     """The instance's cloud from the N_VIEWS aimed views at ``keypoints_W`` that perception would take,
     segmented without its keypoint network: what the grasp planner needs when the keypoints are given."""
-    return np.vstack([r.points_W for r in ep.aimed_looks(keypoints_W, keypoints=False)])
+    return ep.instance_points(ep.aimed_looks(keypoints_W, keypoints=False))
 
 
 def _weight_felt(state) -> float:

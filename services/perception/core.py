@@ -64,10 +64,9 @@ class PerceptionCore:
 
     @staticmethod
     def fuse(req: FuseRequest) -> FuseReply:
-        """The per-axis median of each keypoint over the views; a lying object's end keypoints refit to the cloud."""
-        median_W = {k: np.median(v, axis=0) for k, v in req.keypoints_W.items()}
-        keypoints_W, refit = refit_lying_ends(req.category, median_W, req.points_W)
-        return FuseReply(keypoints_W, refit)
+        """The per-axis median of each keypoint over the views; a lying object's end keypoints refit to the cloud
+        (``refit_lying_ends``: then the median of the views that agree with it)."""
+        return FuseReply(*refit_lying_ends(req.category, req.keypoints_W, req.points_W))
 
     def complete(self, req: CompleteRequest) -> ObjectModel:
         """The instance's keypoints and its completed mesh in W (``kpam train shape`` weights)."""

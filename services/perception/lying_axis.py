@@ -10,9 +10,11 @@ The ends are the END_PERCENTILES of the kept points along it. Which end is which
 face, where the views see it (points within FACE_BAND of one end and FACE_RADIUS of the axis, at least
 MIN_FACE_POINTS and FACE_RATIO times the other end's: a mug's bottom is a disk, its rim an open ring);
 else the network's detection (on 80 lying val looks the network swapped them 12 times; the face
-decided 28 looks, all rightly, and put 4 of the 12 right). The detection stands where the object is not lying, the cloud is too small, no
-profile is a circle within MAX_FIT_COST of RADIUS_RANGE whose points span MIN_ARC of it, or the
-detected axis is more than MAX_TURN off the fitted one (then its order of the ends means nothing).
+decided 28 looks, all rightly, and put 4 of the 12 right). The detection is the per-axis median of the
+views that agree with the fit (their axis within MAX_TURN of it and at least MIN_VIEW_LENGTH of its length:
+a view whose ends collapsed says nothing of their order), else of all views. It stands where the object is
+not lying, the cloud is too small, no profile is a circle within MAX_FIT_COST of RADIUS_RANGE whose points
+span MIN_ARC of it, or the detected axis is more than MAX_TURN off the fitted one.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ MAX_FIT_COST = 0.003  # [m] mean distance of the kept points to the best circle
 RADIUS_RANGE = (0.015, 0.08)  # [m] a plausible body radius (mugs: 3-6 cm)
 MIN_ARC = np.radians(60.0)  # [rad] the kept points' angular extent about the circle's centre (5th-95th percentile)
 MAX_TURN = np.radians(60.0)  # [rad] between the detected and the fitted axis
+MIN_VIEW_LENGTH = 0.5  # [-] of the fitted length: a view's detected axis at least this long can agree with the fit
 MIN_POINTS = 200
 FACE_BAND = 0.005  # [m] along the axis from an end: a closed end's face
 FACE_RADIUS = 0.35  # [-] of the fit radius: a face's points near the axis (an open end's inner wall is farther out)
@@ -78,32 +81,44 @@ def fit_horizontal_cylinder(points_W: np.ndarray) -> CylinderFit:
     return best
 
 
-def refit_lying_ends(category: str, keypoints_W: dict[str, np.ndarray], points_W: np.ndarray
+def refit_lying_ends(category: str, views_W: dict[str, np.ndarray], points_W: np.ndarray
                      ) -> tuple[dict[str, np.ndarray], bool]:
-    """``keypoints_W`` with the category's LYING_AXES ends moved onto the cylinder fit of its cloud
-    ``points_W`` (N, 3) [m] in W (non-finite points dropped), and whether they were; unchanged (False)
-    where the detected axis is steeper than LYING_TILT, under MIN_POINTS points are left, or the fit
-    fails the module's checks."""
+    """The keypoints of several views' detections ``views_W`` (per keypoint an (n_views, 3) array [m] in W): their
+    per-axis median, or where the category's LYING_AXES ends refit to the cylinder of its cloud ``points_W``
+    (N, 3) [m] in W (non-finite points dropped), the median of the views that agree with the fit, its ends moved
+    onto the fit; and whether they were. Unrefit (False) where the median's axis is steeper than LYING_TILT,
+    under MIN_POINTS points are left, or the fit fails the module's checks."""
+    views_W = {k: np.asarray(v, float).reshape(-1, 3) for k, v in views_W.items()}
+    median_W = {k: np.median(v, axis=0) for k, v in views_W.items()}
     if category not in LYING_AXES:
-        return keypoints_W, False
+        return median_W, False
     first, second = LYING_AXES[category]
-    detected = np.asarray(keypoints_W[second], float) - np.asarray(keypoints_W[first], float)
+    detected = median_W[second] - median_W[first]
     points_W = np.asarray(points_W, float).reshape(-1, 3)
     points_W = points_W[np.isfinite(points_W).all(axis=1)]
     norm = np.linalg.norm(detected)
     if not norm > 0.0 or abs(detected[2]) / norm > np.sin(LYING_TILT) or len(points_W) < MIN_POINTS:
-        return keypoints_W, False
+        return median_W, False
     fit = fit_horizontal_cylinder(points_W)
-    plausible = (fit.cost <= MAX_FIT_COST and RADIUS_RANGE[0] <= fit.radius <= RADIUS_RANGE[1] and fit.arc >= MIN_ARC
-                 and abs(fit.axis_W @ detected) / norm >= np.cos(MAX_TURN))
-    if not plausible:
-        return keypoints_W, False
+    if not (fit.cost <= MAX_FIT_COST and RADIUS_RANGE[0] <= fit.radius <= RADIUS_RANGE[1] and fit.arc >= MIN_ARC):
+        return median_W, False
+    lo, hi = np.percentile((points_W[fit.kept] - fit.p_W) @ fit.axis_W, END_PERCENTILES)
+    axes = views_W[second] - views_W[first]
+    lengths = np.linalg.norm(axes, axis=1)
+    agree = (np.abs(axes @ fit.axis_W) >= np.cos(MAX_TURN) * lengths) & (lengths >= MIN_VIEW_LENGTH * (hi - lo))
+    if agree.any():
+        median_W = {k: np.median(v[agree], axis=0) for k, v in views_W.items()}
+        detected = median_W[second] - median_W[first]
+        norm = np.linalg.norm(detected)
+    if not abs(fit.axis_W @ detected) >= np.cos(MAX_TURN) * norm:
+        return median_W, False
     axis = fit.axis_W if fit.axis_W @ detected >= 0.0 else -fit.axis_W
-    lo, hi = np.percentile((points_W[fit.kept] - fit.p_W) @ axis, END_PERCENTILES)
+    if axis @ fit.axis_W < 0.0:
+        lo, hi = -hi, -lo
     at_lo, at_hi = end_faces(points_W, fit, axis, lo, hi)
     if at_hi >= max(MIN_FACE_POINTS, FACE_RATIO * at_lo):
         lo, hi = hi, lo  # the closed end's face is where the network put the open end
-    return {**keypoints_W, first: fit.p_W + lo * axis, second: fit.p_W + hi * axis}, True
+    return {**median_W, first: fit.p_W + lo * axis, second: fit.p_W + hi * axis}, True
 
 
 def end_faces(points_W: np.ndarray, fit: CylinderFit, axis_W: np.ndarray, lo: float, hi: float) -> tuple[int, int]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.perception.lying_axis import fit_horizontal_cylinder, refit_lying_ends
+from services.perception.lying_axis import MAX_TURN, fit_horizontal_cylinder, refit_lying_ends
 
 RADIUS, LENGTH = 0.04, 0.10  # [m]
 BOTTOM_W = np.array([0.55, -0.03, RADIUS])  # [m] a lying mug rests on its side: the axis at its radius
@@ -101,4 +101,22 @@ def test_the_detection_stands_where_the_refit_does_not_apply():
              "few points": ("mug", lying, cloud[:150]), "a category that never lies": ("shoe", lying, cloud)}
     for what, (category, keypoints_W, points_W) in cases.items():
         same, used = refit_lying_ends(category, keypoints_W, points_W)
-        assert not used and same is keypoints_W, what
+        assert not used and all(np.array_equal(same[k], keypoints_W[k]) for k in keypoints_W), what
+
+
+def test_the_views_that_agree_with_the_fit_decide_the_order_where_the_others_collapsed():
+    cloud, top_W = lying_mug_cloud(1.9, np.random.default_rng(5))
+    right = {"bottom_center": BOTTOM_W + [0.004, 0.0, 0.0], "top_center": top_W + [0.0, 0.004, 0.0],
+             "handle_center": (BOTTOM_W + top_W) / 2.0 + [0.0, 0.0, 0.07]}
+    turned = collapsed_detection(top_W, np.radians(80.0))  # its own axis says nothing, its order less
+    swapped = {**turned, "bottom_center": turned["top_center"], "top_center": turned["bottom_center"]}
+    views = {k: np.stack([turned[k], right[k], swapped[k]]) for k in right}
+    median = {k: np.median(v, axis=0) for k, v in views.items()}
+    axis = median["top_center"] - median["bottom_center"]
+    true_axis = (top_W - BOTTOM_W) / LENGTH
+    assert abs(axis @ true_axis) < np.cos(MAX_TURN) * np.linalg.norm(axis)  # the median of all three: no axis
+    refit, used = refit_lying_ends("mug", views, cloud)
+    assert used
+    assert np.linalg.norm(refit["bottom_center"] - BOTTOM_W) < 0.008  # [m]
+    assert np.linalg.norm(refit["top_center"] - top_W) < 0.008
+    np.testing.assert_array_equal(refit["handle_center"], right["handle_center"])  # the agreeing view's
