@@ -79,7 +79,7 @@ def test_the_look_confirms_an_object_where_it_is_and_not_where_it_is_not(seed):
 def test_a_grasp_that_holds_nothing_is_tried_again_from_a_new_look():
     from services.evaluate import trial_seed
 
-    seed = trial_seed(1, 10)  # trial 10 of `kpam eval mug_on_shelf --start lying --geometry none --split val --seed 1`: the
+    seed = trial_seed(1, 4)  # trial 4 of `kpam eval mug_on_shelf --start lying --geometry none --split val --seed 1`: the
     # pads close on nothing
     scene = draw_scene_sample("mug", "val", seed, lying=True)
     # ch. 3's pipeline (collision-aware, this lying mug's pre-grasp has no path: no grasp is tried)

@@ -12,7 +12,7 @@ from common.objects.registry import get_category
 from common.camera import depth_points_W
 from services.datagen.views import generate
 from services.planner.grasp import (BODY_RAISES, PRECISE_LEVER_MAX, PRECISE_WEIGHT, RIM_DEPTH, RIM_TILTS, _handle_candidates,
-                                    gripper_corners_G, new_rejections, plan_mug_grasp, precise_term)
+                                    fit_fingers, gripper_corners_G, new_rejections, plan_mug_grasp, precise_term)
 from tests.grasp_checks import check_ik_reaches_the_grasp, check_sorted_and_deterministic
 
 KEYPOINT_NAMES = get_category("mug").keypoint_names
@@ -215,7 +215,11 @@ def test_a_lying_mug_whose_handle_points_up_can_be_held_by_it_from_above():
         assert c.X_WG[:3, 2] @ [0.0, 0.0, -1.0] > np.cos(np.radians(15.0))  # from above, along the handle
         assert abs(c.X_WG[:3, 1] @ [1.0, 0.0, 0.0]) < 1e-6  # the pads close across the handle's plane
         assert c.width_open < 0.06  # the handle between the pads, not the body (7 cm or more across)
-    body_only = plan_mug_grasp(points_W, keypoints_W, seed=0, lying_grasp="body")
+    try:
+        body_only = plan_mug_grasp(points_W, keypoints_W, seed=0, lying_grasp="body")
+    except KpamError as exc:  # nothing feasible: what was searched is rim and body grasps, no handle grasp
+        assert exc.code is ErrorCode.UNREACHABLE and "handle" not in exc.message
+        body_only = []
     assert not any(np.linalg.norm(c.X_WG[:3, 3] - handle_W) < 0.04 and c.X_WG[2, 3] > handle_W[2] for c in body_only)
 
 
@@ -223,3 +227,20 @@ def test_a_handle_that_does_not_point_up_is_not_held():
     points_W, keypoints_W = _lying_mug(np.radians(90.0))
     feasible, searched = _handle_candidates(points_W, keypoints_W, 0.0, new_rejections())
     assert not feasible and "does not point up" in searched
+
+
+def test_a_grasp_whose_approach_rises_from_the_table_is_rejected_by_its_pre_grasp():
+    """The pads on a thin wall 15 cm up: approached level, the hand stays clear of the table all the way; approached
+    rising 45 deg from below, the grasp is clear but its pre-grasp, 10 cm back along the approach, is in the table."""
+    g = np.linspace(-0.008, 0.008, 5)
+    wall_G = np.array([[x, y, z] for x in g for y in (-0.001, 0.001) for z in 1.5 * g])  # between the pads
+    for rise, rejection in ((0.0, None), (np.radians(45.0), "pre-grasp near the table")):
+        approach = np.array([np.cos(rise), 0.0, np.sin(rise)])
+        R = np.column_stack([np.cross([0.0, 1.0, 0.0], approach), [0.0, 1.0, 0.0], approach])
+        X_WG = make_X(R, [0.5, 0.0, 0.15])
+        rejected = new_rejections()
+        fit = fit_fingers(X_WG, apply(X_WG, wall_G), 0.002, np.ones(len(wall_G), bool), 0.0, rejected)
+        if rejection is None:
+            assert fit is not None and not any(rejected.values())
+        else:
+            assert fit is None and rejected == {**new_rejections(), rejection: 1}
