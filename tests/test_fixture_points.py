@@ -6,11 +6,13 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from common.messages import FixtureKind
 from common.objects.fixtures import near_fixtures
 from common.scenes import tabletop_fixtures
 from services.episodes.pick_place import FIXTURE_MARGIN, _Episode
+from services.episodes.toolkit import EpisodeFailed
 
 FIXTURES = tabletop_fixtures()  # the shelf's board spans y in [-0.62, -0.22] at x in [0.33, 0.57]; the rack's post at (0.5, 0.38)
 
@@ -36,3 +38,10 @@ def test_the_episodes_instance_cloud_leaves_out_a_shelfs_side_it_merged():
     kept = _Episode.instance_points(SimpleNamespace(fixtures=FIXTURES), replies)
     assert FIXTURE_MARGIN >= 0.005 and len(kept) == len(mug_W)
     np.testing.assert_array_equal(kept, mug_W)
+
+
+def test_a_cloud_all_on_a_fixture_is_a_perception_failure():
+    side_W = np.column_stack([np.linspace(0.33, 0.43, 50), np.full(50, -0.22), np.linspace(0.0, 0.07, 50)])
+    with pytest.raises(EpisodeFailed) as exc:
+        _Episode.instance_points(SimpleNamespace(fixtures=FIXTURES), [SimpleNamespace(points_W=side_W)])
+    assert exc.value.category == "perception" and "50 points" in exc.value.reason

@@ -324,9 +324,14 @@ class _Episode:
 
     def instance_points(self, replies: list[DetectReply]) -> np.ndarray:
         """The replies' instance clouds together, less the points within FIXTURE_MARGIN of a known fixture (the table
-        aside): the segmentation can merge a shelf's side that the object lies against into its cluster."""
+        aside): the segmentation can merge a shelf's side that the object lies against into its cluster. A perception
+        failure where none is left: what the views segmented is a fixture, or the object rests on one."""
         points_W = np.vstack([r.points_W for r in replies])
-        return points_W[~near_fixtures(points_W, self.fixtures, FIXTURE_MARGIN)]
+        kept = points_W[~near_fixtures(points_W, self.fixtures, FIXTURE_MARGIN)]
+        if not len(kept):
+            raise EpisodeFailed("perception", f"the views' instance cloud ({len(points_W)} points) lies within "
+                                              f"{FIXTURE_MARGIN * 100:.0f} cm of the fixtures: no object to plan on")
+        return kept
 
     def aimed_paths(self, coarse_W: dict[str, np.ndarray], n: int):
         """Joint paths to up to ``n`` aimed views at the coarse keypoints' centroid (the first reachable
