@@ -14,7 +14,7 @@ from common.scenes import tabletop_fixtures
 from services.episodes.pick_place import FIXTURE_MARGIN, _Episode
 from services.episodes.toolkit import EpisodeFailed
 
-FIXTURES = tabletop_fixtures()  # the shelf's board spans y in [-0.62, -0.22] at x in [0.33, 0.57]; the rack's post at (0.5, 0.38)
+FIXTURES = tabletop_fixtures()  # the shelf's board: y in [-0.62, -0.22], x in [0.33, 0.57]; the rack's post at (0.5, 0.38)
 
 
 def test_points_within_the_margin_of_a_fixtures_primitive_are_near_it_and_the_table_is_left_out():
