@@ -11,7 +11,7 @@ import pytest
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import make_X, rot_axis_angle
-from services.episodes.pick_place import LIFT_HEIGHTS, _free_pre_grasp, _placeable
+from services.episodes.pick_place import APPROACH_TRIES, LIFT_HEIGHTS, _free_pre_grasp, _placeable
 from services.episodes.toolkit import EpisodeFailed
 from common.tasks import load_task
 from services.episodes.task import BoundTask
@@ -55,14 +55,14 @@ def _place(planner: ScriptedPlanner, spec=SHELF, T_action=np.eye(4)):
 
 def test_a_grasp_that_reaches_at_kpams_yaw_is_taken_without_turning():
     planner = ScriptedPlanner(reach_yaw=np.pi)
-    i, T, turn = _place(planner)
+    i, T, turn, _ = _place(planner)
     assert (i, turn) == (1, 0.0) and np.array_equal(T, np.eye(4))
     assert len(planner.asked) == 2  # both grasps at kPAM's yaw, no turn tried
 
 
 def test_where_no_grasp_reaches_at_kpams_yaw_the_first_turn_that_reaches_is_taken():
     planner = ScriptedPlanner(reach_yaw=np.radians(90.0))
-    i, T, turn = _place(planner)
+    i, T, turn, _ = _place(planner)
     angles = list(SHELF.episode.yaw_search.angles)
     assert turn == pytest.approx(np.radians(90.0)) and i == 0
     assert len(planner.asked) == 2 * (1 + angles.index(turn)) + 1  # kPAM's and the earlier turns for both grasps first
@@ -91,7 +91,7 @@ def test_a_grasp_whose_gripper_would_reach_below_the_support_is_skipped():
     low = SimpleNamespace(**{**vars(GRASPS), "X_WG": GRASPS.X_WG.copy()})
     low.X_WG[0, 2, 3] = 0.015  # [m] the pads' centre 1.5 cm above the board: the fingertips 0.3 cm below it
     planner = ScriptedPlanner(reach_yaw=0.0)  # only the low grasp's yaw reaches, untouched by the turns
-    i, _, turn = _placeable(SimpleNamespace(stack=planner, task=SHELF, seed=0), low, np.eye(4), KEYPOINTS_W)
+    i, _, turn, _ = _placeable(SimpleNamespace(stack=planner, task=SHELF, seed=0), low, np.eye(4), KEYPOINTS_W)
     assert i == 1 and turn == pytest.approx(np.pi)  # the other grasp, turned to the reachable yaw
     assert len(planner.asked) == 2 + list(SHELF.episode.yaw_search.angles).index(turn)  # the low one never reached IK
     both = SimpleNamespace(**{**vars(GRASPS), "X_WG": low.X_WG.copy()})
@@ -140,7 +140,7 @@ def _pre_grasp_episode(free):
 
 def test_a_placeable_grasp_without_a_free_pre_grasp_gives_way_to_the_next_placeable_one():
     ep = _pre_grasp_episode(free={1})
-    i, _, turn, path = _free_pre_grasp(ep, GRASPS, np.eye(4), KEYPOINTS_W, obstacles_W=[])
+    (i, _, turn, _), path = _free_pre_grasp(ep, GRASPS, np.eye(4), KEYPOINTS_W, obstacles_W=[])
     # grasp 0 reaches at kPAM's yaw but its pre-grasp has no path; grasp 1 reaches once turned by 180 degrees
     assert (i, ep.asked) == (1, [0, 1]) and turn == pytest.approx(np.pi) and np.all(path == 1.0)
     assert ep.widths == [0.09, 0.07]  # each planned with the fingers as the pick opens them for it
@@ -152,3 +152,36 @@ def test_where_no_placeable_grasp_has_a_free_pre_grasp_the_last_pre_grasp_failur
         _free_pre_grasp(ep, GRASPS, np.eye(4), KEYPOINTS_W, obstacles_W=[])
     assert exc.value.category == "planning" and exc.value.reason == "pre-grasp: unreachable: scripted for grasp 1"
     assert ep.asked == [0, 1]  # each placeable grasp's pre-grasp planned once (the turns yield them again)
+
+
+class ConfigurationPlanner(ScriptedPlanner):
+    """Reaches every approach pose in the configuration it is seeded with; the place line (to a grasp pose: T_action
+    is the identity) has a path only from an approach configuration whose first joint is positive (the others put,
+    say, the wrist camera in the table); every other line has one."""
+
+    def ik(self, X_WG, q_seed=None, seed=0):
+        self.asked.append(np.array(q_seed))
+        return SimpleNamespace(q=np.array(q_seed))
+
+    def plan(self, q, X_WG, kind, seed=0, collision=None):
+        if q[0] <= 0.0 and any(np.allclose(X_WG, X) for X in GRASPS.X_WG):
+            raise KpamError(ErrorCode.UNREACHABLE, "the cartesian path collides (scripted)")
+        return SimpleNamespace(path=np.tile(q, (2, 1)))
+
+
+def _aware_episode(planner):
+    return SimpleNamespace(stack=planner, task=BoundTask(load_task("mug_on_rack"), FRAMES), seed=3,
+                           robot_scene=lambda width: None)
+
+
+def test_collision_aware_a_blocked_place_line_is_tried_again_from_other_arm_configurations():
+    planner = ConfigurationPlanner(reach_yaw=0.0)
+    placeable = _placeable(_aware_episode(planner), GRASPS, np.eye(4), KEYPOINTS_W, aware=True)
+    assert placeable.chosen == 0 and planner.asked[0][0] == 0.0  # the grasp's own configuration first
+    assert 1 < len(planner.asked) <= APPROACH_TRIES  # then random ones, until one's place line has a path
+    np.testing.assert_array_equal(placeable.q_approach, planner.asked[-1])  # the transfer is seeded with it
+    assert placeable.q_approach[0] > 0.0
+    unaware = ConfigurationPlanner(reach_yaw=0.0)
+    with pytest.raises(EpisodeFailed):  # without the fixtures, the grasp's own configuration only
+        _placeable(_aware_episode(unaware), GRASPS, np.eye(4), KEYPOINTS_W)
+    assert len(unaware.asked) == len(GRASPS.X_WG)

@@ -35,6 +35,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import trimesh
@@ -96,6 +97,9 @@ HELD_LOAD_MIN = 0.5  # [N] the wrist must feel at least this much more weight af
 HELD_WIDTH_MIN = 0.002  # [m] pads closer than this hold nothing
 LIFT_HEIGHTS = (LIFT_HEIGHT, 0.06, 0.04)  # [m] the lift after closing, the first with a straight path (val lying seed 1:
 # 4 of 40 stand-up lifts broke at 70-100 % of LIFT_HEIGHT); the weight check and a collision-aware transfer need no more
+APPROACH_TRIES = 4  # collision-aware: arm configurations at a grasp's approach pose (seeded by the grasp's own, then
+# random ones) whose place and retreat lines are tried, in turn (the first IK solution of a turned place can put the
+# wrist camera in the table)
 PRE_GRASP_TRIES = 8  # placeable grasps whose collision-aware pre-grasp is planned, in turn, before the episode fails
 SUPPORT_CLEARANCE = 0.01  # [m] the gripper's boxes at the place pose stay this far above the task's support surface
 PERCEPTION_TOL = 0.02  # [m] a failed episode whose worst keypoint error exceeds this is a perception failure
@@ -578,8 +582,7 @@ class _Plan:
     """A pick and place of ``ep.task`` as planned, before anything moved."""
 
     grasps: GraspReply
-    chosen: int  # the grasp candidate
-    T_action: np.ndarray  # (4, 4) in W, at the chosen place yaw
+    placeable: Placeable  # the chosen grasp candidate, its place yaw and approach configuration
     pre_grasp: np.ndarray | None  # the collision-aware path to the pre-grasp (None: a joint move)
     aware: bool  # collision-aware (the options' geometry is not "none")
     mesh_W: TriangleMesh | None  # the object's geometry the planner knows (None: none)
@@ -610,20 +613,20 @@ def _plan(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPla
                                                             lying_grasp=ep.task.episode.lying_grasp))
     aware = options.geometry != "none"
     if aware:
-        chosen, T_action, turn, pre_grasp = _free_pre_grasp(ep, grasps, sol.T_action, keypoints_W,
-                                                            [mesh_W] if mesh_W is not None else [])
+        placeable, pre_grasp = _free_pre_grasp(ep, grasps, sol.T_action, keypoints_W, [mesh_W] if mesh_W is not None else [])
     else:
-        (chosen, T_action, turn), pre_grasp = _placeable(ep, grasps, sol.T_action, keypoints_W), None
-    result.place_yaw_deg = float(np.degrees(turn))
+        placeable, pre_grasp = _placeable(ep, grasps, sol.T_action, keypoints_W), None
+    result.place_yaw_deg = float(np.degrees(placeable.turn))
     clock.lap("plan")
-    return _Plan(grasps, chosen, T_action, pre_grasp, aware, mesh_W)
+    return _Plan(grasps, placeable, pre_grasp, aware, mesh_W)
 
 
 def _execute(ep: _Episode, plan: _Plan, result: PickPlaceResult, clock: Clock) -> np.ndarray:
     """Pick and place as planned: the gripper's measured pose at release."""
-    _pick(ep, plan.grasps, plan.chosen, plan.pre_grasp, plan.mesh_W)
+    chosen = plan.placeable.chosen
+    _pick(ep, plan.grasps, chosen, plan.pre_grasp, plan.mesh_W)
     clock.lap("pick")
-    X_WG_released = _place(ep, plan.T_action, plan.grasps.width_open[plan.chosen], plan.grasps.q[plan.chosen], result,
+    X_WG_released = _place(ep, plan.placeable.T_action, plan.grasps.width_open[chosen], plan.placeable.q_approach, result,
                            plan.aware, plan.mesh_W)
     clock.lap("place")
     return X_WG_released
@@ -688,22 +691,31 @@ def _blame(result: PickPlaceResult, category: str) -> str:
     return "perception" if errors and max(errors.values()) > PERCEPTION_TOL else category
 
 
+class Placeable(NamedTuple):
+    """A grasp candidate that can be placed, as ``_placeables`` found it."""
+
+    chosen: int  # the grasp candidate
+    T_action: np.ndarray  # (4, 4) in W, at the place yaw
+    turn: float  # [rad] the yaw search's turn of kPAM's T_action
+    q_approach: np.ndarray  # [rad] the arm at the approach pose, from which the place and retreat lines have paths
+
+
 def _placeable(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray],
-               aware: bool = False) -> tuple[int, np.ndarray, float]:
-    """The first of ``_placeables``: (the candidate, its T_action, the turn [rad])."""
+               aware: bool = False) -> Placeable:
+    """The first of ``_placeables``."""
     return next(_placeables(ep, grasps, T_action, keypoints_W, aware))
 
 
 def _placeables(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray],
-                aware: bool = False) -> Iterator[tuple[int, np.ndarray, float]]:
+                aware: bool = False) -> Iterator[Placeable]:
     """The grasp candidates whose own straight lines have paths (``_grasp_lines_blocked``), whose gripper, at the
     place pose T_action X_WG, stays SUPPORT_CLEARANCE above the task's support surface (a mug held low on its body
     would set the hand on the shelf), whose approach pose (the place pose shifted) has IK and whose place and
-    retreat lines have Cartesian paths from there (``aware``: that keep the robot clear of the fixtures), in turn:
-    at kPAM's T_action, then at the turns of the task's yaw search. Yields (the candidate, its T_action, the turn
-    [rad]); a planning failure, with the last reason, where it yields none. Approximations: the fingers are taken
-    at the candidate's opening width (conservative: they close on the object), the carry may reach the approach in
-    another arm configuration, and the droop shift is not known yet."""
+    retreat lines have Cartesian paths from there (``aware``: that keep the robot clear of the fixtures, from the
+    first of up to APPROACH_TRIES arm configurations), in turn: at kPAM's T_action, then at the turns of the task's
+    yaw search; a planning failure, with the last reason, where it yields none. Approximations: the fingers are
+    taken at the candidate's opening width (conservative: they close on the object), and the droop shift is not
+    known yet."""
     turns = [(T_action, 0.0), *ep.task.yaw_turns(T_action, keypoints_W)]
     corners_G = [gripper_corners_G(float(w)) for w in grasps.width_open]
     reason, found = "", False
@@ -721,18 +733,21 @@ def _placeables(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[st
                 reason = f"the gripper would reach {clearance * 100:.1f} cm above the {ep.task.episode.support_frame} at the place"
                 continue
             X_WG_approach = _shifted(X_WG_place, ep.task.approach_shift_W())
-            try:
-                fixtures = ep.robot_scene(float(grasps.width_open[i])) if aware else None
-                q = ep.stack.ik(X_WG_approach, q_seed=grasps.q[i], seed=ep.seed).q
-                q = ep.stack.plan(q, X_WG_place, PathKind.CARTESIAN, seed=ep.seed, collision=fixtures).path[-1]
-                ep.stack.plan(q, _retreat(X_WG_place, RETREATS[-1]), PathKind.CARTESIAN, seed=ep.seed, collision=fixtures)
-            except KpamError as exc:
-                if exc.code is not ErrorCode.UNREACHABLE:
-                    raise
-                reason = exc.message
-                continue
-            found = True
-            yield i, T, angle
+            fixtures = ep.robot_scene(float(grasps.width_open[i])) if aware else None
+            rng = np.random.default_rng(ep.seed)
+            for q_seed in [grasps.q[i]] + [rng.uniform(Q_MIN, Q_MAX) for _ in range(APPROACH_TRIES - 1 if aware else 0)]:
+                try:
+                    q_approach = ep.stack.ik(X_WG_approach, q_seed=q_seed, seed=ep.seed).q
+                    q = ep.stack.plan(q_approach, X_WG_place, PathKind.CARTESIAN, seed=ep.seed, collision=fixtures).path[-1]
+                    ep.stack.plan(q, _retreat(X_WG_place, RETREATS[-1]), PathKind.CARTESIAN, seed=ep.seed, collision=fixtures)
+                except KpamError as exc:
+                    if exc.code is not ErrorCode.UNREACHABLE:
+                        raise
+                    reason = exc.message
+                    continue
+                found = True
+                yield Placeable(i, T, angle, q_approach)
+                break
     if not found:
         yaws = f" at {len(turns)} yaws" if len(turns) > 1 else ""
         raise EpisodeFailed("planning", f"none of the {len(grasps.X_WG)} grasp candidates reaches its approach pose with "
@@ -755,19 +770,20 @@ def _grasp_lines_blocked(ep: _Episode, grasps, i: int) -> str:
 
 
 def _free_pre_grasp(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray],
-                    obstacles_W: list[TriangleMesh]) -> tuple[int, np.ndarray, float, np.ndarray]:
+                    obstacles_W: list[TriangleMesh]) -> tuple[Placeable, np.ndarray]:
     """The first of the collision-aware ``_placeables`` whose pre-grasp has a FREE path around the fixtures and
     ``obstacles_W`` with the fingers at the grasp's opening width, as ``_pick`` opens them before it (to an IK goal
     seeded by the grasp's own configuration, so that the approach line starts near it), at most PRE_GRASP_TRIES
-    distinct grasps: (the candidate, its T_action, the turn [rad], the path); the last pre-grasp's planning failure
-    where none has (a lying mug's first grasp can leave the hand on the table or the arm in a fixture)."""
+    distinct grasps: (the placeable, the path); the last pre-grasp's planning failure where none has (a lying mug's
+    first grasp can leave the hand on the table or the arm in a fixture)."""
     failure, tried = None, set()  # _placeables raises where it yields none, so a finished loop has a failure
-    for i, T, angle in _placeables(ep, grasps, T_action, keypoints_W, aware=True):
+    for placeable in _placeables(ep, grasps, T_action, keypoints_W, aware=True):
+        i = placeable.chosen
         if i in tried:  # the pre-grasp is the same at every turn of the place
             continue
         try:
             collision = ep.collision_scene(obstacles_W, gripper_width=float(grasps.width_open[i]))
-            return i, T, angle, ep.plan(grasps.X_WG_pre[i], PathKind.FREE, "pre-grasp", collision, grasps.q[i])
+            return placeable, ep.plan(grasps.X_WG_pre[i], PathKind.FREE, "pre-grasp", collision, grasps.q[i])
         except EpisodeFailed as exc:
             if exc.category != "planning":
                 raise
@@ -830,19 +846,19 @@ def _lift(ep: _Episode, X_WG: np.ndarray, drop: float = 0.0):
             return ep.follow(path, "lift", "grasp", speed=0.2).state
 
 
-def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, q_grasp: np.ndarray, result: PickPlaceResult,
+def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, q_approach: np.ndarray, result: PickPlaceResult,
            aware: bool, mesh_W: TriangleMesh | None) -> np.ndarray:
     """To the approach pose: ``aware``, by a FREE path around the fixtures carrying ``mesh_W`` (None: the object's
     geometry unknown); else up to the carry height, over to above the approach pose, down to it (no planner sees
     the fixtures: the carry height and straight lines keep the load clear of them). Then a droop correction;
     place, release, retreat (10 cm, else 5 cm, else 5 cm by a joint move; where it stops on contact, again with
     the gripper fully open: ``result.retreat_reopened``); returns the gripper's measured pose at release. The
-    transfer's goal IK is seeded by the grasp's configuration ``q_grasp``, as ``_placeable`` checked it."""
+    transfer's goal IK is seeded by the approach configuration ``q_approach`` that ``_placeable`` checked."""
     X_WG_place = T_action @ ep.X_WG_held
     X_WG_approach = _shifted(X_WG_place, ep.task.approach_shift_W())
     if aware:
         arrived = ep.move(X_WG_approach, PathKind.FREE, "transfer", "execution", speed=CARRY_SPEED,
-                          collision=ep.collision_scene(held_W=mesh_W), q_seed_goal=q_grasp, claim=True)
+                          collision=ep.collision_scene(held_W=mesh_W), q_seed_goal=q_approach, claim=True)
     else:
         up, over = _carry_poses(ep, X_WG_approach)
         ep.carry(up, "carry up")
