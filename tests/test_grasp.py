@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -11,7 +13,7 @@ from common.objects.mug import mug_trimesh
 from common.objects.registry import get_category
 from common.camera import depth_points_W
 from services.datagen.views import generate
-from services.planner.grasp import (BODY_RAISES, PRECISE_LEVER_MAX, PRECISE_WEIGHT, RIM_DEPTH, RIM_TILTS, _handle_candidates,
+from services.planner.grasp import (AXIAL_DEPTHS, BODY_RAISES, PRECISE_LEVER_MAX, PRECISE_WEIGHT, RIM_DEPTH, RIM_TILTS, _handle_candidates,
                                     fit_fingers, gripper_corners_G, new_rejections, plan_mug_grasp, precise_term)
 from tests.grasp_checks import check_ik_reaches_the_grasp, check_sorted_and_deterministic
 
@@ -191,17 +193,19 @@ def test_planner_core_serves_grasps_as_messages(upright_views):
     assert exc.value.code is ErrorCode.INVALID_FIELD
 
 
-def _lying_mug(handle_from_up: float, seed: int = 5) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """The upper surface (what views from above see) of a test-split mug lying on the table, its axis along W's x,
-    its handle ``handle_from_up`` [rad] from straight up, 2,000 points; and its true keypoints."""
+def _lying_mug(handle_from_up: float, seed: int = 5, seen_normal_z: float = 0.2,
+               **params_set) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The surface that views from above see (normals more than ``seen_normal_z`` up) of a test-split mug (its
+    parameters ``params_set`` changed) lying on the table, its axis along W's x, its handle ``handle_from_up`` [rad]
+    from straight up, 2,000 points; and its true keypoints."""
     cat = get_category("mug")
-    params = cat.sample_params(np.random.default_rng(seed))
+    params = dataclasses.replace(cat.sample_params(np.random.default_rng(seed)), **params_set)
     # O's +x (the handle) to up turned by handle_from_up about the axis, O's +z (the axis) along W's x
     R = rot_axis_angle([1.0, 0.0, 0.0], -handle_from_up) @ np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]).T
     X_WO = make_X(R, [0.5, 0.0, params.radius])
     mesh = mug_trimesh(params).apply_transform(X_WO)
     points, faces = mesh.sample(6000, return_index=True, seed=seed)
-    seen = mesh.face_normals[faces][:, 2] > 0.2
+    seen = mesh.face_normals[faces][:, 2] > seen_normal_z
     return points[seen][:2000], {k: apply(X_WO, v[None])[0] for k, v in cat.keypoints(params).items()}
 
 
@@ -244,3 +248,26 @@ def test_a_grasp_whose_approach_rises_from_the_table_is_rejected_by_its_pre_gras
             assert fit is not None and not any(rejected.values())
         else:
             assert fit is None and rejected == {**new_rejections(), rejection: 1}
+
+
+def test_a_lying_mug_wider_than_the_stroke_can_be_turned_held_end_to_end():
+    """10 cm across (no body grasp) but 8 cm long, its handle to the side: to turn it where it lies, the pads close
+    along its axis from above on the tops of the bottom and of the rim; a grasp that stands it up does not."""
+    points_W, keypoints_W = _lying_mug(np.radians(90.0), seen_normal_z=-0.3, radius=0.05, taper=1.0, height=0.08)
+    grasps = plan_mug_grasp(points_W, keypoints_W, seed=0, lying_grasp="body_or_handle")
+    axis = keypoints_W["top_center"] - keypoints_W["bottom_center"]
+    end_to_end = [c for c in grasps if abs(c.X_WG[:3, 1] @ axis) > 0.99 * np.linalg.norm(axis)]
+    assert end_to_end
+    middle_W = 0.5 * (keypoints_W["top_center"] + keypoints_W["bottom_center"])
+    for c in end_to_end:
+        assert c.X_WG[:3, 2] @ [0.0, 0.0, -1.0] > 1.0 - 1e-9  # from above
+        assert 0.08 < c.width_open <= 0.11  # the mug's length between the pads
+        np.testing.assert_allclose(c.X_WG[:2, 3], middle_W[:2], atol=0.003)
+        below_top = 2 * 0.05 - c.X_WG[2, 3]  # [m] the body's top is 10 cm up
+        assert min(AXIAL_DEPTHS) - 0.003 < below_top < max(AXIAL_DEPTHS) + 0.003
+    for lying_grasp in ("body", "rim"):
+        try:
+            others = plan_mug_grasp(points_W, keypoints_W, seed=0, lying_grasp=lying_grasp)
+        except KpamError:
+            others = []
+        assert not any(abs(c.X_WG[:3, 1] @ axis) > 0.99 * np.linalg.norm(axis) for c in others)

@@ -67,6 +67,10 @@ HANDLE_GRIP_DEPTH = 0.006  # [m] the pads' centre below the top of the handle's 
 HANDLE_LOOP_HALF = (0.03, 0.02)  # [m] the loop's points: within this of handle_center along the axis and across
 # the handle's plane, beyond handle_center from the axis
 HANDLE_PREFERENCE = 2.0  # [-] added to a handle grasp's score: after a centred body grasp, ahead of most rim grasps
+AXIAL_DEPTHS = (0.008, 0.012)  # [m] an end-to-end grasp's pads' centre below the top of the lying mug's body: the pads
+# (half 16 mm along the approach) cover the top of the rim's annulus and of the bottom's face
+AXIAL_PREFERENCE = 1.5  # [-] added to an end-to-end grasp's score: after a handle grasp, ahead of most rim grasps (the
+# pads hold the rim's top arc only)
 # A pinched object turns in the pads mostly about the pads' tangential axis (G's x through the tcp):
 # gravity's torque about it is resisted by the pads' pressure alone. A keypoint the task must place
 # precisely moves by (its distance to that axis) x (the turn); candidates that keep it near rank higher.
@@ -190,7 +194,8 @@ def plan_mug_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], ik:
         feasible, searched = feasible + body, f"{searched} or {body_searched}"
     if lying and lying_grasp == "body_or_handle":
         handle, handle_searched = _handle_candidates(points_W, keypoints_W, table_z, rejected)
-        feasible, searched = feasible + handle, f"{searched} or {handle_searched}"
+        axial, axial_searched = _axial_candidates(points_W, keypoints_W, table_z, rejected)
+        feasible, searched = feasible + handle + axial, f"{searched} or {handle_searched} or {axial_searched}"
     return best_first(feasible, rejected, searched, ik, q_seed, seed, max_candidates, precise_W)
 
 
@@ -293,6 +298,39 @@ def _handle_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray],
         width_open, between, _ = fit
         feasible.append(Feasible(HANDLE_PREFERENCE + min(between / (4 * MIN_SUPPORT), 1.0), X_WG, width_open))
     return feasible, "handle grasp from above"
+
+
+def _axial_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], table_z: float,
+                      rejected: dict[str, int]) -> tuple[list[Feasible], str]:
+    """Feasible end-to-end grasps of a lying mug from above: the pads close along its axis on the tops of the
+    bottom's face and of the rim, AXIAL_DEPTHS below the top of the body as the cloud shows it, centred between the
+    ends (the farther of the keypoints' and the cloud's, which may miss the far end), the hand's y along the axis
+    either way; scored AXIAL_PREFERENCE up. A mug wider than the stroke, or whose handle keeps a body grasp's palm off
+    it, can still be turned where it lies when it is shorter than the stroke; the mug hangs under the pads."""
+    bottom, top = np.asarray(keypoints_W["bottom_center"], float), np.asarray(keypoints_W["top_center"], float)
+    axis_h = (top - bottom) * [1.0, 1.0, 0.0]
+    axis_h /= np.linalg.norm(axis_h)
+    across = np.cross([0.0, 0.0, 1.0], axis_h)
+    p = points_W - bottom
+    s, u = p @ axis_h, p @ across
+    strip = np.abs(u) < PAD_HALF[0]  # the points under the pads' footprint, across the axis
+    if strip.sum() < MIN_SUPPORT:
+        rejected["no wall between the pads"] += 1
+        return [], "end-to-end grasp (no points along the axis)"
+    ends = (min(0.0, float(np.percentile(s[strip], 1.0))), max(float(top @ axis_h - bottom @ axis_h),
+                                                                 float(np.percentile(s[strip], 99.0))))
+    top_z = float(np.percentile(points_W[strip, 2], 98.0))
+    feasible = []
+    for depth, y in itertools.product(AXIAL_DEPTHS, (axis_h, -axis_h)):
+        centre_W = bottom + 0.5 * (ends[0] + ends[1]) * axis_h
+        centre_W[2] = top_z - depth
+        X_WG = make_X(np.column_stack([np.cross(y, [0.0, 0.0, -1.0]), y, [0.0, 0.0, -1.0]]), centre_W)
+        fit = fit_fingers(X_WG, points_W, ends[1] - ends[0], strip, table_z, rejected)
+        if fit is None:
+            continue
+        width_open, between, _ = fit
+        feasible.append(Feasible(AXIAL_PREFERENCE + min(between / (4 * MIN_SUPPORT), 1.0), X_WG, width_open))
+    return feasible, f"end-to-end grasp ({(ends[1] - ends[0]) * 1e3:.0f} mm long)"
 
 
 def precise_point(keypoints_W: dict[str, np.ndarray], precise: str) -> np.ndarray | None:
