@@ -2,6 +2,7 @@
 
 import mujoco
 import numpy as np
+from scipy.spatial import ConvexHull
 import pytest
 import trimesh
 
@@ -41,7 +42,7 @@ def _collision_geoms(model) -> list[int]:
 
 
 def _geom_corners(model, data, g) -> np.ndarray:
-    """(8, 3) world corners of box geom g."""
+    """(8, 3) world corners of box geom g (of a mesh geom, its bounding box)."""
     signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
     return data.geom_xpos[g] + (signs * model.geom_size[g]) @ data.geom_xmat[g].reshape(3, 3).T
 
@@ -98,7 +99,7 @@ def test_keypoints_match_the_compiled_geometry(seed):
     assert p.wall_thickness < c_H[0] < p.throat_x and c[2] > p.insole_z(c_H[0])
     geomid = np.array([-1], dtype=np.int32)
     dist = mujoco.mj_ray(model, data, c + [0, 0, 0.01], np.array([0.0, 0.0, -1.0]), COLLISION_ONLY, 1, -1, geomid)
-    assert model.geom(geomid[0]).name == "shoe_sole_heel" and dist == pytest.approx(0.01 + c[2] - p.insole_z(c_H[0]), abs=1e-9)
+    assert model.geom(geomid[0]).name == "shoe_sole_heel" and dist == pytest.approx(0.01 + c[2] - p.insole_z(c_H[0]), abs=1e-6)
     assert kp["toe_top"][2] > p.insole_z(p.toe_start_x) and kp["toe_top"][0] > c[0]
     assert kp["toe"][0] - kp["heel_bottom"][0] == pytest.approx(p.length)
 
@@ -113,7 +114,7 @@ def test_visual_meshes_are_closed_outward_and_hidden_from_collisions(seed):
     for name in ("shoe_visual", "shoe_sole_visual"):
         g = model.geom(name)
         assert g.group[0] == VISUAL_GROUP and g.contype[0] == 0 and g.conaffinity[0] == 0
-    assert len(_collision_geoms(model)) == len(shoe.collision_boxes(p)) == 12
+    assert len(_collision_geoms(model)) == len(shoe.sole_pieces(p)) + len(shoe.collision_boxes(p)) == 13
 
 
 def test_scenes_with_a_shoe_compile_and_start_clear_of_the_fixtures():
@@ -198,3 +199,23 @@ def test_shoes_grasped_by_the_heel_counter_rise_and_stay_in_hand():
     report = {s: f"rise {r * 100:.1f} cm, sag {np.degrees(t):.1f} deg, toe slip {d * 1000:.1f} mm"
               for s, (r, t, d) in results.items()}
     assert len(held) >= 9, f"held {len(held)} of {len(results)}: {report}"
+
+
+@pytest.mark.parametrize("seed", SEEDS[:10])
+def test_the_soles_collision_pieces_follow_its_outline(seed):
+    """The sole collides as the cameras see it: the convex hulls of its pieces (as MuJoCo collides them) stay within
+    2 mm of the outline (the boxes of before stood 6-15 mm out) and reach its heel, toe and widest points."""
+    p = _params(seed)
+    pieces = shoe.sole_pieces(p)
+    outside, reach = 0.0, []
+    for vertices in pieces.values():
+        xy = vertices[:, :2]
+        hull = ConvexHull(xy)
+        for a, b in hull.simplices:
+            q = xy[a] + np.linspace(0.0, 1.0, 21)[:, None] * (xy[b] - xy[a])
+            outside = max(outside, float(np.max(np.abs(q[:, 1]) - shoe.half_width(p, q[:, 0]))))
+        reach.append((xy[:, 0].min(), xy[:, 0].max(), np.abs(xy[:, 1]).max()))
+    assert outside < 2e-3
+    lo, hi, wide = np.array(reach).T
+    assert lo.min() == 0.0 and hi.max() == pytest.approx(p.length)
+    assert wide.max() == pytest.approx(p.width / 2.0, rel=1e-6)

@@ -39,9 +39,9 @@ COLLISION_GROUP = 3
 VISUAL_GROUP = 2
 HEEL_FLAT_HALF = 0.015  # [m] half width of the flat back of the heel (> half a 22 mm gripper pad)
 WALL_LIFT = 0.002  # [m] upper's walls above the ground: only the sole touches a support
-ARCH_LIFT = 0.001  # [m] arch box above the ground
+ARCH_LIFT = 0.001  # [m] arch pieces above the ground
 WAIST_AT, BALL_AT = 0.45, 0.7  # [-] x / length of the narrowest waist and of the ball's full width
-SOLE_SPLIT = (0.3, 0.62)  # [-] x / length where the heel, arch and forefoot sole boxes meet
+SOLE_SPLIT = (0.3, 0.62)  # [-] x / length where the heel, arch and forefoot sole pieces meet
 VAMP_INSET = 0.85  # [-] vamp boxes' half width / outline half width (the dome is lower at its sides)
 SOLE_RGB = (0.12, 0.12, 0.13)
 
@@ -199,17 +199,31 @@ def _box_on_segment(a: np.ndarray, b: np.ndarray, inward: float, z0: float, z1: 
     return half, [centre[0], centre[1], 0.5 * (z0 + z1)], [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
 
 
+def sole_pieces(params: ShoeParams) -> dict[str, np.ndarray]:
+    """Named (n, 3) vertices [m] in H of the sole's collision pieces: the outline between the SOLE_SPLIT cuts (the
+    arch's also cut at the waist, where the outline turns inward), extruded flat from the ground (the arch ARCH_LIFT
+    above it) to the insole at the heel's higher end (an arch piece's lower one; the forefoot's back end). MuJoCo
+    collides each as its convex hull, which follows the outline (a box of the mean width stood 6-15 mm out of the
+    rounded heel and toe, beyond the surface the cameras see)."""
+    p = params
+    xs, _ = sole_outline(p)
+    cuts = [0.0, SOLE_SPLIT[0] * p.length, WAIST_AT * p.length, SOLE_SPLIT[1] * p.length, p.length]
+    names = ("sole_heel", "sole_arch_back", "sole_arch_front", "sole_fore")
+    pieces = {}
+    for name, x0, x1 in zip(names, cuts[:-1], cuts[1:]):
+        arch = name.startswith("sole_arch")
+        x = np.unique(np.concatenate([[x0, x1], xs[(xs > x0) & (xs < x1)]]))
+        y = half_width(p, x)
+        lift, z1 = (ARCH_LIFT, float(p.insole_z(x1))) if arch else (0.0, float(p.insole_z(x0)))
+        outline = np.concatenate([np.column_stack([x, y]), np.column_stack([x, -y])])
+        pieces[name] = np.concatenate([np.column_stack([outline, np.full(len(outline), z)]) for z in (lift, z1)])
+    return pieces
+
+
 def collision_boxes(params: ShoeParams) -> dict[str, tuple[list, list, list]]:
-    """Named (half sizes, pos, quat) of every collision box, in H."""
+    """Named (half sizes, pos, quat) of every collision box of the upper, in H."""
     p, t = params, params.wall_thickness
     boxes = {}
-    cuts = [0.0, SOLE_SPLIT[0] * p.length, SOLE_SPLIT[1] * p.length, p.length]
-    for name, x0, x1, lift in zip(("sole_heel", "sole_arch", "sole_fore"), cuts[:-1], cuts[1:], (0.0, ARCH_LIFT, 0.0)):
-        xs = np.linspace(x0, x1, 16)
-        z1 = float(p.insole_z(x1 if name == "sole_arch" else x0))  # arch: its lower (front) end
-        boxes[name] = ([0.5 * (x1 - x0), float(np.mean(half_width(p, xs))), 0.5 * (z1 - lift)],
-                       [0.5 * (x0 + x1), 0.0, 0.5 * (z1 + lift)], [1.0, 0.0, 0.0, 0.0])
-
     top_back = float(p.collar_z(0.0))
     boxes["heel_back"] = _box_on_segment(np.array([0.0, -HEEL_FLAT_HALF]), np.array([0.0, HEEL_FLAT_HALF]),
                                          -t, WALL_LIFT, top_back)  # inward is +x: right of -y -> +y
@@ -340,7 +354,8 @@ def add_shoe(
 ) -> mujoco.MjsBody:
     """Add shoe `name` (a free body at X_PS = (pos [m], quat w-x-y-z)) under `parent` of `spec`.
 
-    Collision geoms are `<name>_<box>` for the boxes of `collision_boxes`; visual geoms
+    Collision geoms are `<name>_<piece>` for the convex meshes of `sole_pieces` and `<name>_<box>` for the boxes
+    of `collision_boxes`; visual geoms
     `<name>_sole_visual` (dark rubber) and `<name>_visual` (the upper in `texture`); keypoints are
     sites `<name>_<keypoint>` (group 5).
     """
@@ -351,10 +366,13 @@ def add_shoe(
     body.ipos, body.inertia = (list(v) for v in _inertia(params))
 
     shift = -p_SH(params)  # H to S
+    contact = dict(group=COLLISION_GROUP, friction=[params.friction, 0.005, 0.0001], solref=list(OBJECT_SOLREF))
+    for piece, vertices in sole_pieces(params).items():
+        spec.add_mesh(name=f"{name}_{piece}_mesh", uservert=(vertices + shift).ravel().tolist())
+        body.add_geom(name=f"{name}_{piece}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_{piece}_mesh", **contact)
     for box, (half, pos_box, quat_box) in collision_boxes(params).items():
         body.add_geom(name=f"{name}_{box}", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(pos_box + shift),
-                      quat=list(quat_box), group=COLLISION_GROUP, friction=[params.friction, 0.005, 0.0001],
-                      solref=list(OBJECT_SOLREF))
+                      quat=list(quat_box), **contact)
 
     materials = {"sole": TextureSpec(TextureKind.SOLID, SOLE_RGB), "upper": texture}
     for part, (vertices, faces) in shoe_visual_meshes(params).items():
