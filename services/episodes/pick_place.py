@@ -849,7 +849,7 @@ def _lift(ep: _Episode, X_WG: np.ndarray, drop: float = 0.0):
 def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, q_approach: np.ndarray, result: PickPlaceResult,
            aware: bool, mesh_W: TriangleMesh | None) -> np.ndarray:
     """To the approach pose: ``aware``, by a FREE path around the fixtures carrying ``mesh_W`` (None: the object's
-    geometry unknown); else up to the carry height, over to above the approach pose, down to it (no planner sees
+    geometry unknown, the fingers at the measured width); else up to the carry height, over to above the approach pose, down to it (no planner sees
     the fixtures: the carry height and straight lines keep the load clear of them). Then a droop correction;
     place, release, retreat (10 cm, else 5 cm, else 5 cm by a joint move; where it stops on contact, again with
     the gripper fully open: ``result.retreat_reopened``); returns the gripper's measured pose at release. The
@@ -857,8 +857,9 @@ def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, q_approach: n
     X_WG_place = T_action @ ep.X_WG_held
     X_WG_approach = _shifted(X_WG_place, ep.task.approach_shift_W())
     if aware:
+        carried = ep.robot_scene(ep.width_held) if mesh_W is None else ep.collision_scene(held_W=mesh_W)
         arrived = ep.move(X_WG_approach, PathKind.FREE, "transfer", "execution", speed=CARRY_SPEED,
-                          collision=ep.collision_scene(held_W=mesh_W), q_seed_goal=q_approach, claim=True)
+                          collision=carried, q_seed_goal=q_approach, claim=True)
     else:
         up, over = _carry_poses(ep, X_WG_approach)
         ep.carry(up, "carry up")
