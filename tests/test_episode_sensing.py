@@ -93,11 +93,12 @@ def test_a_grasp_that_holds_nothing_is_tried_again_from_a_new_look():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("retry_on", ["belief", "truth"])
-def test_a_planning_failure_is_retried_with_the_next_attempts_keypoints(retry_on):
-    """Given keypoints 30 cm off fail the planning (nothing is moved toward the mug); the retry gets the true ones."""
+def test_a_failed_look_is_retried_with_the_next_attempts_keypoints(retry_on):
+    """Given keypoints 30 cm off put the views on the rack, whose depth perception does not see (near a fixture): no
+    object, nothing moved toward the mug; the retry gets the true ones."""
     off = {"bottom_center": np.array([0.0, 0.3, 0.0]), "top_center": np.array([0.0, 0.3, 0.0]), "handle_center": np.array([0.0, 0.3, 0.0])}
     options = EpisodeOptions(keypoints="given", keypoint_offsets_W=(off, {}), retries=2, retry_on=retry_on)
     result = run_pick_place(local_stack()[0], "mug_on_shelf", draw_scene_sample("mug", "test", SEED), SEED, options)
     first, second = result.attempt_outcomes
     assert result.attempts == 2 and result.success and second["success"] and second["believed"]
-    assert not first["success"] and first["failed_checks"] and not first["believed"] and "attempt 1: planning" in first["reason"]
+    assert not first["success"] and first["failed_checks"] and not first["believed"] and "attempt 1: perception" in first["reason"]

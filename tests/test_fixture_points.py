@@ -1,18 +1,17 @@
-"""Instance points near the workcell's known fixtures (common.objects.fixtures.near_fixtures): the episode drops
-them from the object's cloud, which the segmentation can merge with a shelf's side the object lies against."""
+"""Points near the workcell's known fixtures (common.objects.fixtures.near_fixtures): the episode hides their depth
+from perception, whose segmentation can merge a shelf's side or the bin's wall with an object against it."""
 
 from __future__ import annotations
 
 from types import SimpleNamespace
 
 import numpy as np
-import pytest
 
+from common.camera import depth_points_W
 from common.messages import FixtureKind
 from common.objects.fixtures import near_fixtures
 from common.scenes import tabletop_fixtures
 from services.episodes.pick_place import FIXTURE_MARGIN, _Episode
-from services.episodes.toolkit import EpisodeFailed
 
 FIXTURES = tabletop_fixtures()  # the shelf's board: y in [-0.62, -0.22], x in [0.33, 0.57]; the rack's post at (0.5, 0.38)
 
@@ -30,18 +29,32 @@ def test_points_within_the_margin_of_a_fixtures_primitive_are_near_it_and_the_ta
                                   [False, False, False, False, True])
 
 
-def test_the_episodes_instance_cloud_leaves_out_a_shelfs_side_it_merged():
-    rng = np.random.default_rng(0)
-    mug_W = rng.uniform([0.45, -0.20, 0.0], [0.55, -0.12, 0.07], (500, 3))  # clear of the shelf by 2 cm and more
-    side_W = np.column_stack([rng.uniform(0.33, 0.43, 200), np.full(200, -0.22), rng.uniform(0.0, 0.07, 200)])
-    replies = [SimpleNamespace(points_W=mug_W), SimpleNamespace(points_W=side_W)]
-    kept = _Episode.instance_points(SimpleNamespace(fixtures=FIXTURES), replies)
-    assert FIXTURE_MARGIN >= 0.005 and len(kept) == len(mug_W)
-    np.testing.assert_array_equal(kept, mug_W)
+def test_an_instance_against_a_fixture_is_detected_again_without_the_fixtures_depth():
+    """A wrist-camera frame looking down at the shelf and the table beside it. Where the instance's cloud is clear of
+    the fixtures, the frame is sent once, as it is; where it reaches within FIXTURE_MARGIN of the shelf, it is sent
+    again with no depth at the pixels within that margin, the frame's own elsewhere, the frame itself left as it was."""
+    K = np.array([[50.0, 0.0, 32.0], [0.0, 50.0, 32.0], [0.0, 0.0, 1.0]])
+    X_WC = np.eye(4)
+    X_WC[:3, :3] = np.column_stack([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # looking down
+    X_WC[:3, 3] = [0.40, -0.10, 0.50]
+    depth = np.full((64, 64), 0.45)  # the points 5 cm up, y from 0.19 down to -0.38 (under the shelf's board)
+    frame = SimpleNamespace(rgb=np.zeros((64, 64, 3), np.uint8), depth=depth, K=K, X_WC=X_WC)
+    points_W, pixels = depth_points_W(depth, K, X_WC)
+    near = near_fixtures(points_W, FIXTURES, FIXTURE_MARGIN)
+    assert 0 < near.sum() < len(near)  # the frame sees both
+    for instance_W, sends in ((points_W[~near], 1), (points_W, 2)):
+        sent = []
+        stack = SimpleNamespace(detect=lambda req: sent.append(req) or SimpleNamespace(points_W=instance_W))
+        _episode(stack).detect(frame)
+        assert len(sent) == sends and sent[0].depth is depth
+    hidden = sent[1].depth[tuple(pixels.T)] == 0.0
+    np.testing.assert_array_equal(hidden, near)
+    np.testing.assert_array_equal(sent[1].depth[tuple(pixels[~near].T)], 0.45)
+    assert np.all(frame.depth == 0.45)
 
 
-def test_a_cloud_all_on_a_fixture_is_a_perception_failure():
-    side_W = np.column_stack([np.linspace(0.33, 0.43, 50), np.full(50, -0.22), np.linspace(0.0, 0.07, 50)])
-    with pytest.raises(EpisodeFailed) as exc:
-        _Episode.instance_points(SimpleNamespace(fixtures=FIXTURES), [SimpleNamespace(points_W=side_W)])
-    assert exc.value.category == "perception" and "50 points" in exc.value.reason
+def _episode(stack):
+    """An _Episode's detect as bound to ``stack`` and the workcell's fixtures, nothing else of it set."""
+    ep = _Episode.__new__(_Episode)
+    ep.category, ep.fixtures, ep.stack = "mug", FIXTURES, stack
+    return ep

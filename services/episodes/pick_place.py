@@ -40,6 +40,7 @@ from typing import NamedTuple
 import numpy as np
 import trimesh
 
+from common.camera import depth_points_W
 from common.errors import INFRASTRUCTURE, ErrorCode, KpamError
 from common.geometry import apply, inv, make_X, rot_axis_angle
 from common.messages import (CollisionScene, CompleteRequest, DetectReply, DetectRequest, ExecStatus, FitTemplateRequest,
@@ -70,7 +71,7 @@ N_VIEWS = 3  # aimed views fused
 MAX_GRASPS = 24  # grasp candidates asked for (each with IK); the first that `_placeable` accepts is used (a lying
 # mug's first 8 can all be body grasps low enough to set the hand on the shelf at the place)
 DROOP_MAX = 0.01  # [m] a larger static tcp error at the approach is not droop (a contact?): not compensated
-FIXTURE_MARGIN = 0.01  # [m] instance points this near a known fixture are the fixture's (val trial 0 of seed 1, lying:
+FIXTURE_MARGIN = 0.01  # [m] depth this near a known fixture is hidden from perception (val trial 0 of seed 1, lying:
 # a lying mug against the shelf's side took 271 of its points, 8 cm of them beyond its end, into the lying refit)
 FACING = {"mug": "handle_center", "shoe": "heel_top"}  # the keypoint whose side the views favour
 SETTLE_MAX_S = 1.0  # [s] simulated: the longest hold before looking (a dropped lying object comes to rest) and after the
@@ -314,8 +315,21 @@ class _Episode:
         return self.stack.render(self.world_id, WRIST_CAMERA, *IMAGE_SIZE)
 
     def detect(self, frame, keypoints: bool = True) -> DetectReply:
-        """The perception's instance and keypoints (or, ``keypoints=False``, its cloud alone) in a wrist-camera frame."""
-        req = DetectRequest(self.category, frame.rgb, frame.depth, frame.K, frame.X_WC, keypoints=keypoints)
+        """The perception's instance and keypoints (or, ``keypoints=False``, its cloud alone) in a wrist-camera frame;
+        where the instance's cloud reaches within FIXTURE_MARGIN of a known fixture (the table aside), again with the
+        frame's depth missing there: an object against a shelf's side or the bin's wall is then segmented apart
+        from it, and its keypoints come from its own pixels (a frame whose instance is clear is sent as it is: the
+        keypoint network was trained on whole depth images)."""
+        reply = self._detect(frame, frame.depth, keypoints)
+        if not near_fixtures(reply.points_W, self.fixtures, FIXTURE_MARGIN).any():
+            return reply
+        points_W, pixels = depth_points_W(frame.depth, frame.K, frame.X_WC)
+        depth = frame.depth.copy()
+        depth[tuple(pixels[near_fixtures(points_W, self.fixtures, FIXTURE_MARGIN)].T)] = 0.0
+        return self._detect(frame, depth, keypoints)
+
+    def _detect(self, frame, depth: np.ndarray, keypoints: bool) -> DetectReply:
+        req = DetectRequest(self.category, frame.rgb, depth, frame.K, frame.X_WC, keypoints=keypoints)
         return phase("perception", self.stack.detect, req)
 
     def aimed_looks(self, coarse_W: dict[str, np.ndarray], keypoints: bool = True) -> list[DetectReply]:
@@ -325,17 +339,6 @@ class _Episode:
         if not replies:
             raise EpisodeFailed("planning", "no aimed wrist-camera view of the object is reachable")
         return replies
-
-    def instance_points(self, replies: list[DetectReply]) -> np.ndarray:
-        """The replies' instance clouds together, less the points within FIXTURE_MARGIN of a known fixture (the table
-        aside): the segmentation can merge a shelf's side that the object lies against into its cluster. A perception
-        failure where none is left: what the views segmented is a fixture, or the object rests on one."""
-        points_W = np.vstack([r.points_W for r in replies])
-        kept = points_W[~near_fixtures(points_W, self.fixtures, FIXTURE_MARGIN)]
-        if not len(kept):
-            raise EpisodeFailed("perception", f"the views' instance cloud ({len(points_W)} points) lies within "
-                                              f"{FIXTURE_MARGIN * 100:.0f} cm of the fixtures: no object to plan on")
-        return kept
 
     def aimed_paths(self, coarse_W: dict[str, np.ndarray], n: int):
         """Joint paths to up to ``n`` aimed views at the coarse keypoints' centroid (the first reachable
@@ -361,7 +364,7 @@ class _Episode:
     def look_around(self, coarse_W: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray, float, bool]:
         """N_VIEWS aimed views, fused by perception: (keypoints, the clouds together, mean latency [s], ends refit)."""
         replies = self.aimed_looks(coarse_W)
-        points_W = self.instance_points(replies)
+        points_W = np.vstack([r.points_W for r in replies])
         fused = phase("perception", self.stack.fuse, FuseRequest(
             self.category, {k: np.stack([r.keypoints_W[k] for r in replies]) for k in replies[0].keypoints_W}, points_W))
         return fused.keypoints_W, points_W, float(np.mean([r.latency_s for r in replies])), fused.ends_refit
@@ -662,7 +665,7 @@ def _overview_pose(ep: _Episode) -> np.ndarray:
 def _cloud(ep: _Episode, keypoints_W: dict[str, np.ndarray]) -> np.ndarray:
     """The instance's cloud from the N_VIEWS aimed views at ``keypoints_W`` that perception would take,
     segmented without its keypoint network: what the grasp planner needs when the keypoints are given."""
-    return ep.instance_points(ep.aimed_looks(keypoints_W, keypoints=False))
+    return np.vstack([r.points_W for r in ep.aimed_looks(keypoints_W, keypoints=False)])
 
 
 def _weight_felt(state) -> float:
