@@ -738,7 +738,8 @@ def _placeables(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[st
             X_WG_approach = _shifted(X_WG_place, ep.task.approach_shift_W())
             fixtures = ep.robot_scene(float(grasps.width_open[i])) if aware else None
             rng = np.random.default_rng(ep.seed)
-            for q_seed in [grasps.q[i]] + [rng.uniform(Q_MIN, Q_MAX) for _ in range(APPROACH_TRIES - 1 if aware else 0)]:
+            tries = APPROACH_TRIES if aware else 1
+            for q_seed in [grasps.q[i], *(rng.uniform(Q_MIN, Q_MAX) for _ in range(tries - 1))]:
                 try:
                     q_approach = ep.stack.ik(X_WG_approach, q_seed=q_seed, seed=ep.seed).q
                     q = ep.stack.plan(q_approach, X_WG_place, PathKind.CARTESIAN, seed=ep.seed, collision=fixtures).path[-1]
@@ -852,8 +853,9 @@ def _lift(ep: _Episode, X_WG: np.ndarray, drop: float = 0.0):
 def _place(ep: _Episode, T_action: np.ndarray, width_grasp: float, q_approach: np.ndarray, result: PickPlaceResult,
            aware: bool, mesh_W: TriangleMesh | None) -> np.ndarray:
     """To the approach pose: ``aware``, by a FREE path around the fixtures carrying ``mesh_W`` (None: the object's
-    geometry unknown, the fingers at the measured width); else up to the carry height, over to above the approach pose, down to it (no planner sees
-    the fixtures: the carry height and straight lines keep the load clear of them). Then a droop correction;
+    geometry unknown, the fingers at the measured width); else up to the carry height, over to above the approach
+    pose, down to it (no planner sees the fixtures: the carry height and straight lines keep the load clear of
+    them). Then a droop correction;
     place, release, retreat (10 cm, else 5 cm, else 5 cm by a joint move; where it stops on contact, again with
     the gripper fully open: ``result.retreat_reopened``); returns the gripper's measured pose at release. The
     transfer's goal IK is seeded by the approach configuration ``q_approach`` that ``_placeable`` checked."""

@@ -227,6 +227,14 @@ def _rim_candidates(points_W: np.ndarray, X_WA: np.ndarray, rng: np.random.Gener
     return feasible, f"rim grasp among {len(angles)} angles{tilted} (rim radius {rim.radius * 1e3:.1f} mm, wall {rim.wall * 1e3:.1f} mm)"
 
 
+def _lying_ends(keypoints_W: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A lying mug's ``bottom_center`` and ``top_center`` [m] in W, and the unit horizontal direction from one to the
+    other."""
+    bottom, top = np.asarray(keypoints_W["bottom_center"], float), np.asarray(keypoints_W["top_center"], float)
+    axis_h = (top - bottom) * [1.0, 1.0, 0.0]
+    return bottom, top, axis_h / np.linalg.norm(axis_h)
+
+
 def _body_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], table_z: float,
                      rejected: dict[str, int], preference: float) -> tuple[list[Feasible], str]:
     """Feasible grasps of a lying mug's body from above (thesis 3.5: lying mugs
@@ -235,9 +243,7 @@ def _body_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], t
     scored ``preference`` up, less an off-centre cost: BODY_PREFERENCE puts a centred one ahead of every
     rim grasp (a lying mug's rim grasp needs the hand horizontal near the table, and its fingers push the
     mug, which rolls)."""
-    bottom, top = np.asarray(keypoints_W["bottom_center"], float), np.asarray(keypoints_W["top_center"], float)
-    axis_h = (top - bottom) * [1.0, 1.0, 0.0]
-    axis_h /= np.linalg.norm(axis_h)
+    bottom, top, axis_h = _lying_ends(keypoints_W)
     z = np.array([0.0, 0.0, -1.0])
     feasible = []
     for fraction, yaw, raise_ in itertools.product(BODY_FRACTIONS, BODY_YAWS, BODY_RAISES):
@@ -307,9 +313,7 @@ def _axial_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], 
     ends (the farther of the keypoints' and the cloud's, which may miss the far end), the hand's y along the axis
     either way; scored AXIAL_PREFERENCE up. A mug wider than the stroke, or whose handle keeps a body grasp's palm off
     it, can still be turned where it lies when it is shorter than the stroke; the mug hangs under the pads."""
-    bottom, top = np.asarray(keypoints_W["bottom_center"], float), np.asarray(keypoints_W["top_center"], float)
-    axis_h = (top - bottom) * [1.0, 1.0, 0.0]
-    axis_h /= np.linalg.norm(axis_h)
+    bottom, top, axis_h = _lying_ends(keypoints_W)
     across = np.cross([0.0, 0.0, 1.0], axis_h)
     p = points_W - bottom
     s, u = p @ axis_h, p @ across
@@ -317,13 +321,13 @@ def _axial_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], 
     if strip.sum() < MIN_SUPPORT:
         rejected["no wall between the pads"] += 1
         return [], "end-to-end grasp (no points along the axis)"
-    ends = (min(0.0, float(np.percentile(s[strip], 1.0))), max(float(top @ axis_h - bottom @ axis_h),
-                                                                 float(np.percentile(s[strip], 99.0))))
+    ends = (min(0.0, float(np.percentile(s[strip], 1.0))),
+            max(float((top - bottom) @ axis_h), float(np.percentile(s[strip], 99.0))))
+    middle_W = bottom + 0.5 * (ends[0] + ends[1]) * axis_h
     top_z = float(np.percentile(points_W[strip, 2], 98.0))
     feasible = []
     for depth, y in itertools.product(AXIAL_DEPTHS, (axis_h, -axis_h)):
-        centre_W = bottom + 0.5 * (ends[0] + ends[1]) * axis_h
-        centre_W[2] = top_z - depth
+        centre_W = np.array([middle_W[0], middle_W[1], top_z - depth])
         X_WG = make_X(np.column_stack([np.cross(y, [0.0, 0.0, -1.0]), y, [0.0, 0.0, -1.0]]), centre_W)
         fit = fit_fingers(X_WG, points_W, ends[1] - ends[0], strip, table_z, rejected)
         if fit is None:
