@@ -22,6 +22,7 @@ from services.episodes.client import Stack
 from services.episodes.task import BoundTask
 
 PLACEMENT_TOL = 0.04  # [m] a placed keypoint farther from its target fails (the thesis's 4 cm, sec. 8.2)
+FALLEN_Z = -0.10  # [m] in W: an object with a keypoint below it has fallen off the table (its top at z = 0; no floor)
 GRIPPER_BODIES = tuple(ROBOT_BODY_PREFIX + b for b in ("wsg_base", "wsg_finger_left", "wsg_finger_right"))  # what holds the object
 
 
@@ -46,7 +47,10 @@ class Scorer:
         return {k: np.asarray(p, float) - self._keypoints_W[k] for k, p in keypoints_W.items()}
 
     def keypoint_errors(self, keypoints_W: dict[str, np.ndarray]) -> dict[str, float]:
-        """[m] per keypoint planned on: its distance to the snapshot's truth."""
+        """[m] per keypoint planned on: its distance to the snapshot's truth; none where the object had fallen off
+        the table (what was looked at then is not the object, and its distance to it is no perception error)."""
+        if min(p[2] for p in self._keypoints_W.values()) < FALLEN_Z:
+            return {}
         return {k: float(np.linalg.norm(d)) for k, d in self.offsets_W(keypoints_W).items()}
 
     def given_keypoints(self, offsets_W: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
