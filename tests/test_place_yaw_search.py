@@ -185,3 +185,36 @@ def test_collision_aware_a_blocked_place_line_is_tried_again_from_other_arm_conf
     with pytest.raises(EpisodeFailed):  # without the fixtures, the grasp's own configuration only
         _placeable(_aware_episode(unaware), GRASPS, np.eye(4), KEYPOINTS_W)
     assert len(unaware.asked) == len(GRASPS.X_WG)
+
+
+class ReachEverywhere(ScriptedPlanner):
+    def ik(self, X_WG, q_seed=None, seed=0):
+        self.asked.append(float(np.arctan2(X_WG[1, 0], X_WG[0, 0])))
+        return SimpleNamespace(q=np.zeros(7))
+
+
+def _turn_of(T_action: np.ndarray) -> float:
+    return float(np.degrees(np.arctan2(T_action[1, 0], T_action[0, 0])))
+
+
+def test_with_a_predicate_the_first_turn_it_accepts_is_taken_asking_it_once_per_turn():
+    asked = []
+
+    def accept(T_action):
+        asked.append(round(_turn_of(T_action)))
+        return asked[-1] == 90
+
+    ep = SimpleNamespace(stack=ReachEverywhere(reach_yaw=0.0), task=SHELF, seed=0)
+    i, _, turn, _ = _placeable(ep, GRASPS, np.eye(4), KEYPOINTS_W, accept=accept)
+    assert (i, turn) == (0, pytest.approx(np.radians(90.0))) and asked == [0, 45, -45, 90]
+
+
+def test_where_the_predicate_accepts_no_turn_the_first_placeable_is_taken():
+    asked = []
+    ep = _pre_grasp_episode(free={1})
+    ep.stack = ReachEverywhere(reach_yaw=0.0)
+    (i, _, turn, _), path = _free_pre_grasp(ep, GRASPS, np.eye(4), KEYPOINTS_W, [],
+                                            accept=lambda T: asked.append(_turn_of(T)) or False)
+    assert (i, turn) == (1, 0.0) and np.all(path == 1.0)  # grasp 0 has no free pre-grasp
+    assert len(asked) == 1 + len(SHELF.episode.yaw_search.angles)  # every turn asked, each once
+    assert ep.asked == [0, 1]  # each grasp's pre-grasp planned once over all the turns

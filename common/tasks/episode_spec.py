@@ -29,7 +29,8 @@ table says what the executor needs besides (the category, the approach) and what
     [episode.yaw_search]           # optional: where no grasp reaches the place at kPAM's yaw, turn the place
     keypoint = "bottom_center"     # about the vertical (the frame's z) through where T_action puts this keypoint
     frame = "shelf_surface"        # (it must be a point target in this frame, and every other constraint
-    angles_deg = [45, -45, 90]     # invariant under the turn: only the costs change)
+    angles_deg = [45, -45, 90]     # invariant under the turn: only the costs change; of a [turn], its from
+                                   # keypoint in its frame: the turn's axis changes)
 
     [[episode.success]]
     kind = "in_box"                # the keypoint lies in the box [lo, hi] of the frame
@@ -179,11 +180,16 @@ def _yaw_search(t: TomlTable, kpam: TaskSpec, checks: tuple[InBox | AxisWithin, 
     """The yaw search, checked against the task's terms and success checks: a turn about the frame's z
     through the keypoint's point target must leave every constraint and check as it is (point targets
     and boxes only on that keypoint; axis alignments, planes and axis checks along that z, in that
-    frame); L2 costs are what it trades."""
+    frame); L2 costs are what it trades. A ``[turn]`` task's search turns about its ``from`` keypoint's target: it
+    trades the turn's axis."""
     spec = YawSearchSpec(t.text("keypoint"), t.text("frame"), tuple(np.radians(_angles(t))))
     t.done()
-    pivots = [term for term in kpam.terms if isinstance(term, PointTargetSpec)]
-    if not any(term.keypoint == spec.keypoint and term.frame == spec.frame for term in pivots):
+    if kpam.turn is not None:
+        if (kpam.turn.keypoint_from, kpam.turn.frame) != (spec.keypoint, spec.frame):
+            raise invalid(t.path, f"the turn sets {kpam.turn.keypoint_from!r} in {kpam.turn.frame!r}: only a search "
+                                  "about there keeps it (and turns its axis)")
+    elif not any(isinstance(term, PointTargetSpec) and term.keypoint == spec.keypoint and term.frame == spec.frame
+                 for term in kpam.terms):
         raise invalid(t.path, f"the task has no point_target on {spec.keypoint!r} in {spec.frame!r} to turn about")
     for term in kpam.terms:
         if isinstance(term, KeypointL2Spec):

@@ -31,7 +31,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -516,15 +516,17 @@ def _stand_up_once(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result
                    keypoints_W: dict[str, np.ndarray], points_W: np.ndarray,
                    attempt: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """One stand-up (REGRASP_TASK) and a look again: the keypoints and cloud then. Where no grasp can stand it up as
-    it lies (a planning failure: nothing was touched), it is first turned where it lies (TURN_TASK) and looked at
-    again (standing then, it is picked as it stands)."""
+    it lies (a planning failure: nothing was touched), it is first turned where it lies (TURN_TASK: the first turn
+    of its yaw search from which the stand-up plans on the mug as the turn would leave it, else its first turn) and
+    looked at again (standing then, it is picked as it stands)."""
     try:
         plan = _sub_plan(ep, REGRASP_TASK, options, scorer, result, clock, keypoints_W, points_W)
     except EpisodeFailed as exc:
         if exc.category != "planning":
             raise
+        stands = functools.partial(_stands_up_after, ep, options, scorer, clock, keypoints_W, points_W)
         _sub_execute(ep, TURN_TASK, _sub_plan(ep, TURN_TASK, options, scorer, result, clock, keypoints_W, points_W,
-                                              f"; before it, {exc.reason}"), result, clock)
+                                              f"; before it, {exc.reason}", stands), result, clock)
         result.turned += 1
         keypoints_W, points_W = _look_again(ep, options, scorer, result, attempt)
         if not _lies(keypoints_W):  # it tipped onto its base when set down: what the stand-up was for
@@ -533,6 +535,18 @@ def _stand_up_once(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result
     _sub_execute(ep, REGRASP_TASK, plan, result, clock)
     result.regrasped += 1
     return _look_again(ep, options, scorer, result, attempt)
+
+
+def _stands_up_after(ep: _Episode, options: EpisodeOptions, scorer: Scorer, clock: Clock,
+                     keypoints_W: dict[str, np.ndarray], points_W: np.ndarray, T_turn: np.ndarray) -> bool:
+    """Whether REGRASP_TASK plans on the mug as the turn T_turn would leave it (its keypoints and cloud moved by
+    T_turn); nothing moves, and the episode's result is left as it is."""
+    turned_W = {k: apply(T_turn, p) for k, p in keypoints_W.items()}
+    try:
+        _sub_plan(ep, REGRASP_TASK, options, scorer, PickPlaceResult(), clock, turned_W, apply(T_turn, points_W))
+    except EpisodeFailed:
+        return False
+    return True
 
 
 def _look_again(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult,
@@ -546,10 +560,11 @@ def _look_again(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: P
 
 
 def _sub_plan(ep: _Episode, name: str, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock,
-              keypoints_W: dict[str, np.ndarray], points_W: np.ndarray, why: str = "") -> _Plan:
+              keypoints_W: dict[str, np.ndarray], points_W: np.ndarray, why: str = "",
+              accept: Accept | None = None) -> _Plan:
     """``_plan`` of task ``name`` in place of the episode's (``why``: what led to it, for a failure's reason)."""
     with _as_task(ep, name, why):
-        return _plan(ep, options, scorer, result, clock, keypoints_W, points_W)
+        return _plan(ep, options, scorer, result, clock, keypoints_W, points_W, accept)
 
 
 def _sub_execute(ep: _Episode, name: str, plan: _Plan, result: PickPlaceResult, clock: Clock) -> None:
@@ -592,8 +607,9 @@ class _Plan:
 
 
 def _plan(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock,
-          keypoints_W: dict[str, np.ndarray], points_W: np.ndarray) -> _Plan:
-    """Plan ``ep.task`` on the perceived keypoints and cloud: T_action, the grasp, the pre-grasp; nothing moves."""
+          keypoints_W: dict[str, np.ndarray], points_W: np.ndarray, accept: Accept | None = None) -> _Plan:
+    """Plan ``ep.task`` on the perceived keypoints and cloud: T_action, the grasp, the pre-grasp (``accept``: see
+    ``_first_accepted``); nothing moves."""
     mesh_W = None
     if options.method == "pose":
         fit = phase("perception", ep.stack.fit_template, FitTemplateRequest(ep.category, points_W, keypoints_W, ep.seed))
@@ -616,9 +632,10 @@ def _plan(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPla
                                                             lying_grasp=ep.task.episode.lying_grasp))
     aware = options.geometry != "none"
     if aware:
-        placeable, pre_grasp = _free_pre_grasp(ep, grasps, sol.T_action, keypoints_W, [mesh_W] if mesh_W is not None else [])
+        placeable, pre_grasp = _free_pre_grasp(ep, grasps, sol.T_action, keypoints_W, [mesh_W] if mesh_W is not None else [],
+                                               accept)
     else:
-        placeable, pre_grasp = _placeable(ep, grasps, sol.T_action, keypoints_W), None
+        placeable, pre_grasp = _placeable(ep, grasps, sol.T_action, keypoints_W, accept=accept), None
     result.place_yaw_deg = float(np.degrees(placeable.turn))
     clock.lap("plan")
     return _Plan(grasps, placeable, pre_grasp, aware, mesh_W)
@@ -703,10 +720,31 @@ class Placeable(NamedTuple):
     q_approach: np.ndarray  # [rad] the arm at the approach pose, from which the place and retreat lines have paths
 
 
+Accept = Callable[[np.ndarray], bool]  # whether a turn of the place, T_action at that yaw, is wanted
+
+
+def _first_accepted(candidates: Iterator[tuple[Placeable, np.ndarray | None]],
+                    accept: Accept | None) -> tuple[Placeable, np.ndarray | None]:
+    """The first of ``candidates`` (placeables and what goes with them); with ``accept``, asked once per turn of the
+    place, the first whose turn it accepts, else the first."""
+    first, verdicts = None, {}
+    for candidate in candidates:
+        placeable = candidate[0]
+        if accept is None:
+            return candidate
+        if first is None:
+            first = candidate
+        if placeable.turn not in verdicts:
+            verdicts[placeable.turn] = accept(placeable.T_action)
+        if verdicts[placeable.turn]:
+            return candidate
+    return first
+
+
 def _placeable(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray],
-               aware: bool = False) -> Placeable:
-    """The first of ``_placeables``."""
-    return next(_placeables(ep, grasps, T_action, keypoints_W, aware))
+               aware: bool = False, accept: Accept | None = None) -> Placeable:
+    """The first of ``_placeables`` (``accept``: see ``_first_accepted``)."""
+    return _first_accepted(((p, None) for p in _placeables(ep, grasps, T_action, keypoints_W, aware)), accept)[0]
 
 
 def _placeables(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray],
@@ -774,28 +812,35 @@ def _grasp_lines_blocked(ep: _Episode, grasps, i: int) -> str:
 
 
 def _free_pre_grasp(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray],
-                    obstacles_W: list[TriangleMesh]) -> tuple[Placeable, np.ndarray]:
-    """The first of the collision-aware ``_placeables`` whose pre-grasp has a FREE path around the fixtures and
-    ``obstacles_W`` with the fingers at the grasp's opening width, as ``_pick`` opens them before it (to an IK goal
-    seeded by the grasp's own configuration, so that the approach line starts near it), at most PRE_GRASP_TRIES
-    distinct grasps: (the placeable, the path); the last pre-grasp's planning failure where none has (a lying mug's
-    first grasp can leave the hand on the table or the arm in a fixture)."""
-    failure, tried = None, set()  # _placeables raises where it yields none, so a finished loop has a failure
+                    obstacles_W: list[TriangleMesh], accept: Accept | None = None) -> tuple[Placeable, np.ndarray]:
+    """The first of ``_free_pre_grasps`` (``accept``: see ``_first_accepted``)."""
+    return _first_accepted(_free_pre_grasps(ep, grasps, T_action, keypoints_W, obstacles_W), accept)
+
+
+def _free_pre_grasps(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray],
+                     obstacles_W: list[TriangleMesh]) -> Iterator[tuple[Placeable, np.ndarray]]:
+    """The collision-aware ``_placeables`` whose pre-grasp has a FREE path around the fixtures and ``obstacles_W``
+    with the fingers at the grasp's opening width, as ``_pick`` opens them before it (to an IK goal seeded by the
+    grasp's own configuration, so that the approach line starts near it), planned for at most PRE_GRASP_TRIES
+    distinct grasps that have none: (the placeable, the path); the last pre-grasp's planning failure where none has
+    (a lying mug's first grasp can leave the hand on the table or the arm in a fixture)."""
+    failure, paths = None, {}  # grasp -> its pre-grasp's path (None: it has none); the same at every turn
     for placeable in _placeables(ep, grasps, T_action, keypoints_W, aware=True):
         i = placeable.chosen
-        if i in tried:  # the pre-grasp is the same at every turn of the place
-            continue
-        try:
-            collision = ep.collision_scene(obstacles_W, gripper_width=float(grasps.width_open[i]))
-            return placeable, ep.plan(grasps.X_WG_pre[i], PathKind.FREE, "pre-grasp", collision, grasps.q[i])
-        except EpisodeFailed as exc:
-            if exc.category != "planning":
-                raise
-            failure = exc
-        tried.add(i)
-        if len(tried) == PRE_GRASP_TRIES:
+        if i not in paths:
+            try:
+                collision = ep.collision_scene(obstacles_W, gripper_width=float(grasps.width_open[i]))
+                paths[i] = ep.plan(grasps.X_WG_pre[i], PathKind.FREE, "pre-grasp", collision, grasps.q[i])
+            except EpisodeFailed as exc:
+                if exc.category != "planning":
+                    raise
+                failure, paths[i] = exc, None
+        if paths[i] is not None:
+            yield placeable, paths[i]
+        elif sum(path is None for path in paths.values()) == PRE_GRASP_TRIES:
             break
-    raise failure
+    if all(path is None for path in paths.values()):  # _placeables raises where it yields none
+        raise failure
 
 
 def _shifted(X: np.ndarray, p_W: np.ndarray) -> np.ndarray:

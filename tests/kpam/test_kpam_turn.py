@@ -1,7 +1,10 @@
 """A ``[turn]`` task: T_action in closed form, a turn about the vertical and a shift on the table that keep a lying
-mug's height and tilt; malformed turns are INVALID_FIELD naming the field."""
+mug's height and tilt, and its yaw search, which turns the axis about the spot; malformed turns are INVALID_FIELD
+naming the field."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,8 +13,10 @@ from common.errors import ErrorCode, KpamError
 from common.geometry import apply, make_X, rot_axis_angle
 from common.messages import KpamRequest
 from common.tasks import load_task, parse_task
+from services.episodes.task import BoundTask
 from services.planner.core import PlannerCore
 
+REPO_TASKS = Path(__file__).parents[2] / "common" / "tasks"
 TABLE = {"table_surface": make_X(p=[0.65, 0.0, 0.0])}
 TURN = """
 name = "t"
@@ -70,3 +75,26 @@ def test_a_malformed_turn_names_the_field(edit, where, why):
         parse_task(TURN.replace(*edit, 1))
     assert err.value.code is ErrorCode.INVALID_FIELD
     assert err.value.message.startswith(where) and why in err.value.message, err.value.message
+
+
+def test_the_turns_yaw_search_turns_its_axis_about_the_spot_and_keeps_the_spot_and_the_height():
+    keypoints_W = lying_mug_W(0.3, tilt=0.08)
+    spec = BoundTask(load_task("mug_turned_on_table"), TABLE)
+    T = PlannerCore().solve_kpam(KpamRequest("mug_turned_on_table", keypoints_W, TABLE)).T_action
+    directions = []
+    for T_turned, _ in [(T, 0.0), *spec.yaw_turns(T, keypoints_W)]:
+        moved = {k: apply(T_turned, p) for k, p in keypoints_W.items()}
+        np.testing.assert_allclose(moved["bottom_center"], apply(T, keypoints_W["bottom_center"]), atol=1e-12)
+        assert moved["top_center"][2] == pytest.approx(keypoints_W["top_center"][2], abs=1e-12)
+        assert spec.failed_checks(moved) == []
+        axis_xy = (moved["top_center"] - moved["bottom_center"])[:2]
+        directions.append(round(float(np.degrees(np.arctan2(axis_xy[1], axis_xy[0]))) % 360))
+    assert directions == [135, 90, 180, 45, 225]  # the robot's left front, then +y, -x, (1, 1), (-1, -1)
+
+
+def test_a_turns_yaw_search_about_another_keypoint_is_refused():
+    text = (REPO_TASKS / "mug_turned_on_table.toml").read_text().replace(
+        'keypoint = "bottom_center"\nframe = "table_surface"\nangles', 'keypoint = "top_center"\nframe = "table_surface"\nangles')
+    with pytest.raises(KpamError) as exc:
+        parse_task(text, "t")
+    assert exc.value.code is ErrorCode.INVALID_FIELD and "only a search about there keeps it" in exc.value.message
