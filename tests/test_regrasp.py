@@ -1,11 +1,13 @@
 """The regrasp's trigger (services.episodes.pick_place._lies): a mug whose detected axis is more than 45 degrees
-from vertical lies; an object without a bottom-to-top axis never does."""
+from vertical lies; an object without a bottom-to-top axis never does. The stand-up's retries and the turns before it,
+scripted."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from common.geometry import make_X, rot_axis_angle
 from common.objects.registry import get_category
 from common.tasks import load_task
 from services.episodes.pick_place import REGRASP_TASK, _lies
@@ -89,3 +91,64 @@ def test_a_stand_up_is_not_retried_past_its_tries_or_after_a_planning_failure(st
     with pytest.raises(EpisodeFailed, match="no grasp"):
         _run_stand_up()
     assert calls == ["stand up"]  # nothing was touched: a new look would plan on the same
+
+
+@pytest.fixture
+def turns(monkeypatch):
+    """``_turn`` with the plans, their execution and the looks scripted: returns the script of the stand-up plans
+    after each turn (a plan, or an EpisodeFailed it raises), the looks after each turn, and the calls made (the
+    turn's predicate with each, as the turn's plan was asked)."""
+    from services.episodes import pick_place
+
+    plans, looks, calls = [], [], []
+
+    def sub_plan(ep, name, options, scorer, result, clock, keypoints_W, points_W, why="", accept=None):
+        if name == pick_place.TURN_TASK:
+            calls.append(("plan turn", accept))
+            return "turn"
+        calls.append("plan stand-up")
+        outcome = plans.pop(0)
+        if isinstance(outcome, Exception):
+            raise outcome
+        return outcome
+
+    monkeypatch.setattr(pick_place, "_sub_plan", sub_plan)
+    monkeypatch.setattr(pick_place, "_sub_execute", lambda ep, name, plan, result, clock: calls.append(f"do {plan}"))
+    monkeypatch.setattr(pick_place, "_look_again", lambda *a: (calls.append("look"), (looks.pop(0), np.zeros((1, 3))))[1])
+    return plans, looks, calls
+
+
+def _run_turn():
+    from services.episodes.pick_place import PickPlaceResult, _turn
+
+    result = PickPlaceResult()
+    return _turn(None, None, None, result, None, LYING_W, np.zeros((1, 3)), "no grasp", 0), result
+
+
+def test_a_turn_whose_stand_up_plans_is_the_only_one_and_a_mug_it_tipped_upright_needs_no_stand_up(turns):
+    plans, looks, calls = turns
+    plans.append("stand-up")
+    looks.append(LYING_W)
+    (plan, keypoints_W, _), result = _run_turn()
+    assert (plan, keypoints_W, result.turned) == ("stand-up", LYING_W, 1)
+    assert [c if isinstance(c, str) else c[0] for c in calls] == ["plan turn", "do turn", "look", "plan stand-up"]
+    calls.clear()
+    looks.append(STANDING_W)
+    (plan, keypoints_W, _), _ = _run_turn()
+    assert plan is None and keypoints_W is STANDING_W and "plan stand-up" not in calls
+
+
+def test_where_the_stand_up_after_a_turn_has_no_plan_it_is_turned_once_more_heading_elsewhere(turns):
+    from services.episodes.pick_place import TURN_APART, TURN_TRIES
+    from services.episodes.toolkit import EpisodeFailed
+
+    plans, looks, calls = turns
+    plans += [EpisodeFailed("planning", "no grasp after the turn")] * TURN_TRIES
+    looks += [LYING_W] * TURN_TRIES  # each turn leaves it heading along W's +x
+    with pytest.raises(EpisodeFailed, match="no grasp after the turn"):
+        _run_turn()
+    assert [c if isinstance(c, str) else c[0] for c in calls] == ["plan turn", "do turn", "look", "plan stand-up"] * TURN_TRIES
+    second, asked = calls[4][1], len(calls)  # the second turn's predicate
+    assert not second(make_X(rot_axis_angle([0.0, 0.0, 1.0], 0.9 * TURN_APART))) and len(calls) == asked  # unplanned
+    plans.append("stand-up")
+    assert second(make_X(rot_axis_angle([0.0, 0.0, 1.0], 1.1 * TURN_APART))) and calls[asked:] == ["plan stand-up"]

@@ -111,6 +111,9 @@ REGRASP_TASK = "mug_upright_on_table"  # where options.regrasp stands a lying mu
 TURN_TASK = "mug_turned_on_table"  # where options.regrasp first turns a lying mug that no grasp can stand up as it lies
 STAND_UP_TRIES = 2  # stand-ups of one attempt (val lying seed 1: of 40, 2 stood up fell back over, 3 grasps closed
 # on nothing or slipped, the mug still lying where it could be tried again)
+TURN_TRIES = 2  # turns of one stand-up while the stand-up after it has no plan
+TURN_APART = np.radians(30.0)  # [rad] a turn after one whose stand-up had no plan heads the mug at least this far
+# from where that one left it
 REGRASP_TILT = np.radians(45.0)  # [rad] a mug whose detected axis (bottom to top) is farther than this from +z lies
 
 
@@ -516,32 +519,61 @@ def _stand_up_once(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result
                    keypoints_W: dict[str, np.ndarray], points_W: np.ndarray,
                    attempt: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """One stand-up (REGRASP_TASK) and a look again: the keypoints and cloud then. Where no grasp can stand it up as
-    it lies (a planning failure: nothing was touched), it is first turned where it lies (TURN_TASK: the first turn
-    of its yaw search from which the stand-up plans on the mug as the turn would leave it, else its first turn) and
-    looked at again (standing then, it is picked as it stands)."""
+    it lies (a planning failure: nothing was touched), it is first turned where it lies (``_turn``)."""
     try:
         plan = _sub_plan(ep, REGRASP_TASK, options, scorer, result, clock, keypoints_W, points_W)
     except EpisodeFailed as exc:
         if exc.category != "planning":
             raise
-        stands = functools.partial(_stands_up_after, ep, options, scorer, clock, keypoints_W, points_W)
-        _sub_execute(ep, TURN_TASK, _sub_plan(ep, TURN_TASK, options, scorer, result, clock, keypoints_W, points_W,
-                                              f"; before it, {exc.reason}", stands), result, clock)
-        result.turned += 1
-        keypoints_W, points_W = _look_again(ep, options, scorer, result, attempt)
-        if not _lies(keypoints_W):  # it tipped onto its base when set down: what the stand-up was for
+        plan, keypoints_W, points_W = _turn(ep, options, scorer, result, clock, keypoints_W, points_W, exc.reason, attempt)
+        if plan is None:  # it tipped onto its base when set down: what the stand-up was for
             return keypoints_W, points_W
-        plan = _sub_plan(ep, REGRASP_TASK, options, scorer, result, clock, keypoints_W, points_W, ", after the turn")
     _sub_execute(ep, REGRASP_TASK, plan, result, clock)
     result.regrasped += 1
     return _look_again(ep, options, scorer, result, attempt)
 
 
+def _turn(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock,
+          keypoints_W: dict[str, np.ndarray], points_W: np.ndarray, why: str,
+          attempt: int) -> tuple[_Plan | None, dict[str, np.ndarray], np.ndarray]:
+    """TURN_TASK on a lying mug no grasp can stand up (``why``), a look again, and the stand-up's plan on the mug
+    as it was left (None: it stands): up to TURN_TRIES turns while that plan fails. Each turn is the first of the
+    task's yaw search from which the stand-up plans on the mug as the turn would leave it, heading TURN_APART from
+    where the turns before left it (the prediction misses how the mug rolls when set down), else its first."""
+    headings: list[float] = []  # [rad] the mug's bottom-to-top direction about the vertical after each turn
+    while True:
+        stands = functools.partial(_stands_up_after, ep, options, scorer, clock, keypoints_W, points_W, headings)
+        _sub_execute(ep, TURN_TASK, _sub_plan(ep, TURN_TASK, options, scorer, result, clock, keypoints_W, points_W,
+                                              f"; before it, {why}", stands), result, clock)
+        result.turned += 1
+        keypoints_W, points_W = _look_again(ep, options, scorer, result, attempt)
+        if not _lies(keypoints_W):
+            return None, keypoints_W, points_W
+        try:
+            return (_sub_plan(ep, REGRASP_TASK, options, scorer, result, clock, keypoints_W, points_W, ", after the turn"),
+                    keypoints_W, points_W)
+        except EpisodeFailed as exc:
+            if exc.category != "planning" or len(headings) == TURN_TRIES - 1:
+                raise
+            why = exc.reason
+            headings.append(_heading(keypoints_W))
+
+
+def _heading(keypoints_W: dict[str, np.ndarray]) -> float:
+    """[rad] a mug's bottom-to-top direction about W's vertical."""
+    axis_W = keypoints_W["top_center"] - keypoints_W["bottom_center"]
+    return float(np.arctan2(axis_W[1], axis_W[0]))
+
+
 def _stands_up_after(ep: _Episode, options: EpisodeOptions, scorer: Scorer, clock: Clock,
-                     keypoints_W: dict[str, np.ndarray], points_W: np.ndarray, T_turn: np.ndarray) -> bool:
-    """Whether REGRASP_TASK plans on the mug as the turn T_turn would leave it (its keypoints and cloud moved by
-    T_turn); nothing moves, and the episode's result is left as it is."""
+                     keypoints_W: dict[str, np.ndarray], points_W: np.ndarray, headings: list[float],
+                     T_turn: np.ndarray) -> bool:
+    """Whether the turn T_turn leaves the mug heading TURN_APART from every one of ``headings`` [rad] and
+    REGRASP_TASK plans on it as T_turn would leave it (its keypoints and cloud moved by T_turn); nothing moves, and
+    the episode's result is left as it is."""
     turned_W = {k: apply(T_turn, p) for k, p in keypoints_W.items()}
+    if any(abs(np.angle(np.exp(1j * (_heading(turned_W) - h)))) < TURN_APART for h in headings):
+        return False
     try:
         _sub_plan(ep, REGRASP_TASK, options, scorer, PickPlaceResult(), clock, turned_W, apply(T_turn, points_W))
     except EpisodeFailed:
