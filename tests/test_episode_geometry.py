@@ -9,6 +9,7 @@ from common.messages import PathKind
 from common.scenes import draw_scene_sample
 from services.episodes.pick_place import EpisodeOptions, run_pick_place
 from services.stacks import local_stack
+from tests.test_held_mesh import swept
 
 pytestmark = pytest.mark.slow
 
@@ -51,9 +52,12 @@ def test_a_lying_val_mug_is_stood_up_on_the_table_looked_at_again_and_hung_on_th
 
     seed = trial_seed(1, 17)  # trial 17 of `kpam eval mug_on_rack --start lying --split val --seed 1`
     scene = draw_scene_sample("mug", "val", seed, lying=True)
-    result = run_pick_place(stack, "mug_on_rack", scene, seed, EpisodeOptions(geometry="completed", regrasp=True))
+    spy = Spy(stack)
+    result = run_pick_place(spy, "mug_on_rack", scene, seed, EpisodeOptions(geometry="completed", regrasp=True))
     assert result.success, result.reason
     assert result.lying and result.regrasped == 1
+    stand_up, hang = [c.held_G for kind, c in spy.plans if kind is PathKind.FREE and c.held_G is not None]
+    assert swept(stand_up) and not swept(hang)  # carried lying, the mug may turn in the pads; standing, it hangs still
     places = [m for m in result.claimed_moves if m["what"] == "place"]
     assert places[0]["place_contacts"] == ["table_top"]  # stood up on the table (the rack's own place is a search)
     assert not result.collisions  # setting it down on the table is the stand-up's place, not a collision

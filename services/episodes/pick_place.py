@@ -114,6 +114,11 @@ STAND_UP_TRIES = 2  # stand-ups of one attempt (val lying seed 1: of 40, 2 stood
 TURN_TRIES = 2  # turns of one stand-up while the stand-up after it has no plan
 TURN_APART = np.radians(30.0)  # [rad] a turn after one whose stand-up had no plan heads the mug at least this far
 # from where that one left it
+HELD_SWING = np.radians(10.0)  # [rad] a lying mug, held (by its rim, to stand it up), turns in the pads on the lift
+# by up to this about their axis, unmeasured (val rack seed 11, 10 stand-ups: 1.5-10.8 deg, its bottom 3.5-8.8 mm off;
+# a test stand-up's 14 mm drove its transfer 10 mm into the table): the carry plans around the mesh swept so far
+SWING_STEPS = 2  # copies of the held mesh either way over the swing (5 deg apart: the held mesh's 5 mm padding covers
+# a 10 cm lever between them)
 REGRASP_TILT = np.radians(45.0)  # [rad] a mug whose detected axis (bottom to top) is farther than this from +z lies
 
 
@@ -198,6 +203,7 @@ class _Episode:
         self.q = Q_HOME.copy()  # [rad] commanded arm configuration
         self.X_WG_held = np.eye(4)  # the gripper that holds the object where it was perceived: measured at the close,
         # less the grasp's settle_G (the object as it hangs in the pads once lifted)
+        self.held_swing = 0.0  # [rad] how far the held object may turn either way in the pads on the carry, unmeasured
         self.X_WG_lifted = np.eye(4)  # the lift's goal
         self.X_WC_home = np.eye(4)  # the wrist camera at the home configuration
         self.X_GC = np.eye(4)  # the wrist camera in the gripper frame (its calibration)
@@ -259,10 +265,13 @@ class _Episode:
                         gripper_width: float = GRIPPER_WIDTH_MAX) -> CollisionScene:
         """The fixtures and ``obstacles_W``, the fingers at ``gripper_width`` [m]; with ``held_W`` (the held object's
         mesh in W as perceived), that mesh carried in the gripper as it hangs there (``X_WG_held``), at the measured
-        width."""
+        width, swept by ``held_swing`` either way about the pads' axis (G's y through the tcp) in SWING_STEPS."""
         if held_W is None:
             return CollisionScene(self.fixtures, list(obstacles_W), None, gripper_width)
-        held_G = TriangleMesh(apply(inv(self.X_WG_held), held_W.vertices), held_W.faces)
+        vertices_G = apply(inv(self.X_WG_held), held_W.vertices)
+        turns = np.linspace(-self.held_swing, self.held_swing, 2 * SWING_STEPS + 1) if self.held_swing > 0 else [0.0]
+        held_G = TriangleMesh(np.vstack([vertices_G @ rot_axis_angle([0.0, 1.0, 0.0], a).T for a in turns]),
+                              np.vstack([held_W.faces + k * len(vertices_G) for k in range(len(turns))]))
         return CollisionScene(self.fixtures, list(obstacles_W), held_G, self.width_held)
 
     def robot_scene(self, gripper_width: float) -> CollisionScene:
@@ -636,6 +645,7 @@ class _Plan:
     pre_grasp: np.ndarray | None  # the collision-aware path to the pre-grasp (None: a joint move)
     aware: bool  # collision-aware (the options' geometry is not "none")
     mesh_W: TriangleMesh | None  # the object's geometry the planner knows (None: none)
+    held_swing: float  # [rad] how far it may turn in the pads on the carry (``_Episode.held_swing``)
 
 
 def _plan(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock,
@@ -670,12 +680,13 @@ def _plan(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPla
         placeable, pre_grasp = _placeable(ep, grasps, sol.T_action, keypoints_W, accept=accept), None
     result.place_yaw_deg = float(np.degrees(placeable.turn))
     clock.lap("plan")
-    return _Plan(grasps, placeable, pre_grasp, aware, mesh_W)
+    return _Plan(grasps, placeable, pre_grasp, aware, mesh_W, HELD_SWING if _lies(keypoints_W) else 0.0)
 
 
 def _execute(ep: _Episode, plan: _Plan, result: PickPlaceResult, clock: Clock) -> np.ndarray:
     """Pick and place as planned: the gripper's measured pose at release."""
     chosen = plan.placeable.chosen
+    ep.held_swing = plan.held_swing
     _pick(ep, plan.grasps, chosen, plan.pre_grasp, plan.mesh_W)
     clock.lap("pick")
     X_WG_released = _place(ep, plan.placeable.T_action, plan.grasps.width_open[chosen], plan.placeable.q_approach, result,
