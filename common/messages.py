@@ -22,6 +22,7 @@ MAX_IMAGE_SIDE = 1024  # [px]
 MIN_ABORT_FORCE = 0.05  # [N] a guarded move's least force change (below the filtered F/T's noise it would stop at once)
 MAX_MESH_VERTICES = 20_000  # per TriangleMesh
 MAX_MESH_FACES = 40_000
+MAX_HELD_SWING = np.pi / 4  # [rad] CollisionScene.held_swing
 MAX_OBSTACLES = 16  # meshes per CollisionScene
 MAX_CONTACT_SPANS = 4096  # contacts a world logs for its truth
 ROBOT_BODY_PREFIX = "robot/"  # a robot link's name in a ContactSpan
@@ -450,12 +451,14 @@ class TriangleMesh(Message):
 @dataclass(eq=False)
 class CollisionScene(Message):
     """What a path must keep clear of: the workcell's fixtures (its calibration), meshes in W (the object
-    about to be grasped, say), and the object held in the gripper (a mesh in G) at the fingers' width."""
+    about to be grasped, say), and the object held in the gripper (a mesh in G) at the fingers' width, which
+    may turn up to ``held_swing`` either way about the pads' axis (G's y through the tcp)."""
 
     fixtures: list[FixtureSpec]
     obstacles_W: list[TriangleMesh] = field(default_factory=list)
     held_G: TriangleMesh | None = None
     gripper_width: float = number(0.0, GRIPPER_WIDTH_MAX, default=GRIPPER_WIDTH_MAX)  # [m] between the pads
+    held_swing: float = number(0.0, MAX_HELD_SWING, default=0.0)  # [rad]
 
     def __post_init__(self):
         super().__post_init__()
@@ -469,7 +472,7 @@ class PlanRequest(Message):
     against it (as the controller will execute it) and a colliding one is UNREACHABLE naming the contact
     pair; a FREE path needs it and plans around it."""
 
-    VERSION = 2
+    VERSION = 3  # 3: CollisionScene.held_swing
     q_start: np.ndarray = array((N_ARM,), bounds=MEASURED_JOINT_LIMITS)  # [rad]
     X_WG_goal: np.ndarray = array((4, 4))
     kind: PathKind = PathKind.JOINT

@@ -7,9 +7,8 @@ import pytest
 
 from common.messages import PathKind
 from common.scenes import draw_scene_sample
-from services.episodes.pick_place import EpisodeOptions, run_pick_place
+from services.episodes.pick_place import HELD_SWING, EpisodeOptions, run_pick_place
 from services.stacks import local_stack
-from tests.test_held_mesh import swept
 
 pytestmark = pytest.mark.slow
 
@@ -56,8 +55,8 @@ def test_a_lying_val_mug_is_stood_up_on_the_table_looked_at_again_and_hung_on_th
     result = run_pick_place(spy, "mug_on_rack", scene, seed, EpisodeOptions(geometry="completed", regrasp=True))
     assert result.success, result.reason
     assert result.lying and result.regrasped == 1
-    stand_up, hang = [c.held_G for kind, c in spy.plans if kind is PathKind.FREE and c.held_G is not None]
-    assert swept(stand_up) and not swept(hang)  # carried lying, the mug may turn in the pads; standing, it hangs still
+    stand_up, hang = [c for kind, c in spy.plans if kind is PathKind.FREE and c.held_G is not None]
+    assert (stand_up.held_swing, hang.held_swing) == (HELD_SWING, 0.0)  # carried lying, it may turn in the pads
     places = [m for m in result.claimed_moves if m["what"] == "place"]
     assert places[0]["place_contacts"] == ["table_top"]  # stood up on the table (the rack's own place is a search)
     assert not result.collisions  # setting it down on the table is the stand-up's place, not a collision

@@ -117,8 +117,6 @@ TURN_APART = np.radians(30.0)  # [rad] a turn after one whose stand-up had no pl
 HELD_SWING = np.radians(10.0)  # [rad] a lying mug, held (by its rim, to stand it up), turns in the pads on the lift
 # by up to this about their axis, unmeasured (val rack seed 11, 10 stand-ups: 1.5-10.8 deg, its bottom 3.5-8.8 mm off;
 # a test stand-up's 14 mm drove its transfer 10 mm into the table): the carry plans around the mesh swept so far
-SWING_STEPS = 2  # copies of the held mesh either way over the swing (5 deg apart: the held mesh's 5 mm padding covers
-# a 10 cm lever between them)
 REGRASP_TILT = np.radians(45.0)  # [rad] a mug whose detected axis (bottom to top) is farther than this from +z lies
 
 
@@ -265,14 +263,11 @@ class _Episode:
                         gripper_width: float = GRIPPER_WIDTH_MAX) -> CollisionScene:
         """The fixtures and ``obstacles_W``, the fingers at ``gripper_width`` [m]; with ``held_W`` (the held object's
         mesh in W as perceived), that mesh carried in the gripper as it hangs there (``X_WG_held``), at the measured
-        width, swept by ``held_swing`` either way about the pads' axis (G's y through the tcp) in SWING_STEPS."""
+        width, free to turn ``held_swing`` either way in the pads."""
         if held_W is None:
             return CollisionScene(self.fixtures, list(obstacles_W), None, gripper_width)
-        vertices_G = apply(inv(self.X_WG_held), held_W.vertices)
-        turns = np.linspace(-self.held_swing, self.held_swing, 2 * SWING_STEPS + 1) if self.held_swing > 0 else [0.0]
-        held_G = TriangleMesh(np.vstack([vertices_G @ rot_axis_angle([0.0, 1.0, 0.0], a).T for a in turns]),
-                              np.vstack([held_W.faces + k * len(vertices_G) for k in range(len(turns))]))
-        return CollisionScene(self.fixtures, list(obstacles_W), held_G, self.width_held)
+        held_G = TriangleMesh(apply(inv(self.X_WG_held), held_W.vertices), held_W.faces)
+        return CollisionScene(self.fixtures, list(obstacles_W), held_G, self.width_held, self.held_swing)
 
     def robot_scene(self, gripper_width: float) -> CollisionScene:
         """The fixtures alone, the fingers at ``gripper_width`` [m]: what the robot's own moves keep clear of."""

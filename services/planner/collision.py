@@ -5,7 +5,8 @@ The robot and the fixtures are the very primitives the simulator collides (the r
 meshes are FCL BVH models, so a mug's handle is not collided as its convex hull (MuJoCo would).
 Every primitive is padded by PADDING: between two primitives a path keeps 2 PADDING, between a
 mesh and a primitive PADDING; a perceived object's mesh, held or in the way, is grown by MESH_PADDING more
-(the completion's error; held, also the load's droop and its turn in the pads on the carry). The
+(the completion's error; held, also the load's droop and its turn in the pads on the carry); a held mesh that may
+turn further (``CollisionScene.held_swing``) is checked at SWING_STEPS turns either way about the pads' axis. The
 robot against itself is checked unpadded: the simulator does not collide its links with each other,
 so a joint move that is not collision-checked (to a camera view, say) may end with two links a few
 mm apart, and a padded self check would refuse every path from there.
@@ -20,13 +21,15 @@ import mujoco
 import numpy as np
 import trimesh
 
-from common.geometry import make_X
+from common.geometry import apply, make_X, rot_axis_angle
 from common.messages import CollisionScene, TriangleMesh
 from common.objects.fixtures import add_fixture
 from common.robot.model import ARM_JOINTS, FINGER_JOINTS, MJCF_PATH, TCP_SITE
 
 PADDING = 0.005  # [m] added to every primitive's extent
 MESH_PADDING = 0.005  # [m] the held mesh and the obstacle meshes are grown by along their vertex normals
+SWING_STEPS = 2  # turns of a swinging held mesh checked either way (at 10 deg, 5 deg apart: between two, a point
+# 10 cm from the pads' axis lies within 4.4 mm of one of them, inside MESH_PADDING)
 GRIPPER_LINK = 8  # the chain index of the hand and its fingers (iiwa_link_0..7 are 0..7)
 SELF_GAP = 3  # links closer in the chain may touch (their joint housings overlap: link 6 and the hand, 5 and 7)
 HELD = "held object"
@@ -79,16 +82,20 @@ class CollisionWorld:
                             np.abs(R) @ _local_half(m, g, pad)))
         for k, mesh in enumerate(scene.obstacles_W):
             mesh = _grown(mesh, mesh_pad)
-            statics.append((f"{OBSTACLE} {k}", fcl.CollisionObject(_bvh(mesh)), *_box_of(mesh)))
+            statics.append((f"{OBSTACLE} {k}", fcl.CollisionObject(_bvh(mesh)), *_box_of(mesh.vertices)))
         self._static_names = [s[0] for s in statics]
         self._statics = [s[1] for s in statics]
         self._static_centre = np.array([s[2] for s in statics]).reshape(-1, 3)
         self._static_half = np.array([s[3] for s in statics]).reshape(-1, 3)
-        self._held = None
+        self._held: list[tuple[fcl.CollisionObject, np.ndarray]] = []  # the held mesh at each turn, its pose in G
         if scene.held_G is not None:
             held_G = _grown(scene.held_G, mesh_pad)
-            self._held = fcl.CollisionObject(_bvh(held_G))
-            self._held_centre_G, self._held_half_G = _box_of(held_G)
+            swing = scene.held_swing if padded else 0.0  # a swing is the hold's uncertainty, as padding is
+            turns = [make_X(rot_axis_angle([0.0, 1.0, 0.0], a)) for a in np.linspace(-swing, swing, 2 * SWING_STEPS + 1)] \
+                if swing > 0 else [np.eye(4)]
+            self._held = [(fcl.CollisionObject(_bvh(held_G)), X_GH) for X_GH in turns]
+            swept_G = np.vstack([apply(X_GH, held_G.vertices) for X_GH in turns])
+            self._held_centre_G, self._held_half_G = _box_of(swept_G)
         self._request = fcl.CollisionRequest()
         self._posed: set[int] = set()
         self._unpadded: CollisionWorld | None = None
@@ -118,19 +125,21 @@ class CollisionWorld:
         for a, b in zip(i[near], j[near]):
             if self._hit(self._robot_part(a, exact=True), self._robot_part(b, exact=True)):
                 return Contact(self._robot_names[a], self._robot_names[b])
-        if self._held is None:
+        if not self._held:
             return None
         X_WG = self._X_WG()
-        self._held.setRotation(X_WG[:3, :3])
-        self._held.setTranslation(X_WG[:3, 3])
-        held_centre = (X_WG[:3, :3] @ self._held_centre_G + X_WG[:3, 3])[None]
+        for held, X_GH in self._held:
+            X_WH = X_WG @ X_GH
+            held.setRotation(X_WH[:3, :3])
+            held.setTranslation(X_WH[:3, 3])
+        held_centre = (X_WG[:3, :3] @ self._held_centre_G + X_WG[:3, 3])[None]  # the box of every turn
         held_half = (np.abs(X_WG[:3, :3]) @ self._held_half_G)[None]
         for b in np.flatnonzero(_overlapping(held_centre, held_half, self._static_centre, self._static_half)[0]):
-            if self._hit(self._held, self._statics[b]):
+            if any(self._hit(held, self._statics[b]) for held, _ in self._held):
                 return Contact(HELD, self._static_names[b])
         links = self._arm_links
         for a in links[_overlapping(held_centre, held_half, centre[links], half[links])[0]]:
-            if self._hit(self._held, self._robot_part(a)):
+            if any(self._hit(held, self._robot_part(a)) for held, _ in self._held):
                 return Contact(HELD, self._robot_names[a])
         return None
 
@@ -199,9 +208,9 @@ def _local_half(m: mujoco.MjModel, g: int, pad: float) -> np.ndarray:
     return np.full(3, r)
 
 
-def _box_of(mesh: TriangleMesh) -> tuple[np.ndarray, np.ndarray]:
-    """(centre [m], half extents [m]) of the mesh's axis-aligned box, in its frame."""
-    lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
+def _box_of(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(centre [m], half extents [m]) of the points' axis-aligned box, in their frame."""
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     return (lo + hi) / 2.0, (hi - lo) / 2.0
 
 
