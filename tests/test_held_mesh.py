@@ -11,7 +11,7 @@ import pytest
 import trimesh
 
 from common.errors import ErrorCode, KpamError
-from common.geometry import apply, make_X, rot_axis_angle
+from common.geometry import apply, make_X
 from common.messages import CollisionScene, TriangleMesh
 from common.robot.model import Q_HOME
 from common.scenes import tabletop_fixtures
