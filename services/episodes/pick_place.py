@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -765,16 +766,16 @@ def _first_accepted(candidates: Iterator[tuple[Placeable, np.ndarray | None]],
                     accept: Accept | None) -> tuple[Placeable, np.ndarray | None]:
     """The first of ``candidates`` (placeables and what goes with them); with ``accept``, asked once per turn of the
     place, the first whose turn it accepts, else the first."""
-    first, verdicts = None, {}
-    for candidate in candidates:
-        placeable = candidate[0]
-        if accept is None:
-            return candidate
-        if first is None:
-            first = candidate
-        if placeable.turn not in verdicts:
-            verdicts[placeable.turn] = accept(placeable.T_action)
-        if verdicts[placeable.turn]:
+    candidates = iter(candidates)
+    first = next(candidates)  # an empty search raises its failure
+    if accept is None:
+        return first
+    verdicts: dict[float, bool] = {}  # turn [rad] -> accepted
+    for candidate in itertools.chain([first], candidates):
+        turn = candidate[0].turn
+        if turn not in verdicts:
+            verdicts[turn] = accept(candidate[0].T_action)
+        if verdicts[turn]:
             return candidate
     return first
 
