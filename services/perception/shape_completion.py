@@ -9,8 +9,9 @@ define, to a dense occupancy grid of the whole object, and that to a closed tria
 - The network (``ShapeNet``): a small 3D U-Net, partial occupancy in, occupancy logits out (the
   thesis's ShapeHD predicts voxels from depth too; with the keypoints fixing the frame, a voxel input
   keeps the network small enough for these CPUs).
-- The mesh: marching cubes (scikit-image) of the predicted occupancy at 0.5, Taubin-smoothed (trimesh),
-  closed because the grid is padded with empty voxels, moved to W.
+- The mesh: marching cubes (scikit-image) of the predicted occupancy at 0.5, Taubin-smoothed and simplified for
+  collision to at most ``COLLISION_FACES`` faces (trimesh's quadric decimation), closed because the grid is padded
+  with empty voxels, moved to W.
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ from common.objects.registry import get_category
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 SMOOTHING_ITERATIONS = 5  # Taubin passes over the marching-cubes mesh (removes the voxel steps, keeps the volume)
+COLLISION_FACES = 3000  # the completed mesh's most faces (a mug's marching cubes give 4.6k-8.7k, a shoe's 3.4k-5.9k)
+DECIMATION_AGGRESSION = 3  # fast-simplification's 0-10 (default 7, which opened 2 of 6 completed val mugs at 3000 faces)
 SURFACE_SAMPLES = 80_000  # random points on a true mesh that mark its shell's voxels (a target; 40 ms a mug)
 CHAMFER_SAMPLES = 10_000  # surface points per mesh for the Chamfer distance
 
@@ -167,7 +170,7 @@ class ShapeCompleter:
 
 
 def occupancy_mesh(grid: Grid, probability: np.ndarray, X_WK: np.ndarray) -> TriangleMesh:
-    """The 0.5 level set of a voxel grid in K as a closed, smoothed mesh in W (empty voxels pad the grid so that the
+    """The 0.5 level set of a voxel grid in K as a closed, smoothed, simplified mesh in W (empty voxels pad the grid so that the
     surface closes at its border). A grid with nothing occupied has no mesh: ValueError."""
     if probability.max() < 0.5:
         raise ValueError("no voxel is occupied: nothing to mesh")
@@ -177,8 +180,16 @@ def occupancy_mesh(grid: Grid, probability: np.ndarray, X_WK: np.ndarray) -> Tri
     mesh = trimesh.Trimesh(verts + np.array(grid.lo) - 0.5 * grid.pitch, faces)
     mesh.invert()  # scikit-image winds its faces inwards
     trimesh.smoothing.filter_taubin(mesh, iterations=SMOOTHING_ITERATIONS)
-    mesh.apply_transform(X_WK)
+    mesh = _simplified(mesh).apply_transform(X_WK)
     return TriangleMesh(np.asarray(mesh.vertices), np.asarray(mesh.faces, np.int64))
+
+
+def _simplified(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """``mesh`` decimated to COLLISION_FACES, or as it is where it is that small already or decimating opens it."""
+    if len(mesh.faces) <= COLLISION_FACES:
+        return mesh
+    fewer = mesh.simplify_quadric_decimation(face_count=COLLISION_FACES, aggression=DECIMATION_AGGRESSION)
+    return fewer if fewer.is_watertight else mesh
 
 
 def chamfer_mm(a: trimesh.Trimesh, b: trimesh.Trimesh, seed: int = 0) -> float:

@@ -15,7 +15,7 @@ from common.objects.mug import mug_keypoints, sample_mug_params
 from common.scenes import draw_scene_sample
 from services.perception.core import PerceptionCore
 from services.perception.shape_completion import (
-    GRIDS, chamfer_mm, instance_mesh_K, instance_mesh_O, keypoint_frame, occupancy_mesh, target_occupancy,
+    COLLISION_FACES, GRIDS, chamfer_mm, instance_mesh_K, instance_mesh_O, keypoint_frame, occupancy_mesh, target_occupancy,
 )
 
 
@@ -30,7 +30,7 @@ def test_the_keypoint_frame_follows_the_object():
 
 @pytest.mark.parametrize("category, seed, floor_mm", [("mug", 0, 4.0), ("mug", 7, 4.0), ("shoe", 0, 6.5), ("shoe", 7, 6.5)])
 def test_the_true_occupancy_meshes_to_a_closed_surface_near_the_truth(category, seed, floor_mm):
-    """The representation's floor: meshing the labels is within 4 mm (symmetric Chamfer) of a mug's true surface,
+    """The representation's floor: meshing (and simplifying) the labels is within 4 mm (symmetric Chamfer) of a mug's true surface,
     6.5 mm of a shoe's (8 mm voxels: 5.2-5.8 mm)."""
     mesh_K = instance_mesh_K(category, seed)
     occupancy = target_occupancy(category, mesh_K)
@@ -38,7 +38,7 @@ def test_the_true_occupancy_meshes_to_a_closed_surface_near_the_truth(category, 
     assert occupancy[:, 0].sum() == occupancy[:, -1].sum() == occupancy[:, :, -1].sum() == 0
     mesh = occupancy_mesh(GRIDS[category], occupancy, np.eye(4))
     done = trimesh.Trimesh(mesh.vertices, mesh.faces)
-    assert done.is_watertight
+    assert done.is_watertight and len(done.faces) <= COLLISION_FACES  # closed, and simplified for collision
     assert chamfer_mm(done, mesh_K) < floor_mm
     with pytest.raises(ValueError):
         occupancy_mesh(GRIDS[category], np.zeros_like(occupancy), np.eye(4))
@@ -77,3 +77,17 @@ def test_a_val_object_is_completed_from_an_episodes_views(category, task, lying,
     to_completion = cKDTree(trimesh.sample.sample_surface(done, 20000, seed=1)[0]).query(surface)[0].mean()
     to_cloud = cKDTree(look.points_W).query(surface)[0].mean()
     assert to_completion < surface_max_m < to_cloud
+
+
+def test_a_decimation_that_opens_the_mesh_is_not_taken(monkeypatch):
+    """The completed mesh stays closed: where decimating would open it (here, one face dropped), it keeps all its faces."""
+    occupancy = target_occupancy("mug", instance_mesh_K("mug", 0))
+    decimate = trimesh.Trimesh.simplify_quadric_decimation
+
+    def opened(self, **kwargs):
+        fewer = decimate(self, **kwargs)
+        return trimesh.Trimesh(fewer.vertices, fewer.faces[1:])
+
+    monkeypatch.setattr(trimesh.Trimesh, "simplify_quadric_decimation", opened)
+    mesh = occupancy_mesh(GRIDS["mug"], occupancy, np.eye(4))
+    assert trimesh.Trimesh(mesh.vertices, mesh.faces).is_watertight and len(mesh.faces) > COLLISION_FACES
