@@ -13,7 +13,10 @@
 -->
 <mujoco model="iiwa14_wsg50">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10"/>
+  <!-- noslip: MuJoCo's soft friction lets a held object creep in the pads under a steady load (a lying mug held
+       by its rim turned 7-22 degrees over a carry on val); the noslip pass enforces the friction cone (<= 2 degrees),
+       and the object still slips where its load leaves the cone. -->
+  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10" noslip_iterations="10"/>
   <visual>
     <global offwidth="640" offheight="480"/>
   </visual>
