@@ -66,7 +66,7 @@ def test_a_lying_val_mug_is_stood_up_on_the_table_looked_at_again_and_hung_on_th
 def test_a_lying_mug_no_grasp_can_stand_up_is_turned_first_then_stood_up_and_hung_on_the_rack(stack):
     from services.evaluate import trial_seed
 
-    seed = trial_seed(1, 35)  # trial 35 of `kpam eval mug_on_rack --start lying --split val --seed 1`: no rim grasp stands it up as it lies
+    seed = trial_seed(11, 35)  # trial 35 of `kpam eval mug_on_rack --start lying --split val --seed 11`: no rim grasp stands it up as it lies
     scene = draw_scene_sample("mug", "val", seed, lying=True)
     result = run_pick_place(stack, "mug_on_rack", scene, seed, EpisodeOptions(geometry="completed", regrasp=True))
     assert result.success, result.reason
