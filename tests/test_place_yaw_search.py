@@ -1,6 +1,7 @@
 """The place's choice of grasp (services.episodes.pick_place._placeable) against a scripted planner: with a task's
 [episode.yaw_search], kPAM's T_action for every grasp first, then the turns in the task file's order;
-grasps whose gripper would reach below the task's support_frame skipped."""
+grasps whose gripper would reach below the task's support_frame skipped; within a turn, those whose approach has
+reach to spare first."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import pytest
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import make_X, rot_axis_angle
-from services.episodes.pick_place import APPROACH_TRIES, LIFT_HEIGHTS, _free_pre_grasp, _placeable
+from services.episodes.pick_place import APPROACH_TRIES, LIFT_HEIGHTS, REACH_SPARE, _free_pre_grasp, _placeable
 from services.episodes.toolkit import EpisodeFailed
 from common.tasks import load_task
 from services.episodes.task import BoundTask
@@ -26,20 +27,22 @@ GRASPS = SimpleNamespace(X_WG=np.array([make_X(rot_axis_angle([0, 0, 1], yaw) @ 
                                         for yaw in (0.0, np.pi)]), q=np.zeros((2, 7)), width_open=np.array([0.09, 0.07]),
                          settle_G=np.tile(np.eye(4), (2, 1, 1)))
 GRASPS.X_WG_pre = GRASPS.X_WG + make_X(p=[0.0, 0.0, 0.1]) - np.eye(4)  # 10 cm above
+SPARE_IK = 2  # IK calls of _reach_spared for a placeable found (its approach nearer to the base and farther)
 
 
 class ScriptedPlanner:
     """Reaches an approach pose only where the hand's x points within 10 degrees of ``reach_yaw`` [rad]
-    about W's z (None: nowhere); every line has a path but those to the goal poses ``blocked``.
-    Records the approach yaws asked."""
+    about W's z (None: nowhere) and the hand is at most ``reach_r`` [m] from W's z axis; every line has a path
+    but those to the goal poses ``blocked``. Records the approach yaws asked."""
 
-    def __init__(self, reach_yaw: float | None, blocked=()):
-        self.reach_yaw, self.asked, self.blocked = reach_yaw, [], list(blocked)
+    def __init__(self, reach_yaw: float | None, blocked=(), reach_r: float = np.inf):
+        self.reach_yaw, self.asked, self.blocked, self.reach_r = reach_yaw, [], list(blocked), reach_r
 
     def ik(self, X_WG, q_seed=None, seed=0):
         yaw = float(np.arctan2(X_WG[1, 0], X_WG[0, 0]))
         self.asked.append(yaw)
-        if self.reach_yaw is None or abs(np.angle(np.exp(1j * (yaw - self.reach_yaw)))) > np.radians(10.0):
+        if (self.reach_yaw is None or abs(np.angle(np.exp(1j * (yaw - self.reach_yaw)))) > np.radians(10.0)
+                or np.linalg.norm(X_WG[:2, 3]) > self.reach_r):
             raise KpamError(ErrorCode.UNREACHABLE, "scripted")
         return SimpleNamespace(q=np.zeros(7))
 
@@ -57,7 +60,7 @@ def test_a_grasp_that_reaches_at_kpams_yaw_is_taken_without_turning():
     planner = ScriptedPlanner(reach_yaw=np.pi)
     i, T, turn, _ = _place(planner)
     assert (i, turn) == (1, 0.0) and np.array_equal(T, np.eye(4))
-    assert len(planner.asked) == 2  # both grasps at kPAM's yaw, no turn tried
+    assert len(planner.asked) == 2 + SPARE_IK  # both grasps at kPAM's yaw, no turn tried
 
 
 def test_where_no_grasp_reaches_at_kpams_yaw_the_first_turn_that_reaches_is_taken():
@@ -65,7 +68,7 @@ def test_where_no_grasp_reaches_at_kpams_yaw_the_first_turn_that_reaches_is_take
     i, T, turn, _ = _place(planner)
     angles = list(SHELF.episode.yaw_search.angles)
     assert turn == pytest.approx(np.radians(90.0)) and i == 0
-    assert len(planner.asked) == 2 * (1 + angles.index(turn)) + 1  # kPAM's and the earlier turns for both grasps first
+    assert len(planner.asked) == 2 * (1 + angles.index(turn)) + 1 + SPARE_IK  # kPAM's and the earlier turns first
     pivot = KEYPOINTS_W["bottom_center"]
     np.testing.assert_allclose(T[:3, :3], rot_axis_angle([0, 0, 1], turn), atol=1e-12)  # about the shelf's z
     np.testing.assert_allclose(T[:3, :3] @ pivot + T[:3, 3], pivot, atol=1e-12)  # through where kPAM puts the bottom
@@ -93,7 +96,7 @@ def test_a_grasp_whose_gripper_would_reach_below_the_support_is_skipped():
     planner = ScriptedPlanner(reach_yaw=0.0)  # only the low grasp's yaw reaches, untouched by the turns
     i, _, turn, _ = _placeable(SimpleNamespace(stack=planner, task=SHELF, seed=0), low, np.eye(4), KEYPOINTS_W)
     assert i == 1 and turn == pytest.approx(np.pi)  # the other grasp, turned to the reachable yaw
-    assert len(planner.asked) == 2 + list(SHELF.episode.yaw_search.angles).index(turn)  # the low one never reached IK
+    assert len(planner.asked) == 2 + list(SHELF.episode.yaw_search.angles).index(turn) + SPARE_IK  # the low one: no IK
     both = SimpleNamespace(**{**vars(GRASPS), "X_WG": low.X_WG.copy()})
     both.X_WG[1, 2, 3] = 0.015
     with pytest.raises(EpisodeFailed) as exc:
@@ -114,6 +117,21 @@ def test_a_grasp_whose_lift_or_approach_line_breaks_is_skipped_before_any_place_
         _place(planner)
     assert planner.asked == [] and exc.value.reason.endswith("(last: grasp approach: Cartesian path breaks at 50% "
                                                              "of the way (scripted))")
+
+
+def test_a_grasp_whose_approach_has_reach_to_spare_is_taken_before_one_at_the_edge_of_reach():
+    rack = BoundTask(load_task("mug_on_rack"), FRAMES)  # no yaw search
+    near = SimpleNamespace(**{**vars(GRASPS), "X_WG": GRASPS.X_WG.copy(), "X_WG_pre": GRASPS.X_WG_pre.copy()})
+    near.X_WG[1] = GRASPS.X_WG[0] @ make_X(p=[-0.03, 0.0, 0.0])  # the same hand 3 cm nearer to the base
+    near.X_WG_pre[1] = near.X_WG[1] + make_X(p=[0.0, 0.0, 0.1]) - np.eye(4)
+    r_far = np.linalg.norm(near.X_WG[0][:2, 3] + rack.approach_shift_W()[:2])  # [m] grasp 0's approach
+    episode = SimpleNamespace(stack=ScriptedPlanner(reach_yaw=0.0, reach_r=r_far + REACH_SPARE / 2), task=rack, seed=0)
+    assert _placeable(episode, near, np.eye(4), KEYPOINTS_W).chosen == 1  # grasp 0 reaches, with 2.5 mm to spare
+    episode.stack = ScriptedPlanner(reach_yaw=0.0, reach_r=r_far + REACH_SPARE * 2)
+    assert _placeable(episode, near, np.eye(4), KEYPOINTS_W).chosen == 0
+    alone = SimpleNamespace(**{k: v[:1] for k, v in vars(near).items()})
+    episode.stack = ScriptedPlanner(reach_yaw=0.0, reach_r=r_far + REACH_SPARE / 2)
+    assert _placeable(episode, alone, np.eye(4), KEYPOINTS_W).chosen == 0  # without spare, still taken
 
 
 class PreGraspEpisode(SimpleNamespace):
@@ -178,7 +196,7 @@ def test_collision_aware_a_blocked_place_line_is_tried_again_from_other_arm_conf
     planner = ConfigurationPlanner(reach_yaw=0.0)
     placeable = _placeable(_aware_episode(planner), GRASPS, np.eye(4), KEYPOINTS_W, aware=True)
     assert placeable.chosen == 0 and planner.asked[0][0] == 0.0  # the grasp's own configuration first
-    assert 1 < len(planner.asked) <= APPROACH_TRIES  # then random ones, until one's place line has a path
+    assert 1 < len(planner.asked) - SPARE_IK <= APPROACH_TRIES  # then random ones, until one's place line has a path
     np.testing.assert_array_equal(placeable.q_approach, planner.asked[-1])  # the transfer is seeded with it
     assert placeable.q_approach[0] > 0.0
     unaware = ConfigurationPlanner(reach_yaw=0.0)

@@ -102,6 +102,9 @@ LIFT_HEIGHTS = (LIFT_HEIGHT, 0.06, 0.04)  # [m] the lift after closing, the firs
 APPROACH_TRIES = 4  # collision-aware: arm configurations at a grasp's approach pose (seeded by the grasp's own, then
 # random ones) whose place and retreat lines are tried, in turn (the first IK solution of a turned place can put the
 # wrist camera in the table)
+REACH_SPARE = 0.005  # [m] a placeable's approach pose is preferred where the arm also reaches it this much nearer to
+# and farther from its base's axis: the hold as measured after the lift moves the transfer's goal by a few mm
+# (test container seed 1393656116: 2 of 50 transfer goals 1.1-1.3 mm beyond reach)
 PRE_GRASP_TRIES = 8  # placeable grasps whose collision-aware pre-grasp is planned, in turn, before the episode fails
 SUPPORT_CLEARANCE = 0.01  # [m] the gripper's boxes at the place pose stay this far above the task's support surface
 PERCEPTION_TOL = 0.02  # [m] a failed episode whose worst keypoint error exceeds this is a perception failure
@@ -793,14 +796,15 @@ def _placeables(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[st
     would set the hand on the shelf), whose approach pose (the place pose shifted) has IK and whose place and
     retreat lines have Cartesian paths from there (``aware``: that keep the robot clear of the fixtures, from the
     first of up to APPROACH_TRIES arm configurations), in turn: at kPAM's T_action, then at the turns of the task's
-    yaw search; a planning failure, with the last reason, where it yields none. Approximations: the fingers are
-    taken at the candidate's opening width (conservative: they close on the object), and the droop shift is not
-    known yet."""
+    yaw search, and within a turn those whose approach has reach to spare (``_reach_spared``) first; a planning
+    failure, with the last reason, where it yields none. Approximations: the fingers are taken at the candidate's
+    opening width (conservative: they close on the object), and the droop shift is not known yet."""
     turns = [(T_action, 0.0), *ep.task.yaw_turns(T_action, keypoints_W)]
     corners_G = [gripper_corners_G(float(w)) for w in grasps.width_open]
     reason, found = "", False
     blocked: dict[int, str] = {}  # grasp -> why its own lines have no path ("": they have), as first asked
     for T, angle in turns:
+        tight: list[Placeable] = []  # this turn's placeables without REACH_SPARE, after those with it
         for i, X_WG in enumerate(grasps.X_WG):
             if i not in blocked:
                 blocked[i] = _grasp_lines_blocked(ep, grasps, i)
@@ -827,12 +831,31 @@ def _placeables(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[st
                     reason = exc.message
                     continue
                 found = True
-                yield Placeable(i, T, angle, q_approach)
+                if _reach_spared(ep, X_WG_approach, q_approach):
+                    yield Placeable(i, T, angle, q_approach)
+                else:
+                    tight.append(Placeable(i, T, angle, q_approach))
                 break
+        yield from tight
     if not found:
         yaws = f" at {len(turns)} yaws" if len(turns) > 1 else ""
         raise EpisodeFailed("planning", f"none of the {len(grasps.X_WG)} grasp candidates reaches its approach pose with "
                                         f"straight place and retreat lines{yaws} (last: {reason})")
+
+
+def _reach_spared(ep: _Episode, X_WG: np.ndarray, q: np.ndarray) -> bool:
+    """Whether the arm (seeded by its configuration q at X_WG) also reaches X_WG moved REACH_SPARE towards and away
+    from its base's vertical axis (W's z)."""
+    out_W = np.array([X_WG[0, 3], X_WG[1, 3], 0.0])
+    out_W *= REACH_SPARE / max(float(np.linalg.norm(out_W)), 1e-9)
+    for shift_W in (out_W, -out_W):
+        try:
+            ep.stack.ik(_shifted(X_WG, shift_W), q_seed=q, seed=ep.seed)
+        except KpamError as exc:
+            if exc.code is not ErrorCode.UNREACHABLE:
+                raise
+            return False
+    return True
 
 
 def _grasp_lines_blocked(ep: _Episode, grasps, i: int) -> str:
