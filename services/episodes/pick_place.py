@@ -104,7 +104,8 @@ APPROACH_TRIES = 4  # collision-aware: arm configurations at a grasp's approach 
 # wrist camera in the table)
 REACH_SPARE = 0.005  # [m] a placeable's approach pose is preferred where the arm also reaches it this much nearer to
 # and farther from its base's axis: the hold as measured after the lift moves the transfer's goal by a few mm
-# (test container seed 1393656116: 2 of 50 transfer goals 1.1-1.3 mm beyond reach)
+# (test container seed 1393656116: 2 of 50 transfer goals 1.1-1.3 mm beyond reach; val container seed 21, 40 lying:
+# 34 -> 37 placed, the rack's seeds 11-13 115 -> 115)
 PRE_GRASP_TRIES = 8  # placeable grasps whose collision-aware pre-grasp is planned, in turn, before the episode fails
 SUPPORT_CLEARANCE = 0.01  # [m] the gripper's boxes at the place pose stay this far above the task's support surface
 PERCEPTION_TOL = 0.02  # [m] a failed episode whose worst keypoint error exceeds this is a perception failure
