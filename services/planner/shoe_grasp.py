@@ -38,8 +38,11 @@ HEEL_DEPTH = 0.018  # [m] nominal pad centre below the heel counter's top (the p
 DEPTHS = (HEEL_DEPTH, 0.014, 0.022)  # [m] candidate pad depths, nominal first
 LATERAL_OFFSETS = (0.0, -0.004, 0.004)  # [m] along H's y: the pads stay on the counter's 30 mm flat back
 YAWS = np.radians((0.0, -8.0, 8.0))  # [rad] about the vertical, from the length direction
-TILTS = np.radians((0.0, 15.0, -15.0))  # [rad] of the approach from the vertical about the opening axis (the pads stay
-# parallel to the counter): near the robot's base the arm reaches the heel only with a tilted hand
+TILTS = np.radians((0.0, 15.0, -15.0, 30.0, -30.0))  # [rad] of the approach from the vertical about the opening axis (the
+# pads stay parallel to the counter): near the robot's base the arm reaches the heel only with a tilted hand (val, the
+# 17 scenes of seeds 21-30 with the shoe at x < 0.45 m and its yaw within 45 deg of 0: ±15 deg placed 11, ±30 deg 13;
+# lifted from the views of tests/test_shoe_grasp.py, a shoe held at 30 deg turns 2.3-7.4 deg in the pads, at 0 and 15 deg
+# 0.6-9.1 deg). The ranking's penalty counts each TILTS[1] of tilt as one unit
 PITCHES = np.radians((0.0, 20.0))  # [rad] of the hand about G's x, leaning it over the shoe's opening: the pads meet
 # the counter at 20 deg, but a heel that faces the robot's base (x < 0.4 m) has no IK for an upright hand. Lifted,
 # the shoe turns by the pitch about G's x through the pads' centre, its counter flat between the pads (val seed 1,
@@ -124,7 +127,7 @@ def plan_shoe_heel_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray
         width_open, between, p_G = fit
         patch = (near & (np.abs(p_G[:, 0]) < PAD_HALF[0]) & (np.abs(p_G[:, 2]) < PAD_HALF[2])
                  & (np.abs(p_G[:, 1]) < width_open / 2.0))  # the wall between the pads
-        centred = 1.0 - (abs(lateral) / max(LATERAL_OFFSETS) + abs(yaw) / max(YAWS) + abs(tilt) / max(TILTS)
+        centred = 1.0 - (abs(lateral) / max(LATERAL_OFFSETS) + abs(yaw) / max(YAWS) + abs(tilt) / TILTS[1]
                          + abs(pitch) / max(PITCHES) + abs(depth - HEEL_DEPTH) / (max(DEPTHS) - HEEL_DEPTH)) / 5.0
         score = centred + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[patch], X_WG[:3, 1])
         feasible.append(Feasible(score, X_WG, width_open, make_X(rot_axis_angle([1.0, 0.0, 0.0], pitch))))
