@@ -12,7 +12,9 @@ import pytest
 
 from common.errors import ErrorCode, KpamError
 from common.geometry import make_X, rot_axis_angle
-from services.episodes.pick_place import APPROACH_TRIES, LIFT_HEIGHTS, REACH_SPARE, _free_pre_grasp, _placeable
+from common.messages import FixtureKind, FixtureSpec
+from services.episodes.pick_place import (APPROACH_TRIES, LIFT_HEIGHTS, REACH_SPARE, _free_pre_grasp, _placeable,
+                                         _placeables)
 from services.episodes.toolkit import EpisodeFailed
 from common.tasks import load_task
 from services.episodes.task import BoundTask
@@ -33,10 +35,12 @@ SPARE_IK = 2  # IK calls of _reach_spared for a placeable found (its approach ne
 class ScriptedPlanner:
     """Reaches an approach pose only where the hand's x points within 10 degrees of ``reach_yaw`` [rad]
     about W's z (None: nowhere) and the hand is at most ``reach_r`` [m] from W's z axis; every line has a path
-    but those to the goal poses ``blocked``. Records the approach yaws asked."""
+    but those to the goal poses ``blocked``, and those to ``hits`` where checked against a collision scene (they
+    run into a fixture). Records the approach yaws asked and the collision scenes of the lines."""
 
-    def __init__(self, reach_yaw: float | None, blocked=(), reach_r: float = np.inf):
+    def __init__(self, reach_yaw: float | None, blocked=(), reach_r: float = np.inf, hits=()):
         self.reach_yaw, self.asked, self.blocked, self.reach_r = reach_yaw, [], list(blocked), reach_r
+        self.hits, self.scenes = list(hits), []
 
     def ik(self, X_WG, q_seed=None, seed=0):
         yaw = float(np.arctan2(X_WG[1, 0], X_WG[0, 0]))
@@ -47,8 +51,11 @@ class ScriptedPlanner:
         return SimpleNamespace(q=np.zeros(7))
 
     def plan(self, q, X_WG, kind, seed=0, collision=None):
+        self.scenes.append(collision)
         if any(np.allclose(X_WG, X) for X in self.blocked):
             raise KpamError(ErrorCode.UNREACHABLE, "Cartesian path breaks at 50% of the way (scripted)")
+        if collision is not None and any(np.allclose(X_WG, X) for X in self.hits):
+            raise KpamError(ErrorCode.UNREACHABLE, "collides at 40% of the way: wsg_base_col <-> shelf_board (scripted)")
         return SimpleNamespace(path=np.zeros((2, 7)))
 
 
@@ -153,7 +160,8 @@ class PreGraspEpisode(SimpleNamespace):
 
 
 def _pre_grasp_episode(free):
-    return PreGraspEpisode(stack=ScriptedPlanner(reach_yaw=0.0), task=SHELF, seed=0, free=free, asked=[], widths=[])
+    return PreGraspEpisode(stack=ScriptedPlanner(reach_yaw=0.0), task=SHELF, seed=0, free=free, asked=[], widths=[],
+                           fixtures=[])
 
 
 def test_a_placeable_grasp_without_a_free_pre_grasp_gives_way_to_the_next_placeable_one():
@@ -189,7 +197,7 @@ class ConfigurationPlanner(ScriptedPlanner):
 
 def _aware_episode(planner):
     return SimpleNamespace(stack=planner, task=BoundTask(load_task("mug_on_rack"), FRAMES), seed=3,
-                           robot_scene=lambda width: None)
+                           robot_scene=lambda width: None, fixtures=[])
 
 
 def test_collision_aware_a_blocked_place_line_is_tried_again_from_other_arm_configurations():
@@ -236,3 +244,19 @@ def test_where_the_predicate_accepts_no_turn_the_first_placeable_is_taken():
     assert (i, turn) == (1, 0.0) and np.all(path == 1.0)  # grasp 0 has no free pre-grasp
     assert len(asked) == 1 + len(SHELF.episode.yaw_search.angles)  # every turn asked, each once
     assert ep.asked == [0, 1]  # each grasp's pre-grasp planned once over all the turns
+
+
+def test_aware_a_grasp_whose_approach_line_runs_into_a_fixture_is_skipped_the_table_aside():
+    """The grasp approach the pick follows unplanned is checked against the fixtures (the table aside: the grasp
+    keeps its fingers TABLE_MARGIN above it), with the fingers at the grasp's opening width; unaware, it is not."""
+    fixtures = [FixtureSpec(FixtureKind.TABLE, "table", np.eye(4)),
+                FixtureSpec(FixtureKind.SHELF, "shelf", FRAMES["shelf_surface"])]
+    planner = ScriptedPlanner(reach_yaw=0.0, hits=[GRASPS.X_WG_pre[0]])  # grasp 0 reaches at kPAM's yaw
+    episode = SimpleNamespace(stack=planner, task=SHELF, seed=0, fixtures=fixtures, robot_scene=lambda width: None)
+    assert _placeable(episode, GRASPS, np.eye(4), KEYPOINTS_W).chosen == 0
+    planner.scenes.clear()
+    first = next(_placeables(episode, GRASPS, np.eye(4), KEYPOINTS_W, aware=True))
+    assert first.chosen == 1 and first.turn == pytest.approx(np.pi)  # the other grasp, turned to the reachable yaw
+    grasp_line_scenes = [c for c in planner.scenes if c is not None]
+    assert [[f.name for f in c.fixtures] for c in grasp_line_scenes[:3]] == [["shelf"]] * 3  # 0's approach; 1's both
+    assert [c.gripper_width for c in grasp_line_scenes[:3]] == [0.09, 0.07, 0.07]

@@ -45,7 +45,8 @@ from common.camera import depth_points_W
 from common.errors import INFRASTRUCTURE, ErrorCode, KpamError
 from common.geometry import apply, inv, make_X, rot_axis_angle
 from common.messages import (CollisionScene, CompleteRequest, DetectReply, DetectRequest, ExecStatus, FitTemplateRequest,
-                             FixtureSpec, FuseRequest, GraspReply, GraspRequest, KpamRequest, PathKind, TriangleMesh)
+                             FixtureKind, FixtureSpec, FuseRequest, GraspReply, GraspRequest, KpamRequest, PathKind,
+                             TriangleMesh)
 from common.objects.fixtures import near_fixtures
 from common.objects.mug import is_small
 from common.objects.registry import get_category
@@ -792,7 +793,8 @@ def _placeable(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str
 
 def _placeables(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray],
                 aware: bool = False) -> Iterator[Placeable]:
-    """The grasp candidates whose own straight lines have paths (``_grasp_lines_blocked``), whose gripper, at the
+    """The grasp candidates whose own straight lines have paths (``_grasp_lines_blocked``; ``aware``: clear of the
+    fixtures above the table), whose gripper, at the
     place pose T_action X_WG, stays SUPPORT_CLEARANCE above the task's support surface (a mug held low on its body
     would set the hand on the shelf), whose approach pose (the place pose shifted) has IK and whose place and
     retreat lines have Cartesian paths from there (``aware``: that keep the robot clear of the fixtures, from the
@@ -808,7 +810,7 @@ def _placeables(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[st
         tight: list[Placeable] = []  # this turn's placeables without REACH_SPARE, after those with it
         for i, X_WG in enumerate(grasps.X_WG):
             if i not in blocked:
-                blocked[i] = _grasp_lines_blocked(ep, grasps, i)
+                blocked[i] = _grasp_lines_blocked(ep, grasps, i, aware)
             if blocked[i]:
                 reason = blocked[i]
                 continue
@@ -859,14 +861,21 @@ def _reach_spared(ep: _Episode, X_WG: np.ndarray, q: np.ndarray) -> bool:
     return True
 
 
-def _grasp_lines_blocked(ep: _Episode, grasps, i: int) -> str:
+def _grasp_lines_blocked(ep: _Episode, grasps, i: int, aware: bool = False) -> str:
     """Why a straight line the pick follows unplanned has no Cartesian path from grasp i's configuration: the
     approach (back to the pre-grasp) or the lift (by LIFT_HEIGHTS' last); "" where both have (at a joint limit
-    near the grasp, a line can break a few cm from it)."""
+    near the grasp, a line can break a few cm from it). ``aware``: paths that keep the robot, the fingers at the
+    grasp's opening width, clear of the fixtures but the table (the grasp's own table check keeps the fingers
+    TABLE_MARGIN above it, within the planner's padding): a line that runs the palm into the shelf's board stops
+    short of the grasp within the tracking limit, and the pads close on nothing."""
     lift = _shifted(grasps.X_WG[i], [0.0, 0.0, LIFT_HEIGHTS[-1]])
+    fixtures = None
+    if aware:
+        fixtures = CollisionScene([f for f in ep.fixtures if f.kind is not FixtureKind.TABLE], [], None,
+                                  float(grasps.width_open[i]))
     for what, X_WG_goal in (("grasp approach", grasps.X_WG_pre[i]), ("lift", lift)):
         try:
-            ep.stack.plan(grasps.q[i], X_WG_goal, PathKind.CARTESIAN, seed=ep.seed)
+            ep.stack.plan(grasps.q[i], X_WG_goal, PathKind.CARTESIAN, seed=ep.seed, collision=fixtures)
         except KpamError as exc:
             if exc.code is not ErrorCode.UNREACHABLE:
                 raise
