@@ -13,8 +13,8 @@ import pytest
 from common.errors import ErrorCode, KpamError
 from common.geometry import make_X, rot_axis_angle
 from common.messages import FixtureKind, FixtureSpec
-from services.episodes.pick_place import (APPROACH_TRIES, LIFT_HEIGHTS, REACH_SPARE, _free_pre_grasp, _placeable,
-                                         _placeables)
+from services.episodes.pick_place import (APPROACH_TRIES, LIFT_HEIGHTS, REACH_SPARE, _Episode, _free_pre_grasp,
+                                         _placeable, _placeables)
 from services.episodes.toolkit import EpisodeFailed
 from common.tasks import load_task
 from services.episodes.task import BoundTask
@@ -151,7 +151,7 @@ class PreGraspEpisode(SimpleNamespace):
             raise EpisodeFailed("planning", f"{what}: unreachable: scripted for grasp {i}")
         return np.full((2, 7), float(i))
 
-    def robot_scene(self, width):
+    def robot_scene(self, width, table=True):
         return None
 
     def collision_scene(self, obstacles_W, gripper_width):
@@ -197,7 +197,7 @@ class ConfigurationPlanner(ScriptedPlanner):
 
 def _aware_episode(planner):
     return SimpleNamespace(stack=planner, task=BoundTask(load_task("mug_on_rack"), FRAMES), seed=3,
-                           robot_scene=lambda width: None, fixtures=[])
+                           robot_scene=lambda width, table=True: None, fixtures=[])
 
 
 def test_collision_aware_a_blocked_place_line_is_tried_again_from_other_arm_configurations():
@@ -252,7 +252,9 @@ def test_aware_a_grasp_whose_approach_line_runs_into_a_fixture_is_skipped_the_ta
     fixtures = [FixtureSpec(FixtureKind.TABLE, "table", np.eye(4)),
                 FixtureSpec(FixtureKind.SHELF, "shelf", FRAMES["shelf_surface"])]
     planner = ScriptedPlanner(reach_yaw=0.0, hits=[GRASPS.X_WG_pre[0]])  # grasp 0 reaches at kPAM's yaw
-    episode = SimpleNamespace(stack=planner, task=SHELF, seed=0, fixtures=fixtures, robot_scene=lambda width: None)
+    episode = SimpleNamespace(stack=planner, task=SHELF, seed=0, fixtures=fixtures)
+    # the grasp lines' scene is the episode's own (no table); the place lines' stands aside (None)
+    episode.robot_scene = lambda width, table=True: None if table else _Episode.robot_scene(episode, width, table)
     assert _placeable(episode, GRASPS, np.eye(4), KEYPOINTS_W).chosen == 0
     planner.scenes.clear()
     first = next(_placeables(episode, GRASPS, np.eye(4), KEYPOINTS_W, aware=True))

@@ -275,9 +275,11 @@ class _Episode:
         held_G = TriangleMesh(apply(inv(self.X_WG_held), held_W.vertices), held_W.faces)
         return CollisionScene(self.fixtures, list(obstacles_W), held_G, self.width_held, self.held_swing)
 
-    def robot_scene(self, gripper_width: float) -> CollisionScene:
-        """The fixtures alone, the fingers at ``gripper_width`` [m]: what the robot's own moves keep clear of."""
-        return CollisionScene(self.fixtures, [], None, gripper_width)
+    def robot_scene(self, gripper_width: float, table: bool = True) -> CollisionScene:
+        """The fixtures alone (but the table, where not ``table``), the fingers at ``gripper_width`` [m]: what the
+        robot's own moves keep clear of."""
+        fixtures = self.fixtures if table else [f for f in self.fixtures if f.kind is not FixtureKind.TABLE]
+        return CollisionScene(fixtures, [], None, gripper_width)
 
     def follow(self, path: np.ndarray, what: str, category: str, speed: float = FREE_SPEED, claim: bool = False):
         """Execute ``path``; ``claim``: the pipeline sends it as collision-free, whatever it checked (thesis 4.4.5: the
@@ -794,7 +796,7 @@ def _placeable(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str
 def _placeables(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray],
                 aware: bool = False) -> Iterator[Placeable]:
     """The grasp candidates whose own straight lines have paths (``_grasp_lines_blocked``; ``aware``: clear of the
-    fixtures above the table), whose gripper, at the
+    fixtures but the table), whose gripper, at the
     place pose T_action X_WG, stays SUPPORT_CLEARANCE above the task's support surface (a mug held low on its body
     would set the hand on the shelf), whose approach pose (the place pose shifted) has IK and whose place and
     retreat lines have Cartesian paths from there (``aware``: that keep the robot clear of the fixtures, from the
@@ -869,10 +871,7 @@ def _grasp_lines_blocked(ep: _Episode, grasps, i: int, aware: bool = False) -> s
     TABLE_MARGIN above it, within the planner's padding): a line that runs the palm into the shelf's board stops
     short of the grasp within the tracking limit, and the pads close on nothing."""
     lift = _shifted(grasps.X_WG[i], [0.0, 0.0, LIFT_HEIGHTS[-1]])
-    fixtures = None
-    if aware:
-        fixtures = CollisionScene([f for f in ep.fixtures if f.kind is not FixtureKind.TABLE], [], None,
-                                  float(grasps.width_open[i]))
+    fixtures = ep.robot_scene(float(grasps.width_open[i]), table=False) if aware else None
     for what, X_WG_goal in (("grasp approach", grasps.X_WG_pre[i]), ("lift", lift)):
         try:
             ep.stack.plan(grasps.q[i], X_WG_goal, PathKind.CARTESIAN, seed=ep.seed, collision=fixtures)
