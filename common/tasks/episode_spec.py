@@ -61,7 +61,7 @@ from common.objects.registry import get_category
 from common.tasks.kpam_spec import WORLD, AxisAlignmentSpec, KeypointL2Spec, PlaneSpec, PointTargetSpec, TaskSpec
 from common.tasks.toml_table import TomlTable, invalid
 
-MAX_SEARCH_OFFSETS = 100  # an insertion search's grid is at most this many offsets
+MAX_SEARCH_OFFSETS = 200  # an insertion search's grids are at most this many offsets
 
 GEOMETRIES = ("none", "keypoints", "completed", "template")  # what an episode's planner knows of the object: "none", no
 # collision-aware planning (hand-set carry heights and straight lines, thesis ch. 3); "keypoints", collision-aware
@@ -101,9 +101,17 @@ class InsertionSpec:
         return np.floor(self.search_F / self.step + 1e-9).astype(int)
 
     def offsets_F(self) -> list[np.ndarray]:
-        """[m] the grid points within the search ellipsoid, zero first, by ellipsoidal distance."""
-        n = self.grid_half_counts()
-        grid = np.stack(np.meshgrid(*[np.arange(-k, k + 1) * self.step for k in n], indexing="ij"), axis=-1).reshape(-1, 3)
+        """[m] the grid points within the search ellipsoid, zero first, by ellipsoidal distance; then those of the
+        grid shifted by half a step along every searched axis, the same way (a handle opening a few mm wider than
+        the peg can let it through only between the first grid's points)."""
+        half_F = np.where(self.search_F > 0, self.step / 2.0, 0.0)
+        return self._within(np.zeros(3)) + self._within(half_F)
+
+    def _within(self, shift_F: np.ndarray) -> list[np.ndarray]:
+        """[m] the points of the grid moved by ``shift_F`` within the search ellipsoid, by ellipsoidal distance."""
+        n = self.grid_half_counts() + (shift_F != 0)
+        axes = [np.arange(-k, k + 1) * self.step + d for k, d in zip(n, shift_F)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         scaled = np.divide(grid, self.search_F, out=np.zeros_like(grid), where=self.search_F > 0)
         norm = np.sum(scaled**2, axis=1)
         keep = np.flatnonzero(norm <= 1.0 + 1e-9)

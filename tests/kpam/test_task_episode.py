@@ -73,16 +73,22 @@ def test_only_the_rack_is_a_guarded_insertion(task):
     assert (load_task(task).episode.insertion is not None) == (task == "mug_on_rack")
 
 
-def test_insertion_offsets_fill_the_ellipse_nearest_first():
+def test_insertion_offsets_fill_the_ellipse_nearest_first_then_between_the_first_grids_points():
     insertion = InsertionSpec(1.0, np.array([0.0, 0.02, 0.008]), 0.004, np.array([0.0, 0.0, -0.01]))
     offsets = np.array(insertion.offsets_F())
-    # grid points with (y / 20 mm)^2 + (z / 8 mm)^2 <= 1: 11 at z = 0, 9 at each z = +-4 mm, 1 at each z = +-8 mm
-    assert len(offsets) == 31 and len({tuple(o) for o in offsets.round(9)}) == 31
+    # grid points with (y / 20 mm)^2 + (z / 8 mm)^2 <= 1: 11 at z = 0, 9 at each z = +-4 mm, 1 at each z = +-8 mm;
+    # then the grid shifted by 2 mm along y and z: 10 at each z = +-2 mm, 6 at each z = +-6 mm
+    assert len(offsets) == 31 + 32 and len({tuple(o) for o in offsets.round(9)}) == 63
+    first, between = offsets[:31], offsets[31:]
     np.testing.assert_array_equal(offsets[0], 0.0)
     assert np.all(offsets[:, 0] == 0.0)  # no search along the approach axis
-    norm = (offsets[:, 1] / 0.02) ** 2 + (offsets[:, 2] / 0.008) ** 2
-    assert np.all(norm <= 1.0 + 1e-9) and np.all(np.diff(norm) >= -1e-12)
-    np.testing.assert_allclose(offsets.sum(axis=0), 0.0, atol=1e-12)  # symmetric
+    for grid, shift in ((first, 0.0), (between, 0.002)):  # [m] multiples of the step, moved by the shift
+        steps = (grid[:, 1:] - shift) / 0.004
+        np.testing.assert_allclose(steps, np.round(steps), atol=1e-9)
+    for grid in (first, between):
+        norm = (grid[:, 1] / 0.02) ** 2 + (grid[:, 2] / 0.008) ** 2
+        assert np.all(norm <= 1.0 + 1e-9) and np.all(np.diff(norm) >= -1e-12)  # each nearest first
+        np.testing.assert_allclose(grid.sum(axis=0), 0.0, atol=1e-12)  # symmetric
     X_WP = make_X(rot_axis_angle([0, 0, 1], np.pi / 2), [0.5, 0.48, 0.22])
     spec = BoundTask(load_task("mug_on_rack"), {"rack_peg_tip": X_WP})
     np.testing.assert_allclose(spec.insertion_probe_W(), [0.0, 0.0, -0.015], atol=1e-12)
@@ -123,7 +129,7 @@ def yaw_search(keypoint: str = "bottom_center", frame: str = "world", angles: st
     ('geometry = "template"' + OK, "'template' is not one of ['none', 'keypoints', 'completed']"),
     ('[episode.insertion]\nforce = 0.0\nsearch = [0, 0.01, 0.01]\nstep = 0.002\nprobe = [0, 0, -0.01]' + OK, "must be > 0"),
     ('[episode.insertion]\nforce = 1.0\nsearch = [0, -0.01, 0.01]\nstep = 0.002\nprobe = [0, 0, -0.01]' + OK, "semi-axes >= 0"),
-    ('[episode.insertion]\nforce = 1.0\nsearch = [0, 0.05, 0.05]\nstep = 0.002\nprobe = [0, 0, -0.01]' + OK, "more than 100"),
+    ('[episode.insertion]\nforce = 1.0\nsearch = [0, 0.05, 0.05]\nstep = 0.002\nprobe = [0, 0, -0.01]' + OK, "more than 200"),
     ('[episode.insertion]\nforce = 1.0\nsearch = [1, 1, 1]\nstep = 1e-6\nprobe = [0, 0, -0.01]' + OK, "a search grid of"),
     ('[episode.insertion]\nforce = 1.0\nsearch = [0, 0.01, 0.01]\nstep = 0.002\nprobe = [0, 0, 0]' + OK, "zero-length"),
     (yaw_search(keypoint="top_center") + OK, "no point_target on 'top_center'"),
