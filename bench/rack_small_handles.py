@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from bench.report import RESULTS, write
 from common.objects.registry import get_category
-from common.scenes import draw_scene_sample
+from common.scenes import SceneSample, draw_scene_sample
 from services.episodes.pick_place import EpisodeOptions
 from services.evaluate import run_trial, trial_seed
 from services.stacks import local_stack
@@ -22,7 +22,7 @@ TASK = "mug_on_rack"
 MAX_SCAN = 5000  # trial indices looked at for qualifying instances
 
 
-def small_scenes(seed: int, opening: float, n: int) -> list[tuple[int, int, object, tuple[float, float]]]:
+def small_scenes(seed: int, opening: float, n: int) -> list[tuple[int, int, SceneSample, tuple[float, float]]]:
     """(trial index, trial seed, scene, (opening height, width) [m]) of the first ``n`` upright val scenes of run
     ``seed`` whose mug's opening is under ``opening`` [m]."""
     mug, out = get_category("mug"), []

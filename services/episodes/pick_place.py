@@ -796,14 +796,14 @@ def _placeable(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str
 def _placeables(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[str, np.ndarray],
                 aware: bool = False) -> Iterator[Placeable]:
     """The grasp candidates whose own straight lines have paths (``_grasp_lines_blocked``; ``aware``: clear of the
-    fixtures but the table), whose gripper, at the
-    place pose T_action X_WG, stays SUPPORT_CLEARANCE above the task's support surface (a mug held low on its body
-    would set the hand on the shelf), whose approach pose (the place pose shifted) has IK and whose place and
-    retreat lines have Cartesian paths from there (``aware``: that keep the robot clear of the fixtures, from the
-    first of up to APPROACH_TRIES arm configurations), in turn: at kPAM's T_action, then at the turns of the task's
-    yaw search, and within a turn those whose approach has reach to spare (``_reach_spared``) first; a planning
-    failure, with the last reason, where it yields none. Approximations: the fingers are taken at the candidate's
-    opening width (conservative: they close on the object), and the droop shift is not known yet."""
+    fixtures but the table), whose gripper, at the place pose T_action X_WG, stays SUPPORT_CLEARANCE above the task's
+    support surface (a mug held low on its body would set the hand on the shelf), whose approach pose (the place pose
+    shifted) has IK and whose place and retreat lines have Cartesian paths from there (``aware``: that keep the robot
+    clear of the fixtures, from the first of up to APPROACH_TRIES arm configurations), in turn: at kPAM's T_action,
+    then at the turns of the task's yaw search, and within a turn those whose approach has reach to spare
+    (``_reach_spared``) first; a planning failure, with the last reason, where it yields none. Approximations: the
+    fingers are taken at the candidate's opening width (conservative: they close on the object), and the droop shift
+    is not known yet."""
     turns = [(T_action, 0.0), *ep.task.yaw_turns(T_action, keypoints_W)]
     corners_G = [gripper_corners_G(float(w)) for w in grasps.width_open]
     reason, found = "", False
