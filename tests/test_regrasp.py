@@ -1,6 +1,6 @@
 """The regrasp's trigger (services.episodes.pick_place._lies): a mug whose detected axis is more than 45 degrees
-from vertical lies; an object without a bottom-to-top axis never does. The stand-up's retries and the turns before it,
-scripted."""
+from vertical lies; an object without a bottom-to-top axis never does. The stand-up's retries, the turns before it and
+the task planned on the mug as it lies where none has a plan, scripted."""
 
 from __future__ import annotations
 
@@ -152,3 +152,64 @@ def test_where_the_stand_up_after_a_turn_has_no_plan_it_is_turned_once_more_head
     assert not second(make_X(rot_axis_angle([0.0, 0.0, 1.0], 0.9 * TURN_APART))) and len(calls) == asked  # unplanned
     plans.append("stand-up")
     assert second(make_X(rot_axis_angle([0.0, 0.0, 1.0], 1.1 * TURN_APART))) and calls[asked:] == ["plan stand-up"]
+
+
+@pytest.fixture
+def attempt(monkeypatch):
+    """``_attempt`` on a lying mug whose stand-up has no plan (its last look: LYING_TURNED_W), with the task's plan
+    scripted (a plan, or an EpisodeFailed it raises): returns the script and the keypoints each plan was asked on."""
+    from types import SimpleNamespace
+
+    from services.episodes import pick_place
+    from services.episodes.pick_place import EpisodeOptions, PickPlaceResult, StandUpUnplanned
+
+    plans, asked = [], []
+
+    def stand_up(*a):
+        raise StandUpUnplanned("turn (mug_turned_on_table): no grasp", LYING_TURNED_W, np.zeros((2, 3)))
+
+    def plan(ep, options, scorer, result, clock, keypoints_W, points_W):
+        asked.append(keypoints_W)
+        outcome = plans.pop(0)
+        if isinstance(outcome, Exception):
+            raise outcome
+        return outcome
+
+    monkeypatch.setattr(pick_place, "_perceive", lambda *a: (LYING_W, np.zeros((1, 3))))
+    monkeypatch.setattr(pick_place, "_stand_up", stand_up)
+    monkeypatch.setattr(pick_place, "_plan", plan)
+    monkeypatch.setattr(pick_place, "_execute", lambda ep, plan, result, clock: np.eye(4))
+    monkeypatch.setattr(pick_place, "believe_placed", lambda *a: "believed")
+    ep = SimpleNamespace(category="mug", X_WG_held=np.eye(4))
+    clock = SimpleNamespace(lap=lambda what: None)
+    result = PickPlaceResult()
+
+    def run():
+        return pick_place._attempt(ep, EpisodeOptions(regrasp=True), None, result, clock, 0)
+
+    return plans, asked, run, result
+
+
+LYING_TURNED_W = {k: v + [0.0, 0.05, 0.0] for k, v in LYING_W.items()}
+
+
+def test_where_no_stand_up_has_a_plan_the_task_is_planned_on_the_mug_as_it_lies_at_the_last_look(attempt):
+    from services.episodes.toolkit import EpisodeFailed
+
+    plans, asked, run, result = attempt
+    plans.append("hang it lying")
+    assert run() == "believed" and asked == [LYING_TURNED_W] and result.as_it_lies
+    plans.append(EpisodeFailed("planning", "no grasp reaches the peg"))
+    with pytest.raises(EpisodeFailed, match="turn .*: no grasp; the task as it lies: no grasp reaches the peg") as err:
+        run()
+    assert err.value.category == "planning"
+
+
+def test_only_a_planning_failure_of_the_stand_up_leaves_the_mug_to_be_planned_as_it_lies():
+    from services.episodes.pick_place import StandUpUnplanned
+    from services.episodes.toolkit import EpisodeFailed
+
+    slipped = EpisodeFailed("grasp", "the mug slipped on the lift")
+    assert StandUpUnplanned.of(slipped, LYING_W, np.zeros((1, 3))) is slipped
+    unplanned = StandUpUnplanned.of(EpisodeFailed("planning", "no grasp"), LYING_W, np.zeros((1, 3)))
+    assert isinstance(unplanned, StandUpUnplanned) and unplanned.keypoints_W is LYING_W and unplanned.reason == "no grasp"

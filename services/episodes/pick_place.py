@@ -10,7 +10,8 @@ as data (``common.scenes.SceneSample``):
    keypoints come from the caller instead (``scoring.given_keypoints``) and the same aimed views give the cloud;
 3. plan: T_action from the kPAM optimisation on the keypoints (planner), keypoint-guided grasps (planner);
    with ``options.regrasp``, a mug whose detected axis lies is first stood up on the table (task
-   REGRASP_TASK: the same plan, pick and place) and looked at again;
+   REGRASP_TASK: the same plan, pick and place; turned where it lies first, TURN_TASK, where no grasp can stand it
+   up) and looked at again; where no stand-up has a plan, the task is planned on the mug as it lies;
 4. pick: pre-grasp, grasp, close, lift; the wrist F/T and the gripper width say whether it holds the
    object; place: the gripper goes to T_action X_WG (the object is held rigidly), over a carry height
    to the task's approach pose, then straight to the place pose; release, retreat;
@@ -193,6 +194,7 @@ class PickPlaceResult(EpisodeResult):
     retreat_reopened: bool = False  # a retreat (of any attempt) stopped on contact and went out again with the gripper fully open
     regrasped: int = 0  # times the object was stood up before the task's pick (options.regrasp)
     turned: int = 0  # times a lying object was turned before it could be stood up (options.regrasp)
+    as_it_lies: bool = False  # options.regrasp: no stand-up of the lying mug had a plan, so the task was planned on it lying
     infra_faults: list[str] = field(default_factory=list)  # infrastructure faults that stopped earlier runs of this trial
     attempt_outcomes: list[dict] = field(default_factory=list)  # per attempt, scored on the truth after it
     # (``Scorer.outcome``) with what the episode believed: the outcome had the episode stopped there
@@ -495,12 +497,24 @@ def _begin(stack: Stack, task: str, scene: SceneSample, seed: int, world_id: str
 
 def _attempt(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPlaceResult, clock: Clock,
              attempt: int) -> Belief:
-    """Perceive (a lying mug, with ``options.regrasp``: stand it up and perceive again), plan, pick and place once;
-    what the episode's own sensing then believes of the place."""
+    """Perceive (a lying mug, with ``options.regrasp``: stand it up and perceive again; where no stand-up has a plan,
+    even after turns, the task is planned on it as it lies), plan, pick and place once; what the episode's own sensing
+    then believes of the place."""
     keypoints_W, points_W = _perceive(ep, options, scorer, result, attempt)
+    unplanned = None
     if options.regrasp and ep.category == "mug" and _lies(keypoints_W):
-        keypoints_W, points_W = _stand_up(ep, options, scorer, result, clock, keypoints_W, points_W, attempt)
-    X_WG_released = _execute(ep, _plan(ep, options, scorer, result, clock, keypoints_W, points_W), result, clock)
+        try:
+            keypoints_W, points_W = _stand_up(ep, options, scorer, result, clock, keypoints_W, points_W, attempt)
+        except StandUpUnplanned as exc:
+            unplanned, keypoints_W, points_W = exc, exc.keypoints_W, exc.points_W
+            result.as_it_lies = True
+    try:
+        plan = _plan(ep, options, scorer, result, clock, keypoints_W, points_W)
+    except EpisodeFailed as exc:
+        if unplanned is None:
+            raise
+        raise EpisodeFailed(exc.category, f"{unplanned.reason}; the task as it lies: {exc.reason}", exc.stopped) from None
+    X_WG_released = _execute(ep, plan, result, clock)
     belief = believe_placed(ep, X_WG_released @ inv(ep.X_WG_held), keypoints_W, points_W)
     clock.lap("belief")
     return belief
@@ -551,12 +565,18 @@ def _turn(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPla
     """TURN_TASK on a lying mug no grasp can stand up (``why``), a look again, and the stand-up's plan on the mug
     as it was left (None: it stands): up to TURN_TRIES turns while that plan fails. Each turn is the first of the
     task's yaw search from which the stand-up plans on the mug as the turn would leave it, heading TURN_APART from
-    where the turns before left it (the prediction misses how the mug rolls when set down), else its first."""
+    where the turns before left it (the prediction misses how the mug rolls when set down), else its first.
+    StandUpUnplanned where the turn has no plan or the stand-up still has none after the last turn (a lying mug whose
+    handle points up has no rim grasp a reachable hand can tilt onto, and a turn about the vertical keeps it up)."""
     headings: list[float] = []  # [rad] the mug's bottom-to-top direction about the vertical after each turn
     while True:
         stands = functools.partial(_stands_up_after, ep, options, scorer, clock, keypoints_W, points_W, headings)
-        _sub_execute(ep, TURN_TASK, _sub_plan(ep, TURN_TASK, options, scorer, result, clock, keypoints_W, points_W,
-                                              f"; before it, {why}", stands), result, clock)
+        try:
+            turn = _sub_plan(ep, TURN_TASK, options, scorer, result, clock, keypoints_W, points_W, f"; before it, {why}",
+                             stands)
+        except EpisodeFailed as exc:
+            raise StandUpUnplanned.of(exc, keypoints_W, points_W) from None
+        _sub_execute(ep, TURN_TASK, turn, result, clock)
         result.turned += 1
         keypoints_W, points_W = _look_again(ep, options, scorer, result, attempt)
         if not _lies(keypoints_W):
@@ -566,9 +586,23 @@ def _turn(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPla
                     keypoints_W, points_W)
         except EpisodeFailed as exc:
             if exc.category != "planning" or len(headings) == TURN_TRIES - 1:
-                raise
+                raise StandUpUnplanned.of(exc, keypoints_W, points_W) from None
             why = exc.reason
             headings.append(_heading(keypoints_W))
+
+
+class StandUpUnplanned(EpisodeFailed):
+    """A planning failure of a lying mug's stand-up or of the turn before it: nothing is held, and the mug lies at
+    rest where the episode last looked (its keypoints and cloud then)."""
+
+    def __init__(self, reason: str, keypoints_W: dict[str, np.ndarray], points_W: np.ndarray):
+        super().__init__("planning", reason)
+        self.keypoints_W, self.points_W = keypoints_W, points_W
+
+    @staticmethod
+    def of(exc: EpisodeFailed, keypoints_W: dict[str, np.ndarray], points_W: np.ndarray) -> EpisodeFailed:
+        """``exc`` as a StandUpUnplanned where it is a planning failure, else itself."""
+        return StandUpUnplanned(exc.reason, keypoints_W, points_W) if exc.category == "planning" else exc
 
 
 def _heading(keypoints_W: dict[str, np.ndarray]) -> float:

@@ -13,7 +13,7 @@ above the axis' height, the opening across the axis (the thesis's robot held lyi
 its stroke), ranked first. A task that stands the mug up asks for rim grasps first instead
 (``lying_grasp="rim"``): then each rim candidate of a lying mug is also tilted about the opening axis
 (RIM_TILTS), which brings the hand from above the side (a reachable wrist, clear of the table) and,
-once the mug stands, leaves the hand above it. A task that turns a lying mug where it lies
+once the mug stands, leaves the hand above it. A task that turns a lying mug where it lies, or hangs it as it lies
 (``lying_grasp="body_or_handle"``) also gets grasps of a handle that points up, from above
 (``_handle_candidates``): such a handle keeps a body grasp's palm off a small mug, and a large one is
 wider than the stroke.

@@ -57,8 +57,9 @@ def test_every_placing_task_plans_around_the_completed_mesh_by_default(task):
 
 
 @pytest.mark.parametrize("task", task_names())
-def test_only_the_stand_up_ranks_a_lying_mugs_rim_grasps_first_and_only_the_turn_holds_a_handle(task):
-    expected = {"mug_upright_on_table": "rim", "mug_turned_on_table": "body_or_handle"}.get(task, "body")
+def test_only_the_stand_up_ranks_a_lying_mugs_rim_grasps_first_and_only_the_turn_and_the_rack_hold_a_handle(task):
+    expected = {"mug_upright_on_table": "rim", "mug_turned_on_table": "body_or_handle",
+                "mug_on_rack": "body_or_handle"}.get(task, "body")
     assert load_task(task).episode.lying_grasp == expected
 
 
