@@ -63,7 +63,7 @@ EXAMPLES: dict[type, Message] = {
     m.LightingSpec: m.LightingSpec(np.array([0.1, 0.2, -1.0]), 0.5, 0.2, 0.3),
     m.GraspRequest: m.GraspRequest("mug", np.zeros((50, 3)), {"top_center": np.ones(3)}, np.zeros(7), seed=3),
     m.GraspReply: m.GraspReply(np.tile(np.eye(4), (2, 1, 1)), np.tile(np.eye(4), (2, 1, 1)), np.full(2, 0.04),
-                               np.array([2.1, 1.7]), np.zeros((2, 7)), np.tile(np.eye(4), (2, 1, 1))),
+                               np.array([2.1, 1.7]), np.zeros((2, 7)), np.tile(np.eye(4), (2, 1, 1)), np.full(2, 0.03)),
     m.ExecuteRequest: m.ExecuteRequest("sim0", "w0", np.zeros((2, 7)), 0.3, 0.1),
     m.ExecuteReply: m.ExecuteReply(m.ExecStatus.DONE, STATE, 1.2, 0.01, ""),
     m.GripperRequest: m.GripperRequest("sim0", "w0", 0.02, 30.0, 1.0),

@@ -524,20 +524,23 @@ class GraspReply(Message):
     pads once lifted (``settle_G``: the object's pose in G once lifted is settle_G times its pose in G at the close;
     the identity where the pads close flat on what they hold)."""
 
-    VERSION = 2  # 2: settle_G
+    VERSION = 3  # 2: settle_G; 3: width_narrow
     X_WG: np.ndarray = array((None, 4, 4))  # grasp poses
     X_WG_pre: np.ndarray = array((None, 4, 4))  # pre-grasp poses, back along the approach
     width_open: np.ndarray = array((None,))  # [m] opening for the approach
     score: np.ndarray = array((None,))  # [-] higher is better
     q: np.ndarray = array((None, N_ARM))  # [rad] IK of X_WG
     settle_G: np.ndarray = array((None, 4, 4))  # rigid, in G: the pads' turn of the object on the lift
+    width_narrow: np.ndarray = array((None,))  # [m] the narrowest opening whose fingers also miss the cloud (<= width_open)
 
     def __post_init__(self):
         super().__post_init__()
         n = len(self.X_WG)
-        for name in ("X_WG_pre", "width_open", "score", "q", "settle_G"):
+        for name in ("X_WG_pre", "width_open", "score", "q", "settle_G", "width_narrow"):
             if len(getattr(self, name)) != n:
                 raise _field_error(f"GraspReply.{name}: {len(getattr(self, name))} rows, X_WG has {n}")
+        if np.any(self.width_narrow > self.width_open):
+            raise _field_error("GraspReply.width_narrow: wider than width_open")
         for i, X in enumerate(self.settle_G):
             _rigid(X, f"GraspReply.settle_G[{i}]")
 

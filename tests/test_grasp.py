@@ -271,3 +271,24 @@ def test_a_lying_mug_wider_than_the_stroke_can_be_turned_held_end_to_end():
         except KpamError:
             others = []
         assert not any(abs(c.X_WG[:3, 1] @ axis) > 0.99 * np.linalg.norm(axis) for c in others)
+
+
+def test_a_grasp_opens_as_wide_as_the_cloud_allows_and_says_how_narrow_it_still_misses_the_cloud():
+    """A thin wall alone: the widest and the narrowest pad clearances both miss it. A point where the widest opening's
+    finger would be: the next clearance is the widest, the narrowest the same."""
+    from common.robot.gripper import FINGER_THICKNESS
+    from services.planner.grasp import PAD_CLEARANCES
+
+    g = np.linspace(-0.008, 0.008, 5)
+    wall_G = np.array([[x, y, z] for x in g for y in (-0.001, 0.001) for z in 1.5 * g])
+    X_WG = make_X(np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]), [0.5, 0.0, 0.15])  # level
+    wall = 0.002
+    fit = fit_fingers(X_WG, apply(X_WG, wall_G), wall, np.ones(len(wall_G), bool), 0.0, new_rejections())
+    assert fit.width_open == pytest.approx(wall + 2 * PAD_CLEARANCES[0])
+    assert fit.width_narrow == pytest.approx(wall + 2 * PAD_CLEARANCES[-1])
+    finger_G = [[0.0, wall / 2 + PAD_CLEARANCES[0] + FINGER_THICKNESS - 0.001, 0.0]]  # in the widest opening's finger,
+    # beyond the next one's
+    points_G = np.vstack([wall_G, finger_G])
+    fit = fit_fingers(X_WG, apply(X_WG, points_G), wall, np.ones(len(points_G), bool), 0.0, new_rejections())
+    assert fit.width_open == pytest.approx(wall + 2 * PAD_CLEARANCES[1])
+    assert fit.width_narrow == pytest.approx(wall + 2 * PAD_CLEARANCES[-1])

@@ -213,3 +213,26 @@ def test_only_a_planning_failure_of_the_stand_up_leaves_the_mug_to_be_planned_as
     assert StandUpUnplanned.of(slipped, LYING_W, np.zeros((1, 3))) is slipped
     unplanned = StandUpUnplanned.of(EpisodeFailed("planning", "no grasp"), LYING_W, np.zeros((1, 3)))
     assert isinstance(unplanned, StandUpUnplanned) and unplanned.keypoints_W is LYING_W and unplanned.reason == "no grasp"
+
+
+def test_a_grasp_whose_lines_a_fixture_blocks_opens_as_narrow_as_its_fingers_still_miss_the_cloud(monkeypatch):
+    """Collision-aware: blocked at its opening width and free at its narrowest, the grasp opens narrow from then on;
+    blocked at both, or without collision checks, it keeps its width and the reason."""
+    from types import SimpleNamespace
+
+    from services.episodes import pick_place
+
+    free_below = [0.03]  # [m] the lines are free at openings under this
+    monkeypatch.setattr(pick_place, "_lines_blocked",
+                        lambda ep, grasps, i, width, aware: "" if width < free_below[0] else f"blocked at {width:.3f}")
+
+    def grasps():
+        return SimpleNamespace(width_open=np.array([0.04, 0.04]), width_narrow=np.array([0.022, 0.04]))
+
+    g = grasps()
+    assert pick_place._grasp_lines_blocked(None, g, 0, aware=True) == "" and g.width_open.tolist() == [0.022, 0.04]
+    assert pick_place._grasp_lines_blocked(None, g, 1, aware=True) == "blocked at 0.040"  # no narrower opening
+    g = grasps()
+    assert pick_place._grasp_lines_blocked(None, g, 0, aware=False) == "blocked at 0.040" and g.width_open[0] == 0.04
+    free_below[0] = 0.02
+    assert pick_place._grasp_lines_blocked(None, g, 0, aware=True) == "blocked at 0.040" and g.width_open[0] == 0.04

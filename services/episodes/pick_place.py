@@ -709,6 +709,7 @@ def _plan(ep: _Episode, options: EpisodeOptions, scorer: Scorer, result: PickPla
                                                             max_candidates=MAX_GRASPS,
                                                             precise_keypoint=ep.task.episode.precise_keypoint,
                                                             lying_grasp=ep.task.episode.lying_grasp))
+    grasps = dataclasses.replace(grasps, width_open=grasps.width_open.copy())  # _grasp_lines_blocked may narrow them
     aware = options.geometry != "none"
     if aware:
         placeable, pre_grasp = _free_pre_grasp(ep, grasps, sol.T_action, keypoints_W, [mesh_W] if mesh_W is not None else [],
@@ -839,7 +840,6 @@ def _placeables(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[st
     fingers are taken at the candidate's opening width (conservative: they close on the object), and the droop shift
     is not known yet."""
     turns = [(T_action, 0.0), *ep.task.yaw_turns(T_action, keypoints_W)]
-    corners_G = [gripper_corners_G(float(w)) for w in grasps.width_open]
     reason, found = "", False
     blocked: dict[int, str] = {}  # grasp -> why its own lines have no path ("": they have), as first asked
     for T, angle in turns:
@@ -851,7 +851,7 @@ def _placeables(ep: _Episode, grasps, T_action: np.ndarray, keypoints_W: dict[st
                 reason = blocked[i]
                 continue
             X_WG_place = T @ X_WG @ inv(grasps.settle_G[i])  # the object as it will hang in the pads
-            clearance = ep.task.height_over_support(apply(X_WG_place, corners_G[i]))
+            clearance = ep.task.height_over_support(apply(X_WG_place, gripper_corners_G(float(grasps.width_open[i]))))
             if clearance < SUPPORT_CLEARANCE:
                 reason = f"the gripper would reach {clearance * 100:.1f} cm above the {ep.task.episode.support_frame} at the place"
                 continue
@@ -903,9 +903,22 @@ def _grasp_lines_blocked(ep: _Episode, grasps, i: int, aware: bool = False) -> s
     near the grasp, a line can break a few cm from it). ``aware``: paths that keep the robot, the fingers at the
     grasp's opening width, clear of the fixtures but the table (the grasp's own table check keeps the fingers
     TABLE_MARGIN above it, within the planner's padding): a line that runs the palm into the shelf's board stops
-    short of the grasp within the tracking limit, and the pads close on nothing."""
+    short of the grasp within the tracking limit, and the pads close on nothing. Where the lines are blocked at the
+    opening width but not at the grasp's narrowest (``width_narrow``: the fingers still miss the cloud), grasp i
+    opens that wide from here on (``grasps.width_open[i]`` is set): a heel beside the shelf's board leaves a finger
+    room behind it only so."""
+    why = _lines_blocked(ep, grasps, i, float(grasps.width_open[i]), aware)
+    narrow = float(grasps.width_narrow[i])
+    if why and aware and narrow < grasps.width_open[i] and not _lines_blocked(ep, grasps, i, narrow, aware):
+        grasps.width_open[i] = narrow
+        return ""
+    return why
+
+
+def _lines_blocked(ep: _Episode, grasps, i: int, width: float, aware: bool) -> str:
+    """``_grasp_lines_blocked`` with the fingers ``width`` [m] apart."""
     lift = _shifted(grasps.X_WG[i], [0.0, 0.0, LIFT_HEIGHTS[-1]])
-    fixtures = ep.robot_scene(float(grasps.width_open[i]), table=False) if aware else None
+    fixtures = ep.robot_scene(width, table=False) if aware else None
     for what, X_WG_goal in (("grasp approach", grasps.X_WG_pre[i]), ("lift", lift)):
         try:
             ep.stack.plan(grasps.q[i], X_WG_goal, PathKind.CARTESIAN, seed=ep.seed, collision=fixtures)

@@ -114,7 +114,8 @@ class PlannerCore:
                             req.precise_keypoint, req.lying_grasp)
         return GraspReply(np.stack([c.X_WG for c in found]), np.stack([c.X_WG_pre for c in found]),
                           np.array([c.width_open for c in found]), np.array([c.score for c in found]),
-                          np.stack([c.q for c in found]), np.stack([c.settle_G for c in found]))
+                          np.stack([c.q for c in found]), np.stack([c.settle_G for c in found]),
+                          np.array([c.width_narrow for c in found]))
 
     def solve_kpam(self, req: KpamRequest) -> KpamReply:
         task = load_task(req.task) if req.task else parse_task(req.spec_toml, "spec_toml")

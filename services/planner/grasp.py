@@ -87,6 +87,7 @@ class Feasible(NamedTuple):
     X_WG: np.ndarray  # (4, 4) grasp pose
     width_open: float  # [m] opening width for the approach
     settle_G: np.ndarray = FLAT  # (4, 4) in G: how the object turns in the pads on the lift (GraspReply.settle_G)
+    width_narrow: float = 0.0  # [m] the narrowest opening in PAD_CLEARANCES whose fingers also miss the cloud (0: width_open)
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,7 @@ class GraspCandidate:
     score: float  # [-] higher is better
     q: np.ndarray | None  # (7,) [rad] IK solution of X_WG, None when no IK was asked
     settle_G: np.ndarray  # (4, 4) in G: how the object turns in the pads on the lift
+    width_narrow: float  # [m] the narrowest opening whose fingers also miss the cloud (<= width_open)
 
 
 @dataclass(frozen=True)
@@ -218,11 +220,11 @@ def _rim_candidates(points_W: np.ndarray, X_WA: np.ndarray, rng: np.random.Gener
         fit = fit_fingers(X_WG, points_W, rim.wall, sector, table_z, rejected)
         if fit is None:
             continue
-        width_open, between, _ = fit
+        width_open, between = fit.width_open, fit.between
         patch = sector & (h > rim.height - RIM_DEPTH - PAD_HALF[2]) & (h < rim.height) & (rho < MAX_RIM_RADIUS)
         away = 0.0 if precise else (abs(angle) - HANDLE_EXCLUSION) / (np.pi - HANDLE_EXCLUSION)
         score = away + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[patch], X_WG[:3, 1])
-        feasible.append(Feasible(score, X_WG, width_open))
+        feasible.append(Feasible(score, X_WG, width_open, width_narrow=fit.width_narrow))
     tilted = f" x {len(tilts)} tilts" if len(tilts) > 1 else ""
     return feasible, f"rim grasp among {len(angles)} angles{tilted} (rim radius {rim.radius * 1e3:.1f} mm, wall {rim.wall * 1e3:.1f} mm)"
 
@@ -262,12 +264,12 @@ def _body_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], t
         fit = fit_fingers(X_WG, points_W, diameter, slab, table_z, rejected)
         if fit is None:
             continue
-        width_open, between, _ = fit
+        width_open, between = fit.width_open, fit.between
         sides = slab & (np.abs(p_G[:, 1]) > diameter / 2.0 - BODY_SIDE_BAND)
         off_centre = BODY_OFF_CENTRE_COST * (abs(fraction - 0.5) + raise_ / BODY_RAISES[-1])
         score = (preference + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[sides], X_WG[:3, 1])
                  - off_centre)
-        feasible.append(Feasible(score, X_WG, width_open))
+        feasible.append(Feasible(score, X_WG, width_open, width_narrow=fit.width_narrow))
     return feasible, f"lying body grasp among {len(BODY_FRACTIONS) * len(BODY_YAWS) * len(BODY_RAISES)} candidates"
 
 
@@ -301,8 +303,9 @@ def _handle_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray],
         fit = fit_fingers(X_WG, points_W, thickness, loop, table_z, rejected)
         if fit is None:
             continue
-        width_open, between, _ = fit
-        feasible.append(Feasible(HANDLE_PREFERENCE + min(between / (4 * MIN_SUPPORT), 1.0), X_WG, width_open))
+        width_open, between = fit.width_open, fit.between
+        feasible.append(Feasible(HANDLE_PREFERENCE + min(between / (4 * MIN_SUPPORT), 1.0), X_WG, width_open,
+                                 width_narrow=fit.width_narrow))
     return feasible, "handle grasp from above"
 
 
@@ -332,8 +335,9 @@ def _axial_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], 
         fit = fit_fingers(X_WG, points_W, ends[1] - ends[0], strip, table_z, rejected)
         if fit is None:
             continue
-        width_open, between, _ = fit
-        feasible.append(Feasible(AXIAL_PREFERENCE + min(between / (4 * MIN_SUPPORT), 1.0), X_WG, width_open))
+        width_open, between = fit.width_open, fit.between
+        feasible.append(Feasible(AXIAL_PREFERENCE + min(between / (4 * MIN_SUPPORT), 1.0), X_WG, width_open,
+                                 width_narrow=fit.width_narrow))
     return feasible, f"end-to-end grasp ({(ends[1] - ends[0]) * 1e3:.0f} mm long)"
 
 
@@ -366,7 +370,8 @@ def best_first(feasible: list[Feasible], rejected: dict[str, int], searched: str
         feasible = [f._replace(score=f.score + precise_term(f.X_WG, precise_W)) for f in feasible]
     feasible.sort(key=lambda f: -f.score)
     return _with_ik(feasible, ik, q_seed, seed, max_candidates) if ik else [
-        GraspCandidate(f.X_WG, _pre_grasp(f.X_WG), f.width_open, float(f.score), None, f.settle_G) for f in feasible]
+        GraspCandidate(f.X_WG, _pre_grasp(f.X_WG), f.width_open, float(f.score), None, f.settle_G, f.width_narrow or f.width_open)
+        for f in feasible]
 
 
 def new_rejections() -> dict[str, int]:
@@ -375,14 +380,23 @@ def new_rejections() -> dict[str, int]:
             "pre-grasp near the table": 0}
 
 
+class Fit(NamedTuple):
+    """How a candidate's fingers fit (``fit_fingers``)."""
+
+    width_open: float  # [m] the widest opening in PAD_CLEARANCES whose open fingers miss the cloud
+    between: int  # wall points between the pads at it
+    p_G: np.ndarray  # (N, 3) [m] the cloud in G
+    width_narrow: float  # [m] the narrowest such opening (a fixture beside the object may leave room for it only)
+
+
 def fit_fingers(X_WG: np.ndarray, points_W: np.ndarray, wall: float, mask: np.ndarray, table_z: float,
-                rejected: dict[str, int]) -> tuple[float, int, np.ndarray] | None:
-    """For a candidate X_WG: the opening width whose open fingers miss the cloud (``_open_width``), the
+                rejected: dict[str, int]) -> Fit | None:
+    """For a candidate X_WG: the opening widths whose open fingers miss the cloud (``_open_widths``), the
     wall points between the pads and the cloud in G; None, counted in ``rejected``, when there is no
     such width, a gripper box corner is within TABLE_MARGIN of the table, or at the pre-grasp within
     PRE_GRASP_TABLE_MARGIN (a tilted approach can rise from below: the hand at its start is in the table)."""
     p_G = apply(inv(X_WG), points_W)
-    width_open, between = _open_width(p_G, wall, mask)
+    width_open, between, width_narrow = _open_widths(p_G, wall, mask)
     if width_open is None:
         rejected["no wall between the pads" if between < MIN_SUPPORT else "fingers hit the cloud"] += 1
         return None
@@ -393,23 +407,28 @@ def fit_fingers(X_WG: np.ndarray, points_W: np.ndarray, wall: float, mask: np.nd
     if apply(_pre_grasp(X_WG), gripper_corners_G(width_open))[:, 2].min() < table_z + PRE_GRASP_TABLE_MARGIN:
         rejected["pre-grasp near the table"] += 1
         return None
-    return width_open, between, p_G
+    return Fit(width_open, between, p_G, width_narrow)
 
 
-def _open_width(p_G: np.ndarray, wall: float, region: np.ndarray) -> tuple[float | None, int]:
+def _open_widths(p_G: np.ndarray, wall: float, region: np.ndarray) -> tuple[float | None, int, float]:
     """The widest opening in PAD_CLEARANCES around a ``wall`` [m] thick whose fingers miss the cloud
-    (p_G, in G), or None; and the points of ``region`` (a mask of p_G) between the pads (within the
-    pad's footprint)."""
+    (p_G, in G), or None; the points of ``region`` (a mask of p_G) between the pads (within the
+    pad's footprint) at it; and the narrowest such opening that keeps MIN_SUPPORT points between the pads (the
+    narrower ones' fingers sit on the same footprint, so the table checks of the widest hold for them)."""
     pad_region = (np.abs(p_G[:, 0]) < PAD_HALF[0]) & (np.abs(p_G[:, 2]) < PAD_HALF[2]) & region
+    width_open, between_open, width_narrow = None, 0, 0.0
     for clearance in PAD_CLEARANCES:
-        width_open = min(wall + 2.0 * clearance, GRIPPER_WIDTH_MAX)
-        between = int((pad_region & (np.abs(p_G[:, 1]) < width_open / 2.0 - COLLISION_MARGIN)).sum())
+        width = min(wall + 2.0 * clearance, GRIPPER_WIDTH_MAX)
+        between = int((pad_region & (np.abs(p_G[:, 1]) < width / 2.0 - COLLISION_MARGIN)).sum())
         if between < MIN_SUPPORT:
-            return None, between
-        hit = any(_in_box(p_G, c, hh + COLLISION_MARGIN).any() for c, hh in gripper_boxes_G(width_open))
-        if not hit:
-            return width_open, between
-    return None, between
+            break
+        if not any(_in_box(p_G, c, hh + COLLISION_MARGIN).any() for c, hh in gripper_boxes_G(width)):
+            if width_open is None:
+                width_open, between_open = width, between
+            width_narrow = width
+    if width_open is None:
+        return None, between, 0.0
+    return width_open, between_open, width_narrow
 
 
 def _pre_grasp(X_WG: np.ndarray) -> np.ndarray:
@@ -428,7 +447,7 @@ def _with_ik(feasible: list[Feasible], ik: IkSolver, q_seed: np.ndarray | None, 
             q = ik.solve(f.X_WG, q_seed=q_pre, restarts=IK_RESTARTS, seed=seed).q
         except KpamError:
             continue
-        out.append(GraspCandidate(f.X_WG, X_WG_pre, f.width_open, float(f.score), q, f.settle_G))
+        out.append(GraspCandidate(f.X_WG, X_WG_pre, f.width_open, float(f.score), q, f.settle_G, f.width_narrow or f.width_open))
         if len(out) == max_candidates:
             break
     if not out:

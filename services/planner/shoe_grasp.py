@@ -124,13 +124,13 @@ def plan_shoe_heel_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray
         fit = fit_fingers(X_WG, points_W, heel.wall, near, table_z, rejected)
         if fit is None:
             continue
-        width_open, between, p_G = fit
+        width_open, between, p_G = fit.width_open, fit.between, fit.p_G
         patch = (near & (np.abs(p_G[:, 0]) < PAD_HALF[0]) & (np.abs(p_G[:, 2]) < PAD_HALF[2])
                  & (np.abs(p_G[:, 1]) < width_open / 2.0))  # the wall between the pads
         centred = 1.0 - (abs(lateral) / max(LATERAL_OFFSETS) + abs(yaw) / max(YAWS) + abs(tilt) / TILTS[1]
                          + abs(pitch) / max(PITCHES) + abs(depth - HEEL_DEPTH) / (max(DEPTHS) - HEEL_DEPTH)) / 5.0
         score = centred + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[patch], X_WG[:3, 1])
-        feasible.append(Feasible(score, X_WG, width_open, make_X(rot_axis_angle([1.0, 0.0, 0.0], pitch))))
+        feasible.append(Feasible(score, X_WG, width_open, make_X(rot_axis_angle([1.0, 0.0, 0.0], pitch)), fit.width_narrow))
     searched = (f"heel grasp among {len(grid)} candidates (counter {heel.wall * 1e3:.1f} mm thick, "
                 f"top {heel.top * 1e3:+.1f} mm from heel_top)")
     return best_first(feasible, rejected, searched, ik, q_seed, seed, max_candidates, precise_point(keypoints_W, precise))
