@@ -520,7 +520,8 @@ class GraspRequest(Message):
 
 @dataclass(eq=False)
 class GraspReply(Message):
-    """Candidates best first, each with IK solutions of its grasp pose, and how the object is expected to turn in the
+    """Candidates best first, each with IK solutions of its grasp pose, its opening (the widest whose fingers miss the
+    cloud, and the narrowest: ``width_narrow``), and how the object is expected to turn in the
     pads once lifted (``settle_G``: the object's pose in G once lifted is settle_G times its pose in G at the close;
     the identity where the pads close flat on what they hold)."""
 
@@ -539,6 +540,8 @@ class GraspReply(Message):
         for name in ("X_WG_pre", "width_open", "score", "q", "settle_G", "width_narrow"):
             if len(getattr(self, name)) != n:
                 raise _field_error(f"GraspReply.{name}: {len(getattr(self, name))} rows, X_WG has {n}")
+        if np.any(self.width_open <= 0.0) or np.any(self.width_narrow <= 0.0):
+            raise _field_error("GraspReply.width_open, width_narrow: openings must be positive")
         if np.any(self.width_narrow > self.width_open):
             raise _field_error("GraspReply.width_narrow: wider than width_open")
         for i, X in enumerate(self.settle_G):

@@ -27,7 +27,7 @@ KEYPOINTS_W = {"bottom_center": np.array([0.5, 0.0, 0.04]), "top_center": np.arr
 # two body grasps from above, the hand's x along the mug's axis (W's x) or turned 180 degrees about the vertical
 GRASPS = SimpleNamespace(X_WG=np.array([make_X(rot_axis_angle([0, 0, 1], yaw) @ np.diag([1.0, -1.0, -1.0]), [0.55, 0.0, 0.05])
                                         for yaw in (0.0, np.pi)]), q=np.zeros((2, 7)), width_open=np.array([0.09, 0.07]),
-                         settle_G=np.tile(np.eye(4), (2, 1, 1)))
+                         width_narrow=np.array([0.09, 0.07]), settle_G=np.tile(np.eye(4), (2, 1, 1)))
 GRASPS.X_WG_pre = GRASPS.X_WG + make_X(p=[0.0, 0.0, 0.1]) - np.eye(4)  # 10 cm above
 SPARE_IK = 2  # IK calls of _reach_spared for a placeable found (its approach nearer to the base and farther)
 

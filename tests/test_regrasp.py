@@ -142,11 +142,14 @@ def test_where_the_stand_up_after_a_turn_has_no_plan_it_is_turned_once_more_head
     from services.episodes.pick_place import TURN_APART, TURN_TRIES
     from services.episodes.toolkit import EpisodeFailed
 
+    from services.episodes.pick_place import StandUpUnplanned
+
     plans, looks, calls = turns
     plans += [EpisodeFailed("planning", "no grasp after the turn")] * TURN_TRIES
-    looks += [LYING_W] * TURN_TRIES  # each turn leaves it heading along W's +x
-    with pytest.raises(EpisodeFailed, match="no grasp after the turn"):
+    looks += [LYING_W] * (TURN_TRIES - 1) + [LYING_TURNED_W]  # each turn leaves it heading along W's +x
+    with pytest.raises(StandUpUnplanned, match="no grasp after the turn") as err:
         _run_turn()
+    assert err.value.keypoints_W is LYING_TURNED_W  # where the last look saw it
     assert [c if isinstance(c, str) else c[0] for c in calls] == ["plan turn", "do turn", "look", "plan stand-up"] * TURN_TRIES
     second, asked = calls[4][1], len(calls)  # the second turn's predicate
     assert not second(make_X(rot_axis_angle([0.0, 0.0, 1.0], 0.9 * TURN_APART))) and len(calls) == asked  # unplanned
@@ -205,9 +208,16 @@ def test_where_no_stand_up_has_a_plan_the_task_is_planned_on_the_mug_as_it_lies_
     assert err.value.category == "planning"
 
 
-def test_only_a_planning_failure_of_the_stand_up_leaves_the_mug_to_be_planned_as_it_lies():
+def test_only_a_planning_failure_of_the_stand_up_leaves_the_mug_to_be_planned_as_it_lies(attempt, monkeypatch):
+    from services.episodes import pick_place
     from services.episodes.pick_place import StandUpUnplanned
     from services.episodes.toolkit import EpisodeFailed
+
+    plans, asked, run, result = attempt
+    monkeypatch.setattr(pick_place, "_stand_up", lambda *a: (_ for _ in ()).throw(EpisodeFailed("execution", "dropped")))
+    with pytest.raises(EpisodeFailed, match="^dropped$"):
+        run()
+    assert asked == [] and not result.as_it_lies
 
     slipped = EpisodeFailed("grasp", "the mug slipped on the lift")
     assert StandUpUnplanned.of(slipped, LYING_W, np.zeros((1, 3))) is slipped

@@ -194,7 +194,8 @@ class PickPlaceResult(EpisodeResult):
     retreat_reopened: bool = False  # a retreat (of any attempt) stopped on contact and went out again with the gripper fully open
     regrasped: int = 0  # times the object was stood up before the task's pick (options.regrasp)
     turned: int = 0  # times a lying object was turned before it could be stood up (options.regrasp)
-    as_it_lies: bool = False  # options.regrasp: no stand-up of the lying mug had a plan, so the task was planned on it lying
+    as_it_lies: bool = False  # options.regrasp: in some attempt no stand-up of the lying mug had a plan, so the task was
+    # planned on it lying
     infra_faults: list[str] = field(default_factory=list)  # infrastructure faults that stopped earlier runs of this trial
     attempt_outcomes: list[dict] = field(default_factory=list)  # per attempt, scored on the truth after it
     # (``Scorer.outcome``) with what the episode believed: the outcome had the episode stopped there
@@ -905,14 +906,16 @@ def _grasp_lines_blocked(ep: _Episode, grasps, i: int, aware: bool = False) -> s
     TABLE_MARGIN above it, within the planner's padding): a line that runs the palm into the shelf's board stops
     short of the grasp within the tracking limit, and the pads close on nothing. Where the lines are blocked at the
     opening width but not at the grasp's narrowest (``width_narrow``: the fingers still miss the cloud), grasp i
-    opens that wide from here on (``grasps.width_open[i]`` is set): a heel beside the shelf's board leaves a finger
+    opens that narrow from here on (``grasps.width_open[i]`` is set): a heel beside the shelf's board leaves a finger
     room behind it only so."""
     why = _lines_blocked(ep, grasps, i, float(grasps.width_open[i]), aware)
+    if not (why and aware and grasps.width_narrow[i] < grasps.width_open[i]):
+        return why
     narrow = float(grasps.width_narrow[i])
-    if why and aware and narrow < grasps.width_open[i] and not _lines_blocked(ep, grasps, i, narrow, aware):
-        grasps.width_open[i] = narrow
-        return ""
-    return why
+    if _lines_blocked(ep, grasps, i, narrow, aware):
+        return why
+    grasps.width_open[i] = narrow
+    return ""
 
 
 def _lines_blocked(ep: _Episode, grasps, i: int, width: float, aware: bool) -> str:

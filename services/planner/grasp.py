@@ -86,8 +86,8 @@ class Feasible(NamedTuple):
     score: float  # [-] higher is better
     X_WG: np.ndarray  # (4, 4) grasp pose
     width_open: float  # [m] opening width for the approach
+    width_narrow: float  # [m] the narrowest opening in PAD_CLEARANCES whose fingers also miss the cloud
     settle_G: np.ndarray = FLAT  # (4, 4) in G: how the object turns in the pads on the lift (GraspReply.settle_G)
-    width_narrow: float = 0.0  # [m] the narrowest opening in PAD_CLEARANCES whose fingers also miss the cloud (0: width_open)
 
 
 @dataclass(frozen=True)
@@ -224,7 +224,7 @@ def _rim_candidates(points_W: np.ndarray, X_WA: np.ndarray, rng: np.random.Gener
         patch = sector & (h > rim.height - RIM_DEPTH - PAD_HALF[2]) & (h < rim.height) & (rho < MAX_RIM_RADIUS)
         away = 0.0 if precise else (abs(angle) - HANDLE_EXCLUSION) / (np.pi - HANDLE_EXCLUSION)
         score = away + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[patch], X_WG[:3, 1])
-        feasible.append(Feasible(score, X_WG, width_open, width_narrow=fit.width_narrow))
+        feasible.append(Feasible(score, X_WG, width_open, fit.width_narrow))
     tilted = f" x {len(tilts)} tilts" if len(tilts) > 1 else ""
     return feasible, f"rim grasp among {len(angles)} angles{tilted} (rim radius {rim.radius * 1e3:.1f} mm, wall {rim.wall * 1e3:.1f} mm)"
 
@@ -269,7 +269,7 @@ def _body_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], t
         off_centre = BODY_OFF_CENTRE_COST * (abs(fraction - 0.5) + raise_ / BODY_RAISES[-1])
         score = (preference + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[sides], X_WG[:3, 1])
                  - off_centre)
-        feasible.append(Feasible(score, X_WG, width_open, width_narrow=fit.width_narrow))
+        feasible.append(Feasible(score, X_WG, width_open, fit.width_narrow))
     return feasible, f"lying body grasp among {len(BODY_FRACTIONS) * len(BODY_YAWS) * len(BODY_RAISES)} candidates"
 
 
@@ -305,7 +305,7 @@ def _handle_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray],
             continue
         width_open, between = fit.width_open, fit.between
         feasible.append(Feasible(HANDLE_PREFERENCE + min(between / (4 * MIN_SUPPORT), 1.0), X_WG, width_open,
-                                 width_narrow=fit.width_narrow))
+                                 fit.width_narrow))
     return feasible, "handle grasp from above"
 
 
@@ -337,7 +337,7 @@ def _axial_candidates(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray], 
             continue
         width_open, between = fit.width_open, fit.between
         feasible.append(Feasible(AXIAL_PREFERENCE + min(between / (4 * MIN_SUPPORT), 1.0), X_WG, width_open,
-                                 width_narrow=fit.width_narrow))
+                                 fit.width_narrow))
     return feasible, f"end-to-end grasp ({(ends[1] - ends[0]) * 1e3:.0f} mm long)"
 
 
@@ -370,7 +370,7 @@ def best_first(feasible: list[Feasible], rejected: dict[str, int], searched: str
         feasible = [f._replace(score=f.score + precise_term(f.X_WG, precise_W)) for f in feasible]
     feasible.sort(key=lambda f: -f.score)
     return _with_ik(feasible, ik, q_seed, seed, max_candidates) if ik else [
-        GraspCandidate(f.X_WG, _pre_grasp(f.X_WG), f.width_open, float(f.score), None, f.settle_G, f.width_narrow or f.width_open)
+        GraspCandidate(f.X_WG, _pre_grasp(f.X_WG), f.width_open, float(f.score), None, f.settle_G, f.width_narrow)
         for f in feasible]
 
 
@@ -447,7 +447,7 @@ def _with_ik(feasible: list[Feasible], ik: IkSolver, q_seed: np.ndarray | None, 
             q = ik.solve(f.X_WG, q_seed=q_pre, restarts=IK_RESTARTS, seed=seed).q
         except KpamError:
             continue
-        out.append(GraspCandidate(f.X_WG, X_WG_pre, f.width_open, float(f.score), q, f.settle_G, f.width_narrow or f.width_open))
+        out.append(GraspCandidate(f.X_WG, X_WG_pre, f.width_open, float(f.score), q, f.settle_G, f.width_narrow))
         if len(out) == max_candidates:
             break
     if not out:

@@ -130,7 +130,7 @@ def plan_shoe_heel_grasp(points_W: np.ndarray, keypoints_W: dict[str, np.ndarray
         centred = 1.0 - (abs(lateral) / max(LATERAL_OFFSETS) + abs(yaw) / max(YAWS) + abs(tilt) / TILTS[1]
                          + abs(pitch) / max(PITCHES) + abs(depth - HEEL_DEPTH) / (max(DEPTHS) - HEEL_DEPTH)) / 5.0
         score = centred + min(between / (4 * MIN_SUPPORT), 1.0) + wall_alignment(points_W[patch], X_WG[:3, 1])
-        feasible.append(Feasible(score, X_WG, width_open, make_X(rot_axis_angle([1.0, 0.0, 0.0], pitch)), fit.width_narrow))
+        feasible.append(Feasible(score, X_WG, width_open, fit.width_narrow, make_X(rot_axis_angle([1.0, 0.0, 0.0], pitch))))
     searched = (f"heel grasp among {len(grid)} candidates (counter {heel.wall * 1e3:.1f} mm thick, "
                 f"top {heel.top * 1e3:+.1f} mm from heel_top)")
     return best_first(feasible, rejected, searched, ik, q_seed, seed, max_candidates, precise_point(keypoints_W, precise))
