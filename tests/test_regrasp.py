@@ -35,6 +35,7 @@ def test_a_shoe_never_lies_and_the_regrasp_task_stands_a_mug_upright_on_the_tabl
 
 LYING_W = {"bottom_center": np.array([0.5, 0.0, 0.04]), "top_center": np.array([0.6, 0.0, 0.04]),
            "handle_center": np.array([0.55, 0.0, 0.1])}
+LYING_TURNED_W = {k: v + [0.0, 0.05, 0.0] for k, v in LYING_W.items()}  # as a turn leaves it: moved, the same heading
 STANDING_W = {"bottom_center": np.array([0.5, 0.0, 0.0]), "top_center": np.array([0.5, 0.0, 0.1]),
               "handle_center": np.array([0.55, 0.0, 0.05])}
 
@@ -139,10 +140,8 @@ def test_a_turn_whose_stand_up_plans_is_the_only_one_and_a_mug_it_tipped_upright
 
 
 def test_where_the_stand_up_after_a_turn_has_no_plan_it_is_turned_once_more_heading_elsewhere(turns):
-    from services.episodes.pick_place import TURN_APART, TURN_TRIES
+    from services.episodes.pick_place import TURN_APART, TURN_TRIES, StandUpUnplanned
     from services.episodes.toolkit import EpisodeFailed
-
-    from services.episodes.pick_place import StandUpUnplanned
 
     plans, looks, calls = turns
     plans += [EpisodeFailed("planning", "no grasp after the turn")] * TURN_TRIES
@@ -193,8 +192,6 @@ def attempt(monkeypatch):
     return plans, asked, run, result
 
 
-LYING_TURNED_W = {k: v + [0.0, 0.05, 0.0] for k, v in LYING_W.items()}
-
 
 def test_where_no_stand_up_has_a_plan_the_task_is_planned_on_the_mug_as_it_lies_at_the_last_look(attempt):
     from services.episodes.toolkit import EpisodeFailed
@@ -213,8 +210,11 @@ def test_only_a_planning_failure_of_the_stand_up_leaves_the_mug_to_be_planned_as
     from services.episodes.pick_place import StandUpUnplanned
     from services.episodes.toolkit import EpisodeFailed
 
+    def dropped(*a):
+        raise EpisodeFailed("execution", "dropped")
+
     plans, asked, run, result = attempt
-    monkeypatch.setattr(pick_place, "_stand_up", lambda *a: (_ for _ in ()).throw(EpisodeFailed("execution", "dropped")))
+    monkeypatch.setattr(pick_place, "_stand_up", dropped)
     with pytest.raises(EpisodeFailed, match="^dropped$"):
         run()
     assert asked == [] and not result.as_it_lies
